@@ -18,7 +18,7 @@ $(STAMP): requirements.txt constraints.txt pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -c constraints.txt -r requirements.txt
-	$(PY) -m pip install -q -c constraints.txt --no-deps --no-build-isolation -e .
+	$(PY) -m pip install -q -c constraints.txt --no-deps -e .
 	$(PY) -c "import bpy, numpy, scipy; assert numpy.__version__.startswith('1.'), numpy.__version__"
 	touch $(STAMP)
 

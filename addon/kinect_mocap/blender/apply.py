@@ -1,0 +1,54 @@
+"""Pose an armature with one solved frame: the live-preview path, so no operators and bulk writes."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..core import joints
+from .armature import bone_order
+
+_IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+class PoseApplier:
+    """Caches the pose-bone order of one armature so each frame is two foreach_set calls."""
+
+    def __init__(self, obj, bone_names=tuple(b.name for b in joints.BONES)):
+        self.obj = obj
+        self.bone_names = tuple(bone_names)
+        self._order = bone_order(obj, self.bone_names)
+        self._root = obj.pose.bones.get(joints.ROOT_BONE)
+        self._buffer = np.tile(_IDENTITY, (len(self._order), 1))
+
+    def apply(self, local_quats, root_location=None) -> None:
+        q = np.asarray(local_quats, dtype=np.float64)
+        driven = self._order >= 0
+        self._buffer[driven] = q[self._order[driven]]
+        self._buffer[~driven] = _IDENTITY
+        # A non-finite quaternion would poison the depsgraph; keep the previous pose for that bone.
+        bad = ~np.isfinite(self._buffer).all(axis=1)
+        if bad.any():
+            current = np.empty(self._buffer.size, dtype=np.float32)
+            self.obj.pose.bones.foreach_get("rotation_quaternion", current)
+            self._buffer[bad] = current.reshape(-1, 4)[bad]
+        self.obj.pose.bones.foreach_set("rotation_quaternion", self._buffer.astype(np.float32).ravel())
+        if root_location is not None and self._root is not None:
+            loc = np.asarray(root_location, dtype=np.float64)
+            if np.isfinite(loc).all():
+                self._root.location = loc
+        self.obj.update_tag()
+
+
+def apply_frame(obj, local_quats, root_location=None, bone_names=None) -> None:
+    """One-off version of :class:`PoseApplier` (the capture operator keeps an applier instead)."""
+    PoseApplier(obj, bone_names or tuple(b.name for b in joints.BONES)).apply(local_quats, root_location)
+
+
+def apply_motion_frame(obj, motion, frame: int) -> None:
+    apply_frame(obj, motion.local_quats[frame], motion.root_location[frame], motion.bone_names)
+
+
+def reset_pose(obj) -> None:
+    n = len(obj.pose.bones)
+    obj.pose.bones.foreach_set("rotation_quaternion", np.tile(_IDENTITY, n).astype(np.float32))
+    obj.pose.bones.foreach_set("location", np.zeros(3 * n, dtype=np.float32))
+    obj.update_tag()

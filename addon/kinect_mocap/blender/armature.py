@@ -1,0 +1,96 @@
+"""Build the capture armature from a fitted skeleton.
+
+Each edit bone's matrix is set from the fit's rest frame, so Blender's bone axes are exactly the
+axes the solver expresses its local rotations in: a solved quaternion goes into
+``pose_bone.rotation_quaternion`` with no conversion.
+"""
+from __future__ import annotations
+
+import bpy
+import numpy as np
+from mathutils import Matrix
+
+from ..core import joints
+
+ARMATURE_TAG = "kinect_mocap_armature"  # custom property marking objects this add-on built
+
+
+def _rest_matrix(frame_3x3: np.ndarray, head: np.ndarray) -> Matrix:
+    m = np.eye(4)
+    m[:3, :3] = frame_3x3
+    m[:3, 3] = head
+    return Matrix(m.tolist())
+
+
+def _check_fit(fit) -> None:
+    names = tuple(fit.bone_names)
+    expected = tuple(b.name for b in joints.BONES)
+    if names != expected:
+        raise ValueError(f"skeleton fit has bones {names}, expected the capture tree {expected}")
+    for label in ("rest_heads", "rest_tails", "rest_frames"):
+        if not np.isfinite(np.asarray(getattr(fit, label))).all():
+            raise ValueError(f"skeleton fit has non-finite {label}")
+
+
+def build_armature(fit, name: str = "KinectMocap", collection=None) -> bpy.types.Object:
+    """A new armature object whose bones are ``joints.BONES`` at the fitted rest pose.
+
+    ``collection`` defaults to the active scene's collection. The object is left active and selected
+    in Object mode, every pose bone in QUATERNION rotation mode.
+    """
+    _check_fit(fit)
+    context = bpy.context
+    collection = collection or context.scene.collection
+    heads = np.asarray(fit.rest_heads, float)
+    tails = np.asarray(fit.rest_tails, float)
+    frames = np.asarray(fit.rest_frames, float)
+
+    data = bpy.data.armatures.new(name)
+    data.display_type = 'OCTAHEDRAL'
+    obj = bpy.data.objects.new(name, data)
+    obj[ARMATURE_TAG] = 1
+    obj.show_in_front = True
+    collection.objects.link(obj)
+
+    if context.object is not None and context.object.mode != 'OBJECT':
+        bpy.ops.object.mode_set(mode='OBJECT')
+    for other in context.view_layer.objects:
+        other.select_set(False)
+    context.view_layer.objects.active = obj
+    obj.select_set(True)
+
+    bpy.ops.object.mode_set(mode='EDIT')
+    try:
+        edit_bones = {}
+        for i, bone in enumerate(joints.BONES):
+            eb = data.edit_bones.new(bone.name)
+            eb.head = heads[i]
+            eb.tail = tails[i]
+            # Setting the matrix keeps the length and derives roll, so the bone's X/Z are the fit's.
+            eb.matrix = _rest_matrix(frames[i], heads[i])
+            edit_bones[bone.name] = eb
+        for bone in joints.BONES:
+            if bone.parent is not None:
+                eb = edit_bones[bone.name]
+                eb.parent = edit_bones[bone.parent]
+                eb.use_connect = bone.connected
+    finally:
+        bpy.ops.object.mode_set(mode='OBJECT')
+
+    for pb in obj.pose.bones:
+        pb.rotation_mode = 'QUATERNION'
+    return obj
+
+
+def bone_order(obj, bone_names) -> np.ndarray:
+    """Index into ``bone_names`` for each of ``obj.pose.bones`` in their own order (for foreach_set);
+    -1 for a pose bone the motion does not drive (a rig's extra bones keep their rest pose)."""
+    index = {n: i for i, n in enumerate(bone_names)}
+    return np.array([index.get(pb.name, -1) for pb in obj.pose.bones], dtype=np.int64)
+
+
+def is_capture_armature(obj) -> bool:
+    if obj is None or obj.type != 'ARMATURE':
+        return False
+    names = {b.name for b in obj.data.bones}
+    return all(b.name in names for b in joints.BONES)

@@ -1,0 +1,159 @@
+"""Bake a solved motion onto an armature as an action, F-curve points written in bulk.
+
+Blender 4.4+ (5.x) uses layered actions: action -> layer -> keyframe strip -> channelbag(slot) ->
+fcurves. 4.2 has ``action.fcurves``; both are handled, chosen by ``hasattr(action, 'layers')``.
+"""
+from __future__ import annotations
+
+import math
+
+import bpy
+import numpy as np
+
+from ..core import joints
+
+_LINEAR = 1  # the enum index of 'LINEAR' in FCurve keyframe interpolation, for foreach_set
+
+
+def continuous_quaternions(q: np.ndarray) -> np.ndarray:
+    """(F, B, 4) with each bone's sign chosen so consecutive frames lie in the same hemisphere.
+
+    q and -q are the same rotation, but interpolating between them swings through 360 degrees;
+    flipping frame t when it points away from frame t-1 (after t-1's own flip) removes that.
+    """
+    q = np.array(q, dtype=np.float64, copy=True)
+    if len(q) < 2:
+        return q
+    dots = np.einsum("fbi,fbi->fb", q[1:], q[:-1])
+    step = np.where(dots < 0.0, -1.0, 1.0)
+    sign = np.concatenate([np.ones((1, q.shape[1])), np.cumprod(step, axis=0)], axis=0)
+    return q * sign[..., None]
+
+
+def _bone_path(name: str, prop: str) -> str:
+    return f'pose.bones["{bpy.utils.escape_identifier(name)}"].{prop}'
+
+
+class _Channels:
+    """Creates F-curves on either action API."""
+
+    def __init__(self, action, obj):
+        self.action = action
+        if hasattr(action, "layers"):
+            slot = action.slots.new(id_type='OBJECT', name=obj.name)
+            obj.animation_data.action_slot = slot
+            layer = action.layers.new("Kinect Mocap")
+            strip = layer.strips.new(type='KEYFRAME')
+            self.channelbag = strip.channelbag(slot, ensure=True)
+        else:
+            self.channelbag = None
+
+    def new(self, data_path: str, index: int, group: str):
+        if self.channelbag is not None:
+            return self.channelbag.fcurves.new(data_path, index=index, group_name=group)
+        return self.action.fcurves.new(data_path, index=index, action_group=group)
+
+
+def _write_curve(fcurve, frames: np.ndarray, values: np.ndarray) -> None:
+    n = len(frames)
+    points = fcurve.keyframe_points
+    points.add(n)
+    co = np.empty(2 * n, dtype=np.float32)
+    co[0::2] = frames
+    co[1::2] = values
+    points.foreach_set("co", co)
+    # Mocap is sampled data: linear keys neither overshoot nor need handles recomputed per key.
+    points.foreach_set("interpolation", np.full(n, _LINEAR, dtype=np.int32))
+    fcurve.update()
+
+
+def _hold_invalid(values: np.ndarray) -> np.ndarray:
+    """Replace non-finite samples by the last finite one (the first finite one before any)."""
+    values = np.array(values, dtype=np.float64, copy=True)
+    bad = ~np.isfinite(values)
+    if not bad.any():
+        return values
+    flat = values.reshape(len(values), -1)
+    badf = bad.reshape(len(values), -1)
+    for c in np.flatnonzero(badf.any(axis=0)):
+        good = np.flatnonzero(~badf[:, c])
+        if len(good) == 0:
+            flat[:, c] = 0.0
+            continue
+        idx = np.maximum.accumulate(np.where(~badf[:, c], np.arange(len(flat)), -1))
+        idx[idx < 0] = good[0]
+        flat[:, c] = flat[idx, c]
+    return flat.reshape(values.shape)
+
+
+def set_scene_timing(scene, fps: float, frame_start: int, frame_end: int) -> None:
+    rounded = max(1, int(round(fps)))
+    scene.render.fps = rounded
+    scene.render.fps_base = rounded / fps if fps > 0 else 1.0
+    scene.frame_start = frame_start
+    scene.frame_end = max(frame_start, frame_end)
+    scene.frame_set(frame_start)
+
+
+def bake_motion(arm_obj, motion, fps: float, frame_start: int = 1, action_name: str | None = None,
+                time_s=None, set_scene: bool = True, progress=None) -> bpy.types.Action:
+    """Write ``motion`` (local quaternions per bone, root location) into a NEW action on ``arm_obj``.
+
+    Frames go to ``frame_start + i``, or, given ``time_s``, to ``frame_start + (t - t0) * fps``
+    so a source with dropped frames keeps its timing. The armature's previous action is left
+    untouched in ``bpy.data`` (undo and comparison stay possible). ``progress(fraction)`` is called
+    per bone.
+    """
+    quats = np.asarray(motion.local_quats, dtype=np.float64)
+    roots = np.asarray(motion.root_location, dtype=np.float64)
+    n_frames = quats.shape[0]
+    if n_frames == 0:
+        raise ValueError("nothing to bake: the motion has no frames")
+    if time_s is None:
+        frames = frame_start + np.arange(n_frames, dtype=np.float64)
+    else:
+        t = np.asarray(time_s, dtype=np.float64)
+        frames = frame_start + (t - t[0]) * fps
+    quats = continuous_quaternions(_hold_invalid(quats))
+    roots = _hold_invalid(roots)
+
+    if arm_obj.animation_data is None:
+        arm_obj.animation_data_create()
+    action = bpy.data.actions.new(action_name or f"{arm_obj.name}_mocap")
+    action.use_fake_user = True
+    arm_obj.animation_data.action = action
+    channels = _Channels(action, arm_obj)
+
+    pose_names = {pb.name for pb in arm_obj.pose.bones}
+    names = list(motion.bone_names)
+    for b, name in enumerate(names):
+        if name not in pose_names:
+            continue
+        arm_obj.pose.bones[name].rotation_mode = 'QUATERNION'
+        path = _bone_path(name, "rotation_quaternion")
+        for c in range(4):
+            _write_curve(channels.new(path, c, name), frames, quats[:, b, c])
+        if name == joints.ROOT_BONE:
+            path = _bone_path(name, "location")
+            for c in range(3):
+                _write_curve(channels.new(path, c, name), frames, roots[:, c])
+        if progress is not None:
+            progress((b + 1) / len(names))
+
+    if set_scene:
+        set_scene_timing(bpy.context.scene, fps, frame_start, int(math.ceil(frames[-1])))
+    return action
+
+
+def action_fcurves(action, obj=None):
+    """The F-curves of an action on either API (the slot the object uses, else the first)."""
+    if not hasattr(action, "layers"):
+        return list(action.fcurves)
+    curves = []
+    slot = obj.animation_data.action_slot if obj is not None and obj.animation_data else None
+    for layer in action.layers:
+        for strip in layer.strips:
+            for bag in strip.channelbags:
+                if slot is None or bag.slot == slot:
+                    curves.extend(bag.fcurves)
+    return curves

@@ -94,3 +94,40 @@ def is_capture_armature(obj) -> bool:
         return False
     names = {b.name for b in obj.data.bones}
     return all(b.name in names for b in joints.BONES)
+
+
+def bone_mesh(arm_obj, name: str | None = None, width: float = 0.12, collection=None):
+    """A mesh of one octahedron per bone, skinned 1:1 to its bone with an Armature modifier.
+
+    Workbench (and any renderer) does not draw armature bones; this stand-in renders the skeleton
+    and follows every pose and action of ``arm_obj``.
+    """
+    collection = collection or bpy.context.scene.collection
+    verts, faces, groups = [], [], []
+    for bone in arm_obj.data.bones:
+        m = np.array(bone.matrix_local)
+        head, axes = m[:3, 3], m[:3, :3]
+        length = bone.length
+        w = width * length
+        base = len(verts)
+        mid = head + axes[:, 1] * 0.2 * length
+        verts += [head, head + axes[:, 1] * length,
+                  mid + axes[:, 0] * w, mid + axes[:, 2] * w, mid - axes[:, 0] * w, mid - axes[:, 2] * w]
+        ring = [2, 3, 4, 5]
+        for k in range(4):
+            a, b = base + ring[k], base + ring[(k + 1) % 4]
+            faces += [(base, b, a), (base + 1, a, b)]
+        groups.append((bone.name, list(range(base, base + 6))))
+    mesh = bpy.data.meshes.new(name or f"{arm_obj.name}_bones")
+    mesh.from_pydata([tuple(v) for v in verts], [], faces)
+    mesh.update()
+    obj = bpy.data.objects.new(mesh.name, mesh)
+    collection.objects.link(obj)
+    obj.matrix_world = arm_obj.matrix_world.copy()
+    for bone_name, indices in groups:
+        obj.vertex_groups.new(name=bone_name).add(indices, 1.0, 'REPLACE')
+    modifier = obj.modifiers.new("Armature", 'ARMATURE')
+    modifier.object = arm_obj
+    obj.parent = arm_obj
+    obj.matrix_parent_inverse = arm_obj.matrix_world.inverted()
+    return obj

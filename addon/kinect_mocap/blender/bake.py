@@ -96,11 +96,11 @@ def set_scene_timing(scene, fps: float, frame_start: int, frame_end: int) -> Non
 
 
 def bake_motion(arm_obj, motion, fps: float, frame_start: int = 1, action_name: str | None = None,
-                time_s=None, set_scene: bool = True, progress=None) -> bpy.types.Action:
+                frame_numbers=None, set_scene: bool = True, progress=None) -> bpy.types.Action:
     """Write ``motion`` (local quaternions per bone, root location) into a NEW action on ``arm_obj``.
 
-    Frames go to ``frame_start + i``, or, given ``time_s``, to ``frame_start + (t - t0) * fps``
-    so a source with dropped frames keeps its timing. The armature's previous action is left
+    Frames go to ``frame_start + i``, or to ``frame_numbers`` (see :func:`key_frames`) so a source
+    with dropped frames or an irregular rate keeps its timing. The armature's previous action is left
     untouched in ``bpy.data`` (undo and comparison stay possible). ``progress(fraction)`` is called
     per bone.
     """
@@ -109,11 +109,12 @@ def bake_motion(arm_obj, motion, fps: float, frame_start: int = 1, action_name: 
     n_frames = quats.shape[0]
     if n_frames == 0:
         raise ValueError("nothing to bake: the motion has no frames")
-    if time_s is None:
+    if frame_numbers is None:
         frames = frame_start + np.arange(n_frames, dtype=np.float64)
     else:
-        t = np.asarray(time_s, dtype=np.float64)
-        frames = frame_start + (t - t[0]) * fps
+        frames = np.asarray(frame_numbers, dtype=np.float64)
+        if frames.shape != (n_frames,) or not np.all(np.diff(frames) > 0):
+            raise ValueError("frame_numbers must be one strictly increasing number per motion frame")
     quats = continuous_quaternions(_hold_invalid(quats))
     roots = _hold_invalid(roots)
 
@@ -157,3 +158,28 @@ def action_fcurves(action, obj=None):
                 if slot is None or bag.slot == slot:
                     curves.extend(bag.fcurves)
     return curves
+
+
+def key_frames(time_s, fps: float, frame_start: int = 1) -> np.ndarray:
+    """Scene frame of each sample: real timing kept, snapped to whole frames when it already is."""
+    t = np.asarray(time_s, dtype=np.float64)
+    frames = frame_start + (t - t[0]) * fps
+    snapped = np.round(frames)
+    return snapped if np.allclose(frames, snapped, atol=1e-3) else frames
+
+
+def build_and_bake(processed, name: str = "KinectMocap", fps: float | None = None,
+                   frame_start: int = 1, collection=None, progress=None):
+    """Armature fitted to ``processed`` (a pipeline.ProcessedTake) with its motion baked on it.
+
+    Returns (armature object, action). ``fps`` defaults to the take's own frame rate.
+    """
+    from .armature import build_armature
+
+    rate = float(fps) if fps else processed.fps
+    arm_obj = build_armature(processed.fit, name=name, collection=collection)
+    frames = key_frames(processed.time_s, rate, frame_start)
+    action = bake_motion(arm_obj, processed.motion, rate, frame_start=frame_start,
+                         action_name=f"{name}_{processed.filter_name}", frame_numbers=frames,
+                         progress=progress)
+    return arm_obj, action

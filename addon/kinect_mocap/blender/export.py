@@ -73,31 +73,28 @@ def _check_finished(result, path) -> None:
         raise ExportError(f"{path}: Blender's exporter returned {sorted(result)}")
 
 
-def export_bvh(arm_obj, path, frame_start: int | None = None, frame_end: int | None = None) -> Path:
-    """BVH of the armature's animation over the scene range (or the given one); returns the path."""
+def _write_bvh(arm_obj, tmp: Path, path, frame_start=None, frame_end=None) -> None:
     if arm_obj is None or arm_obj.type != 'ARMATURE':
         raise ExportError(f"{path}: BVH export needs an armature object")
     _enable("io_anim_bvh")
     scene = bpy.context.scene
     start = scene.frame_start if frame_start is None else frame_start
     end = scene.frame_end if frame_end is None else frame_end
-    with atomic_target(path) as tmp, _selected_only(arm_obj):
+    with _selected_only(arm_obj):
         try:
             result = bpy.ops.export_anim.bvh(
                 filepath=str(tmp), check_existing=False, frame_start=start, frame_end=end,
                 rotate_mode='NATIVE', root_transform_only=True)
         except RuntimeError as exc:
             raise ExportError(f"{path}: BVH export failed: {exc}") from exc
-        _check_finished(result, path)
-    return Path(path)
+    _check_finished(result, path)
 
 
-def export_fbx(arm_obj, path, extra_objects=()) -> Path:
-    """FBX of the armature (and e.g. a skinned mesh in ``extra_objects``) with its baked animation."""
+def _write_fbx(arm_obj, tmp: Path, path, extra_objects=()) -> None:
     if arm_obj is None or arm_obj.type != 'ARMATURE':
         raise ExportError(f"{path}: FBX export needs an armature object")
     _enable("io_scene_fbx")
-    with atomic_target(path) as tmp, _selected_only(arm_obj):
+    with _selected_only(arm_obj):
         for o in extra_objects:
             o.select_set(True)
         try:
@@ -108,17 +105,70 @@ def export_fbx(arm_obj, path, extra_objects=()) -> Path:
                 bake_anim_simplify_factor=0.0, primary_bone_axis='Y', secondary_bone_axis='X')
         except RuntimeError as exc:
             raise ExportError(f"{path}: FBX export failed: {exc}") from exc
-        _check_finished(result, path)
+    _check_finished(result, path)
+
+
+def _write_blend(tmp: Path, path) -> None:
+    try:
+        result = bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False,
+                                             compress=False)
+    except RuntimeError as exc:
+        raise ExportError(f"{path}: saving the .blend failed: {exc}") from exc
+    _check_finished(result, path)
+
+
+def export_bvh(arm_obj, path, frame_start: int | None = None, frame_end: int | None = None) -> Path:
+    """BVH of the armature's animation over the scene range (or the given one); returns the path."""
+    with atomic_target(path) as tmp:
+        _write_bvh(arm_obj, tmp, path, frame_start, frame_end)
+    return Path(path)
+
+
+def export_fbx(arm_obj, path, extra_objects=()) -> Path:
+    """FBX of the armature (and e.g. a skinned mesh in ``extra_objects``) with its baked animation."""
+    with atomic_target(path) as tmp:
+        _write_fbx(arm_obj, tmp, path, extra_objects)
     return Path(path)
 
 
 def save_blend(path) -> Path:
     """A copy of the current file at ``path``; the session's own file name is not changed."""
     with atomic_target(path) as tmp:
-        try:
-            result = bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False,
-                                                 compress=False)
-        except RuntimeError as exc:
-            raise ExportError(f"{path}: saving the .blend failed: {exc}") from exc
-        _check_finished(result, path)
+        _write_blend(tmp, path)
     return Path(path)
+
+
+def export_all(arm_obj, outputs: dict, extra_objects=(), progress=None) -> dict:
+    """Write every requested output ({'bvh'|'fbx'|'blend': path}) as one all-or-nothing step.
+
+    All files are written to temporaries first and moved into place only when every writer
+    succeeded, so a failing FBX export does not leave a fresh BVH next to a stale FBX.
+    """
+    targets = {kind: Path(p).resolve() for kind, p in outputs.items()}
+    for kind, path in targets.items():
+        if kind not in ("bvh", "fbx", "blend"):
+            raise ExportError(f"{path}: unknown output kind {kind!r}")
+        if not path.parent.is_dir():
+            raise ExportError(f"{path}: folder {path.parent} does not exist")
+    temps: dict[str, Path] = {}
+    try:
+        for i, (kind, path) in enumerate(targets.items()):
+            tmp = temps[kind] = _temp_path(path)
+            if kind == "bvh":
+                _write_bvh(arm_obj, tmp, path)
+            elif kind == "fbx":
+                _write_fbx(arm_obj, tmp, path, extra_objects)
+            else:
+                _write_blend(tmp, path)
+            if not tmp.is_file() or tmp.stat().st_size == 0:
+                raise ExportError(f"{path}: the writer produced no data")
+            if progress is not None:
+                progress((i + 1) / len(targets))
+        for kind, path in targets.items():
+            os.replace(temps[kind], path)
+    except BaseException:
+        for tmp in temps.values():
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+        raise
+    return targets

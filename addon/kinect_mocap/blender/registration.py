@@ -1,0 +1,46 @@
+"""Register every class of the add-on: properties, operators, panels (and the rigging module's,
+when it is present)."""
+from __future__ import annotations
+
+import importlib
+
+import bpy
+
+from . import ops_bake, ops_capture, panel, props, viewer
+
+_registered: list = []
+
+
+def _rigging_module():
+    """``ops_rig`` when it can be imported; rigging is optional (it needs scipy from the wheel)."""
+    try:
+        return importlib.import_module(f"{__package__}.ops_rig")
+    except ModuleNotFoundError as exc:
+        if exc.name and exc.name.endswith("ops_rig"):
+            return None
+        raise
+
+
+def classes() -> list:
+    found = list(props.CLASSES) + list(ops_bake.CLASSES) + list(ops_capture.CLASSES) + list(panel.CLASSES)
+    rig = _rigging_module()
+    if rig is not None:
+        found += list(getattr(rig, "CLASSES", ()))
+        if hasattr(rig, "draw_panel"):
+            found.append(panel.rigging_panel(rig.draw_panel))
+    return found
+
+
+def register() -> None:
+    for cls in classes():
+        bpy.utils.register_class(cls)
+        _registered.append(cls)
+    props.register_properties()
+
+
+def unregister() -> None:
+    viewer.unregister()
+    props.unregister_properties()
+    for cls in reversed(_registered):
+        bpy.utils.unregister_class(cls)
+    _registered.clear()

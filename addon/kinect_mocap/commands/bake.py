@@ -1,0 +1,139 @@
+"""`kinect-mocap bake`: a take or skeleton file -> fitted armature + baked action -> BVH/FBX/.blend."""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from ..cli import UserError
+
+HELP = "bake a take or skeleton file onto a fitted armature and export BVH / FBX / .blend"
+
+OUTPUT_SUFFIX = {"bvh": ".bvh", "fbx": ".fbx", "blend": ".blend"}
+
+# Share of the whole job each stage takes, for one overall percentage (measured on the demo take).
+STAGES = (("load", 0.10), ("filter", 0.10), ("floor", 0.02), ("fit", 0.05), ("solve", 0.35),
+          ("armature", 0.03), ("bake", 0.05), ("export", 0.30))
+
+
+class ProgressDisplay:
+    """``stage  NN%`` on stderr: rewritten in place on a terminal, one line per stage otherwise."""
+
+    def __init__(self, stream=None, quiet: bool = False):
+        self.stream = stream or sys.stderr
+        self.quiet = quiet
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._offsets, total = {}, 0.0
+        for name, share in STAGES:
+            self._offsets[name] = (total, share)
+            total += share
+        self._last_stage = None
+        self._last_percent = -1
+        self._started = time.perf_counter()
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        if self.quiet:
+            return
+        start, share = self._offsets.get(stage, (1.0, 0.0))
+        percent = int(round(100 * min(1.0, start + share * max(0.0, min(1.0, fraction)))))
+        if stage == self._last_stage and (percent == self._last_percent or not self.tty):
+            return
+        self._last_stage, self._last_percent = stage, percent
+        line = f"kinect-mocap bake: {stage:<8s} {percent:3d}%"
+        if self.tty:
+            self.stream.write("\r" + line)
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def done(self) -> None:
+        if not self.quiet:
+            end = "\n" if self.tty else ""
+            self.stream.write(f"{end}kinect-mocap bake: done in {time.perf_counter() - self._started:.1f} s\n")
+            self.stream.flush()
+
+
+def _filter_help() -> tuple[list[str], str, str]:
+    from ..core import pipeline
+    names = list(pipeline.filter_names())
+    descriptions = pipeline.filter_descriptions()
+    default = pipeline.default_bake_filter()
+    lines = "; ".join(f"{n}: {descriptions.get(n, n)}" for n in names)
+    return names, default, lines
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    names, default, lines = _filter_help()
+    parser.add_argument("input", metavar="INPUT", help="a take (.kmt) or any importable skeleton file: "
+                        "skeleton CSV, MSRC-12 .csv, UTKinect .txt, Kinect v2 .json")
+    parser.add_argument("--bvh", metavar="OUT.bvh", required=True, help="BVH file to write")
+    parser.add_argument("--fbx", metavar="OUT.fbx", help="also write an FBX file")
+    parser.add_argument("--blend", metavar="OUT.blend", help="also save the scene as a .blend file")
+    parser.add_argument("--filter", choices=names, default=default, metavar="NAME",
+                        help=f"smoothing filter (default {default}). Choices: {lines}")
+    parser.add_argument("--user", type=int, default=None, metavar="ID",
+                        help="which tracked user to bake (default: the one seen in most frames)")
+    parser.add_argument("--no-limits", action="store_true", help="do not clamp joints to the DOF limits")
+    parser.add_argument("--fps", type=float, default=None, metavar="N",
+                        help="scene frame rate for the action and exports (default: the take's own rate)")
+    parser.add_argument("--name", default="KinectMocap", help="armature object name (default KinectMocap)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress display")
+
+
+def _output_paths(args, input_path: Path) -> dict[str, Path]:
+    outputs = {}
+    for kind, suffix in OUTPUT_SUFFIX.items():
+        value = getattr(args, kind)
+        if value is None:
+            continue
+        path = Path(value).expanduser().resolve()
+        if path.suffix.lower() != suffix:
+            raise UserError(f"--{kind} {value}: expected a file name ending in {suffix}")
+        if not path.parent.is_dir():
+            raise UserError(f"--{kind} {value}: folder {path.parent} does not exist")
+        if path.is_dir():
+            raise UserError(f"--{kind} {value}: is a folder")
+        if input_path.exists() and path == input_path.resolve():
+            raise UserError(f"--{kind} {value}: would overwrite the input")
+        outputs[kind] = path
+    return outputs
+
+
+def run(args) -> int:
+    from ..core import pipeline
+
+    input_path = Path(args.input).expanduser()
+    outputs = _output_paths(args, input_path)
+    if args.fps is not None and not (0 < args.fps <= 1000):
+        raise UserError(f"--fps {args.fps}: expected a frame rate in (0, 1000]")
+    progress = ProgressDisplay(quiet=args.quiet)
+
+    progress("load", 0.0)
+    try:
+        track = pipeline.load_input(input_path, user_id=args.user)
+    except pipeline.PipelineInputError as exc:
+        raise UserError(str(exc)) from None
+    progress("load", 1.0)
+    try:
+        processed = pipeline.process_track(track, filter_name=args.filter, limits=not args.no_limits,
+                                           progress=progress)
+    except pipeline.PipelineInputError as exc:
+        raise UserError(f"{input_path}: {exc}" if str(input_path) not in str(exc) else str(exc)) from None
+
+    import bpy
+    from ..blender import bake, export
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    progress("armature", 0.0)
+    arm_obj, _action = bake.build_and_bake(processed, name=args.name, fps=args.fps,
+                                           progress=lambda f: progress("bake", f))
+    progress("export", 0.0)
+    try:
+        written = export.export_all(arm_obj, outputs, progress=lambda f: progress("export", f))
+    except export.ExportError as exc:
+        raise UserError(str(exc)) from None
+    progress.done()
+    for kind, path in written.items():
+        print(f"{kind}: {path}")
+    return 0

@@ -1,0 +1,276 @@
+"""The offline pipeline, pure: a track in sensor millimetres -> a fitted skeleton and a solved motion.
+
+    sensor mm --filter (in sensor mm)--> joints.nite_to_blender (honours track.mirrored)
+      --> floor_transform (floor at z=0, metres) --> fit_skeleton --> solve_track
+
+Filtering happens in sensor millimetres because that is the space the filters' parameters are
+documented in (One Euro cut-offs in mm and s, ADWIN ranges in mm). The Blender glue (bake, CLI,
+demo, operators) calls :func:`process_track` and only turns its result into bpy data.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import joints
+from .track import JointTrack
+
+Progress = Callable[[str, float], None]  # (stage name, fraction of that stage done in [0, 1])
+
+NO_FILTER = "none"
+
+
+class PipelineInputError(ValueError):
+    """The input cannot be processed; the message names the file (when there is one) and the cause."""
+
+
+@dataclass
+class ProcessedTake:
+    fit: object              # skeleton_fit.SkeletonFit, armature space
+    motion: object           # solve.Motion: per-frame local quaternions (wxyz) and root location
+    floor_matrix: np.ndarray  # 4x4: Blender-axes metres -> armature space (floor at z=0)
+    track_filtered: JointTrack  # the filtered track, still sensor millimetres
+    filter_name: str = NO_FILTER
+
+    @property
+    def fps(self) -> float:
+        return self.track_filtered.frame_rate
+
+    @property
+    def time_s(self) -> np.ndarray:
+        return self.track_filtered.time_s
+
+
+def filter_names() -> tuple[str, ...]:
+    """Every name ``process_track`` accepts: the filter registry plus 'none'."""
+    from .filters import FILTERS
+    names = tuple(FILTERS)
+    return names if NO_FILTER in names else names + (NO_FILTER,)
+
+
+def filter_descriptions() -> dict[str, str]:
+    """name -> one-line description, for --help and the panel's filter menu."""
+    from .filters import FILTERS
+    out = {}
+    for name, entry in FILTERS.items():
+        doc = getattr(entry, "description", None) or (getattr(entry, "__doc__", None) or "")
+        out[name] = doc.strip().splitlines()[0] if doc.strip() else name
+    out.setdefault(NO_FILTER, "No filtering: the raw measured joints")
+    return out
+
+
+def default_bake_filter() -> str:
+    from .filters import DEFAULT_BAKE_FILTER
+    return DEFAULT_BAKE_FILTER
+
+
+def _note(progress: Progress | None, stage: str, fraction: float) -> None:
+    if progress is not None:
+        progress(stage, float(fraction))
+
+
+def _floor_from_track(track: JointTrack):
+    """Median floor point (Blender metres) and normal (Blender axes) over frames that report one."""
+    if track.floor_point_mm is None or track.floor_normal is None:
+        return None, None
+    ok = np.isfinite(track.floor_point_mm).all(axis=1) & np.isfinite(track.floor_normal).all(axis=1)
+    if not ok.any():
+        return None, None
+    point = joints.nite_to_blender(np.median(track.floor_point_mm[ok], axis=0), track.mirrored)
+    normal = joints.nite_direction_to_blender(np.median(track.floor_normal[ok], axis=0), track.mirrored)
+    norm = np.linalg.norm(normal)
+    if not np.isfinite(norm) or norm < 1e-9:
+        return None, None
+    return point, normal / norm
+
+
+def apply_matrix(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """4x4 rigid transform of (..., 3) points; NaNs stay NaN."""
+    return points @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+def process_track(track: JointTrack, filter_name: str | None = None, limits: bool = True,
+                  progress: Progress | None = None, filter_params: dict | None = None) -> ProcessedTake:
+    """Filter, map to Blender axes, put on the floor, fit the skeleton and solve every frame."""
+    from .filters import filter_track
+    from .skeleton_fit import fit_skeleton
+    from .solve import PoseSolver, floor_transform
+
+    if len(track) == 0:
+        raise PipelineInputError(f"{track.source or 'track'}: no frames to process")
+    if not track.valid.any():
+        raise PipelineInputError(f"{track.source or 'track'}: no joint was ever tracked")
+    name = default_bake_filter() if filter_name is None else filter_name
+    if name not in filter_names():
+        raise PipelineInputError(f"unknown filter {name!r}; choose one of {', '.join(filter_names())}")
+
+    _note(progress, "filter", 0.0)
+    if name == NO_FILTER:
+        filtered = track
+    else:
+        filtered = filter_track(track, name, **(filter_params or {}))
+    _note(progress, "filter", 1.0)
+
+    positions_m = joints.nite_to_blender(filtered.positions_mm, track.mirrored)
+    valid = filtered.valid
+    floor_point, floor_normal = _floor_from_track(track)
+    _note(progress, "floor", 0.0)
+    floor = np.asarray(floor_transform(positions_m, valid, floor_point_m=floor_point,
+                                       floor_normal=floor_normal), dtype=np.float64)
+    on_floor = apply_matrix(floor, positions_m)
+    _note(progress, "floor", 1.0)
+
+    _note(progress, "fit", 0.0)
+    fit = fit_skeleton(on_floor, valid)
+    _note(progress, "fit", 1.0)
+
+    _note(progress, "solve", 0.0)
+    solver = PoseSolver(fit, limits=limits)
+    motion = solver.solve_track(on_floor, valid)
+    _note(progress, "solve", 1.0)
+    return ProcessedTake(fit=fit, motion=motion, floor_matrix=floor, track_filtered=filtered,
+                         filter_name=name)
+
+
+def sniff_take(path: Path) -> bool:
+    """True when the file starts with the take format's magic bytes."""
+    from . import take
+    magic = getattr(take, "MAGIC", None)
+    if magic is None:
+        return path.suffix.lower() in (".kmt", ".take")
+    with open(path, "rb") as fh:
+        return fh.read(len(magic)) == magic
+
+
+def load_input(path, user_id: int | None = None) -> JointTrack:
+    """A take file (recognised by its magic bytes) or anything ``importers.load_any`` reads, as one
+    performer's track. Errors name the file and what was wrong with it."""
+    from . import importers, take
+
+    p = Path(path)
+    if not p.exists():
+        raise PipelineInputError(f"{p}: no such file")
+    if not p.is_file():
+        raise PipelineInputError(f"{p}: not a file")
+    if not os.access(p, os.R_OK):
+        raise PipelineInputError(f"{p}: not readable")
+    try:
+        loaded = take.read_take(p) if sniff_take(p) else importers.load_any(p)
+    except (take.TakeFormatError, importers.ImportFormatError) as exc:
+        message = str(exc)
+        raise PipelineInputError(message if str(p) in message or p.name in message
+                                 else f"{p}: {message}") from exc
+    except UnicodeDecodeError as exc:
+        raise PipelineInputError(f"{p}: not a take or a text format we import "
+                                 f"(undecodable byte at offset {exc.start})") from exc
+    try:
+        track = loaded.to_track(user_id=user_id) if hasattr(loaded, "to_track") else loaded
+    except (KeyError, ValueError) as exc:
+        raise PipelineInputError(f"{p}: {exc}") from exc
+    if len(track) == 0:
+        raise PipelineInputError(f"{p}: contains no skeleton frames"
+                                 + ("" if user_id is None else f" for user {user_id}"))
+    if not track.source:
+        track.source = str(p)
+    return track
+
+
+@dataclass
+class LivePose:
+    local_quats: np.ndarray   # (B, 4) wxyz, straight into pose_bone.rotation_quaternion
+    root_location: np.ndarray  # (3,) into the PELVIS pose bone's location
+    positions_m: np.ndarray   # (15, 3) the filtered joints in armature space (for the overlay)
+    valid: np.ndarray         # (15,) bool
+
+
+class LivePipeline:
+    """The same stages as :func:`process_track`, one frame at a time, for the live preview.
+
+    The skeleton cannot be fitted from one frame, so the first ``calibration_frames`` frames in
+    which at least ``min_joints`` joints are seen are collected (the performer should stand still,
+    facing the camera); then the floor and the skeleton are fitted on them and every later frame is
+    solved as it arrives. Pass ``fit`` (and ``floor_matrix``) to skip calibration, e.g. to drive an
+    armature already built from an earlier take of the same performer.
+    """
+
+    def __init__(self, filter_name: str | None = None, limits: bool = True, mirrored: bool = False,
+                 calibration_frames: int = 30, min_joints: int = 13, fit=None,
+                 floor_matrix: np.ndarray | None = None, filter_params: dict | None = None):
+        from .filters import make_filter
+        from .filters import DEFAULT_LIVE_FILTER
+
+        name = DEFAULT_LIVE_FILTER if filter_name is None else filter_name
+        if name not in filter_names():
+            raise PipelineInputError(f"unknown filter {name!r}; choose one of {', '.join(filter_names())}")
+        self.filter_name = name
+        self.filter = None if name == NO_FILTER else make_filter(name, **(filter_params or {}))
+        if self.filter is not None and not getattr(self.filter, "causal", True):
+            raise PipelineInputError(f"filter {name!r} is offline (zero-phase) and cannot run live")
+        self.limits = limits
+        self.mirrored = mirrored
+        self.calibration_frames = calibration_frames
+        self.min_joints = min_joints
+        self.floor_point_m = None
+        self.floor_normal = None
+        self._calibration: list[tuple[np.ndarray, np.ndarray]] = []
+        self.fit = None
+        self.floor_matrix = None
+        self.solver = None
+        if fit is not None:
+            self._use_fit(fit, np.eye(4) if floor_matrix is None else np.asarray(floor_matrix, float))
+
+    @property
+    def calibrated(self) -> bool:
+        return self.solver is not None
+
+    @property
+    def calibration_progress(self) -> float:
+        return 1.0 if self.calibrated else len(self._calibration) / self.calibration_frames
+
+    def set_floor(self, point_mm, normal) -> None:
+        """The stream's floor plane (sensor mm / axes), used when calibrating; NaNs ignored."""
+        point = np.asarray(point_mm, float)
+        normal = np.asarray(normal, float)
+        if np.isfinite(point).all() and np.isfinite(normal).all() and np.linalg.norm(normal) > 1e-9:
+            self.floor_point_m = joints.nite_to_blender(point, self.mirrored)
+            n = joints.nite_direction_to_blender(normal, self.mirrored)
+            self.floor_normal = n / np.linalg.norm(n)
+
+    def _use_fit(self, fit, floor_matrix) -> None:
+        from .solve import PoseSolver
+        self.fit = fit
+        self.floor_matrix = floor_matrix
+        self.solver = PoseSolver(fit, limits=self.limits)
+
+    def _calibrate(self) -> None:
+        from .skeleton_fit import fit_skeleton
+        from .solve import floor_transform
+        positions = np.stack([p for p, _ in self._calibration])
+        valid = np.stack([v for _, v in self._calibration])
+        floor = np.asarray(floor_transform(positions, valid, floor_point_m=self.floor_point_m,
+                                           floor_normal=self.floor_normal), float)
+        self._use_fit(fit_skeleton(apply_matrix(floor, positions), valid), floor)
+        self._calibration.clear()
+
+    def push(self, t_s: float, positions_mm, confidence) -> LivePose | None:
+        """One frame in; its pose out, or None while calibrating."""
+        p = np.asarray(positions_mm, float)
+        c = np.asarray(confidence, float)
+        if self.filter is not None:
+            p = self.filter.update(float(t_s), p, c)
+        with np.errstate(invalid="ignore"):
+            valid = (c > 0) & np.isfinite(p).all(axis=-1)
+        blender_m = joints.nite_to_blender(p, self.mirrored)
+        if not self.calibrated:
+            if valid.sum() >= self.min_joints:
+                self._calibration.append((blender_m, valid))
+            if len(self._calibration) < self.calibration_frames:
+                return None
+            self._calibrate()
+        on_floor = apply_matrix(self.floor_matrix, blender_m)
+        quats, root = self.solver.solve_frame(on_floor, valid)
+        return LivePose(np.asarray(quats), np.asarray(root), on_floor, valid)

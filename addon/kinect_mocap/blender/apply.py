@@ -52,3 +52,26 @@ def reset_pose(obj) -> None:
     obj.pose.bones.foreach_set("rotation_quaternion", np.tile(_IDENTITY, n).astype(np.float32))
     obj.pose.bones.foreach_set("location", np.zeros(3 * n, dtype=np.float32))
     obj.update_tag()
+
+
+def sample_heads(obj, bone_names, frames) -> np.ndarray:
+    """World-space head of each named pose bone at each scene frame, (F, N, 3) metres.
+
+    Evaluates the scene per frame (what an exporter or a renderer sees), so it reads back whatever
+    drives the armature: a baked action, an imported BVH, constraints.
+    """
+    import bpy
+    scene = bpy.context.scene
+    current = scene.frame_current
+    world_of = np.array
+    out = np.empty((len(frames), len(bone_names), 3))
+    bones = [obj.pose.bones[n] for n in bone_names]
+    try:
+        for i, frame in enumerate(frames):
+            scene.frame_set(int(frame))
+            m = world_of(obj.matrix_world)
+            heads = np.array([pb.head for pb in bones])
+            out[i] = heads @ m[:3, :3].T + m[:3, 3]
+    finally:
+        scene.frame_set(current)
+    return out

@@ -55,10 +55,15 @@ def filter_names() -> tuple[str, ...]:
 def filter_descriptions() -> dict[str, str]:
     """name -> one-line description, for --help and the panel's filter menu."""
     from .filters import FILTERS
+    import sys
     out = {}
     for name, entry in FILTERS.items():
-        doc = getattr(entry, "description", None) or (getattr(entry, "__doc__", None) or "")
-        out[name] = doc.strip().splitlines()[0] if doc.strip() else name
+        # A filter's own description, else its class docstring, else its module's (filters are one a file).
+        module = sys.modules.get(getattr(entry, "__module__", ""), None)
+        doc = (getattr(entry, "description", None) or getattr(entry, "__doc__", None)
+               or getattr(module, "__doc__", None) or "")
+        paragraph = " ".join(doc.strip().split("\n\n")[0].split())
+        out[name] = paragraph.split(". ")[0].rstrip(".") if paragraph else name
     out.setdefault(NO_FILTER, "No filtering: the raw measured joints")
     return out
 

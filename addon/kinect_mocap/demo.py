@@ -1,0 +1,144 @@
+"""`python -m kinect_mocap.demo --out out`: the whole pipeline on the bundled take, no camera.
+
+Bakes ``data/demo_take.kmt`` (a real Kinect v2 recording, see ``data/NOTICE_kinectron.txt``) with
+the default filter onto a fitted armature, exports BVH, FBX and a .blend, and renders one frame with
+Workbench. Each output is written atomically; the paths are printed as they are written.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import sys
+from pathlib import Path
+
+DATA = Path(__file__).resolve().parent / "data"
+DEMO_TAKE = DATA / "demo_take.kmt"
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m kinect_mocap.demo", description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="out", help="output folder (created; default ./out)")
+    p.add_argument("--take", default=str(DEMO_TAKE), help="take or skeleton file (default: the bundled take)")
+    p.add_argument("--filter", default=None, help="filter name (default: the bake default)")
+    p.add_argument("--frame", type=float, default=0.5,
+                   help="frame to render, as a fraction of the take (default 0.5)")
+    return p
+
+
+def _stage(name: str) -> None:
+    print(f"demo: {name}", file=sys.stderr, flush=True)
+
+
+def _setup_render(scene, arm_obj, frame: int):
+    """Camera, light, floor and Workbench settings so the skeleton fills the frame."""
+    import bpy
+    import numpy as np
+
+    from .blender.armature import bone_mesh
+
+    body = bone_mesh(arm_obj, name="KinectMocap_bones")
+    body.color = (0.95, 0.55, 0.15, 1.0)
+
+    scene.frame_set(frame)
+    world = np.array(arm_obj.matrix_world)
+    heads = np.array([(world @ np.append(np.array(pb.head), 1.0))[:3] for pb in arm_obj.pose.bones])
+    tails = np.array([(world @ np.append(np.array(pb.tail), 1.0))[:3] for pb in arm_obj.pose.bones])
+    pts = np.vstack([heads, tails])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    height = max(hi[2], 1.0)
+
+    floor_mesh = bpy.data.meshes.new("Floor")
+    s = 3.0
+    floor_mesh.from_pydata([(-s, -s, 0), (s, -s, 0), (s, s, 0), (-s, s, 0)], [], [(0, 1, 2, 3)])
+    floor = bpy.data.objects.new("Floor", floor_mesh)
+    floor.location = (centre[0], centre[1], 0.0)
+    floor.color = (0.55, 0.57, 0.6, 1.0)
+    scene.collection.objects.link(floor)
+
+    target = bpy.data.objects.new("CameraTarget", None)
+    target.location = (centre[0], centre[1], 0.5 * height)
+    scene.collection.objects.link(target)
+    cam_data = bpy.data.cameras.new("Camera")
+    cam_data.lens = 50.0
+    cam = bpy.data.objects.new("Camera", cam_data)
+    # Three-quarter front view (the performer faces -Y), far enough that a 2 m figure fits.
+    extent = max(height, float(hi[0] - lo[0]), float(hi[1] - lo[1]))
+    distance = 1.25 * extent / (2 * math.tan(cam_data.angle_y / 2))
+    azimuth = math.radians(30.0)  # toward the performer's left (+X)
+    cam.location = (centre[0] + distance * math.sin(azimuth), centre[1] - distance * math.cos(azimuth),
+                    0.55 * height + 0.25)
+    track = cam.constraints.new('TRACK_TO')
+    track.target = target
+    track.track_axis = 'TRACK_NEGATIVE_Z'
+    track.up_axis = 'UP_Y'
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", 'SUN'))
+    sun.rotation_euler = (math.radians(50), 0.0, math.radians(30))
+    scene.collection.objects.link(sun)
+
+    scene.render.engine = 'BLENDER_WORKBENCH'
+    scene.display.shading.light = 'STUDIO'
+    scene.display.shading.color_type = 'OBJECT'
+    scene.display.shading.show_shadows = True
+    scene.display.shading.show_cavity = True
+    scene.render.resolution_x = 960
+    scene.render.resolution_y = 720
+    scene.render.resolution_percentage = 100
+    scene.render.film_transparent = False
+    scene.render.image_settings.file_format = 'PNG'
+    return body
+
+
+def _render(scene, path: Path) -> Path:
+    import bpy
+
+    from .blender.export import atomic_target
+    with atomic_target(path) as tmp:
+        scene.render.filepath = str(tmp)
+        with contextlib.redirect_stdout(sys.stderr):
+            bpy.ops.render.render(write_still=True)
+    return path
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+
+    from .core import pipeline
+    _stage(f"reading {args.take}")
+    try:
+        track = pipeline.load_input(args.take)
+        processed = pipeline.process_track(track, filter_name=args.filter)
+    except pipeline.PipelineInputError as exc:
+        print(f"demo: error: {exc}", file=sys.stderr)
+        return 2
+    _stage(f"{len(track)} frames at {track.frame_rate:.1f} Hz, filter {processed.filter_name}")
+
+    import bpy
+
+    from .blender import bake, export
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    arm_obj, action = bake.build_and_bake(processed, name="KinectMocap")
+    _stage(f"baked {len(processed.motion.local_quats)} frames into action {action.name}")
+
+    frame = int(round(scene.frame_start + args.frame * (scene.frame_end - scene.frame_start)))
+    _setup_render(scene, arm_obj, frame)
+    outputs = {"bvh": out / "demo.bvh", "fbx": out / "demo.fbx", "blend": out / "demo.blend"}
+    with contextlib.redirect_stdout(sys.stderr):
+        written = export.export_all(arm_obj, outputs)
+    for kind, path in written.items():
+        print(f"{kind}: {path}", flush=True)
+    scene.frame_set(frame)
+    png = _render(scene, out / "demo_frame.png")
+    print(f"frame {frame}: {png}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

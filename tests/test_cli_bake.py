@@ -1,0 +1,157 @@
+"""`kinect-mocap bake` as a user runs it: the installed console script in a subprocess, on a
+skeleton CSV and on a take written here from a real BVH clip, and on bad input."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import shared_path
+
+REPO = Path(__file__).resolve().parents[1]
+CLI = Path(sys.executable).parent / "kinect-mocap"
+CLIP = ("bvh", "bandai_namco", "dataset-1_bye_normal_001.bvh")
+
+pytestmark = pytest.mark.slow
+
+
+def run_cli(*args, cwd=None) -> subprocess.CompletedProcess:
+    if not CLI.exists():
+        pytest.skip(f"console script not installed at {CLI} (run make setup)")
+    return subprocess.run([str(CLI), *map(str, args)], capture_output=True, text=True, timeout=600, cwd=cwd)
+
+
+@pytest.fixture(scope="module")
+def track():
+    from kinect_mocap.validation.bvh import mocap_to_nite_track
+    from kinect_mocap.validation.noise import KinectNoise, apply_noise
+    truth = mocap_to_nite_track(shared_path(*CLIP))
+    return apply_noise(truth, KinectNoise(), seed=7)
+
+
+def write_skeleton_csv(path: Path, track, user: int = 1) -> None:
+    """The documented skeleton CSV: one row per joint per frame, NiTE names and millimetres."""
+    from kinect_mocap.core.joints import JOINTS
+    lines = ["frame,time_s,user,joint,x_mm,y_mm,z_mm,confidence"]
+    for f in range(len(track)):
+        for j, name in enumerate(JOINTS):
+            x, y, z = track.positions_mm[f, j]
+            c = track.confidence[f, j]
+            if c <= 0 or not np.isfinite([x, y, z]).all():
+                continue  # a joint not seen is a missing row
+            lines.append(f"{int(track.frame_index[f])},{track.time_s[f]:.6f},{user},{name},"
+                         f"{x:.2f},{y:.2f},{z:.2f},{c:.2f}")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_track_take(path: Path, track, user: int = 3) -> None:
+    from kinect_mocap.core import take
+    frames = []
+    for f in range(len(track)):
+        ok = track.confidence[f] > 0
+        users = [take.UserSkeleton(user, take.SKELETON_TRACKED,
+                                   np.nan_to_num(track.positions_mm[f]).astype(np.float32),
+                                   np.where(ok, track.confidence[f], 0).astype(np.float32))] if ok.any() else []
+        frames.append(take.SkeletonFrame(int(round(track.time_s[f] * 1e6)), int(track.frame_index[f]), users,
+                                         track.floor_point_mm[f], track.floor_normal[f], 1.0))
+    take.write_take(path, frames, take.TakeHeader(source="test_cli_bake", nominal_fps=30.0))
+
+
+def bvh_frames_and_joints(path: Path) -> tuple[int, list[str]]:
+    text = path.read_text()
+    joints = [line.split()[1] for line in text.splitlines() if line.strip().split()[:1] in (["ROOT"], ["JOINT"])]
+    frames = int(next(line for line in text.splitlines() if line.startswith("Frames:")).split()[1])
+    return frames, joints
+
+
+def no_temporaries(folder: Path) -> list[Path]:
+    return [p for p in folder.iterdir() if ".tmp-" in p.name]
+
+
+def test_bake_skeleton_csv_to_bvh_fbx_blend(track, tmp_path):
+    csv = tmp_path / "performer.csv"
+    write_skeleton_csv(csv, track)
+    out = tmp_path / "out"
+    out.mkdir()
+    run = run_cli("bake", csv, "--bvh", out / "a.bvh", "--fbx", out / "a.fbx", "--blend", out / "a.blend",
+                  "--filter", "one_euro")
+    assert run.returncode == 0, run.stderr[-3000:]
+    frames, joints = bvh_frames_and_joints(out / "a.bvh")
+    assert frames == len(track)
+    from kinect_mocap.core.joints import BONES, JOINTS
+    assert joints == [b.name for b in BONES]
+    assert set(JOINTS) <= set(joints)
+    assert (out / "a.fbx").read_bytes()[:18] == b"Kaydara FBX Binary"
+    assert (out / "a.blend").read_bytes()[:7] == b"BLENDER"
+    # Progress on stderr (stage + percent), outputs named on stdout.
+    assert "solve" in run.stderr and "100%" in run.stderr
+    assert str(out / "a.bvh") in run.stdout
+    assert no_temporaries(out) == []
+
+
+def test_bake_take_with_user_and_fps(track, tmp_path):
+    kmt = tmp_path / "performer.kmt"
+    write_track_take(kmt, track, user=3)
+    bvh = tmp_path / "b.bvh"
+    run = run_cli("bake", kmt, "--bvh", bvh, "--user", 3, "--fps", 60, "--no-limits", "-q")
+    assert run.returncode == 0, run.stderr[-3000:]
+    frames, _ = bvh_frames_and_joints(bvh)
+    # Same duration at twice the rate: the keys keep real time.
+    assert abs(frames - (2 * (len(track) - 1) + 1)) <= 1
+    assert "Frame Time:\t0.016667" in bvh.read_text() or "Frame Time: 0.016667" in bvh.read_text()
+    assert run.stderr.strip() == "" or "error" not in run.stderr
+
+
+def test_help_lists_every_filter():
+    from kinect_mocap.core import pipeline
+    run = run_cli("bake", "--help")
+    assert run.returncode == 0
+    flat = " ".join(run.stdout.split())
+    for name in pipeline.filter_names():
+        assert f"{name}:" in flat, name
+
+
+def test_bad_inputs_exit_2_naming_the_file_and_leave_no_output(track, tmp_path):
+    previous = b"previous export, must survive a failed run\n"
+    bvh = tmp_path / "keep.bvh"
+    bvh.write_bytes(previous)
+
+    missing = tmp_path / "nope.csv"
+    run = run_cli("bake", missing, "--bvh", bvh)
+    assert run.returncode == 2 and str(missing) in run.stderr, run.stderr
+
+    broken = tmp_path / "broken.csv"
+    write_skeleton_csv(broken, track.slice(0, 10))
+    lines = broken.read_text().splitlines()
+    lines[5] = lines[5].replace(lines[5].split(",")[4], "12..5", 1)
+    broken.write_text("\n".join(lines) + "\n")
+    run = run_cli("bake", broken, "--bvh", bvh)
+    assert run.returncode == 2, run.stderr
+    assert "broken.csv" in run.stderr and "6" in run.stderr, run.stderr  # the file and its line 6
+
+    garbage = tmp_path / "garbage.kmt"
+    good = tmp_path / "good.kmt"
+    write_track_take(good, track.slice(0, 20))
+    data = bytearray(good.read_bytes())
+    data[200:260] = b"\xff" * 60  # damage in the middle, sound records after it
+    garbage.write_bytes(bytes(data))
+    run = run_cli("bake", garbage, "--bvh", bvh)
+    assert run.returncode == 2 and "garbage.kmt" in run.stderr and "byte" in run.stderr, run.stderr
+
+    run = run_cli("bake", good, "--bvh", bvh, "--filter", "no_such_filter")
+    assert run.returncode == 2 and "no_such_filter" in run.stderr
+
+    run = run_cli("bake", good, "--bvh", tmp_path / "missing_dir" / "x.bvh")
+    assert run.returncode == 2 and "missing_dir" in run.stderr
+
+    assert bvh.read_bytes() == previous
+    assert no_temporaries(tmp_path) == []
+    assert every_line_is_one(run.stderr)
+
+
+def every_line_is_one(stderr: str) -> bool:
+    """A UserError is one clear line, not a traceback."""
+    return "Traceback" not in stderr

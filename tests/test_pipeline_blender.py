@@ -1,0 +1,160 @@
+"""The whole pipeline in background Blender: a take made from a real optical mocap clip (truth by
+forward kinematics, then Kinect-like noise) is filtered, solved, baked onto the fitted armature,
+exported with Blender's BVH exporter, re-imported with Blender's BVH importer, and the re-imported
+joints are compared with the truth after one rigid alignment."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import shared_path
+
+CLIP = ("bvh", "bandai_namco", "dataset-1_walk_normal_001.bvh")   # 195 frames, walks 3 m: root travel
+# Measured on this clip (noise seed 11, default filter, limits on): 37.6 mm mean after alignment;
+# the bound leaves room for solver/filter tuning by the other stages, not for a broken chain.
+MEAN_ERROR_BOUND_MM = 60.0
+BONE_DIRECTION_BOUND_DEG = 15.0
+
+pytestmark = [pytest.mark.blender, pytest.mark.slow]
+
+
+@pytest.fixture(scope="module")
+def truth_and_noisy():
+    from kinect_mocap.validation.bvh import mocap_to_nite_track
+    from kinect_mocap.validation.noise import KinectNoise, apply_noise
+    truth = mocap_to_nite_track(shared_path(*CLIP))
+    return truth, apply_noise(truth, KinectNoise(), seed=11)
+
+
+@pytest.fixture(scope="module")
+def processed(truth_and_noisy):
+    from kinect_mocap.core import pipeline
+    return pipeline.process_track(truth_and_noisy[1])
+
+
+def _truth_blender_mm(truth):
+    from kinect_mocap.core import joints
+    return joints.nite_to_blender(truth.positions_mm, truth.mirrored) * 1000.0
+
+
+def test_bake_writes_every_key_finite_and_continuous(blender, processed):
+    from kinect_mocap.blender import bake
+    from kinect_mocap.core import joints
+    arm, action = bake.build_and_bake(processed)
+    n = len(processed.motion.local_quats)
+    curves = bake.action_fcurves(action, arm)
+    assert len(curves) == 4 * joints.BONE_COUNT + 3
+    for fc in curves:
+        assert len(fc.keyframe_points) == n, fc.data_path
+        co = np.empty(2 * n, dtype=np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        assert np.isfinite(co).all(), fc.data_path
+        assert np.all(np.diff(co[0::2]) > 0)
+    scene = blender.context.scene
+    assert (scene.frame_start, scene.frame_end) == (1, n)
+    assert scene.render.fps == 30
+    # Continuity: no key-to-key sign flip on any bone (q and -q would swing through 360 degrees).
+    q = np.empty((joints.BONE_COUNT, n, 4))
+    by_path = {(fc.data_path, fc.array_index): fc for fc in curves}
+    for b, bone in enumerate(joints.BONES):
+        for c in range(4):
+            values = np.empty(2 * n, dtype=np.float32)
+            by_path[(f'pose.bones["{bone.name}"].rotation_quaternion', c)].keyframe_points.foreach_get("co", values)
+            q[b, :, c] = values[1::2]
+    assert (np.einsum("bfi,bfi->bf", q[:, 1:], q[:, :-1]) >= 0).all()
+
+
+def test_blender_pose_matches_solver_forward_kinematics(blender, processed):
+    """Blender's bone axes are the solver's: the baked pose's heads equal solve.forward_kinematics."""
+    from kinect_mocap.blender import apply, bake
+    from kinect_mocap.core import joints
+    from kinect_mocap.core.solve import forward_kinematics
+    arm, _ = bake.build_and_bake(processed)
+    frames = np.arange(0, len(processed.motion.local_quats), 10)
+    heads = apply.sample_heads(arm, list(joints.JOINTS), frames + 1)
+    fk = forward_kinematics(processed.fit, processed.motion.local_quats[frames],
+                            processed.motion.root_location[frames])
+    assert np.abs(heads - fk).max() < 1e-3  # metres
+
+
+def test_exported_bvh_reimports_to_the_truth(blender, processed, truth_and_noisy, tmp_path):
+    from kinect_mocap.blender import apply, bake, export
+    from kinect_mocap.core import joints
+    from kinect_mocap.validation.metrics import bone_direction_error_deg, mean_position_error_mm
+    truth, _ = truth_and_noisy
+    arm, _ = bake.build_and_bake(processed)
+    path = export.export_bvh(arm, tmp_path / "walk.bvh")
+    n = len(processed.motion.local_quats)
+
+    blender.ops.wm.read_factory_settings(use_empty=True)
+    result = blender.ops.import_anim.bvh(filepath=str(path), axis_forward='Y', axis_up='Z',
+                                         update_scene_fps=True, update_scene_duration=True)
+    assert result == {'FINISHED'}
+    imported = blender.context.object
+    names = [b.name for b in imported.data.bones]
+    assert names == [b.name for b in joints.BONES]
+    assert set(joints.JOINTS) <= set(names)
+    assert blender.context.scene.frame_end - blender.context.scene.frame_start + 1 == n
+
+    heads_mm = apply.sample_heads(imported, list(joints.JOINTS), np.arange(1, n + 1)) * 1000.0
+    truth_mm = _truth_blender_mm(truth)
+    error = mean_position_error_mm(heads_mm, truth_mm, align=True)
+    direction = bone_direction_error_deg(heads_mm, truth_mm, align=True)
+    print(f"pipeline on {CLIP[-1]}: mean joint error {error:.1f} mm, bone direction {direction:.1f} deg")
+    assert error < MEAN_ERROR_BOUND_MM
+    assert direction < BONE_DIRECTION_BOUND_DEG
+    # The walk really travels: a frozen root would fail the bound above, check it directly too.
+    travel = np.linalg.norm(heads_mm[-1, joints.TORSO] - heads_mm[0, joints.TORSO])
+    truth_travel = np.linalg.norm(truth_mm[-1, joints.TORSO] - truth_mm[0, joints.TORSO])
+    assert abs(travel - truth_travel) < 0.1 * truth_travel
+
+
+def test_failed_export_leaves_no_file(blender, processed, tmp_path, monkeypatch):
+    """All-or-nothing: when the FBX writer fails after the BVH was written, neither file appears and
+    an earlier BVH at that path survives."""
+    from kinect_mocap.blender import bake, export
+    arm, _ = bake.build_and_bake(processed)
+    old = tmp_path / "take.bvh"
+    old.write_text("earlier export\n")
+
+    def failing_fbx(*_args, **_kwargs):
+        raise export.ExportError(f"{tmp_path / 'take.fbx'}: injected failure")
+
+    monkeypatch.setattr(export, "_write_fbx", failing_fbx)
+    with pytest.raises(export.ExportError, match="injected"):
+        export.export_all(arm, {"bvh": old, "fbx": tmp_path / "take.fbx"})
+    assert old.read_text() == "earlier export\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["take.bvh"]
+
+
+def test_operators_bake_and_export_a_take(blender, truth_and_noisy, tmp_path):
+    """The panel's path: registered operators on a take file, undoable, reporting into the panel."""
+    import kinect_mocap
+    from kinect_mocap.core import take
+    _, noisy = truth_and_noisy
+    path = tmp_path / "walk.kmt"
+    frames = []
+    for f in range(len(noisy)):
+        ok = noisy.confidence[f] > 0
+        user = take.UserSkeleton(1, take.SKELETON_TRACKED, np.nan_to_num(noisy.positions_mm[f]).astype(np.float32),
+                                 np.where(ok, noisy.confidence[f], 0).astype(np.float32))
+        frames.append(take.SkeletonFrame(int(noisy.time_s[f] * 1e6), f, [user] if ok.any() else []))
+    take.write_take(path, frames, take.TakeHeader(source="test"))
+    kinect_mocap.register()
+    try:
+        settings = blender.context.scene.kinect_mocap
+        assert blender.ops.kinect_mocap.load_take(filepath=str(path)) == {'FINISHED'}
+        assert settings.source == 'FILE' and f"{len(noisy)} frames" in settings.status
+        assert blender.ops.kinect_mocap.build_armature() == {'FINISHED'}
+        assert settings.armature is not None
+        assert blender.ops.kinect_mocap.bake() == {'FINISHED'}
+        action = settings.armature.animation_data.action
+        assert action is not None and "walk" in action.name
+        out = tmp_path / "op.fbx"
+        assert blender.ops.kinect_mocap.export(filepath=str(out), format='FBX') == {'FINISHED'}
+        assert out.read_bytes()[:18] == b"Kaydara FBX Binary"
+        settings.take_path = str(tmp_path / "missing.kmt")
+        with pytest.raises(RuntimeError, match="missing.kmt"):
+            blender.ops.kinect_mocap.bake()
+    finally:
+        kinect_mocap.unregister()

@@ -256,3 +256,18 @@ def test_noise_rejects_bad_parameters():
         KinectNoise(ar_rho=1.0)
     with pytest.raises(ValueError, match="glitch_frames"):
         KinectNoise(glitch_frames=(3, 1))
+
+
+def test_bench_report_rows_and_ratios(tmp_path):
+    """The bench harness's table (no timing here: benchmarks never run in the tests)."""
+    from bench import Report
+    from bench.__main__ import render
+    r = Report(module="bench_x")
+    r.add("throughput", 300.0, "frames/s", "baseline", 100.0)
+    r.add("cost", 2.0, "ms", "budget", 33.3, better="lower")
+    r({"name": "dict row", "value": 5.0, "unit": "x", "baseline": "theirs", "ratio": 4.0})
+    r.skip("missing", "module absent")
+    assert [row.ratio for row in r.rows[:3]] == [3.0, pytest.approx(2.0 / 33.3), 4.0]
+    assert r.rows[3].ratio is None and "not measured: module absent" in r.rows[3].note
+    text = render(r)
+    assert "| x | throughput | 300 frames/s | baseline | 100 frames/s | 3× (higher is better) |" in text

@@ -130,17 +130,27 @@ class Stages:
         blender_m = arm @ inv[:3, :3].T + inv[:3, 3]
         return blender_to_nite(blender_m, bool(processed.track_filtered.mirrored))
 
-    def dof(self, processed) -> float | None:
-        """Share of bone-frames outside the joint limits, if core.limits offers a way to tell."""
+    def dof(self, processed) -> dict | None:
+        """DOF-limit violations of the solved motion, measured afresh from its rotations.
+
+        A bone's parent-relative armature-space rotation is ``Q = R_rest L R_rest^T`` (L its local
+        pose rotation, R_rest its rest frame), which core.limits decomposes into the thesis's ASF
+        angles; each angle is compared with its range (a locked DOF with 0)."""
         if self.limits is None:
             return None
-        fn = getattr(self.limits, "violations", None) or getattr(self.limits, "limit_violations", None)
-        if fn is None:
-            return None
-        v = fn(processed.motion) if fn.__code__.co_argcount == 1 else fn(processed.motion, processed.fit)
-        if isinstance(v, dict):
-            v = v.get("fraction", v.get("_all", {}).get("fraction") if isinstance(v.get("_all"), dict) else None)
-        return None if v is None else float(np.mean(v))
+        from ..core.rotations import quat_to_matrix
+        lim = self.limits.thesis_limits()
+        rest = np.asarray(processed.fit.rest_frames, float)
+        quats = np.asarray(processed.motion.local_quats, float)
+        angles, ranges = {}, {}
+        for b, jl in lim.joints.items():
+            local = quat_to_matrix(quats[:, b])
+            q = rest[b] @ local @ rest[b].T
+            angles[jl.bone] = np.degrees(lim.angles(b, q))
+            lo, hi = jl.bounds()
+            ranges[jl.bone] = [None if not (np.isfinite(a) and np.isfinite(c)) else
+                               (float(np.degrees(a)), float(np.degrees(c))) for a, c in zip(lo, hi)]
+        return metrics.dof_violations(angles, ranges, tolerance_deg=0.5)
 
 
 def figures(pred_mm: np.ndarray, truth_mm: np.ndarray) -> dict:
@@ -222,7 +232,8 @@ def run_clip(path: Path, index: int, args, stages: Stages, noise: KinectNoise, f
         try:
             v = stages.dof(processed)
             if v is not None:
-                st[f"solve:{label}"]["dof_violation_fraction"] = v
+                st[f"solve:{label}"]["dof_violation_fraction"] = v["_all"]["fraction"]
+                st[f"solve:{label}"]["dof_violation_max_deg"] = v["_all"]["max_deg"]
         except Exception as exc:
             results["notes"].append(f"{path.name}: DOF violations with filter {name!r} failed: {exc!r}")
         processed_for_bake[label] = (processed, solved)

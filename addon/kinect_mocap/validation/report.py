@@ -188,12 +188,36 @@ def write_report(results: dict, out_dir: Path) -> Path:
 
     lines.append("## Notes")
     lines.append("")
-    for n in results.get("notes", []) or ["none"]:
+    for n in grouped_notes(results.get("notes", [])) or ["none"]:
         lines.append(f"- {n}")
     lines.append("")
     path = out_dir / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def grouped_notes(notes: list[str]) -> list[str]:
+    """The same failure on many takes ("clip: message") as one line naming the takes."""
+    groups: dict[str, list[str]] = {}
+    order: list[str] = []
+    for n in notes:
+        head, sep, rest = n.partition(": ")
+        key, who = (rest, head) if sep and (head.endswith((".bvh", ".csv", ".txt", ".json"))) else (n, None)
+        if key not in groups:
+            groups[key] = []
+            order.append(key)
+        if who:
+            groups[key].append(who)
+    out = []
+    for key in order:
+        who = groups[key]
+        if not who:
+            out.append(key)
+        elif len(who) == 1:
+            out.append(f"{who[0]}: {key}")
+        else:
+            out.append(f"{len(who)} takes ({', '.join(who[:3])}{', …' if len(who) > 3 else ''}): {key}")
+    return out
 
 
 def _json_default(o):

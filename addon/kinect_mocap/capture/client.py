@@ -1,0 +1,255 @@
+"""Receive a capture stream (the native helper, or ``replay``) over TCP without ever blocking or
+raising into the caller's UI loop.
+
+A background thread reads the socket, decodes records with ``StreamDecoder`` and
+  * appends every skeleton frame to the recorder first (when recording), so nothing captured is
+    lost however slowly the UI drains,
+  * then puts it in a bounded buffer that drops the oldest frames when full (counted),
+  * and keeps the latest image of each kind for the viewport.
+The caller polls ``latest()`` / ``drain()`` / ``latest_image()`` and reads ``state`` and
+``message``: connecting -> streaming -> ended (the server sent its end record) | disconnected
+(the connection dropped) | error (could not connect, or the stream is corrupt) | closed.
+"""
+from __future__ import annotations
+
+import socket
+import threading
+from collections import deque
+from dataclasses import replace
+from pathlib import Path
+
+from ..core.take import (EndRecord, ImageRecord, SkeletonFrame, StreamDecoder, TakeFormatError, TakeHeader,
+                         TakeWriter)
+
+CONNECTING, STREAMING, ENDED, DISCONNECTED, ERROR, CLOSED = (
+    "connecting", "streaming", "ended", "disconnected", "error", "closed")
+_RECV = 1 << 16
+
+
+class StreamClient:
+    """Connect to ``host:port`` and stream in the background.
+
+    ``recorder`` is a ``TakeWriter`` (the caller owns it and closes it) or a path: a new take is
+    created there when the stream's header arrives and closed when the stream stops (an existing
+    file is refused at once, before connecting). ``record_images`` also stores image records.
+    """
+
+    def __init__(self, host: str, port: int, buffer_frames: int = 256, recorder=None, *,
+                 record_images: bool = False, connect_timeout: float = 5.0):
+        if buffer_frames < 1:
+            raise ValueError(f"buffer_frames must be >= 1, got {buffer_frames}")
+        self.host, self.port = host, int(port)
+        self.name = f"tcp://{host}:{self.port}"
+        self.buffer_frames = int(buffer_frames)
+        self.connect_timeout = float(connect_timeout)
+        self.record_images = record_images
+        self._own_recorder_path: Path | None = None
+        self._recorder: TakeWriter | None = None
+        if isinstance(recorder, TakeWriter):
+            self._recorder = recorder
+        elif recorder is not None:
+            p = Path(recorder)
+            if p.exists():
+                raise FileExistsError(f"{p}: refusing to record over an existing file")
+            self._own_recorder_path = p
+        self.recorder_error: str | None = None
+        self.header: TakeHeader | None = None
+        self.frames_received = 0
+        self.frames_dropped = 0
+        self.frames_recorded = 0
+        self.bytes_received = 0
+        self._state = CONNECTING
+        self._message = f"connecting to {host}:{self.port}"
+        self._lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)
+        self._frames: deque[SkeletonFrame] = deque()
+        self._latest: SkeletonFrame | None = None
+        self._images: dict[str, ImageRecord] = {}
+        self._stop = threading.Event()
+        self._sock: socket.socket | None = None
+        self._thread = threading.Thread(target=self._run, name=f"stream-client:{host}:{port}", daemon=True)
+        self._thread.start()
+
+    # -- what the UI reads ---------------------------------------------------------------------
+    @property
+    def state(self) -> str:
+        return self._state
+
+    @property
+    def message(self) -> str:
+        """One human-readable line: what the client is doing, or what went wrong."""
+        with self._lock:
+            msg = self._message
+        if self.recorder_error:
+            msg += f" (recording stopped: {self.recorder_error})"
+        return msg
+
+    @property
+    def running(self) -> bool:
+        return self._state in (CONNECTING, STREAMING)
+
+    @property
+    def recorder(self) -> TakeWriter | None:
+        return self._recorder
+
+    def latest(self) -> SkeletonFrame | None:
+        """The newest frame received (drained or not), or None."""
+        with self._lock:
+            return self._latest
+
+    def drain(self) -> list[SkeletonFrame]:
+        """Every buffered frame, oldest first; the buffer is emptied."""
+        with self._lock:
+            out = list(self._frames)
+            self._frames.clear()
+        return out
+
+    def latest_image(self, kind: str) -> ImageRecord | None:
+        with self._lock:
+            return self._images.get(kind)
+
+    def wait_for_frames(self, count: int, timeout: float) -> bool:
+        """Block until ``count`` frames have been received in total, or the stream stopped, or timeout."""
+        with self._arrived:
+            return self._arrived.wait_for(lambda: self.frames_received >= count or not self.running, timeout) \
+                and self.frames_received >= count
+
+    def join(self, timeout: float | None = None) -> bool:
+        """Wait for the stream to stop by itself; True if it has."""
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    def close(self) -> None:
+        """Stop and release everything; safe to call many times, from any thread."""
+        self._stop.set()
+        sock = self._sock
+        if sock is not None:
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout=5)
+
+    def __enter__(self) -> "StreamClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- the reader thread ---------------------------------------------------------------------
+    def _set(self, state: str, message: str) -> None:
+        with self._arrived:
+            self._state = state
+            self._message = message
+            self._arrived.notify_all()
+
+    def _run(self) -> None:
+        decoder = StreamDecoder(self.name)
+        try:
+            try:
+                sock = socket.create_connection((self.host, self.port), timeout=self.connect_timeout)
+            except OSError as exc:
+                self._set(ERROR, f"cannot connect to {self.host}:{self.port}: {exc.strerror or exc}")
+                return
+            self._sock = sock
+            if self._stop.is_set():
+                self._set(CLOSED, "closed before the stream started")
+                return
+            sock.settimeout(0.25)   # to notice close() even when the server is silent
+            self._set(STREAMING, f"connected to {self.host}:{self.port}, waiting for the stream header")
+            while not self._stop.is_set():
+                try:
+                    data = sock.recv(_RECV)
+                except socket.timeout:
+                    continue
+                except OSError as exc:
+                    if self._stop.is_set():
+                        break
+                    self._set(DISCONNECTED, f"connection lost after {self.frames_received} frames: "
+                                            f"{exc.strerror or exc}")
+                    return
+                if not data:
+                    self._end_of_data(decoder)
+                    return
+                self.bytes_received += len(data)
+                try:
+                    records = decoder.feed(data)
+                except TakeFormatError as exc:
+                    self._deliver(exc.partial_records)
+                    self._set(ERROR, f"corrupt stream after {self.frames_received} frames: {exc}")
+                    return
+                self._deliver(records)
+                if decoder.ended:
+                    self._set(ENDED, f"stream ended after {self.frames_received} frames")
+                    return
+            self._set(CLOSED, f"closed after {self.frames_received} frames")
+        except Exception as exc:  # a bug must still not kill the caller's UI: report it
+            self._set(ERROR, f"stream client failed: {type(exc).__name__}: {exc}")
+        finally:
+            if self._sock is not None:
+                try:
+                    self._sock.close()
+                except OSError:
+                    pass
+            if self._own_recorder_path is not None and self._recorder is not None:
+                try:
+                    self._recorder.close()
+                except OSError as exc:
+                    self.recorder_error = f"{self._recorder.path}: {exc}"
+            with self._arrived:
+                self._arrived.notify_all()
+
+    def _end_of_data(self, decoder: StreamDecoder) -> None:
+        if self._stop.is_set():
+            self._set(CLOSED, f"closed after {self.frames_received} frames")
+        elif decoder.pending_bytes:
+            self._set(DISCONNECTED, f"server closed the connection after {self.frames_received} frames, inside a "
+                                    f"record at stream byte {decoder.offset} ({decoder.pending_bytes} bytes of it)")
+        elif decoder.header is None:
+            self._set(DISCONNECTED, "server closed the connection before sending a stream header")
+        else:
+            self._set(DISCONNECTED, f"server closed the connection after {self.frames_received} frames "
+                                    f"(no end-of-stream record)")
+
+    def _record(self, rec) -> None:
+        if self.recorder_error is not None:
+            return
+        try:
+            if self._recorder is None and self._own_recorder_path is not None and self.header is not None:
+                h = self.header
+                self._recorder = TakeWriter(self._own_recorder_path, replace(
+                    h, extra=dict(h.extra, recorded_from=self.name)))
+            if self._recorder is None:
+                return
+            if isinstance(rec, SkeletonFrame):
+                self._recorder.append(rec)
+                self.frames_recorded += 1
+            elif isinstance(rec, ImageRecord) and self.record_images:
+                self._recorder.append_image(rec.kind, rec.width, rec.height, rec.timestamp_us, rec.pixels)
+        except (OSError, ValueError) as exc:
+            self.recorder_error = str(exc)
+
+    def _deliver(self, records) -> None:
+        for rec in records:
+            if isinstance(rec, TakeHeader):
+                self.header = rec
+                self._record(rec)
+                with self._arrived:
+                    self._message = f"streaming from {self.host}:{self.port} ({rec.source or 'unnamed source'})"
+            elif isinstance(rec, SkeletonFrame):
+                self._record(rec)   # first: the recording never depends on the UI keeping up
+                with self._arrived:
+                    if len(self._frames) >= self.buffer_frames:
+                        self._frames.popleft()
+                        self.frames_dropped += 1
+                    self._frames.append(rec)
+                    self._latest = rec
+                    self.frames_received += 1
+                    self._arrived.notify_all()
+            elif isinstance(rec, ImageRecord):
+                self._record(rec)
+                with self._lock:
+                    self._images[rec.kind] = rec
+            elif isinstance(rec, EndRecord):
+                pass

@@ -94,7 +94,8 @@ def test_exported_bvh_reimports_to_the_truth(blender, processed, truth_and_noisy
     names = [b.name for b in imported.data.bones]
     assert names == [b.name for b in joints.BONES]
     assert set(joints.JOINTS) <= set(names)
-    assert blender.context.scene.frame_end - blender.context.scene.frame_start + 1 == n
+    frames_line = next(line for line in path.read_text().splitlines() if line.startswith("Frames:"))
+    assert int(frames_line.split()[1]) == n
 
     heads_mm = apply.sample_heads(imported, list(joints.JOINTS), np.arange(1, n + 1)) * 1000.0
     truth_mm = _truth_blender_mm(truth)
@@ -158,3 +159,97 @@ def test_operators_bake_and_export_a_take(blender, truth_and_noisy, tmp_path):
             blender.ops.kinect_mocap.bake()
     finally:
         kinect_mocap.unregister()
+
+
+def test_live_path_poses_the_armature_frame_by_frame(blender, truth_and_noisy):
+    """The capture operator's path without a socket: LivePipeline calibrates on the first frames,
+    then PoseApplier poses the armature per frame; the posed joints follow the truth."""
+    from kinect_mocap.blender.apply import PoseApplier
+    from kinect_mocap.blender.armature import build_armature
+    from kinect_mocap.core import joints, pipeline
+    from kinect_mocap.validation.metrics import mean_position_error_mm
+    truth, noisy = truth_and_noisy
+    live = pipeline.LivePipeline(calibration_frames=20)
+    arm = applier = None
+    posed, expected = [], []
+    truth_mm = _truth_blender_mm(truth)
+    for f in range(len(noisy)):
+        pose = live.push(noisy.time_s[f], noisy.positions_mm[f], noisy.confidence[f])
+        if pose is None:
+            assert not live.calibrated
+            continue
+        if applier is None:
+            assert f >= 19
+            arm = build_armature(live.fit)
+            applier = PoseApplier(arm)
+        applier.apply(pose.local_quats, pose.root_location)
+        blender.context.view_layer.update()
+        world = np.array(arm.matrix_world)
+        heads = np.array([arm.pose.bones[n].head for n in joints.JOINTS]) @ world[:3, :3].T + world[:3, 3]
+        posed.append(heads * 1000.0)
+        expected.append(truth_mm[f])
+    assert len(posed) >= len(noisy) - 25
+    error = mean_position_error_mm(np.array(posed), np.array(expected), align=True)
+    print(f"live path: mean joint error {error:.1f} mm over {len(posed)} frames")
+    assert error < MEAN_ERROR_BOUND_MM
+
+
+def test_viewer_background_and_overlay_geometry(blender):
+    import kinect_mocap
+    from kinect_mocap.blender import viewer
+    from kinect_mocap.blender.armature import bone_mesh, build_armature
+    kinect_mocap.register()
+    try:
+        context = blender.context
+        settings = context.scene.kinect_mocap
+        depth = np.full((48, 64), 2000, np.uint16)
+        depth[:, :8] = 0  # no reading: black
+        viewer.set_preview(context, 'DEPTH', depth)       # background off: nothing is created
+        assert viewer.IMAGE_NAME not in blender.data.images
+        settings.background = 'DEPTH'
+        viewer.set_preview(context, 'DEPTH', depth)
+        image = blender.data.images[viewer.IMAGE_NAME]
+        assert tuple(image.size) == (64, 48)
+        px = np.empty(64 * 48 * 4, np.float32)
+        image.pixels.foreach_get(px)
+        px = px.reshape(48, 64, 4)
+        assert px[0, 0, 0] == 0.0 and 0.5 < px[0, 20, 0] < 0.7   # 2 m on a 0.5-4.5 m ramp
+        empty = blender.data.objects[viewer.EMPTY_NAME]
+        assert empty.data == image and not empty.hide_viewport
+        settings.background = 'NONE'
+        assert empty.hide_viewport
+
+        from kinect_mocap.core import joints
+        positions = np.random.default_rng(0).normal(size=(15, 3))
+        valid = np.ones(15, bool)
+        valid[joints.L_HAND] = False
+        pts, cols = viewer.skeleton_segments(positions, valid)
+        assert len(pts) == 2 * (len(viewer.SKELETON_LINES) - 1) and cols.shape == (len(pts), 4)
+
+        arm = build_armature(_synthetic_fit())
+        pts, _ = viewer.axes_segments(arm)
+        assert pts.shape == (6 * joints.BONE_COUNT, 3)
+        body = bone_mesh(arm)
+        assert len(body.vertex_groups) == joints.BONE_COUNT and body.modifiers[0].object == arm
+    finally:
+        kinect_mocap.unregister()
+
+
+def _synthetic_fit():
+    """A rest skeleton built straight from joints.BONES (unit-free check of the Blender layer)."""
+    from types import SimpleNamespace
+
+    from kinect_mocap.core import joints
+    heads = np.zeros((joints.BONE_COUNT, 3))
+    tails = np.zeros((joints.BONE_COUNT, 3))
+    for i, b in enumerate(joints.BONES):
+        if b.parent is None:
+            heads[i] = (0, 0, 1.0)
+        elif b.connected or b.name.endswith("CLAVICLE"):
+            heads[i] = tails[joints.BONE_INDEX["TORSO" if b.name.endswith("CLAVICLE") else b.parent]]
+        else:
+            heads[i] = heads[0] + (0.1 if b.side == "L" else -0.1, 0, 0)
+        tails[i] = heads[i] + np.array(b.rest_direction) * 0.2
+    return SimpleNamespace(bone_names=tuple(b.name for b in joints.BONES), parents=joints.BONE_PARENT,
+                           rest_heads=heads, rest_tails=tails, rest_frames=joints.REST_FRAMES.copy(),
+                           lengths=np.full(joints.BONE_COUNT, 0.2))

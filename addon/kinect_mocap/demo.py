@@ -50,7 +50,7 @@ def _setup_render(scene, arm_obj, frame: int):
     height = max(hi[2], 1.0)
 
     floor_mesh = bpy.data.meshes.new("Floor")
-    s = 3.0
+    s = 20.0  # wide enough that its edge stays out of the picture
     floor_mesh.from_pydata([(-s, -s, 0), (s, -s, 0), (s, s, 0), (-s, s, 0)], [], [(0, 1, 2, 3)])
     floor = bpy.data.objects.new("Floor", floor_mesh)
     floor.location = (centre[0], centre[1], 0.0)
@@ -65,7 +65,7 @@ def _setup_render(scene, arm_obj, frame: int):
     cam = bpy.data.objects.new("Camera", cam_data)
     # Three-quarter front view (the performer faces -Y), far enough that a 2 m figure fits.
     extent = max(height, float(hi[0] - lo[0]), float(hi[1] - lo[1]))
-    distance = 1.25 * extent / (2 * math.tan(cam_data.angle_y / 2))
+    distance = 0.95 * extent / (2 * math.tan(cam_data.angle_y / 2))
     azimuth = math.radians(30.0)  # toward the performer's left (+X)
     cam.location = (centre[0] + distance * math.sin(azimuth), centre[1] - distance * math.cos(azimuth),
                     0.55 * height + 0.25)
@@ -80,6 +80,9 @@ def _setup_render(scene, arm_obj, frame: int):
     sun.rotation_euler = (math.radians(50), 0.0, math.radians(30))
     scene.collection.objects.link(sun)
 
+    world = bpy.data.worlds.new("World")
+    world.color = (0.62, 0.68, 0.76)
+    scene.world = world
     scene.render.engine = 'BLENDER_WORKBENCH'
     scene.display.shading.light = 'STUDIO'
     scene.display.shading.color_type = 'OBJECT'

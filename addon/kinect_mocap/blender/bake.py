@@ -87,6 +87,8 @@ def _hold_invalid(values: np.ndarray) -> np.ndarray:
 
 
 def set_scene_timing(scene, fps: float, frame_start: int, frame_end: int) -> None:
+    if abs(fps - round(fps)) < 1e-3 * fps:
+        fps = float(round(fps))  # 29.9997 Hz from rounded frame times is 30 Hz
     rounded = max(1, int(round(fps)))
     scene.render.fps = rounded
     scene.render.fps_base = rounded / fps if fps > 0 else 1.0

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import sys
 import time
 from pathlib import Path
@@ -37,7 +39,9 @@ class ProgressDisplay:
             return
         start, share = self._offsets.get(stage, (1.0, 0.0))
         percent = int(round(100 * min(1.0, start + share * max(0.0, min(1.0, fraction)))))
-        if stage == self._last_stage and (percent == self._last_percent or not self.tty):
+        # On a terminal every percent; in a log a line per stage and per 10 points, so it stays short.
+        if percent == self._last_percent or (
+                not self.tty and stage == self._last_stage and percent < self._last_percent + 10):
             return
         self._last_stage, self._last_percent = stage, percent
         line = f"kinect-mocap bake: {stage:<8s} {percent:3d}%"
@@ -49,6 +53,7 @@ class ProgressDisplay:
 
     def done(self) -> None:
         if not self.quiet:
+            self("export", 1.0)
             end = "\n" if self.tty else ""
             self.stream.write(f"{end}kinect-mocap bake: done in {time.perf_counter() - self._started:.1f} s\n")
             self.stream.flush()
@@ -130,7 +135,9 @@ def run(args) -> int:
                                            progress=lambda f: progress("bake", f))
     progress("export", 0.0)
     try:
-        written = export.export_all(arm_obj, outputs, progress=lambda f: progress("export", f))
+        # Blender's exporters print their own chatter; stdout is kept for the list of outputs.
+        with contextlib.redirect_stdout(sys.stderr if not args.quiet else io.StringIO()):
+            written = export.export_all(arm_obj, outputs, progress=lambda f: progress("export", f))
     except export.ExportError as exc:
         raise UserError(str(exc)) from None
     progress.done()

@@ -62,7 +62,7 @@ def filter_descriptions() -> dict[str, str]:
         module = sys.modules.get(getattr(entry, "__module__", ""), None)
         doc = (getattr(entry, "description", None) or getattr(entry, "__doc__", None)
                or getattr(module, "__doc__", None) or "")
-        paragraph = " ".join(doc.strip().split("\n\n")[0].split())
+        paragraph = " ".join(doc.strip().split("\n\n")[0].replace("``", "").split())
         out[name] = paragraph.split(". ")[0].rstrip(".") if paragraph else name
     out.setdefault(NO_FILTER, "No filtering: the raw measured joints")
     return out

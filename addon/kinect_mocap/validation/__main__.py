@@ -200,6 +200,13 @@ def run_clip(path: Path, index: int, args, stages: Stages, noise: KinectNoise, f
     trace["raw"] = noisy.positions_mm[:, j, axis]
 
     processed_for_bake = {}
+    if stages.process_track is not None:
+        # The solver on the noise-free truth: the error floor of the skeleton model itself.
+        try:
+            clean = stages.solved_positions_mm(stages.process_track(truth, filter_name=RAW))
+            st["solve:truth (no noise)"] = figures(clean, t_mm)
+        except Exception as exc:
+            results["notes"].append(f"{path.name}: solver on the noise-free truth failed: {exc!r}")
     for name in filters:
         label = name
         if name != RAW:

@@ -32,15 +32,16 @@ def available() -> tuple[bool, str]:
     return True, ""
 
 
-def import_bvh_joint_heads(path, names=JOINTS, frame_start: int = 1) -> np.ndarray:
+def import_bvh_joint_heads(path, names=JOINTS, frame_start: int = 1, axis_forward: str = "-Z",
+                           axis_up: str = "Y") -> np.ndarray:
     """(F, len(names), 3) world-space heads of the named pose bones at every frame of a BVH,
-    imported by Blender's own importer (default axes: BVH Y up -> Blender Z up). NaN for a name
+    imported by Blender's own importer (default axes: a Y-up BVH -> Blender Z up). NaN for a name
     the file lacks."""
     bpy = _bpy()
     import addon_utils
     addon_utils.enable("io_anim_bvh", default_set=False)
     before = set(bpy.data.objects)
-    result = bpy.ops.import_anim.bvh(filepath=str(path), global_scale=1.0, axis_forward="-Z", axis_up="Y",
+    result = bpy.ops.import_anim.bvh(filepath=str(path), global_scale=1.0, axis_forward=axis_forward, axis_up=axis_up,
                                      rotate_mode="NATIVE", frame_start=frame_start, use_fps_scale=False,
                                      update_scene_duration=True)
     if "FINISHED" not in result:
@@ -83,7 +84,9 @@ def bake_export_reimport(processed, bvh_path, reset_scene: bool = True) -> dict:
     t2 = time.perf_counter()
     if reset_scene:
         bpy.ops.wm.read_factory_settings(use_empty=True)
-    heads = import_bvh_joint_heads(bvh_path)
+    # Blender's BVH exporter writes the armature in Blender's own axes (Z up, no conversion), so
+    # the round trip imports with the identity conversion.
+    heads = import_bvh_joint_heads(bvh_path, axis_forward="Y", axis_up="Z")
     t3 = time.perf_counter()
     floor = np.asarray(processed.floor_matrix, float)
     inv = np.linalg.inv(floor)

@@ -10,21 +10,8 @@ import pytest
 
 from kinect_mocap.validation.bvh import (BvhError, detect_convention, is_reference_frame, load_bvh,
                                          map_to_nite15, mocap_to_nite_track, parse_bvh)
+from kinect_mocap.validation.reimport import import_bvh_joint_heads
 from tests.conftest import shared_path
-
-
-def _blender_heads(bpy, path, frames):
-    """World-space pose-bone heads per frame from Blender's importer, with its axis conversion."""
-    import addon_utils
-    addon_utils.enable("io_anim_bvh", default_set=False)
-    bpy.ops.import_anim.bvh(filepath=str(path), global_scale=1.0, axis_forward="-Z", axis_up="Y",
-                            rotate_mode="NATIVE", frame_start=1, use_fps_scale=False)
-    ob = next(o for o in bpy.context.scene.objects if o.type == "ARMATURE")
-    out = {}
-    for f in frames:
-        bpy.context.scene.frame_set(1 + f)  # Blender frame 1 is the file's first data row
-        out[f] = {pb.name: np.array(ob.matrix_world @ pb.head) for pb in ob.pose.bones}
-    return out
 
 
 def _our_heads_in_blender(clip, frames):
@@ -42,18 +29,14 @@ def _our_heads_in_blender(clip, frames):
 def test_forward_kinematics_matches_blender_importer(blender, parts):
     path = shared_path(*parts)
     clip = load_bvh(path)
-    frames = [0, clip.frame_count // 3, clip.frame_count - 1]
-    theirs = _blender_heads(blender, path, frames)
-    ours = _our_heads_in_blender(clip, frames)
     joint_ids = [i for i, e in enumerate(clip.end_site) if not e]
+    # Blender's importer (default axes: BVH Y up -> Blender Z up), every frame, every joint's bone
+    theirs = import_bvh_joint_heads(path, names=[clip.names[j] for j in joint_ids])
+    assert theirs.shape == (clip.frame_count, len(joint_ids), 3) and np.isfinite(theirs).all()
+    ours = _our_heads_in_blender(clip, slice(None))[:, joint_ids]
     unit_mm = clip.unit_to_metres * 1000.0
-    worst = 0.0
-    for k, f in enumerate(frames):
-        for j in joint_ids:
-            d = np.linalg.norm(theirs[f][clip.names[j]] - ours[k, j]) * unit_mm
-            worst = max(worst, d)
-    assert len(theirs[frames[0]]) == len(joint_ids)
-    print(f"{parts[-1]}: worst {worst:.2e} mm over {len(joint_ids)} joints")
+    worst = float(np.max(np.linalg.norm(theirs - ours, axis=-1))) * unit_mm
+    print(f"{parts[-1]}: worst {worst:.2e} mm over {len(joint_ids)} joints x {clip.frame_count} frames")
     assert worst < 1.0, f"worst joint difference {worst:.3f} mm"
 
 

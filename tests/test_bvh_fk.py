@@ -154,6 +154,14 @@ def test_header_frame_count_mismatch_trusts_rows():
     assert "short.bvh:" in clip.notes[0]
 
 
+def test_braces_on_the_joint_line_and_names_with_spaces():
+    text = GOOD.replace("{frames}", "2").replace("JOINT Chest\n\t{", "JOINT Upper Chest {").replace(
+        "End Site\n\t\t{\n\t\t\tOFFSET 0 5 0", "End Site {\n\t\t\tOFFSET 0 5 0")
+    clip = parse_bvh(text)
+    assert clip.names[:3] == ["Hips", "Upper Chest", "Upper Chest_End"]
+    assert np.allclose(clip.global_positions()[0, 2], [1, 12, 8])
+
+
 def test_crlf_and_glued_header():
     text = GOOD.replace("{frames}", "2").replace("Frames:\t2", "Frames:2").replace("\n", "\r\n")
     clip = parse_bvh(text)

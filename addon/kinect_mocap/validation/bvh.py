@@ -382,8 +382,11 @@ class _Tokens:
         self._load()
         if self.wi >= len(self.words):
             self.fail(f"unexpected end of file, expected {what}")
-        name = " ".join(self.words[self.wi:])
-        self.wi = len(self.words)
+        rest = self.words[self.wi:]
+        if len(rest) > 1 and rest[-1] == "{":   # "JOINT Name {" on one line: leave the brace
+            rest = rest[:-1]
+        name = " ".join(rest)
+        self.wi += len(rest)
         if name == "{":
             self.fail(f"expected {what} before '{{'")
         return name

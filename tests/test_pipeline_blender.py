@@ -253,3 +253,53 @@ def _synthetic_fit():
     return SimpleNamespace(bone_names=tuple(b.name for b in joints.BONES), parents=joints.BONE_PARENT,
                            rest_heads=heads, rest_tails=tails, rest_frames=joints.REST_FRAMES.copy(),
                            lengths=np.full(joints.BONE_COUNT, 0.2))
+
+
+def _write_take(path, track, user_id=1):
+    from kinect_mocap.core import take
+    frames = []
+    for f in range(len(track)):
+        ok = track.confidence[f] > 0
+        user = take.UserSkeleton(user_id, take.SKELETON_TRACKED,
+                                 np.nan_to_num(track.positions_mm[f]).astype(np.float32),
+                                 np.where(ok, track.confidence[f], 0).astype(np.float32))
+        frames.append(take.SkeletonFrame(int(round(track.time_s[f] * 1e6)), f, [user] if ok.any() else [],
+                                         track.floor_point_mm[f], track.floor_normal[f], 1.0))
+    take.write_take(path, frames, take.TakeHeader(source="test_pipeline_blender"))
+    return path
+
+
+def test_capture_session_streams_records_and_poses(blender, truth_and_noisy, tmp_path):
+    """The Capture operator's tick, headless, against a real replay server over TCP: every frame is
+    recorded to the take, the armature is built after calibration and posed, and the panel's Take
+    then points at the recording."""
+    import time
+
+    import kinect_mocap
+    from kinect_mocap.blender.ops_capture import CaptureSession
+    from kinect_mocap.capture.replay import ReplayServer
+    from kinect_mocap.core import take
+    _, noisy = truth_and_noisy
+    source = _write_take(tmp_path / "source.kmt", noisy)
+    kinect_mocap.register()
+    try:
+        with ReplayServer(take.read_take(source), speed=0.0) as server:
+            settings = blender.context.scene.kinect_mocap
+            settings.source, settings.host, settings.port = 'NETWORK', server.host, server.port
+            settings.record_dir = str(tmp_path / "takes")
+            session = CaptureSession(blender.context)
+            deadline = time.monotonic() + 60
+            while session.step(blender.context):
+                assert time.monotonic() < deadline, "stream never ended"
+                time.sleep(0.01)
+            status = session.stop()
+        recorded = take.read_take(session.record)
+        assert len(recorded.frames) == len(noisy)
+        assert session.frames == len(noisy) and session.poses_applied >= 1
+        assert settings.take_path == str(session.record) and "Recorded" in status
+        arm = settings.armature
+        assert arm is not None and not settings.is_capturing
+        q = np.array([pb.rotation_quaternion for pb in arm.pose.bones])
+        assert np.isfinite(q).all() and not np.allclose(q, [1, 0, 0, 0])  # posed, not at rest
+    finally:
+        kinect_mocap.unregister()

@@ -1,8 +1,10 @@
 """Live capture: a modal timer operator that reads the stream, poses the armature every frame and
-records every frame to a take (the client's recorder), so nothing is lost when the preview drops
-frames to keep up.
-"""
+records every frame to a take (the client's recorder writes each frame before the UI sees it), so
+nothing is lost when the preview falls behind.
 
+The per-tick work lives in :class:`CaptureSession`, which needs no window or event loop, so it is
+tested headless against a real replay server; the operator only schedules it on a timer.
+"""
 import time
 from pathlib import Path
 
@@ -14,28 +16,27 @@ from ..core import pipeline
 TIMER_INTERVAL_S = 1.0 / 60.0   # poll faster than the sensor's 30 Hz so the preview never lags a frame
 PREVIEW_INTERVAL_S = 0.2        # background images are refreshed at 5 Hz: uploading 640x480 is not free
 
-_running: dict = {"operator": None}
+_running: dict = {"session": None}
 
 
-def _record_path(settings) -> Path:
-    folder = Path(bpy.path.abspath(settings.record_dir or "//takes/"))
-    if not str(folder) or str(folder) == ".":
-        folder = Path(bpy.app.tempdir or "/tmp")
+def record_path(settings) -> Path:
+    """A new take file in the panel's record folder (relative to the .blend, else the temp folder)."""
+    raw = settings.record_dir or "//takes/"
+    if raw.startswith("//") and not bpy.data.filepath:
+        folder = Path(bpy.app.tempdir or "/tmp") / raw[2:]
+    else:
+        folder = Path(bpy.path.abspath(raw))
     folder.mkdir(parents=True, exist_ok=True)
-    return folder / time.strftime("capture_%Y%m%d_%H%M%S.kmt")
+    stamp = time.strftime("capture_%Y%m%d_%H%M%S")
+    path = folder / f"{stamp}.kmt"
+    n = 1
+    while path.exists():
+        path = folder / f"{stamp}_{n}.kmt"
+        n += 1
+    return path
 
 
-def _open_client(settings, record_path: Path):
-    """A started StreamClient for the panel's source, recording to ``record_path``."""
-    from ..capture import client as client_module
-    if settings.source == 'HELPER':
-        return client_module.StreamClient.helper(record_path=record_path) \
-            if hasattr(client_module.StreamClient, "helper") else \
-            client_module.StreamClient(host="127.0.0.1", port=settings.port, record_path=record_path)
-    return client_module.StreamClient(host=settings.host, port=settings.port, record_path=record_path)
-
-
-def user_arrays(frame, user_id: int | None):
+def user_arrays(frame, user_id):
     """(time_s, positions_mm (15, 3), confidence (15,), user id, floor) of one tracked user in a
     streamed ``take.SkeletonFrame``, or None when that user is not tracked in it.
 
@@ -58,42 +59,116 @@ def user_arrays(frame, user_id: int | None):
         np.asarray(user.confidence, float), user.user_id, floor
 
 
+class CaptureSession:
+    """One capture: a StreamClient recording to a take, a LivePipeline, and the armature it poses."""
+
+    def __init__(self, context, client=None):
+        from ..capture.client import StreamClient
+        s = context.scene.kinect_mocap
+        self.scene = context.scene
+        self.record = record_path(s)
+        self.live = pipeline.LivePipeline(filter_name=s.live_filter, limits=s.use_limits, mirrored=s.mirrored)
+        host = "127.0.0.1" if s.source == 'HELPER' else s.host
+        self.client = client or StreamClient(host, s.port, recorder=self.record)
+        self.user = None if s.user_id < 0 else s.user_id
+        self.applier = None
+        self.frames = 0
+        self.poses_applied = 0
+        self._last_preview = 0.0
+        s.frames_received = 0
+        s.status = f"Connecting to {host}:{s.port}"
+
+    @property
+    def settings(self):
+        return self.scene.kinect_mocap
+
+    def step(self, context) -> bool:
+        """Drain the stream, pose the armature with the newest frame. False once the stream stopped."""
+        from ..capture import client as client_module
+        from . import viewer
+        from .apply import PoseApplier
+        from .armature import build_armature, is_capture_armature
+        s = self.settings
+        # The state is read before draining: a stream that had ended has delivered all its frames.
+        state = self.client.state
+        header = self.client.header
+        if header is not None and header.mirrored and not self.live.calibrated:
+            self.live.mirrored = True
+        # Every frame goes through the filter (its state must see them all); only the last is shown.
+        batch = self.client.drain()
+        pose = None
+        for frame in batch:
+            arrays = user_arrays(frame, self.user)
+            if arrays is None:
+                continue
+            t, positions, confidence, user, floor = arrays
+            self.user = user
+            if not self.live.calibrated and floor[0] is not None:
+                self.live.set_floor(floor[0], floor[1])
+            pose = self.live.push(t, positions, confidence) or pose
+        self.frames += len(batch)
+        s.frames_received = self.frames
+        if state in (client_module.ERROR, client_module.DISCONNECTED, client_module.ENDED, client_module.CLOSED):
+            s.status = self.client.message
+            return False
+        if not self.live.calibrated:
+            if self.frames:
+                s.status = f"Calibrating: {int(100 * self.live.calibration_progress)}% (stand still, facing the camera)"
+            return True
+        if self.applier is None:
+            arm = s.armature if is_capture_armature(s.armature) else None
+            if arm is None:
+                arm = build_armature(self.live.fit, name="KinectMocap")
+                s.armature = arm
+            self.applier = PoseApplier(arm)
+            s.status = "Capturing: Esc or Stop to end"
+        if pose is not None:
+            self.applier.apply(pose.local_quats, pose.root_location)
+            self.poses_applied += 1
+            viewer.set_measured_joints(pose.positions_m, pose.valid)
+        now = time.monotonic()
+        if s.background != 'NONE' and now - self._last_preview > PREVIEW_INTERVAL_S:
+            self._last_preview = now
+            image = self.client.latest_image('depth' if s.background == 'DEPTH' else 'color')
+            if image is not None:
+                viewer.set_preview(context, s.background, image.pixels)
+        return True
+
+    def stop(self) -> str:
+        """Close the stream (and with it the take); the panel's Take now points at the recording."""
+        s = self.settings
+        message = self.client.message
+        self.client.close()
+        s.is_capturing = False
+        if self.record.exists() and self.record.stat().st_size > 0:
+            s.take_path = str(self.record)
+            s.status = f"Recorded {self.frames} frames to {self.record.name}: Bake to Action next"
+        else:
+            s.status = f"Nothing recorded ({message})"
+        return s.status
+
+
 class KINECT_MOCAP_OT_capture(bpy.types.Operator):
     """Connect to the skeleton stream, record every frame to a take and drive the armature live"""
     bl_idname = "kinect_mocap.capture"
     bl_label = "Capture"
     bl_options = {'REGISTER'}
 
-    _timer = None
-    _client = None
-    _live = None
-    _applier = None
-    _user = None
-    _last_preview = 0.0
-
     @classmethod
     def poll(cls, context):
-        return _running["operator"] is None and context.scene.kinect_mocap.source != 'FILE'
-
-    def invoke(self, context, event):
-        return self.execute(context)
+        return _running["session"] is None and context.scene.kinect_mocap.source != 'FILE'
 
     def execute(self, context):
-        s = context.scene.kinect_mocap
+        if context.window is None:
+            self.report({'ERROR'}, "Capture needs a Blender window (use kinect-mocap bake for background work)")
+            return {'CANCELLED'}
         try:
-            self._record = _record_path(s)
-            self._live = pipeline.LivePipeline(filter_name=s.live_filter, limits=s.use_limits,
-                                               mirrored=s.mirrored)
-            self._client = _open_client(s, self._record)
-        except (pipeline.PipelineInputError, OSError, ConnectionError, ImportError) as exc:
+            session = CaptureSession(context)
+        except (pipeline.PipelineInputError, OSError, ValueError) as exc:
             self.report({'ERROR'}, f"Capture could not start: {exc}")
             return {'CANCELLED'}
-        self._user = None if s.user_id < 0 else s.user_id
-        self._applier = None
-        s.is_capturing = True
-        s.frames_received = 0
-        s.status = "Connected: stand still facing the camera to calibrate"
-        _running["operator"] = self
+        _running["session"] = session
+        context.scene.kinect_mocap.is_capturing = True
         wm = context.window_manager
         self._timer = wm.event_timer_add(TIMER_INTERVAL_S, window=context.window)
         wm.modal_handler_add(self)
@@ -102,76 +177,23 @@ class KINECT_MOCAP_OT_capture(bpy.types.Operator):
         return {'RUNNING_MODAL'}
 
     def modal(self, context, event):
-        s = context.scene.kinect_mocap
-        if event.type == 'ESC' or not s.is_capturing:
-            return self._finish(context, cancelled=False)
+        session = _running["session"]
+        if session is None:
+            return {'CANCELLED'}
+        if event.type == 'ESC' or not context.scene.kinect_mocap.is_capturing:
+            return self._finish(context, session, error=False)
         if event.type != 'TIMER':
             return {'PASS_THROUGH'}
-        try:
-            self._step(context)
-        except (OSError, ConnectionError) as exc:
-            self.report({'ERROR'}, f"Capture stopped: {exc}")
-            return self._finish(context, cancelled=True)
+        if not session.step(context):
+            return self._finish(context, session, error=session.poses_applied == 0)
         return {'PASS_THROUGH'}
 
-    def _step(self, context) -> None:
-        from . import viewer
-        from .apply import PoseApplier
-        from .armature import build_armature, is_capture_armature
-        s = context.scene.kinect_mocap
-        # Every frame goes through the filter (its state must see them all); only the last is shown.
-        frames = self._client.drain()
-        pose = None
-        for frame in frames:
-            arrays = user_arrays(frame, self._user)
-            if arrays is None:
-                continue
-            t, positions, confidence, user, floor = arrays
-            self._user = user
-            if not self._live.calibrated and floor[0] is not None and floor[1] is not None:
-                self._live.set_floor(floor[0], floor[1])
-            pose = self._live.push(t, positions, confidence) or pose
-        s.frames_received += len(frames)
-        if not self._live.calibrated:
-            s.status = f"Calibrating: {int(100 * self._live.calibration_progress)}% (stand still)"
-            return
-        if self._applier is None:
-            arm = s.armature if is_capture_armature(s.armature) else None
-            if arm is None:
-                arm = build_armature(self._live.fit, name="KinectMocap")
-                s.armature = arm
-            self._applier = PoseApplier(arm)
-            s.status = "Capturing"
-        if pose is not None:
-            self._applier.apply(pose.local_quats, pose.root_location)
-            viewer.set_measured_joints(pose.positions_m, pose.valid)
-        now = time.monotonic()
-        if s.background != 'NONE' and now - self._last_preview > PREVIEW_INTERVAL_S:
-            self._last_preview = now
-            image = getattr(self._client, "latest_image", None)
-            if image is not None:
-                viewer.set_preview(context, s.background, image(s.background.lower()))
-
-    def _finish(self, context, cancelled: bool):
-        s = context.scene.kinect_mocap
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-        try:
-            if self._client is not None:
-                self._client.close()
-        finally:
-            self._client = None
-            _running["operator"] = None
-            s.is_capturing = False
-        if self._record.exists() and self._record.stat().st_size > 0:
-            s.take_path = str(self._record)
-            s.status = f"Recorded {s.frames_received} frames to {self._record.name}: Bake to Action next"
-        else:
-            s.status = "Stopped: nothing was recorded"
-        self.report({'INFO'}, s.status)
-        return {'CANCELLED'} if cancelled else {'FINISHED'}
+    def _finish(self, context, session, error: bool):
+        context.window_manager.event_timer_remove(self._timer)
+        _running["session"] = None
+        status = session.stop()
+        self.report({'ERROR'} if error else {'INFO'}, status)
+        return {'FINISHED'}
 
 
 class KINECT_MOCAP_OT_stop(bpy.types.Operator):
@@ -182,10 +204,10 @@ class KINECT_MOCAP_OT_stop(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return _running["operator"] is not None
+        return _running["session"] is not None
 
     def execute(self, context):
-        context.scene.kinect_mocap.is_capturing = False  # the modal operator sees it on its next tick
+        context.scene.kinect_mocap.is_capturing = False  # the modal operator ends on its next tick
         return {'FINISHED'}
 
 

@@ -1,0 +1,208 @@
+"""The thesis's DOF limits (its Table 1, ASF/AMC convention) as clamps on our bones.
+
+The table, as printed (degrees; ``None`` is the thesis's "null")::
+
+    bone      min (rx, ry, rz)        max (rx, ry, rz)      our bone
+    clavicle  (None, -20,    0)       (None, -10,  20)      LEFT_CLAVICLE
+    humerus   (-90,  -90,  -90)       (60,    90,  90)      LEFT_SHOULDER  (upper arm)
+    radius    (-10,  None, None)      (170, None, None)     LEFT_ELBOW     (forearm)
+    hip       (None, -90,  None)      (None,  90, None)     PELVIS         (the root's rotation)
+    femur     (-160, -70,  -70)       (20,    70,  60)      LEFT_HIP       (thigh)
+    tibia     (-10,  None, None)      (110, None, None)     LEFT_KNEE      (shin)
+    foot      (-45,  None, -20)       (90,  None,  70)      LEFT_FOOT
+
+The radian column has unit slips (femur "-160" and "60" are degrees there): we use the degree column.
+
+Meaning of an entry: a range clamps that angle; ``None`` means the DOF is absent in the ASF sense, so
+the angle is *locked* at 0. The thesis implemented ry but did not use it ("Kinect and OpenNI only allow
+to calculate the x and z rotation"); we do measure twist (hips line, shoulders line, elbow/knee
+plane), so ry ranges are applied by default; ``thesis_limits(use_ry=False)`` frees them as the thesis
+did. One deviation from the letter of the table: the clavicle's ry range (-20, -10) excludes 0, the
+rest pose, so it cannot be a range of motion (it is most likely a transcription slip of the CMU
+clavicles' (-20, 10) / (-10, 20)); clamping to it would twist every clavicle 10 degrees on every
+frame, so the clavicle's ry is left free. It is kept in ``THESIS_TABLE`` as printed.
+
+The table is stated for the left side. The right side is its mirror image through the sagittal plane:
+with the right joint frame built as the mirror of the left one (see below), rx keeps its range and ry,
+rz are negated (range (a, b) becomes (-b, -a)).
+
+Joint frames. ASF angles are measured in each joint's own axes, not Blender's bone axes. Our
+anatomical frame for a bone is a rotation ``A`` (columns = the ASF x, y, z axes in armature space,
+at rest); the parent-relative armature-space rotation ``Q = D_parent^T D_bone`` is expressed there
+as ``E = A^T Q A`` and decomposed into Euler angles. For the left side:
+
+* hip (PELVIS), clavicle, femur, tibia, foot: the performer's frame, x = left (lateral), y = up,
+  z = forward (ASF/CMU: Y up, actor facing +Z). Then +rx of a leg bone swings it backward: the
+  femur's (-160, 20) is 160 degrees of flexion and 20 of extension, and the tibia's +rx is knee
+  flexion (0..110, plus 10 of hyperextension), which is exactly what the knee hinge produces.
+* radius (forearm): the elbow hinge must be rx (radius has rx only), so its frame is the
+  performer's frame rolled about forward until x lies along the T-pose elbow axis: x = down,
+  y = left (along the bone), z = forward. +rx is then flexion (the hand comes forward), 0..170.
+* humerus (upper arm): the same roll the other way, x = up, y = right, z = forward: +rx swings
+  the arm backward, -rx forward (so the printed (-90, 60) allows 90 degrees of forward reach and
+  60 backward, the anatomical asymmetry; the opposite sign would cap a punch at 60 degrees),
+  ry is the twist about the arm, +rz raises the arm (-90 = hanging at the side, +90 = overhead).
+
+Right-side frames are ``A_R = M A_L diag(-1, 1, 1)`` with ``M = diag(-1, 1, 1)`` the sagittal
+mirror in armature space: for the mirrored rotation ``M Q M`` this gives (rx, -ry, -rz). For the
+performer's frame ``A_R = A_L``; for the arms it is the arm frame rolled the other way.
+
+Rotation order (Blender naming, first letter applied first): ``XYZ`` (``R = Rz Ry Rx``, the AMC
+composition of a ``dof rx ry rz`` line) for every bone except the root, where the only free angle
+is ry (yaw): in XYZ the middle angle is confined to +-90 degrees, so a performer turned 120 degrees
+would decompose as (180, 60, 180) and lose the yaw when rx and rz are locked. The root uses ``YXZ``
+(``R = Rz Rx Ry``, the thesis's BVH channel order "Zrotation Xrotation Yrotation"), which puts yaw
+outermost. XYZ keeps the common poses away from gimbal lock for the limbs: the arm hanging at the
+side is rz = -90 with the twist ry in the middle at 0, and the femur's wide rx is an outer angle.
+
+Clamp = decompose, clamp each angle (locked -> 0), recompose. Clamping one angle can change the
+bone's direction; the solver therefore clamps top-down and re-solves each child relative to its
+parent's clamped rotation, and hinge children (elbow, knee) re-measure their angle about the
+parent's clamped hinge axis, so a clamp never fights the hinge logic.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import joints as J
+from .rotations import euler_to_matrix, matrix_to_euler
+
+# As printed in the thesis (degrees, left side). None = null.
+THESIS_TABLE: dict[str, tuple[tuple, tuple]] = {
+    "clavicle": ((None, -20, 0), (None, -10, 20)),
+    "humerus": ((-90, -90, -90), (60, 90, 90)),
+    "radius": ((-10, None, None), (170, None, None)),
+    "hip": ((None, -90, None), (None, 90, None)),
+    "femur": ((-160, -70, -70), (20, 70, 60)),
+    "tibia": ((-10, None, None), (110, None, None)),
+    "foot": ((-45, None, -20), (90, None, 70)),
+}
+
+# Which table row drives which of our bones (left side and the root; right side mirrored).
+BONE_TO_TABLE: dict[str, str] = {
+    "LEFT_CLAVICLE": "clavicle", "LEFT_SHOULDER": "humerus", "LEFT_ELBOW": "radius",
+    "PELVIS": "hip", "LEFT_HIP": "femur", "LEFT_KNEE": "tibia", "LEFT_FOOT": "foot",
+}
+
+FREE = "free"
+LOCKED = "locked"
+
+_BODY = np.column_stack([J.LEFT, J.UP, J.FORWARD])          # x left, y up, z forward
+_HUMERUS_L = np.column_stack([J.UP, J.RIGHT, J.FORWARD])
+_RADIUS_L = np.column_stack([J.DOWN, J.LEFT, J.FORWARD])
+_MIRROR = np.diag([-1.0, 1.0, 1.0])
+_FLIP_X = np.diag([-1.0, 1.0, 1.0])
+
+_LEFT_FRAMES = {
+    "clavicle": _BODY, "humerus": _HUMERUS_L, "radius": _RADIUS_L, "hip": _BODY,
+    "femur": _BODY, "tibia": _BODY, "foot": _BODY,
+}
+
+
+def mirror_frame(frame_left: np.ndarray) -> np.ndarray:
+    """The right-side joint frame whose Euler angles of a mirrored rotation are (rx, -ry, -rz)."""
+    return _MIRROR @ frame_left @ _FLIP_X
+
+
+@dataclass(frozen=True)
+class JointLimit:
+    """One bone's clamp. ``ranges[i]`` is ``(lo, hi)`` in radians, ``LOCKED`` or ``FREE``."""
+    bone: str
+    table_row: str
+    frame: np.ndarray          # (3, 3) ASF axes in armature space (columns), at rest
+    order: str
+    ranges: tuple
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.full(3, -np.inf)
+        hi = np.full(3, np.inf)
+        for i, r in enumerate(self.ranges):
+            if r == LOCKED:
+                lo[i] = hi[i] = 0.0
+            elif r != FREE:
+                lo[i], hi[i] = r
+        return lo, hi
+
+
+def _ranges_from_table(row: str, use_ry: bool) -> list:
+    mins, maxs = THESIS_TABLE[row]
+    out = []
+    for axis, (a, b) in enumerate(zip(mins, maxs)):
+        if a is None or b is None:
+            out.append(LOCKED)
+        elif axis == 1 and (not use_ry or row == "clavicle"):
+            out.append(FREE)  # see the module docstring: ry unused by the thesis; clavicle ry excludes rest
+        else:
+            out.append((np.radians(a), np.radians(b)))
+    return out
+
+
+def _mirror_ranges(ranges: list) -> tuple:
+    out = [ranges[0]]
+    for r in ranges[1:]:
+        out.append(r if r in (FREE, LOCKED) else (-r[1], -r[0]))
+    return tuple(out)
+
+
+@dataclass
+class Limits:
+    """A set of joint clamps keyed by bone index, plus violation counters per bone and angle."""
+    joints: dict[int, JointLimit]
+    violations: np.ndarray = field(default_factory=lambda: np.zeros((J.BONE_COUNT, 3), np.int64))
+    tolerance: float = np.radians(0.01)
+
+    def clamp(self, bone: int, q: np.ndarray, count: np.ndarray | None = None) -> np.ndarray:
+        """Clamp parent-relative armature-space rotations ``q`` (N, 3, 3) of ``bone``.
+
+        ``count`` (N,) bool selects which rows are counted as measurements in ``violations``
+        (held or invalid frames should not be); default all."""
+        lim = self.joints.get(bone)
+        if lim is None:
+            return q
+        a = lim.frame
+        e = a.T @ q @ a
+        ang = matrix_to_euler(e, lim.order)
+        lo, hi = lim.bounds()
+        clamped = np.clip(ang, lo, hi)
+        out_of_range = np.abs(clamped - ang) > self.tolerance
+        if count is not None:
+            out_of_range &= np.asarray(count, bool)[:, None]
+        self.violations[bone] += out_of_range.sum(axis=0)
+        changed = np.any(clamped != ang, axis=1)
+        if not changed.any():
+            return q
+        e2 = euler_to_matrix(clamped, lim.order)
+        return np.where(changed[:, None, None], a @ e2 @ a.T, q)
+
+    def angles(self, bone: int, q: np.ndarray) -> np.ndarray:
+        """ASF Euler angles (N, 3) in radians of parent-relative rotations ``q`` (N, 3, 3)."""
+        lim = self.joints[bone]
+        return matrix_to_euler(lim.frame.T @ q @ lim.frame, lim.order)
+
+    def violation_report(self) -> dict[str, dict[str, int]]:
+        """{bone name: {"rx": n, "ry": n, "rz": n}} for bones with at least one clamped angle."""
+        rep = {}
+        for b, row in enumerate(self.violations):
+            if row.any():
+                rep[J.BONES[b].name] = {k: int(v) for k, v in zip(("rx", "ry", "rz"), row)}
+        return rep
+
+    def reset_counts(self) -> None:
+        self.violations[:] = 0
+
+
+def thesis_limits(use_ry: bool = True) -> Limits:
+    """Table 1 mapped onto our bones, left as printed, right mirrored."""
+    out: dict[int, JointLimit] = {}
+    for left_name, row in BONE_TO_TABLE.items():
+        ranges = _ranges_from_table(row, use_ry)
+        order = "YXZ" if row == "hip" else "XYZ"
+        frame = _LEFT_FRAMES[row]
+        out[J.BONE_INDEX[left_name]] = JointLimit(left_name, row, frame, order, tuple(ranges))
+        if left_name.startswith("LEFT_"):
+            right = left_name.replace("LEFT_", "RIGHT_")
+            out[J.BONE_INDEX[right]] = JointLimit(right, row, mirror_frame(frame), order,
+                                                  _mirror_ranges(ranges))
+    return Limits(out)

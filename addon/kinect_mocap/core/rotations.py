@@ -1,0 +1,191 @@
+"""Vectorised rotation helpers: quaternions (w, x, y, z, Blender's order), 3x3 matrices, Euler angles.
+
+Every function takes arrays with any leading shape ``(...)`` and never loops in Python, so the solver
+can run a whole take at once. Matrices act on column vectors (``v' = R @ v``), as Blender's do.
+
+Euler angles follow Blender's naming: order ``"XYZ"`` means X is applied first, then Y, then Z, so
+``R = Rz @ Ry @ Rx`` (this is also how an ASF/AMC ``dof rx ry rz`` line is composed). Order ``"YXZ"``
+is ``R = Rz @ Rx @ Ry``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+EPS = 1e-12
+
+
+def normalize(v, axis=-1):
+    """Unit vectors and their norms; zero vectors stay zero (callers test the norm)."""
+    v = np.asarray(v, float)
+    n = np.linalg.norm(v, axis=axis, keepdims=True)
+    return np.divide(v, n, out=np.zeros_like(v), where=n > EPS), n[..., 0]
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    q = np.asarray(q, float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
+    m = np.stack([
+        1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
+        2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
+        2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
+    ], axis=-1)
+    return m.reshape(q.shape[:-1] + (3, 3))
+
+
+def matrix_to_quat(m) -> np.ndarray:
+    """Rotation matrices -> unit quaternions (w >= 0), Shepperd's method: the largest of the four
+    candidate denominators is used per element, so no branch loses precision near 180 degrees."""
+    m = np.asarray(m, float)
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    tr = m00 + m11 + m22
+    cand = np.stack([tr, m00, m11, m22], axis=-1)
+    k = np.argmax(cand, axis=-1)
+    q = np.empty(m.shape[:-2] + (4,))
+    # The four branches are all computed (cheap) and the best picked per element.
+    s0 = np.sqrt(np.maximum(1 + tr, EPS)) * 2
+    b0 = np.stack([0.25 * s0, (m[..., 2, 1] - m[..., 1, 2]) / s0,
+                   (m[..., 0, 2] - m[..., 2, 0]) / s0, (m[..., 1, 0] - m[..., 0, 1]) / s0], -1)
+    s1 = np.sqrt(np.maximum(1 + m00 - m11 - m22, EPS)) * 2
+    b1 = np.stack([(m[..., 2, 1] - m[..., 1, 2]) / s1, 0.25 * s1,
+                   (m[..., 0, 1] + m[..., 1, 0]) / s1, (m[..., 0, 2] + m[..., 2, 0]) / s1], -1)
+    s2 = np.sqrt(np.maximum(1 + m11 - m00 - m22, EPS)) * 2
+    b2 = np.stack([(m[..., 0, 2] - m[..., 2, 0]) / s2, (m[..., 0, 1] + m[..., 1, 0]) / s2,
+                   0.25 * s2, (m[..., 1, 2] + m[..., 2, 1]) / s2], -1)
+    s3 = np.sqrt(np.maximum(1 + m22 - m00 - m11, EPS)) * 2
+    b3 = np.stack([(m[..., 1, 0] - m[..., 0, 1]) / s3, (m[..., 0, 2] + m[..., 2, 0]) / s3,
+                   (m[..., 1, 2] + m[..., 2, 1]) / s3, 0.25 * s3], -1)
+    allb = np.stack([b0, b1, b2, b3], axis=-2)
+    q = np.take_along_axis(allb, k[..., None, None], axis=-2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+def quat_mul(a, b) -> np.ndarray:
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ], axis=-1)
+
+
+def quat_conj(q) -> np.ndarray:
+    q = np.asarray(q, float)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_angle(a, b) -> np.ndarray:
+    """Angle in radians of the rotation taking a to b (sign of either quaternion irrelevant)."""
+    d = np.abs(np.sum(np.asarray(a, float) * np.asarray(b, float), axis=-1))
+    return 2 * np.arccos(np.clip(d, 0.0, 1.0))
+
+
+def matrix_angle(a, b) -> np.ndarray:
+    """Angle in radians of the rotation a^T b."""
+    r = np.swapaxes(a, -1, -2) @ b
+    c = (np.trace(r, axis1=-2, axis2=-1) - 1) * 0.5
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def axis_angle_to_matrix(axis, angle) -> np.ndarray:
+    """Rodrigues. ``axis`` (..., 3) need not be unit; a zero axis gives the identity."""
+    u, n = normalize(axis)
+    angle = np.asarray(angle, float)
+    c, s = np.cos(angle)[..., None, None], np.sin(angle)[..., None, None]
+    x, y, z = np.moveaxis(u, -1, 0)
+    zero = np.zeros_like(x)
+    k = np.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(u.shape[:-1] + (3, 3))
+    eye = np.broadcast_to(np.eye(3), k.shape)
+    return eye + s * k + (1 - c) * (k @ k)
+
+
+def rot_x(a) -> np.ndarray:
+    return axis_angle_to_matrix(np.broadcast_to([1.0, 0, 0], np.shape(a) + (3,)), a)
+
+
+def rotate_about(v, axis_unit, angle) -> np.ndarray:
+    """Rotate vectors ``v`` perpendicular to the unit ``axis_unit`` by ``angle`` (Rodrigues, v . axis = 0)."""
+    a = np.asarray(angle, float)[..., None]
+    return v * np.cos(a) + np.cross(axis_unit, v) * np.sin(a)
+
+
+def signed_angle(a, b, axis_unit) -> np.ndarray:
+    """Angle about ``axis_unit`` from ``a`` to ``b`` (both perpendicular to the axis), in (-pi, pi]."""
+    return np.arctan2(np.sum(np.cross(a, b) * axis_unit, -1), np.sum(a * b, -1))
+
+
+def swing_vector(v, a_unit, b_unit) -> np.ndarray:
+    """Apply to ``v`` the minimal rotation taking unit ``a`` to unit ``b`` (the thesis's
+    cross/dot axis-angle, written without trigonometry). Undefined when b = -a: callers check
+    ``a . b`` and pick their own fallback there."""
+    w = np.cross(a_unit, b_unit)
+    c = np.sum(a_unit * b_unit, -1)[..., None]
+    wv = np.cross(w, v)
+    k = 1.0 / np.maximum(1.0 + c, 1e-9)
+    return v + wv + np.cross(w, wv) * k
+
+
+_ORDERS = ("XYZ", "YXZ")
+
+
+def euler_to_matrix(angles, order: str = "XYZ") -> np.ndarray:
+    """(..., 3) angles (rx, ry, rz) in radians -> matrices, ``order`` as Blender names it."""
+    a = np.asarray(angles, float)
+    cx, cy, cz = np.cos(a[..., 0]), np.cos(a[..., 1]), np.cos(a[..., 2])
+    sx, sy, sz = np.sin(a[..., 0]), np.sin(a[..., 1]), np.sin(a[..., 2])
+    if order == "XYZ":  # Rz Ry Rx
+        m = [cy * cz, sx * sy * cz - cx * sz, cx * sy * cz + sx * sz,
+             cy * sz, sx * sy * sz + cx * cz, cx * sy * sz - sx * cz,
+             -sy, sx * cy, cx * cy]
+    elif order == "YXZ":  # Rz Rx Ry
+        m = [cz * cy - sz * sx * sy, -sz * cx, cz * sy + sz * sx * cy,
+             sz * cy + cz * sx * sy, cz * cx, sz * sy - cz * sx * cy,
+             -cx * sy, sx, cx * cy]
+    else:
+        raise ValueError(f"euler order {order!r}: expected one of {_ORDERS}")
+    return np.stack(m, -1).reshape(a.shape[:-1] + (3, 3))
+
+
+def matrix_to_euler(m, order: str = "XYZ") -> np.ndarray:
+    """Inverse of :func:`euler_to_matrix`; the middle angle is in [-pi/2, pi/2]. At gimbal lock
+    (middle angle +-90 degrees) the last angle is set to 0 and the first absorbs the rotation."""
+    m = np.asarray(m, float)
+    if order == "XYZ":
+        sy = np.clip(-m[..., 2, 0], -1, 1)
+        cy = np.hypot(m[..., 0, 0], m[..., 1, 0])
+        ry = np.arctan2(sy, cy)
+        lock = cy < 1e-9
+        rx = np.where(lock, np.arctan2(-m[..., 1, 2], m[..., 1, 1]), np.arctan2(m[..., 2, 1], m[..., 2, 2]))
+        rz = np.where(lock, 0.0, np.arctan2(m[..., 1, 0], m[..., 0, 0]))
+    elif order == "YXZ":
+        sx = np.clip(m[..., 2, 1], -1, 1)
+        cx = np.hypot(m[..., 0, 1], m[..., 1, 1])
+        rx = np.arctan2(sx, cx)
+        lock = cx < 1e-9
+        ry = np.where(lock, np.arctan2(m[..., 0, 2], m[..., 0, 0]), np.arctan2(-m[..., 2, 0], m[..., 2, 2]))
+        rz = np.where(lock, 0.0, np.arctan2(-m[..., 0, 1], m[..., 1, 1]))
+    else:
+        raise ValueError(f"euler order {order!r}: expected one of {_ORDERS}")
+    return np.stack([rx, ry, rz], -1)
+
+
+def make_sign_continuous(q, previous=None) -> np.ndarray:
+    """Flip quaternions (F, ..., 4) along axis 0 so consecutive ones lie in the same hemisphere:
+    q and -q are the same rotation, but Blender interpolates F-curve components, so a sign flip
+    between keys would swing the bone the long way round. ``previous`` (..., 4) seeds frame 0."""
+    q = np.asarray(q, float).copy()
+    if len(q) == 0:
+        return q
+    d = np.sum(q[1:] * q[:-1], -1)
+    flips = np.concatenate([np.zeros((1,) + d.shape[1:], bool), d < 0])
+    if previous is not None:
+        flips[0] = np.sum(q[0] * previous, -1) < 0
+    sign = np.where(np.cumsum(flips, axis=0) % 2 == 1, -1.0, 1.0)
+    return q * sign[..., None]

@@ -1,0 +1,504 @@
+"""Angular kinematics: joint positions -> local bone rotations + root translation, and back (FK).
+
+Per bone, the thesis's method (§2.2): the rotation taking the bone's anatomical rest vector to the
+measured vector. A direction leaves the twist about the bone free; we fix it so it never flips:
+
+* PELVIS: aimed at TORSO, twist from the hips line (L_HIP - R_HIP is the bone's X).
+* TORSO (chest): aimed at NECK, twist from the shoulders line.
+* NECK: aimed at HEAD, minimal twist relative to TORSO (the swing alone, as the thesis computes it).
+* clavicles: aimed at the shoulder, no twist about the clavicle in its ASF frame (the table's rx is
+  null), i.e. ry and rz of ``limits.py`` solved in closed form.
+* upper arm / thigh: aimed at the elbow / knee; when the limb is bent, the twist puts the elbow /
+  knee hinge axis (the bone's X) perpendicular to the shoulder-elbow-hand (hip-knee-foot) plane,
+  with the sign that makes the bend a flexion. When the limb is near straight that plane is
+  undefined (noise would spin it), so the twist is carried from the parent: the twist angle
+  relative to the parent-carried frame (the minimal-twist swing of the parent's frame) is kept
+  from the last fully bent frame, and is 0 (the minimal twist) until a bend has been seen. In
+  between, it is blended toward the hinge plane by a smoothstep of the bend angle, so nothing
+  jumps and a limb that straightens and bends again in the same plane keeps its twist.
+* forearm / shin: hinges, the angle about the parent's (possibly clamped) X axis.
+* HEAD, hands, feet: no measured tail, kept at rest relative to their parent.
+
+Missing, NaN, coincident or degenerate joints make a bone unsolved for that frame; it then holds its
+last good parent-relative rotation (the rest pose before the first good one), so the output is never
+NaN. A twist whose reference is missing (hand lost, elbow still seen) holds the last twist angle.
+
+Output conventions (what Blender's pose bones take):
+``local_quats[f, b]`` (w, x, y, z) is ``pose_bone.rotation_quaternion``: with D_b the bone's
+armature-space rotation from rest to now and R_b its rest frame (columns = bone X, Y, Z),
+``basis_b = R_b^T D_parent^T D_b R_b``. ``root_location[f]`` is the PELVIS pose bone's
+``location``: the pelvis head's offset from its rest head ``(0, 0, pelvis_height)`` in armature
+space, expressed in the PELVIS bone's rest axes: ``root_location = R_pelvis^T (p - rest_head)``
+(for our rest frame that is (dx, dz, -dy)). ``Motion.armature_space_pelvis`` holds ``p`` itself.
+Armature space is the level floor frame of :func:`floor_transform`: metres, the floor at z = 0, so
+the root translation is real metres (the thesis's rule of three is gone).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import joints as J
+from .limits import Limits, thesis_limits
+from .rotations import (axis_angle_to_matrix, euler_to_matrix, make_sign_continuous, matrix_to_quat,
+                        normalize, quat_to_matrix, rot_x, rotate_about, signed_angle, swing_vector)
+from .skeleton_fit import (ANKLE_HEIGHT_PER_LEG, JOINT_BONE, STANCE_PERCENTILE, SkeletonFit,
+                           stance_foot_heights)
+
+# A segment shorter than this is two coincident joints, not a direction.
+MIN_SEGMENT_M = 0.01
+# Bend angles (degrees) between which the limb twist moves from "carried" to "hinge plane".
+BEND_FREE_DEG = 10.0
+BEND_FULL_DEG = 25.0
+
+_ROOT, _AIM_HINT, _AIM_MIN, _AIM_EULER, _AIM_HINGE, _HINGE, _LEAF = range(7)
+
+
+@dataclass
+class Motion:
+    bone_names: tuple
+    local_quats: np.ndarray            # (F, B, 4) w, x, y, z, sign-continuous along frames
+    root_location: np.ndarray          # (F, 3) PELVIS pose-bone location (its rest axes), metres
+    solved: np.ndarray                 # (F, B) bool: measured this frame (False = held)
+    armature_space_pelvis: np.ndarray  # (F, 3) pelvis head in armature (= floor) space, metres
+    limit_violations: dict = field(default_factory=dict)  # {bone: {"rx": n, "ry": n, "rz": n}}
+
+    def __len__(self) -> int:
+        return len(self.local_quats)
+
+
+@dataclass
+class _BoneRule:
+    kind: int
+    head: int            # joint index, or J.PELVIS_HEAD
+    tail: int            # joint index or J.LEAF
+    hint: tuple = ()     # (a, b): X axis along a - b
+    child: int = -1      # the limb's far joint (hand / foot) for the hinge plane
+    sign: float = 1.0    # hinge axis = sign * (bone dir x child dir)
+    asf: np.ndarray | None = None   # clavicle frame for the closed-form ry/rz
+    asf_sign: float = 1.0
+
+
+def _rules(limits_for_frames: Limits) -> list[_BoneRule]:
+    rules = []
+    for i, b in enumerate(J.BONES):
+        if b.parent is None:
+            rules.append(_BoneRule(_ROOT, b.head, b.tail, hint=(J.L_HIP, J.R_HIP)))
+        elif b.tail == J.LEAF:
+            rules.append(_BoneRule(_LEAF, b.head, b.tail))
+        elif b.name == "TORSO":
+            rules.append(_BoneRule(_AIM_HINT, b.head, b.tail, hint=(J.L_SHOULDER, J.R_SHOULDER)))
+        elif b.name.endswith("CLAVICLE"):
+            a = limits_for_frames.joints[i].frame
+            rules.append(_BoneRule(_AIM_EULER, b.head, b.tail, asf=a,
+                                   asf_sign=float(np.sign(a[:, 0] @ np.asarray(b.rest_direction)))))
+        elif b.name.endswith(("_SHOULDER", "_HIP")):
+            child_bone = J.BONES[J.BONE_INDEX[b.name.replace("SHOULDER", "ELBOW").replace("HIP", "KNEE")]]
+            # Flexion carries the far segment forward (elbow) or backward (knee): the hinge axis sign
+            # that makes flexion the positive/negative rotation about the bone's X, as the rest frame has it.
+            flex = J.FORWARD if b.name.endswith("_SHOULDER") else -J.FORWARD
+            rest = J.REST_FRAMES[i]
+            sign = float(np.sign(np.cross(rest[:, 1], flex) @ rest[:, 0]))
+            rules.append(_BoneRule(_AIM_HINGE, b.head, b.tail, child=child_bone.tail, sign=sign))
+        elif b.name.endswith(("_ELBOW", "_KNEE")):
+            rules.append(_BoneRule(_HINGE, b.head, b.tail))
+        else:
+            rules.append(_BoneRule(_AIM_MIN, b.head, b.tail))
+    return rules
+
+
+def _smoothstep(x, lo, hi):
+    t = np.clip((x - lo) / (hi - lo), 0.0, 1.0)
+    return t * t * (3 - 2 * t)
+
+
+def _wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def _ffill(ok: np.ndarray, values: np.ndarray, seed) -> np.ndarray:
+    """values[f] where ok[f], else the last ok value before f, else ``seed``."""
+    if ok.all():
+        return values
+    idx = np.where(ok, np.arange(len(ok)), -1)
+    np.maximum.accumulate(idx, out=idx)
+    held = values[np.maximum(idx, 0)]
+    seeded = idx < 0
+    if seeded.any():
+        held = held.copy()
+        held[seeded] = seed
+    return held
+
+
+@dataclass
+class _State:
+    local: np.ndarray     # (B, 3, 3) last parent-relative rotation per bone
+    twist: np.ndarray     # (B,) last twist angle relative to the carried frame
+    anchor: np.ndarray    # (B,) twist of the last fully bent frame (limbs)
+    pelvis: np.ndarray    # (3,) last pelvis head, armature space
+    quat: np.ndarray      # (B, 4) last output, for sign continuity
+
+    @classmethod
+    def rest(cls, fit: SkeletonFit) -> "_State":
+        b = len(fit.bone_names)
+        q = np.zeros((b, 4))
+        q[:, 0] = 1
+        return cls(np.tile(np.eye(3), (b, 1, 1)), np.zeros(b), np.zeros(b), fit.rest_heads[0].copy(), q)
+
+
+class PoseSolver:
+    """Joint positions -> pose. ``limits``: True (the thesis's table), False, or a ``Limits``.
+    ``floor``: a 4x4 from :func:`floor_transform` applied to every input (None = the inputs are
+    already in the level floor frame)."""
+
+    def __init__(self, fit: SkeletonFit, limits: bool | Limits = True, floor: np.ndarray | None = None):
+        self.fit = fit
+        if limits is True:
+            self.limits: Limits | None = thesis_limits()
+        elif limits is False or limits is None:
+            self.limits = None
+        else:
+            self.limits = limits
+        self.floor = None if floor is None else np.asarray(floor, float)
+        self._rules = _rules(self.limits or thesis_limits())
+        self._state = _State.rest(fit)
+        self._frames = fit.rest_frames
+        self._frames_t = np.swapaxes(fit.rest_frames, -1, -2)
+
+    def reset(self) -> None:
+        """Forget the held pose (a new performer or a new take)."""
+        self._state = _State.rest(self.fit)
+
+    # -- public API ------------------------------------------------------------------------------
+    def solve_frame(self, positions_m, valid) -> tuple[np.ndarray, np.ndarray]:
+        """One live frame: (local_quats (B, 4) wxyz, root_location (3,)). Holds the last good pose."""
+        q, loc, _, _ = self._solve(np.asarray(positions_m, float)[None], np.asarray(valid, bool)[None],
+                                   self._state)
+        return q[0], loc[0]
+
+    def solve_track(self, positions_m, valid) -> Motion:
+        """A whole take, vectorised over frames, from the rest pose (the live state is untouched)."""
+        p = np.asarray(positions_m, float)
+        v = np.asarray(valid, bool)
+        if p.ndim != 3 or p.shape[1:] != (J.JOINT_COUNT, 3) or v.shape != p.shape[:2]:
+            raise ValueError(f"solve_track: expected positions (F, 15, 3) and valid (F, 15), "
+                             f"got {p.shape} and {v.shape}")
+        if self.limits is not None:
+            self.limits.reset_counts()
+        q, loc, solved, pelvis = self._solve(p, v, _State.rest(self.fit))
+        report = self.limits.violation_report() if self.limits is not None else {}
+        return Motion(self.fit.bone_names, q, loc, solved, pelvis, report)
+
+    # -- the kernel --------------------------------------------------------------------------------
+    def _solve(self, p: np.ndarray, v: np.ndarray, st: _State):
+        f = len(p)
+        nb = len(self.fit.bone_names)
+        if self.floor is not None:
+            p = p @ self.floor[:3, :3].T + self.floor[:3, 3]
+        v = v & np.isfinite(p).all(axis=-1)
+        p = np.where(v[..., None], p, 0.0)
+        pelvis = 0.5 * (p[:, J.L_HIP] + p[:, J.R_HIP])
+        pelvis_ok = v[:, J.L_HIP] & v[:, J.R_HIP]
+
+        world = np.empty((f, nb, 3, 3))
+        local = np.empty((f, nb, 3, 3))
+        solved = np.zeros((f, nb), bool)
+        eye = np.broadcast_to(np.eye(3), (f, 3, 3))
+        for b, rule in enumerate(self._rules):
+            parent = self.fit.parents[b]
+            dp = eye if parent < 0 else world[:, parent]
+            rest = self._frames[b]
+            if rule.kind == _LEAF:
+                q = eye
+                ok = solved[:, parent]
+            elif rule.kind == _HINGE:
+                q, ok = self._hinge(p, v, dp, rest, rule)
+            else:
+                q, ok = self._aim(p, v, pelvis, pelvis_ok, dp, rest, rule, b, st)
+            if self.limits is not None and rule.kind != _LEAF:
+                q = self.limits.clamp(b, q, count=ok)
+            if rule.kind != _LEAF:
+                q = _ffill(ok, q, st.local[b])
+                st.local[b] = q[-1]
+            local[:, b] = q
+            world[:, b] = dp @ q
+            solved[:, b] = ok
+
+        pel = _ffill(pelvis_ok, pelvis, st.pelvis)
+        st.pelvis = pel[-1].copy()
+        basis = self._frames_t[None] @ local @ self._frames[None]
+        quats = make_sign_continuous(matrix_to_quat(basis), st.quat)
+        st.quat = quats[-1].copy()
+        root_loc = (pel - self.fit.rest_heads[0]) @ self._frames[0]
+        return quats, root_loc, solved, pel
+
+    def _aim(self, p, v, pelvis, pelvis_ok, dp, rest, rule: _BoneRule, b: int, st: _State):
+        if rule.head == J.PELVIS_HEAD:
+            hp, hv = pelvis, pelvis_ok
+        else:
+            hp, hv = p[:, rule.head], v[:, rule.head]
+        y, n = normalize(p[:, rule.tail] - hp)
+        ok = hv & v[:, rule.tail] & (n > MIN_SEGMENT_M)
+        dpt = np.swapaxes(dp, -1, -2)
+
+        if rule.kind == _AIM_EULER:
+            a = rule.asf
+            d = np.einsum("ij,fj->fi", a.T, np.einsum("fij,fj->fi", dpt, y)) * rule.asf_sign
+            ok &= np.hypot(d[:, 0], d[:, 1]) > 0.2   # pointing straight forward/back: no clavicle
+            ry = np.arcsin(np.clip(-d[:, 2], -1, 1))
+            rz = np.arctan2(d[:, 1], d[:, 0])
+            e = euler_to_matrix(np.stack([np.zeros_like(ry), ry, rz], -1), "XYZ")
+            return a @ e @ a.T, ok
+
+        carried = dp @ rest
+        cx, cy = carried[..., 0], carried[..., 1]
+        xm = swing_vector(cx, cy, y)
+        opposite = np.sum(cy * y, -1) < -0.99
+        if opposite.any():
+            xm = np.where(opposite[:, None], cx, xm)
+        xm, xn = normalize(xm - y * np.sum(xm * y, -1, keepdims=True))
+        ok &= xn > 1e-6
+
+        if rule.kind == _AIM_MIN:
+            phi = np.zeros(len(y))
+        else:
+            if rule.kind == _AIM_HINGE:
+                d2, n2 = normalize(p[:, rule.child] - p[:, rule.tail])
+                tw_ok = v[:, rule.child] & v[:, rule.tail] & (n2 > MIN_SEGMENT_M)
+                cr = np.cross(y, d2)
+                sin_b = np.linalg.norm(cr, axis=-1)
+                bend = np.degrees(np.arctan2(sin_b, np.sum(y * d2, -1)))
+                w = _smoothstep(bend, BEND_FREE_DEG, BEND_FULL_DEG)
+                xh, _ = normalize(cr * rule.sign)
+                phi_h = np.where(sin_b > 1e-9, signed_angle(xm, xh, y), 0.0)
+                # The twist of the last fully bent frame, carried (relative to the parent's
+                # frame) while the limb is straight; blended toward the new plane as it bends.
+                full = tw_ok & ok & (w >= 1.0)
+                anchor = _ffill(full, phi_h, st.anchor[b])
+                st.anchor[b] = anchor[-1]
+                phi_m = anchor + w * _wrap(phi_h - anchor)
+            else:
+                ia, ib = rule.hint
+                h = p[:, ia] - p[:, ib]
+                hn = np.linalg.norm(h, axis=-1)
+                hp_ = h - y * np.sum(h * y, -1, keepdims=True)
+                xh, hpn = normalize(hp_)
+                tw_ok = v[:, ia] & v[:, ib] & (hn > MIN_SEGMENT_M) & (hpn > 0.3 * hn)
+                phi_m = signed_angle(xm, xh, y)
+            if rule.kind == _ROOT:
+                # Without the hips line there is no pelvis orientation worth having: hold it whole.
+                ok &= tw_ok
+            tw_ok &= ok
+            phi = _ffill(tw_ok, phi_m, st.twist[b])
+            st.twist[b] = phi[-1]
+        x = rotate_about(xm, y, phi)
+        z = np.cross(x, y)
+        m = np.stack([x, y, z], axis=-1)
+        q = dpt @ m @ rest.T
+        return q, ok
+
+    def _hinge(self, p, v, dp, rest, rule: _BoneRule):
+        d, n = normalize(p[:, rule.tail] - p[:, rule.head])
+        carried = dp @ rest
+        a = np.sum(d * carried[..., 1], -1)
+        c = np.sum(d * carried[..., 2], -1)
+        ok = v[:, rule.head] & v[:, rule.tail] & (n > MIN_SEGMENT_M) & (np.hypot(a, c) > 0.3)
+        theta = np.arctan2(c, a)
+        return rest @ rot_x(theta) @ rest.T, ok
+
+
+def forward_kinematics(fit: SkeletonFit, local_quats, root_location, return_world: bool = False):
+    """Joint positions (F, 15, 3) in armature space from pose-bone rotations and the root location,
+    exactly as Blender poses the armature (see the module docstring). With ``return_world`` also
+    the bones' armature-space rotations D (F, B, 3, 3) and heads (F, B, 3)."""
+    q = np.asarray(local_quats, float)
+    loc = np.asarray(root_location, float)
+    if q.ndim == 2:
+        q, loc = q[None], loc[None]
+    basis = quat_to_matrix(q)
+    frames = fit.rest_frames
+    nb = len(fit.bone_names)
+    f = len(q)
+    world = np.empty((f, nb, 3, 3))
+    heads = np.empty((f, nb, 3))
+    for b in range(nb):
+        parent = fit.parents[b]
+        rel = frames[b] @ basis[:, b] @ frames[b].T
+        if parent < 0:
+            world[:, b] = rel
+            heads[:, b] = fit.rest_heads[b] + loc @ frames[b].T
+        else:
+            world[:, b] = world[:, parent] @ rel
+            offset = fit.rest_heads[b] - fit.rest_heads[parent]
+            heads[:, b] = heads[:, parent] + world[:, parent] @ offset
+    joints = heads[:, JOINT_BONE]
+    if return_world:
+        return joints, world, heads
+    return joints
+
+
+# -- the floor ---------------------------------------------------------------------------------
+
+@dataclass
+class FloorEstimate:
+    matrix: np.ndarray      # (4, 4) Blender-space sensor coordinates -> level floor frame
+    method: str             # "floor plane", "feet plane", "feet line", "feet level", "pelvis", "none"
+    normal: np.ndarray      # the floor's up normal in sensor (Blender-axes) coordinates
+    offset: float           # n . x of the floor's points, metres
+    tilt_deg: float         # angle between the camera's up and the floor normal
+
+    @property
+    def camera_height(self) -> float:
+        return -self.offset
+
+
+def _level_transform(n: np.ndarray, offset: float) -> np.ndarray:
+    """Rotate ``n`` onto +Z by the minimal rotation (keeps the camera's heading) and drop the floor to z = 0."""
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(n, z)
+    ang = np.arctan2(np.linalg.norm(axis), n @ z)
+    r = axis_angle_to_matrix(axis, ang) if np.linalg.norm(axis) > 1e-12 else np.eye(3)
+    t = np.eye(4)
+    t[:3, :3] = r
+    t[:3, 3] = (0.0, 0.0, -offset)
+    return t
+
+
+def _robust_normal(normals: np.ndarray) -> np.ndarray:
+    n, _ = normalize(np.median(normals, axis=0))
+    close = normals @ n > np.cos(np.radians(5))
+    if close.any():
+        n, _ = normalize(normals[close].mean(axis=0))
+    return n
+
+
+def _fit_plane(points: np.ndarray, up: np.ndarray):
+    """Least-squares plane through points, trimmed of outliers: (normal toward ``up``, centroid, spreads)."""
+    keep = np.ones(len(points), bool)
+    for _ in range(3):
+        c = points[keep].mean(axis=0)
+        _, s, vt = np.linalg.svd(points[keep] - c, full_matrices=False)
+        n = vt[2] if vt[2] @ up >= 0 else -vt[2]
+        r = (points - c) @ n
+        mad = 1.4826 * np.median(np.abs(r[keep]))
+        new = np.abs(r) <= max(3 * mad, 0.02)
+        if new.sum() < 10 or (new == keep).all():
+            break
+        keep = new
+    spreads = s / np.sqrt(max(keep.sum(), 1))
+    return n, c, spreads, vt
+
+
+def _leg_length(p: np.ndarray, v: np.ndarray) -> float | None:
+    lens = []
+    for hip, knee, foot in ((J.L_HIP, J.L_KNEE, J.L_FOOT), (J.R_HIP, J.R_KNEE, J.R_FOOT)):
+        ok = v[:, hip] & v[:, knee] & v[:, foot]
+        if ok.any():
+            lens.append(np.linalg.norm(p[ok, hip] - p[ok, knee], axis=-1)
+                        + np.linalg.norm(p[ok, knee] - p[ok, foot], axis=-1))
+    if not lens:
+        return None
+    return float(np.median(np.concatenate(lens)))
+
+
+# Feet must cover this much floor (standard deviation along a principal direction, metres) before
+# their plane is trusted for the camera's tilt; below it the camera is assumed level about that axis.
+MIN_FOOT_SPREAD_M = 0.12
+MAX_FOOT_TILT_DEG = 35.0
+
+
+def estimate_floor(positions_m, valid, floor_point_m=None, floor_normal=None,
+                   foot_joint_height: float | None = None) -> FloorEstimate:
+    """See :func:`floor_transform`; also says how the floor was found."""
+    p = np.asarray(positions_m, float)
+    v = np.asarray(valid, bool) & np.isfinite(p).all(axis=-1)
+    up = np.array([0.0, 0.0, 1.0])
+
+    if floor_point_m is not None and floor_normal is not None:
+        fp = np.asarray(floor_point_m, float).reshape(-1, 3)
+        fn = np.asarray(floor_normal, float).reshape(-1, 3)
+        nn, nlen = normalize(fn)
+        ok = np.isfinite(fp).all(-1) & np.isfinite(fn).all(-1) & (nlen > 1e-6)
+        if ok.any():
+            nn = nn[ok]
+            nn = np.where((nn @ up)[:, None] < 0, -nn, nn)  # the floor's normal points up
+            n = _robust_normal(nn)
+            off = float(np.median(fp[ok] @ n))
+            return FloorEstimate(_level_transform(n, off), "floor plane", n, off,
+                                 float(np.degrees(np.arccos(np.clip(n @ up, -1, 1)))))
+
+    leg = _leg_length(p, v)
+    ankle = foot_joint_height if foot_joint_height is not None else (
+        ANKLE_HEIGHT_PER_LEG * leg if leg is not None else 0.07)
+    n = up
+    method = "feet level"
+    pts = None
+    for _ in range(3):
+        heights, pts = stance_foot_heights(p, v, n)
+        if pts is None or len(pts) < 10:
+            pts = None
+            break
+        normal, _, spread, vt = _fit_plane(pts, n)
+        tilt_ok = np.degrees(np.arccos(np.clip(normal @ up, -1, 1))) < MAX_FOOT_TILT_DEG
+        if spread[1] >= MIN_FOOT_SPREAD_M and tilt_ok:
+            n, method = normal, "feet plane"
+        elif spread[0] >= MIN_FOOT_SPREAD_M:
+            # The feet moved along one line on the floor: the floor contains that direction, so
+            # correct the tilt along it and assume none across it.
+            e1 = vt[0]
+            cand, _ = normalize(up - e1 * (up @ e1))
+            if np.degrees(np.arccos(np.clip(cand @ up, -1, 1))) < MAX_FOOT_TILT_DEG:
+                n, method = cand, "feet line"
+    if pts is not None:
+        heights, _ = stance_foot_heights(p, v, n)
+        off = float(np.percentile(heights, STANCE_PERCENTILE)) - ankle
+    elif (v[:, J.L_HIP] & v[:, J.R_HIP]).any():
+        # No feet: a standing performer's trunk is vertical on average, so its median direction
+        # stands in for the floor normal, and the hips are a leg's length above the floor.
+        ok = v[:, J.L_HIP] & v[:, J.R_HIP]
+        pel = J.pelvis_point(p[ok])
+        trunk_ok = v[ok, J.NECK]
+        if trunk_ok.sum() >= 10:
+            cand, _ = normalize(np.median(normalize(p[ok][trunk_ok, J.NECK] - pel[trunk_ok])[0], axis=0))
+            if np.degrees(np.arccos(np.clip(cand @ up, -1, 1))) < MAX_FOOT_TILT_DEG:
+                n = cand
+        if leg is None:
+            thighs = [np.linalg.norm(p[m, h] - p[m, k], axis=-1)
+                      for h, k in ((J.L_HIP, J.L_KNEE), (J.R_HIP, J.R_KNEE))
+                      for m in [v[:, h] & v[:, k]] if m.any()]
+            # Thigh and shin are about equal (Winter 0.245 H and 0.246 H); else a 1.75 m adult.
+            leg = 2 * float(np.median(np.concatenate(thighs))) if thighs else 0.53 * 1.75 - 0.07
+            ankle = foot_joint_height if foot_joint_height is not None else ANKLE_HEIGHT_PER_LEG * leg
+        off = float(np.median(pel @ n)) - leg - ankle
+        method = "pelvis"
+    else:
+        return FloorEstimate(np.eye(4), "none", up, 0.0, 0.0)
+    return FloorEstimate(_level_transform(n, off), method, n, off,
+                         float(np.degrees(np.arccos(np.clip(n @ up, -1, 1)))))
+
+
+def floor_transform(positions_m, valid, floor_point_m=None, floor_normal=None,
+                    foot_joint_height: float | None = None) -> np.ndarray:
+    """4x4 mapping Blender-space sensor coordinates (metres) to a level world, floor at z = 0.
+
+    ``floor_point_m`` / ``floor_normal`` (F, 3): the stream's floor plane per frame, already in
+    Blender axes (``joints.nite_to_blender`` / ``nite_direction_to_blender``), NaN rows where the
+    stream had none; the robust normal is the mean of the normals within 5 degrees of their median,
+    the offset the median over frames. Without a plane the floor comes from the feet: per frame the
+    lower foot (the stance foot), a trimmed plane fit through those points gives the camera's tilt
+    when they cover the floor in two directions (a line of steps fixes the tilt along it only; a
+    performer standing still leaves the camera assumed level), and the 10th percentile of their
+    heights minus the foot joint's own height above the floor (``foot_joint_height``, by default
+    in proportion to the leg, see ``skeleton_fit.ANKLE_HEIGHT_PER_LEG``) gives the floor.
+
+    The rotation is the minimal one taking the floor normal to +Z, so the camera keeps its heading
+    and sits at (0, 0, camera height). Distances are untouched: real metres, no rescaling.
+    """
+    return estimate_floor(positions_m, valid, floor_point_m, floor_normal, foot_joint_height).matrix
+
+
+def apply_transform(matrix: np.ndarray, positions) -> np.ndarray:
+    """Apply a 4x4 to points (..., 3); NaNs stay NaN."""
+    m = np.asarray(matrix, float)
+    return np.asarray(positions, float) @ m[:3, :3].T + m[:3, 3]

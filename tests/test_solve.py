@@ -1,0 +1,330 @@
+"""The solver against forward kinematics: poses are made by FK from random local rotations inside the
+thesis's limits, turned into joint positions, solved, and compared with what made them."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kinect_mocap.core import joints as J
+from kinect_mocap.core.limits import thesis_limits
+from kinect_mocap.core.rotations import (axis_angle_to_matrix, euler_to_matrix, matrix_angle,
+                                         matrix_to_quat, quat_angle, quat_to_matrix)
+from kinect_mocap.core.skeleton_fit import build_rest_skeleton
+from kinect_mocap.core.solve import (BEND_FULL_DEG, PoseSolver, apply_transform, estimate_floor,
+                                     floor_transform, forward_kinematics)
+
+LENGTHS = dict(PELVIS=0.21, TORSO=0.29, NECK=0.22, LEFT_CLAVICLE=0.17, RIGHT_CLAVICLE=0.17,
+               LEFT_SHOULDER=0.29, RIGHT_SHOULDER=0.29, LEFT_ELBOW=0.26, RIGHT_ELBOW=0.26,
+               LEFT_HIP=0.43, RIGHT_HIP=0.43, LEFT_KNEE=0.42, RIGHT_KNEE=0.42)
+LIMITS = thesis_limits()
+B = J.BONE_COUNT
+BI = J.BONE_INDEX
+
+
+def make_fit():
+    return build_rest_skeleton(LENGTHS, 0.1, 0.07)
+
+
+def _swing(rng, n, rest_dir, max_deg):
+    """Rotations about axes perpendicular to ``rest_dir``: zero twist, as the solver's minimal one."""
+    a = rng.normal(size=(n, 3))
+    a -= np.outer(a @ rest_dir, rest_dir)
+    return axis_angle_to_matrix(a, np.radians(rng.uniform(0, max_deg, n)))
+
+
+def _asf(bone, angles_deg):
+    lim = LIMITS.joints[BI[bone]]
+    return lim.frame @ euler_to_matrix(np.radians(angles_deg), lim.order) @ lim.frame.T
+
+
+def _side_pair(rng, n, name, lo, hi):
+    """Left angles uniform in [lo, hi] (the left table's sub-range); right: its own left-range sample
+    mirrored (rx, -ry, -rz), so both sides are inside their limits."""
+    out = {}
+    for side in ("LEFT", "RIGHT"):
+        a = rng.uniform(lo, hi, (n, 3))
+        if side == "RIGHT":
+            a[:, 1:] *= -1
+        out[f"{side}_{name}"] = _asf(f"{side}_{name}", a)
+    return out
+
+
+def random_pose(rng, n, within_limits=True):
+    """Parent-relative armature-space rotations Q (n, B, 3, 3) the solver can recover exactly:
+    limbs bent enough to define their hinge plane, swing-only NECK, symmetric clavicles."""
+    q = np.tile(np.eye(3), (n, B, 1, 1))
+    if within_limits:
+        q[:, BI["PELVIS"]] = _asf("PELVIS", np.c_[np.zeros(n), rng.uniform(-80, 80, n), np.zeros(n)])
+    else:
+        q[:, BI["PELVIS"]] = axis_angle_to_matrix(rng.normal(size=(n, 3)), rng.uniform(0, np.pi, n))
+    q[:, BI["TORSO"]] = axis_angle_to_matrix(rng.normal(size=(n, 3)), np.radians(rng.uniform(0, 40, n)))
+    q[:, BI["NECK"]] = _swing(rng, n, J.UP, 30)
+    clav = np.c_[np.zeros(n), rng.uniform(-15, 10, n), rng.uniform(0, 18, n)]
+    q[:, BI["LEFT_CLAVICLE"]] = _asf("LEFT_CLAVICLE", clav)
+    q[:, BI["RIGHT_CLAVICLE"]] = _asf("RIGHT_CLAVICLE", clav * [1, -1, -1])
+    for k, v in _side_pair(rng, n, "SHOULDER", [-80, -80, -80], [55, 80, 80]).items():
+        q[:, BI[k]] = v
+    for k, v in _side_pair(rng, n, "HIP", [-110, -60, -60], [15, 60, 50]).items():
+        q[:, BI[k]] = v
+    for side in ("LEFT", "RIGHT"):
+        q[:, BI[f"{side}_ELBOW"]] = _asf(f"{side}_ELBOW", np.c_[rng.uniform(BEND_FULL_DEG + 5, 150, n),
+                                                               np.zeros(n), np.zeros(n)])
+        q[:, BI[f"{side}_KNEE"]] = _asf(f"{side}_KNEE", np.c_[rng.uniform(BEND_FULL_DEG + 5, 105, n),
+                                                             np.zeros(n), np.zeros(n)])
+    return q
+
+
+def to_basis(fit, q):
+    r = fit.rest_frames
+    return matrix_to_quat(np.swapaxes(r, -1, -2)[None] @ q @ r[None])
+
+
+def posed(fit, rng, n, within_limits=True):
+    q = random_pose(rng, n, within_limits)
+    quats = to_basis(fit, q)
+    root = rng.uniform([-0.5, -0.3, -0.5], [0.5, 0.2, 0.5], (n, 3))
+    return quats, root, forward_kinematics(fit, quats, root)
+
+
+def test_fk_rest_pose_is_the_fit():
+    fit = make_fit()
+    q = np.zeros((1, B, 4))
+    q[..., 0] = 1
+    pos = forward_kinematics(fit, q, np.zeros((1, 3)))
+    np.testing.assert_allclose(pos[0], fit.joint_rest_positions(), atol=1e-12)
+
+
+def test_fk_root_location_is_in_the_pelvis_rest_axes():
+    fit = make_fit()
+    q = np.zeros((1, B, 4))
+    q[..., 0] = 1
+    # PELVIS rest axes: X = +X, Y = +Z (up), Z = -Y (forward): location (1, 2, 3) moves by (1, -3, 2).
+    pos = forward_kinematics(fit, q, np.array([[1.0, 2.0, 3.0]]))
+    np.testing.assert_allclose(pos[0] - fit.joint_rest_positions(), np.tile([1.0, -3.0, 2.0], (15, 1)),
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize("limits", [True, False])
+def test_known_rotations_recovered(limits):
+    rng = np.random.default_rng(1 if limits else 2)
+    fit = make_fit()
+    quats, root, pos = posed(fit, rng, 400, within_limits=limits)
+    motion = PoseSolver(fit, limits=limits).solve_track(pos, np.ones(pos.shape[:2], bool))
+    err = np.degrees(quat_angle(motion.local_quats, quats))
+    assert err.max() < 0.5, {J.BONES[b].name: err[:, b].max() for b in range(B)}
+    np.testing.assert_allclose(motion.root_location, root, atol=1e-9)
+    np.testing.assert_allclose(forward_kinematics(fit, motion.local_quats, motion.root_location), pos,
+                               atol=1e-6)
+    assert motion.solved[:, [BI[n] for n in ("PELVIS", "LEFT_ELBOW", "RIGHT_KNEE")]].all()
+    if limits:
+        assert motion.limit_violations == {}
+
+
+def test_live_path_matches_the_track_path():
+    rng = np.random.default_rng(3)
+    fit = make_fit()
+    _, _, pos = posed(fit, rng, 30)
+    valid = rng.random(pos.shape[:2]) > 0.15
+    track = PoseSolver(fit).solve_track(pos, valid)
+    live = PoseSolver(fit)
+    for f in range(len(pos)):
+        q, loc = live.solve_frame(pos[f], valid[f])
+        np.testing.assert_allclose(q, track.local_quats[f], atol=1e-12)
+        np.testing.assert_allclose(loc, track.root_location[f], atol=1e-12)
+
+
+def _arm_sweep(fit, bends_deg, upper=(0.0, 30.0, -60.0)):
+    """The left elbow straightening and bending again under a fixed, twisted upper arm:
+    (joint positions, the upper arm's true armature-space rotation)."""
+    n = len(bends_deg)
+    q = np.tile(np.eye(3), (n, B, 1, 1))
+    q[:, BI["LEFT_SHOULDER"]] = _asf("LEFT_SHOULDER", np.tile(upper, (n, 1)))
+    q[:, BI["LEFT_ELBOW"]] = _asf("LEFT_ELBOW", np.c_[bends_deg, np.zeros(n), np.zeros(n)])
+    pos, world, _ = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)), return_world=True)
+    return pos, world[:, BI["LEFT_SHOULDER"]]
+
+
+def test_twist_stable_through_a_straightening_arm():
+    fit = make_fit()
+    bends = np.concatenate([np.linspace(90, 0, 91), np.linspace(0, 90, 91)])
+    rng = np.random.default_rng(4)
+    pos, truth = _arm_sweep(fit, bends)
+    pos += rng.normal(scale=0.002, size=pos.shape)   # 2 mm of sensor noise on every joint
+    motion = PoseSolver(fit).solve_track(pos, np.ones(pos.shape[:2], bool))
+    _, world, _ = forward_kinematics(fit, motion.local_quats, motion.root_location, return_world=True)
+    upper = world[:, BI["LEFT_SHOULDER"]]
+    step = np.degrees(matrix_angle(upper[1:], upper[:-1]))
+    # A 1-degree step of the elbow never swings or spins the upper arm by more than noise does,
+    # and never flips it; straight, the arm keeps the twist it had when last bent.
+    assert step.max() < 8.0, step.max()
+    err = np.degrees(matrix_angle(upper, truth))
+    assert err.max() < 8.0, err.max()
+    assert np.isfinite(motion.local_quats).all()
+
+
+def test_straight_from_the_start_then_bending_has_no_jump():
+    fit = make_fit()
+    bends = np.concatenate([np.zeros(20), np.linspace(0, 90, 91)])
+    pos, truth = _arm_sweep(fit, bends, upper=(-40.0, 70.0, 20.0))
+    motion = PoseSolver(fit).solve_track(pos, np.ones(pos.shape[:2], bool))
+    _, world, _ = forward_kinematics(fit, motion.local_quats, motion.root_location, return_world=True)
+    upper = world[:, BI["LEFT_SHOULDER"]]
+    step = np.degrees(matrix_angle(upper[1:], upper[:-1]))
+    # Straight, the twist is the minimal one; it turns to the hinge plane over the blend band only.
+    assert step.max() < 15.0, step.max()
+    bent = bends > BEND_FULL_DEG
+    assert np.degrees(matrix_angle(upper[bent], truth[bent])).max() < 1e-6
+
+
+def test_bent_arm_twist_follows_the_hinge_plane():
+    fit = make_fit()
+    pos, _ = _arm_sweep(fit, np.full(5, 60.0))
+    motion = PoseSolver(fit).solve_track(pos, np.ones(pos.shape[:2], bool))
+    got = quat_to_matrix(motion.local_quats[:, BI["LEFT_SHOULDER"]])
+    want = quat_to_matrix(to_basis(fit, np.tile(_asf("LEFT_SHOULDER", (0.0, 30.0, -60.0)), (5, B, 1, 1))))
+    assert np.degrees(matrix_angle(got, want[:, BI["LEFT_SHOULDER"]])).max() < 1e-6
+
+
+def _assert_finite(motion):
+    assert np.isfinite(motion.local_quats).all()
+    assert np.isfinite(motion.root_location).all()
+    np.testing.assert_allclose(np.linalg.norm(motion.local_quats, axis=-1), 1.0, atol=1e-9)
+
+
+def test_degenerate_inputs_hold_the_last_good_pose():
+    rng = np.random.default_rng(5)
+    fit = make_fit()
+    _, _, pos = posed(fit, rng, 8)
+    valid = np.ones(pos.shape[:2], bool)
+    pos[2] = np.nan                                   # lost tracking: all NaN
+    valid[3, J.L_ELBOW] = False                       # one missing joint
+    pos[4, J.L_HAND] = pos[4, J.L_ELBOW]              # coincident joints
+    pos[5, J.R_HAND] = 2 * pos[5, J.R_ELBOW] - pos[5, J.R_SHOULDER]  # exactly straight arm
+    pos[6, J.L_HIP] = pos[6, J.R_HIP]                 # hips collapsed onto each other
+    pos[7, J.TORSO] = np.inf
+    motion = PoseSolver(fit).solve_track(pos, valid)
+    _assert_finite(motion)
+    q = motion.local_quats
+    held = quat_angle(q[2], q[1])
+    assert held.max() < 1e-9 and not motion.solved[2].any()
+    np.testing.assert_allclose(motion.root_location[2], motion.root_location[1])
+    for b in ("LEFT_SHOULDER", "LEFT_ELBOW"):
+        assert not motion.solved[3, BI[b]]
+        assert quat_angle(q[3, BI[b]], q[2, BI[b]]) < 1e-9
+    assert motion.solved[3, BI["RIGHT_ELBOW"]]
+    assert not motion.solved[4, BI["LEFT_ELBOW"]]
+    assert motion.solved[5, BI["RIGHT_ELBOW"]] and motion.solved[5, BI["RIGHT_SHOULDER"]]
+    assert not motion.solved[6, BI["PELVIS"]]
+    assert not motion.solved[7, BI["PELVIS"]] and not motion.solved[7, BI["TORSO"]]
+
+
+def test_nothing_ever_seen_gives_the_rest_pose():
+    fit = make_fit()
+    pos = np.full((4, 15, 3), np.nan)
+    motion = PoseSolver(fit).solve_track(pos, np.zeros((4, 15), bool))
+    _assert_finite(motion)
+    np.testing.assert_allclose(motion.local_quats[..., 0], 1.0)
+    np.testing.assert_allclose(motion.root_location, 0.0)
+    live = PoseSolver(fit)
+    q, loc = live.solve_frame(pos[0], np.zeros(15, bool))
+    assert np.isfinite(q).all() and np.isfinite(loc).all()
+
+
+def test_random_garbage_never_produces_nan():
+    rng = np.random.default_rng(6)
+    fit = make_fit()
+    pos = rng.normal(size=(300, 15, 3))
+    pos[rng.random(pos.shape[:2]) < 0.1] = 0.0       # clusters of coincident joints at the origin
+    valid = rng.random(pos.shape[:2]) > 0.2
+    for limits in (True, False):
+        _assert_finite(PoseSolver(fit, limits=limits).solve_track(pos, valid))
+
+
+def test_quaternions_are_sign_continuous():
+    fit = make_fit()
+    n = 200
+    q = np.tile(np.eye(3), (n, B, 1, 1))
+    yaw = np.linspace(-85, 85, n)
+    q[:, 0] = _asf("PELVIS", np.c_[np.zeros(n), yaw, np.zeros(n)])
+    pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
+    motion = PoseSolver(fit).solve_track(pos, np.ones((n, 15), bool))
+    d = np.sum(motion.local_quats[1:] * motion.local_quats[:-1], axis=-1)
+    assert (d > 0).all()
+
+
+# -- the floor ---------------------------------------------------------------------------------
+
+def _camera(pitch_deg, roll_deg, height):
+    """World (floor frame) -> sensor Blender-space: a camera at ``height`` looking along +Y, tilted."""
+    r = axis_angle_to_matrix([1.0, 0, 0], np.radians(-pitch_deg)) @ axis_angle_to_matrix(
+        [0, 1.0, 0], np.radians(roll_deg))
+    cam = np.array([0.3, -3.0, height])
+    return lambda x: (np.asarray(x) - cam) @ r, r, cam   # rows: r^T (x - cam)
+
+
+def _walk(fit, n=240):
+    """The performer walking a loop over the floor, in the floor frame (truth)."""
+    t = np.linspace(0, 2 * np.pi, n)
+    rng = np.random.default_rng(7)
+    q = random_pose(rng, n)
+    q[:, BI["PELVIS"]] = _asf("PELVIS", np.c_[np.zeros(n), np.zeros(n), np.zeros(n)])
+    for side, phase in (("LEFT", 0.0), ("RIGHT", np.pi)):
+        swing = 25 * np.sin(3 * t + phase)
+        q[:, BI[f"{side}_HIP"]] = _asf(f"{side}_HIP", np.c_[swing, np.zeros(n), np.zeros(n)])
+        q[:, BI[f"{side}_KNEE"]] = _asf(f"{side}_KNEE", np.c_[np.maximum(0, 30 * np.sin(3 * t + phase)),
+                                                             np.zeros(n), np.zeros(n)])
+    root_world = np.c_[1.2 * np.cos(t), 1.0 * np.sin(t), np.zeros(n)]
+    # Lift the pelvis so the lower foot joint sits at its rest height (feet on the floor).
+    pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
+    low = np.minimum(pos[:, J.L_FOOT, 2], pos[:, J.R_FOOT, 2])
+    root_world[:, 2] = fit.foot_joint_height - low
+    loc = root_world @ fit.rest_frames[0]     # armature -> PELVIS rest axes
+    return forward_kinematics(fit, to_basis(fit, q), loc)
+
+
+def test_floor_plane_gives_real_metres_under_a_tilted_camera():
+    fit = make_fit()
+    world = _walk(fit)
+    to_sensor, r, cam = _camera(pitch_deg=14.0, roll_deg=4.0, height=1.1)
+    sensor = to_sensor(world)
+    n = len(world)
+    normal = np.tile(np.array([0, 0, 1.0]) @ r, (n, 1))
+    point = np.tile(to_sensor(np.array([0.5, 1.0, 0.0])), (n, 1))
+    normal[::7] = np.nan                                 # frames without a plane
+    normal[3] = [0.2, 0.1, 0.97]                        # one bad frame, ignored by the robust normal
+    est = estimate_floor(sensor, np.ones((n, 15), bool), point, normal)
+    assert est.method == "floor plane"
+    assert abs(est.camera_height - 1.1) < 1e-9 and abs(est.tilt_deg - np.degrees(np.arccos(r[2, 2]))) < 1e-6
+    motion = PoseSolver(fit, floor=est.matrix).solve_track(sensor, np.ones((n, 15), bool))
+    truth_pelvis = J.pelvis_point(world)
+    np.testing.assert_allclose(motion.armature_space_pelvis[:, 2], truth_pelvis[:, 2], atol=1e-9)
+    # Horizontal distances are real metres too (a rigid map: no rescaling).
+    d_true = np.linalg.norm(np.diff(truth_pelvis, axis=0), axis=-1)
+    d_got = np.linalg.norm(np.diff(motion.armature_space_pelvis, axis=0), axis=-1)
+    np.testing.assert_allclose(d_got, d_true, atol=1e-9)
+    feet = apply_transform(est.matrix, sensor[:, [J.L_FOOT, J.R_FOOT]])
+    assert abs(feet[..., 2].min() - fit.foot_joint_height) < 1e-6
+
+
+def test_floor_from_the_feet_alone():
+    fit = make_fit()
+    world = _walk(fit)
+    to_sensor, r, cam = _camera(pitch_deg=12.0, roll_deg=-3.0, height=0.9)
+    sensor = to_sensor(world)
+    rng = np.random.default_rng(8)
+    sensor += rng.normal(scale=0.005, size=sensor.shape)   # 5 mm of noise
+    valid = np.ones(sensor.shape[:2], bool)
+    est = estimate_floor(sensor, valid, foot_joint_height=fit.foot_joint_height)
+    assert est.method == "feet plane"
+    assert abs(est.tilt_deg - np.degrees(np.arccos(r[2, 2]))) < 1.0
+    levelled = apply_transform(est.matrix, sensor)
+    pelvis_z = J.pelvis_point(levelled)[:, 2]
+    assert np.abs(pelvis_z - J.pelvis_point(world)[:, 2]).mean() < 0.02
+    # Without the foot joint's height given, it is taken in proportion to the leg.
+    est2 = estimate_floor(sensor, valid)
+    assert abs(est2.camera_height - 0.9) < 0.03
+    # No usable feet: a level camera from the pelvis, still finite and sensible.
+    valid[:, [J.L_FOOT, J.R_FOOT]] = False
+    est3 = estimate_floor(sensor, valid)
+    assert est3.method == "pelvis" and abs(est3.camera_height - 0.9) < 0.25
+    assert np.isfinite(floor_transform(np.full((3, 15, 3), np.nan), np.zeros((3, 15), bool))).all()

@@ -399,3 +399,70 @@ def test_ten_thousand_frames_read_fast(tmp_path):
     assert path.stat().st_size < 10_000 * (T.RECORD_HEADER_SIZE + 48 + T.USER_SIZE + T.USER_SIZE_ORIENTED) + 4096
     take = T.read_take(path)
     assert len(take.frames) == 10_000 and take.complete
+
+
+def expected_native_frames():
+    """The frames native/tests/write_stream.cpp writes, from the same formulas."""
+    frames = []
+    j = np.arange(JOINT_COUNT, dtype=np.float32)[:, None]
+    a = np.arange(3, dtype=np.float32)[None, :]
+    for k in range(3):
+        users = [T.UserSkeleton(1, T.SKELETON_TRACKED, (100 * j + 10 * a + k + 0.25).astype(np.float32),
+                                (0.5 * (np.arange(JOINT_COUNT) % 3)).astype(np.float32))]
+        if k == 1:
+            q = np.where((np.arange(JOINT_COUNT) % 2 == 0)[:, None], [0.5, -0.5, 0.5, 0.5], [0, 0, 0, 1])
+            users.append(T.UserSkeleton(-2, T.SKELETON_CALIBRATING, (-1.0 * j - a).astype(np.float32),
+                                        np.ones(JOINT_COUNT, np.float32), q.astype(np.float32),
+                                        (np.arange(JOINT_COUNT) % 2).astype(np.float32)))
+        ts = 1_000_000_000_000 + 33_333 * k
+        if k != 1:
+            frames.append(T.SkeletonFrame(ts, 7 + 2 * k, users, np.array([0, -1000.5, 2500], np.float32),
+                                          np.array([0, 1, 0], np.float32), 0.75))
+        else:
+            frames.append(T.SkeletonFrame(ts, 7 + 2 * k, users))
+    return frames
+
+
+def test_native_header_writes_what_python_reads(tmp_path):
+    """Cross-language test vector: a C++ program using native/include/kinect_mocap_protocol.h."""
+    import shutil
+    gxx = shutil.which("g++")
+    if gxx is None:
+        pytest.skip("g++ not installed: cannot build the native test vector")
+    exe = tmp_path / "write_stream"
+    build = subprocess.run([gxx, "-std=c++17", "-Wall", "-Wextra", "-Werror", "-I", str(REPO / "native/include"),
+                            str(REPO / "native/tests/write_stream.cpp"), "-o", str(exe)],
+                           capture_output=True, text=True, timeout=120)
+    assert build.returncode == 0, build.stderr
+    out = tmp_path / "native.kmt"
+    run = subprocess.run([str(exe), str(out)], capture_output=True, text=True, timeout=30)
+    assert run.returncode == 0, run.stderr
+
+    take = T.read_take(out, strict=True, load_images=True)
+    assert take.complete and take.truncated_at is None
+    assert take.header == T.TakeHeader(1, 'native-test-vector "quoted"\n', True, 29.97, "2026-12-13T00:00:00Z",
+                                       {"helper": "write_stream", "n": 3})
+    expected = expected_native_frames()
+    assert_frames_equal(take.frames, expected)
+    depth, colour = take.images
+    np.testing.assert_array_equal(depth.pixels, (1000 + np.arange(12)).reshape(3, 4))
+    assert depth.timestamp_us == expected[0].timestamp_us + 1
+    np.testing.assert_array_equal(colour.pixels.reshape(-1), [10 * (i // 3) + i % 3 for i in range(12)])
+
+    # Byte for byte: every frame record as Python encodes it, and the end record.
+    data = out.read_bytes()
+    records = [data[o:o + T.RECORD_HEADER_SIZE + struct.unpack_from("<I", data, o + 4)[0]]
+               for o in _record_offsets(data)]
+    kinds = [r[2] for r in records]
+    assert kinds == [T.REC_HEADER, T.REC_FRAME, T.REC_IMAGE, T.REC_IMAGE, T.REC_FRAME, 99, T.REC_FRAME, T.REC_END]
+    assert [r for r in records if r[2] == T.REC_FRAME] == [T.encode_frame(f) for f in expected]
+    assert records[-1] == T.encode_end(3)
+    assert records[2] == T.encode_image("depth", 4, 3, depth.timestamp_us, depth.pixels)
+
+    # And as a stream, fed in pieces.
+    dec = T.StreamDecoder("native")
+    got = []
+    for k in range(0, len(data), 37):
+        got += dec.feed(data[k:k + 37])
+    assert_frames_equal([r for r in got if isinstance(r, T.SkeletonFrame)], expected)
+    assert dec.records_skipped == 1 and dec.ended

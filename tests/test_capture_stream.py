@@ -114,12 +114,16 @@ class RawServer:
 
     def _run(self, data):
         conn, _ = self.sock.accept()
-        for k in range(0, len(data), 700):          # in pieces, split mid-record
-            conn.sendall(data[k:k + 700])
-        conn.shutdown(socket.SHUT_WR)
-        conn.recv(1)
-        conn.close()
-        self.sock.close()
+        try:
+            for k in range(0, len(data), 700):      # in pieces, split mid-record
+                conn.sendall(data[k:k + 700])
+            conn.shutdown(socket.SHUT_WR)
+            conn.recv(1)
+        except OSError:
+            pass                                    # the client hung up first (it stops at corruption)
+        finally:
+            conn.close()
+            self.sock.close()
 
 
 def stream_bytes(take):

@@ -266,3 +266,32 @@ def test_real_format_errors_name_the_line(tmp_path):
     with pytest.raises(I.ImportFormatError, match="expected JSON") as err:
         I.load_kinect_v2_json(js)
     assert err.value.line == 1
+
+
+def test_utkinect_index_restart_is_a_new_sequence(tmp_path):
+    """Two recordings in one file (the frame index starts again): time keeps running forward."""
+    a = shared_path("kinect", "utkinect", "joints_s01_e01.txt").read_text().splitlines()
+    b = shared_path("kinect", "utkinect", "joints_s02_e01.txt").read_text().splitlines()
+    path = tmp_path / "joints_s01_e01.txt"
+    path.write_text("\n".join(a[:100] + b[:50]) + "\n")
+    take = I.load_utkinect(path)
+    track = take.to_track()
+    assert len(track) == 150 and (np.diff(track.time_s) > 0).all()
+    seq = take.header.extra["sequences"]
+    assert [s["rows"] for s in seq] == [100, 50]
+    assert seq[1]["first_frame_index"] == int(b[0].split()[0])
+
+
+def test_msrc12_zero_row_mid_recording_is_a_frame_without_a_user(tmp_path):
+    lines = shared_path("kinect", "msrc12", "P2_2_2_p05.csv").read_text().splitlines()
+    cols = lines[100].split()
+    lines[100] = " ".join([cols[0]] + ["0"] * 80)
+    path = tmp_path / "P2_zero.csv"
+    path.write_text("\n".join(lines) + "\n")
+    take = I.load_msrc12(path)
+    assert len(take.frames) == 519
+    k = 100 - take.header.extra["skipped_leading_rows"]
+    assert take.frames[k].users == []
+    track = take.to_track()
+    assert np.isnan(track.positions_mm[k]).all() and (track.confidence[k] == 0).all()
+    assert track.valid[k - 1].all() and track.valid[k + 1].all()

@@ -12,8 +12,12 @@ The caller polls ``latest()`` / ``drain()`` / ``latest_image()`` and reads ``sta
 """
 from __future__ import annotations
 
+import errno
+import os
+import select
 import socket
 import threading
+import time
 from collections import deque
 from dataclasses import replace
 from pathlib import Path
@@ -148,14 +152,14 @@ class StreamClient:
         decoder = StreamDecoder(self.name)
         try:
             try:
-                sock = socket.create_connection((self.host, self.port), timeout=self.connect_timeout)
+                sock = self._connect()
             except OSError as exc:
                 self._set(ERROR, f"cannot connect to {self.host}:{self.port}: {exc.strerror or exc}")
                 return
-            self._sock = sock
-            if self._stop.is_set():
+            if sock is None:
                 self._set(CLOSED, "closed before the stream started")
                 return
+            self._sock = sock
             sock.settimeout(0.25)   # to notice close() even when the server is silent
             self._set(STREAMING, f"connected to {self.host}:{self.port}, waiting for the stream header")
             while not self._stop.is_set():
@@ -199,6 +203,34 @@ class StreamClient:
                     self.recorder_error = f"{self._recorder.path}: {exc}"
             with self._arrived:
                 self._arrived.notify_all()
+
+    def _connect(self) -> socket.socket | None:
+        """A connected socket, or None if close() came first. Non-blocking with short waits, so
+        close() from the UI never waits out a connect timeout."""
+        deadline = time.monotonic() + self.connect_timeout
+        last: OSError = TimeoutError(errno.ETIMEDOUT, "timed out")
+        for family, kind, proto, _, address in socket.getaddrinfo(self.host, self.port, type=socket.SOCK_STREAM):
+            sock = socket.socket(family, kind, proto)
+            sock.setblocking(False)
+            err = sock.connect_ex(address)
+            while err in (errno.EINPROGRESS, errno.EWOULDBLOCK, errno.EALREADY):
+                if self._stop.is_set():
+                    sock.close()
+                    return None
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    err = errno.ETIMEDOUT
+                    break
+                _, writable, _ = select.select([], [sock], [], min(0.1, remaining))
+                if writable:
+                    err = sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+            if err == 0:
+                sock.setblocking(True)
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                return sock
+            sock.close()
+            last = OSError(err, os.strerror(err))
+        raise last
 
     def _end_of_data(self, decoder: StreamDecoder) -> None:
         if self._stop.is_set():

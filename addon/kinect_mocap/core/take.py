@@ -395,6 +395,10 @@ class Take:
     def __len__(self) -> int:
         return len(self.frames)
 
+    def __repr__(self) -> str:   # the default would print every array of every frame
+        return (f"Take(source={self.header.source!r}, frames={len(self.frames)}, images={len(self.images)}, "
+                f"truncated_at={self.truncated_at}, complete={self.complete})")
+
     def user_ids(self) -> list[int]:
         return sorted({u.user_id for f in self.frames for u in f.users})
 

@@ -390,6 +390,21 @@ def test_bad_frames_are_refused_when_encoding():
         T.encode_image("ir", 2, 2, 0, np.zeros((2, 2)))
     with pytest.raises(TypeError, match="JSON"):
         T.encode_header(T.TakeHeader(extra={"a": object()}))
+    with pytest.raises(ValueError, match="user_id"):
+        T.encode_frame(T.SkeletonFrame(0, 0, [T.UserSkeleton(40000, 2, np.zeros((15, 3)), np.ones(15))]))
+    with pytest.raises(ValueError, match="timestamp_us"):
+        T.encode_frame(T.SkeletonFrame(-1, 0, []))
+
+
+def test_write_take_keeps_frame_order_and_places_images_by_time(tmp_path):
+    frames = make_frames(3)
+    frames[0].timestamp_us, frames[1].timestamp_us, frames[2].timestamp_us = 300, 100, 200   # as given
+    image = T.ImageRecord("depth", 1, 1, 150, np.array([[7]], np.uint16))
+    path = T.write_take(tmp_path / "o.kmt", T.Take(HEADER, frames, images=[image]))
+    back = T.read_take(path, load_images=True)
+    assert [f.timestamp_us for f in back.frames] == [300, 100, 200]
+    kinds = [path.read_bytes()[o + 2] for o in _record_offsets(path.read_bytes())]
+    assert kinds == [T.REC_HEADER, T.REC_IMAGE, T.REC_FRAME, T.REC_FRAME, T.REC_FRAME, T.REC_END]
 
 
 def test_ten_thousand_frames_read_fast(tmp_path):

@@ -19,7 +19,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from ..core.take import (Take, TakeHeader, encode_end, encode_frame, encode_header, encode_image, read_take)
+from ..core.take import (Take, TakeHeader, encode_end, encode_frame, encode_header, encode_image, read_take,
+                         stream_order)
 
 _CHUNK = 64 << 10   # at speed 0, records are sent in batches of about this many bytes
 
@@ -51,10 +52,10 @@ class ReplayServer:
         self._listener = socket.create_server((host, port), reuse_port=False)
         self._listener.settimeout(0.2)
         self.host, self.port = self._listener.getsockname()[:2]
-        # Frames and images merged by time once: the order every client receives.
-        items = [(f.timestamp_us, 1, i) for i, f in enumerate(self.take.frames)]
-        items += [(im.timestamp_us, 0, i) for i, im in enumerate(self.take.images)]
-        self._order = sorted(items)
+        # Frames in their own order, images merged in by time: the order every client receives.
+        frames, images = self.take.frames, self.take.images
+        self._order = [((frames[i] if is_frame else images[i]).timestamp_us, is_frame, i)
+                       for is_frame, i in stream_order(frames, images)]
         self._accept_thread = threading.Thread(target=self._accept_loop, name=f"replay:{self.port}", daemon=True)
         self._accept_thread.start()
 
@@ -84,8 +85,9 @@ class ReplayServer:
         frames, images = self.take.frames, self.take.images
         if not self._order:
             return
-        t_first = self._order[0][0]
-        span = self._order[-1][0] - t_first
+        stamps = [ts for ts, _, _ in self._order]
+        t_first = min(stamps)
+        span = max(stamps) - t_first
         steps = [b[0] - a[0] for a, b in zip(self._order, self._order[1:]) if b[0] > a[0]]
         period = sorted(steps)[len(steps) // 2] if steps else 33_333
         index_span = (frames[-1].frame_index - frames[0].frame_index + 1) if frames else 0

@@ -179,12 +179,20 @@ def encode_frame(frame: SkeletonFrame) -> bytes:
     has_floor = frame.floor_point_mm is not None and frame.floor_normal is not None
     fp = _floats(frame.floor_point_mm, (3,), "floor_point_mm") if has_floor else np.full(3, np.nan, "<f4")
     fn = _floats(frame.floor_normal, (3,), "floor_normal") if has_floor else np.full(3, np.nan, "<f4")
-    parts = [_FRAME.pack(int(frame.timestamp_us), int(frame.frame_index), len(frame.users),
-                         _FRAME_HAS_FLOOR if has_floor else 0, float(frame.floor_confidence) if has_floor else 0.0,
-                         *fp.tolist(), *fn.tolist())]
+    try:
+        parts = [_FRAME.pack(int(frame.timestamp_us), int(frame.frame_index), len(frame.users),
+                             _FRAME_HAS_FLOOR if has_floor else 0,
+                             float(frame.floor_confidence) if has_floor else 0.0, *fp.tolist(), *fn.tolist())]
+    except struct.error as exc:
+        raise ValueError(f"frame {frame.frame_index}: timestamp_us must fit 0..2^64-1, frame_index a signed "
+                         f"64-bit integer, at most 65535 users ({exc})") from None
     for u in frame.users:
         oriented = u.orientations is not None
-        parts.append(_USER.pack(int(u.user_id), int(u.state), _USER_HAS_ORIENTATION if oriented else 0))
+        try:
+            parts.append(_USER.pack(int(u.user_id), int(u.state), _USER_HAS_ORIENTATION if oriented else 0))
+        except struct.error:
+            raise ValueError(f"frame {frame.frame_index}: user_id must be -32768..32767 and state 0..255, "
+                             f"got {u.user_id}, {u.state}") from None
         parts.append(_floats(u.positions_mm, (JOINT_COUNT, 3), "positions_mm").tobytes())
         parts.append(_floats(u.confidence, (JOINT_COUNT,), "confidence").tobytes())
         if oriented:
@@ -714,6 +722,21 @@ class TakeWriter:
         self.close()
 
 
+def stream_order(frames, images) -> list[tuple[bool, int]]:
+    """(is_frame, index) in the order to write or send: frames in their own order, each image just
+    before the first frame not older than it."""
+    order = sorted(range(len(images)), key=lambda i: images[i].timestamp_us)
+    out: list[tuple[bool, int]] = []
+    k = 0
+    for i, f in enumerate(frames):
+        while k < len(order) and images[order[k]].timestamp_us <= f.timestamp_us:
+            out.append((False, order[k]))
+            k += 1
+        out.append((True, i))
+    out.extend((False, j) for j in order[k:])
+    return out
+
+
 def write_take(path, take_or_frames, header: TakeHeader | None = None) -> Path:
     """Write a whole take atomically: a temporary file beside ``path``, fsynced, then renamed over it,
     so ``path`` is never a half file."""
@@ -732,9 +755,7 @@ def write_take(path, take_or_frames, header: TakeHeader | None = None) -> Path:
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(encode_header(header))
-            items = sorted([(f.timestamp_us, 1, i) for i, f in enumerate(frames)]
-                           + [(im.timestamp_us, 0, i) for i, im in enumerate(images)])
-            for _, is_frame, i in items:
+            for is_frame, i in stream_order(frames, images):
                 if is_frame:
                     fh.write(encode_frame(frames[i]))
                 else:

@@ -26,7 +26,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
 BAKE_CLIP = SHARED / "bvh" / "cmu" / "cmu_01_01_forward_jumps.bvh"   # 2752 frames at 120 Hz
-ERROR_CLIPS = sorted((SHARED / "bvh" / "bandai_namco").glob("*.bvh")) + sorted((SHARED / "bvh" / "cmu").glob("*.bvh"))
+# The scaled_metres file is the same motion as cmu_131_01 in other units: counted once.
+ERROR_CLIPS = sorted((SHARED / "bvh" / "bandai_namco").glob("*.bvh")) + sorted(
+    p for p in (SHARED / "bvh" / "cmu").glob("*.bvh") if "scaled" not in p.name)
 REPEATS = 3
 NOISE_SEED = 5
 

@@ -65,7 +65,8 @@ def package(tmp_path_factory):
         pytest.skip(f"Blender's extension tool not found at {BLENDER_EXT}")
     tmp = tmp_path_factory.mktemp("ext")
     source = SOURCE
-    if not _ensure_wheels():
+    with_wheels = _ensure_wheels()
+    if not with_wheels:
         print("test_addon_package: scipy wheel unavailable (offline?): building without the wheels entry",
               file=sys.stderr)
         source = _source_without_wheels(tmp)
@@ -75,10 +76,11 @@ def package(tmp_path_factory):
     assert build.returncode == 0, build.stdout + build.stderr
     zips = list(out.glob("kinect_mocap-*.zip"))
     assert len(zips) == 1, f"expected one package in {out}, got {zips}"
-    return zips[0]
+    return zips[0], with_wheels
 
 
 def test_package_validates_and_holds_the_addon(package):
+    package, with_wheels = package
     check = _ext("validate", str(package))
     assert check.returncode == 0, check.stdout + check.stderr
     with zipfile.ZipFile(package) as zf:
@@ -87,6 +89,7 @@ def test_package_validates_and_holds_the_addon(package):
                    "blender/registration.py", "blender/bake.py", "data/demo_take.kmt"):
         assert needed in names, f"{needed} missing from {package.name}"
     assert not any("__pycache__" in n for n in names)
+    assert with_wheels == any(n.startswith("wheels/scipy-") for n in names)
 
 
 INSTALL_SCRIPT = r"""
@@ -109,8 +112,12 @@ print('REGISTERED', module.__file__)
 
 
 def test_installs_headless_and_registers(package, tmp_path):
+    package, with_wheels = package
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "user"))
     run = subprocess.run([str(PY), "-c", INSTALL_SCRIPT, str(package)], capture_output=True, text=True,
                          env=env, timeout=600, cwd=tmp_path)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     assert "REGISTERED" in run.stdout
+    if with_wheels:  # Blender unpacked the bundled scipy wheel for the extension
+        site = list((tmp_path / "user" / "extensions" / ".local").glob("lib/python3.*/site-packages/scipy"))
+        assert site, "scipy from the bundled wheel was not installed"

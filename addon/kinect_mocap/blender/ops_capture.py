@@ -108,13 +108,14 @@ class CaptureSession:
             pose = self.live.push(t, positions, confidence) or pose
         self.frames += len(batch)
         s.frames_received = self.frames
-        if state in (client_module.ERROR, client_module.DISCONNECTED, client_module.ENDED, client_module.CLOSED):
-            s.status = self.client.message
-            return False
+        stopped = state in (client_module.ERROR, client_module.DISCONNECTED, client_module.ENDED,
+                            client_module.CLOSED)
         if not self.live.calibrated:
             if self.frames:
                 s.status = f"Calibrating: {int(100 * self.live.calibration_progress)}% (stand still, facing the camera)"
-            return True
+            if stopped:
+                s.status = self.client.message
+            return not stopped
         if self.applier is None:
             arm = s.armature if is_capture_armature(s.armature) else None
             if arm is None:
@@ -132,7 +133,9 @@ class CaptureSession:
             image = self.client.latest_image('depth' if s.background == 'DEPTH' else 'color')
             if image is not None:
                 viewer.set_preview(context, s.background, image.pixels)
-        return True
+        if stopped:
+            s.status = self.client.message
+        return not stopped
 
     def stop(self) -> str:
         """Close the stream (and with it the take); the panel's Take now points at the recording."""

@@ -7,6 +7,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +44,11 @@ def test_every_frame_arrives_in_order_at_speed_0_and_is_recorded(tmp_path):
     record = tmp_path / "recorded.kmt"
     with serve_take(take, speed=0) as server:
         client = StreamClient("127.0.0.1", server.port, buffer_frames=1000, recorder=record)
-        assert client.join(WAIT), client.message
+        deadline = time.monotonic() + WAIT
+        while client.running:                    # as a UI polls; no join: the state alone must do
+            assert time.monotonic() < deadline, client.message
+            client.wait_for_frames(10 ** 9, 0.05)
+        assert T.read_take(record, strict=True).complete   # closed before "ended" was published
         frames = client.drain()
     assert client.state == "ended", client.message
     assert "400 frames" in client.message

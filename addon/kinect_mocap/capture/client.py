@@ -149,47 +149,13 @@ class StreamClient:
             self._arrived.notify_all()
 
     def _run(self) -> None:
-        decoder = StreamDecoder(self.name)
+        # The final state is published last, after the recording is closed: a caller that sees
+        # "ended" may open the take at once and find it complete.
+        final = (CLOSED, "closed")
         try:
-            try:
-                sock = self._connect()
-            except OSError as exc:
-                self._set(ERROR, f"cannot connect to {self.host}:{self.port}: {exc.strerror or exc}")
-                return
-            if sock is None:
-                self._set(CLOSED, "closed before the stream started")
-                return
-            self._sock = sock
-            sock.settimeout(0.25)   # to notice close() even when the server is silent
-            self._set(STREAMING, f"connected to {self.host}:{self.port}, waiting for the stream header")
-            while not self._stop.is_set():
-                try:
-                    data = sock.recv(_RECV)
-                except socket.timeout:
-                    continue
-                except OSError as exc:
-                    if self._stop.is_set():
-                        break
-                    self._set(DISCONNECTED, f"connection lost after {self.frames_received} frames: "
-                                            f"{exc.strerror or exc}")
-                    return
-                if not data:
-                    self._end_of_data(decoder)
-                    return
-                self.bytes_received += len(data)
-                try:
-                    records = decoder.feed(data)
-                except TakeFormatError as exc:
-                    self._deliver(exc.partial_records)
-                    self._set(ERROR, f"corrupt stream after {self.frames_received} frames: {exc}")
-                    return
-                self._deliver(records)
-                if decoder.ended:
-                    self._set(ENDED, f"stream ended after {self.frames_received} frames")
-                    return
-            self._set(CLOSED, f"closed after {self.frames_received} frames")
+            final = self._stream()
         except Exception as exc:  # a bug must still not kill the caller's UI: report it
-            self._set(ERROR, f"stream client failed: {type(exc).__name__}: {exc}")
+            final = (ERROR, f"stream client failed: {type(exc).__name__}: {exc}")
         finally:
             if self._sock is not None:
                 try:
@@ -201,8 +167,41 @@ class StreamClient:
                     self._recorder.close()
                 except OSError as exc:
                     self.recorder_error = f"{self._recorder.path}: {exc}"
-            with self._arrived:
-                self._arrived.notify_all()
+            self._set(*final)
+
+    def _stream(self) -> tuple[str, str]:
+        """Connect and read until the stream stops; returns the final (state, message)."""
+        decoder = StreamDecoder(self.name)
+        try:
+            sock = self._connect()
+        except OSError as exc:
+            return ERROR, f"cannot connect to {self.host}:{self.port}: {exc.strerror or exc}"
+        if sock is None:
+            return CLOSED, "closed before the stream started"
+        self._sock = sock
+        sock.settimeout(0.25)   # to notice close() even when the server is silent
+        self._set(STREAMING, f"connected to {self.host}:{self.port}, waiting for the stream header")
+        while not self._stop.is_set():
+            try:
+                data = sock.recv(_RECV)
+            except socket.timeout:
+                continue
+            except OSError as exc:
+                if self._stop.is_set():
+                    break
+                return DISCONNECTED, f"connection lost after {self.frames_received} frames: {exc.strerror or exc}"
+            if not data:
+                return self._end_of_data(decoder)
+            self.bytes_received += len(data)
+            try:
+                records = decoder.feed(data)
+            except TakeFormatError as exc:
+                self._deliver(exc.partial_records)
+                return ERROR, f"corrupt stream after {self.frames_received} frames: {exc}"
+            self._deliver(records)
+            if decoder.ended:
+                return ENDED, f"stream ended after {self.frames_received} frames"
+        return CLOSED, f"closed after {self.frames_received} frames"
 
     def _connect(self) -> socket.socket | None:
         """A connected socket, or None if close() came first. Non-blocking with short waits, so
@@ -232,17 +231,16 @@ class StreamClient:
             last = OSError(err, os.strerror(err))
         raise last
 
-    def _end_of_data(self, decoder: StreamDecoder) -> None:
+    def _end_of_data(self, decoder: StreamDecoder) -> tuple[str, str]:
+        n = self.frames_received
         if self._stop.is_set():
-            self._set(CLOSED, f"closed after {self.frames_received} frames")
-        elif decoder.pending_bytes:
-            self._set(DISCONNECTED, f"server closed the connection after {self.frames_received} frames, inside a "
-                                    f"record at stream byte {decoder.offset} ({decoder.pending_bytes} bytes of it)")
-        elif decoder.header is None:
-            self._set(DISCONNECTED, "server closed the connection before sending a stream header")
-        else:
-            self._set(DISCONNECTED, f"server closed the connection after {self.frames_received} frames "
-                                    f"(no end-of-stream record)")
+            return CLOSED, f"closed after {n} frames"
+        if decoder.pending_bytes:
+            return DISCONNECTED, (f"server closed the connection after {n} frames, inside a record at stream "
+                                  f"byte {decoder.offset} ({decoder.pending_bytes} bytes of it)")
+        if decoder.header is None:
+            return DISCONNECTED, "server closed the connection before sending a stream header"
+        return DISCONNECTED, f"server closed the connection after {n} frames (no end-of-stream record)"
 
     def _record(self, rec) -> None:
         if self.recorder_error is not None:

@@ -120,31 +120,21 @@ class CaptureFit:
 
 
 def capture_fit(joint_positions) -> CaptureFit:
-    """Bones of ``joints.BONES`` from (15,3) world-space joint positions: heads and tails at the
-    joints, a leaf bone continuing along its rest direction for half its parent's length."""
-    p = np.asarray(joint_positions, float)
-    heads, tails = [], []
-    for b in joints.BONES:
-        head = joints.pelvis_point(p) if b.head == joints.PELVIS_HEAD else p[b.head]
-        heads.append(head)
-        tails.append(None if b.tail == joints.LEAF else p[b.tail])
-    for i, b in enumerate(joints.BONES):
-        if tails[i] is None:
-            parent = joints.BONE_INDEX[b.parent]
-            length = 0.5 * float(np.linalg.norm(tails[parent] - heads[parent])) or 0.1
-            tails[i] = heads[i] + np.asarray(b.rest_direction, float) * length
-    heads = np.array(heads)
-    tails = np.array(tails)
+    """The capture armature's rest pose from (15,3) world-space joint positions (bones as
+    :func:`rig.attach.capture_bones` lays them out, rest frames from each bone's own direction)."""
+    from ..rig.attach import capture_bones
+    names, heads, tails = capture_bones(joint_positions)
     frames = []
     for i, b in enumerate(joints.BONES):
         d = tails[i] - heads[i]
         if np.linalg.norm(d) < 1e-9:
             d = np.asarray(b.rest_direction, float)
+        d = d / np.linalg.norm(d)
         hint = np.asarray(b.z_hint, float)
-        if abs(np.dot(d / np.linalg.norm(d), hint)) > 0.99:   # hint along the bone: pick another
-            hint = np.asarray(joints.UP if abs(d[2]) < 0.9 * np.linalg.norm(d) else joints.FORWARD)
+        if abs(float(np.dot(d, hint))) > 0.99:     # the hint along the bone: any perpendicular
+            hint = joints.FORWARD if abs(d[1]) < 0.9 else joints.UP
         frames.append(joints.rest_frame(d, hint))
-    return CaptureFit(tuple(b.name for b in joints.BONES), heads, tails, np.array(frames))
+    return CaptureFit(names, heads, tails, np.array(frames))
 
 
 def blender_auto_weights(mesh_obj, arm_obj, names) -> tuple[np.ndarray, float, str | None]:

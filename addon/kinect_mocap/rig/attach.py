@@ -80,11 +80,12 @@ def _closest_pairs(points, heads, tails):
 
 
 def outward_normals(vertices, faces, labels) -> np.ndarray:
-    """Unit vertex normals pointing out of each island whatever the faces' winding: an island whose
-    signed volume is negative has its normals flipped; an island enclosing (almost) no volume, a
+    """Unit vertex normals pointing out of each island whatever the faces' winding: faces are first
+    wound consistently across manifold edges, then an island whose signed volume is negative has
+    its normals flipped; an island enclosing (almost) no volume, a
     sheet, gets zero normals so no bone is favoured by side."""
     v = np.asarray(vertices, float)
-    f = np.asarray(faces, np.int64)
+    f = meshlib.orient_faces(faces)
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     fn = np.cross(b - a, c - a)
     n_isl = int(labels.max()) + 1 if len(labels) else 0
@@ -273,7 +274,7 @@ def attach(vertices, faces, bone_heads, bone_tails, bone_names, *, c: float = DE
         source[blind] = cand_d[blind] <= cand_d[blind, :1] * (1 + TIE) + 1e-12
         dmin[blind] = cand_d[blind, 0]
     stats["islands"] = int(n_comp)
-    stats["islands_without_visible_bone"] = int((~has_source).sum())
+    stats["islands_without_visible_bone"] = int(len(np.unique(comp[blind])))
     stats["vertices_without_visible_bone"] = int((~np.isfinite(dmin)).sum())
 
     k = source.sum(1)
@@ -347,3 +348,21 @@ def _check_has_interior(v, f):
         raise meshlib.MeshError("mesh has no interior: all its vertices lie in one plane (thickness "
                                 f"{thin:.1e} of its width), so no bone can be inside it; give it "
                                 "thickness (Solidify) or rig it as part of a closed body")
+
+
+def capture_bones(joint_positions) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
+    """Names, heads and tails of the capture armature's bones (``joints.BONES``) from the 15 joint
+    positions (Blender axes): heads and tails at the joints, the PELVIS head mid-hips, a leaf bone
+    (HEAD, hands, feet) continuing along its rest direction for half its parent's length."""
+    from ..core import joints as J
+    p = np.asarray(joint_positions, float).reshape(J.JOINT_COUNT, 3)
+    heads, tails = [], []
+    for b in J.BONES:
+        heads.append(J.pelvis_point(p) if b.head == J.PELVIS_HEAD else p[b.head])
+        tails.append(None if b.tail == J.LEAF else p[b.tail])
+    for i, b in enumerate(J.BONES):
+        if tails[i] is None:
+            parent = J.BONE_INDEX[b.parent]
+            length = 0.5 * float(np.linalg.norm(tails[parent] - heads[parent]))
+            tails[i] = heads[i] + np.asarray(b.rest_direction, float) * max(length, 1e-3)
+    return tuple(b.name for b in J.BONES), np.array(heads), np.array(tails)

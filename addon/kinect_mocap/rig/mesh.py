@@ -203,3 +203,53 @@ def cluster_simplify(vertices, faces, labels, target_vertices: int):
     f = cluster[np.asarray(faces, np.int64)]
     f = drop_degenerate_faces(f)
     return simple, f, cluster
+
+
+def orient_faces(faces) -> np.ndarray:
+    """The faces rewound so that every manifold edge is traversed in opposite directions by its two
+    faces (a consistent orientation per edge-connected patch; which of the two is decided later,
+    by the patch's signed volume). Non-manifold edges do not propagate orientation."""
+    f = np.asarray(faces, np.int64)
+    n_f = len(f)
+    if n_f == 0:
+        return f.copy()
+    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    face_of = np.tile(np.arange(n_f), 3)
+    key = np.sort(directed, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    k = key[order]
+    same_next = (k[1:] == k[:-1]).all(1)
+    # runs of identical undirected edges; manifold = runs of exactly two
+    start = np.flatnonzero(np.concatenate([[True], ~same_next]))
+    length = np.diff(np.append(start, len(k)))
+    pair = start[length == 2]
+    a, b = order[pair], order[pair + 1]
+    fa, fb = face_of[a], face_of[b]
+    # consistent when the two faces run the edge in opposite directions
+    consistent = directed[a, 0] == directed[b, 1]
+    sign_edge = np.where(consistent, 1, -1)
+    g = sp.coo_matrix((np.ones(len(fa)), (fa, fb)), shape=(n_f, n_f)).tocsr()
+    g = g + g.T
+    lookup_key = np.concatenate([fa * n_f + fb, fb * n_f + fa])
+    lookup_val = np.concatenate([sign_edge, sign_edge])
+    srt = np.argsort(lookup_key)
+    lookup_key, lookup_val = lookup_key[srt], lookup_val[srt]
+    from scipy.sparse.csgraph import breadth_first_order
+    flip = np.ones(n_f, np.int8)
+    seen = np.zeros(n_f, bool)
+    for root in range(n_f):
+        if seen[root]:
+            continue
+        order_f, pred = breadth_first_order(g, root, directed=False, return_predecessors=True)
+        seen[order_f] = True
+        child = order_f[1:]
+        parent = pred[child]
+        rel = lookup_val[np.searchsorted(lookup_key, child * n_f + parent)]
+        # BFS order puts every parent before its child, so one pass settles the signs
+        rel_list = rel.tolist()
+        fl = flip
+        for c_, p_, r_ in zip(child.tolist(), parent.tolist(), rel_list):
+            fl[c_] = fl[p_] * r_
+    out = f.copy()
+    out[flip < 0] = out[flip < 0][:, [0, 2, 1]]
+    return out

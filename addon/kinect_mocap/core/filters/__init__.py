@@ -1,0 +1,94 @@
+"""Joint filters behind one small interface (see ``base.py``), and the registry the CLI, the Blender
+panel and the validation use to list and build them by name.
+
+``make_filter(name, **params)`` builds one; ``filter_track(track, name, **params)`` applies one to a
+whole :class:`~kinect_mocap.core.track.JointTrack`. ``DEFAULT_LIVE_FILTER`` is the causal filter
+the live path uses, ``DEFAULT_BAKE_FILTER`` the offline one baking uses (the validation report
+has the figures that chose them).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+from .adwin import Adwin
+from .adwin_mean import AdwinFilter
+from .base import JointFilter, OfflineJointFilter, filter_track, measured_mask
+from .butterworth import ButterworthFilter
+from .holt import HoltFilter
+from .one_euro import OneEuroFilter
+from .passthrough import NoFilter
+from .skeletal import SkeletalFilter
+from .skeletal_zero_phase import SkeletalZeroPhaseFilter
+
+
+@dataclass(frozen=True)
+class FilterSpec:
+    name: str
+    factory: Callable[..., JointFilter]
+    description: str
+    causal: bool
+    params: dict[str, str] = field(default_factory=dict)   # parameter name -> what it is (and default)
+
+
+def _spec(cls, description: str, params: dict[str, str]) -> FilterSpec:
+    return FilterSpec(cls.name, cls, description, cls.causal, params)
+
+
+FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
+    _spec(NoFilter, "No filtering: the measurements as they came (missing joints hold their last value).", {}),
+    _spec(SkeletalFilter,
+          "Live default: per-joint constant-velocity Kalman gate that holds back jumps the next frames "
+          "do not confirm (soon accepted if bone lengths agree), bone lengths fitted online, NiTE "
+          "confidence weighting, then One Euro smoothing.",
+          {"accel_mm_s2": "trunk acceleration scale of the motion model, mm/s^2 (6000; limbs more)",
+           "noise_mm": "measurement noise per axis of a confident joint, mm (15)",
+           "depth_factor": "depth-axis noise multiplier (1.5)",
+           "gate_sigma": "gate in running RMS innovations (3.5)",
+           "min_jump_mm": "smallest jump ever held back, mm (110)",
+           "bone_tolerance": "bone-length tolerance in robust sigmas of the fitted length (3)",
+           "bone_floor_mm": "smallest bone-length tolerance, mm (25)",
+           "confirm_frames": "frames a bone-consistent jump is held before it is taken (1)",
+           "max_reject_frames": "frames any jump is held at most (6)",
+           "gap_reset_s": "a joint unseen this long restarts, s (0.5)",
+           "bone_window": "frames in the running median of each bone length (64)",
+           "mincutoff": "One Euro stage minimum cutoff, Hz (3)",
+           "beta": "One Euro stage speed coefficient, Hz per mm/s (0.01)"}),
+    _spec(OneEuroFilter, "One Euro filter (Casiez et al. 2012) per coordinate, mm and seconds.",
+          {"mincutoff": "minimum cutoff, Hz (3)", "beta": "speed coefficient, Hz per mm/s (0.01)",
+           "dcutoff": "cutoff of the speed estimate, Hz (1)"}),
+    _spec(HoltFilter, "Kinect SDK v1 double-exponential (Holt) smoothing with its default parameters.",
+          {"smoothing": "(0.5)", "correction": "(0.5)", "prediction": "frames ahead (0.5)",
+           "jitter_radius_mm": "(50)", "max_deviation_radius_mm": "(40)"}),
+    _spec(AdwinFilter, "The thesis's filter: ADWIN2 window mean per joint coordinate (lags on motion).",
+          {"delta": "confidence of the cut test (0.002)", "bound": "'variance' or 'hoeffding' (variance)",
+           "clock": "check for a cut every this many values (1)",
+           "value_range_mm": "coordinate range the Hoeffding bound scales to, mm (1000)",
+           "reset_on_drift": "drop the whole window after a change, as river does (False)"}),
+    _spec(ButterworthFilter, "Offline zero-phase Butterworth low-pass (filtfilt); gaps stay missing.",
+          {"cutoff_hz": "(6)", "order": "(2)"}),
+    _spec(SkeletalZeroPhaseFilter,
+          "Bake default (offline): the skeletal glitch test run forward and backward in time, held-back "
+          "samples and gaps bridged, then a zero-phase Butterworth low-pass; missing frames stay missing.",
+          {"cutoff_hz": "low-pass cutoff, Hz (4)", "order": "Butterworth order (2)",
+           "accel_mm_s2": "motion model of the glitch test, as skeletal (6000)"}),
+)}
+
+DEFAULT_LIVE_FILTER = "skeletal"
+DEFAULT_BAKE_FILTER = "skeletal_zero_phase"
+
+
+def make_filter(name: str, **params) -> JointFilter:
+    """A new filter by registry name; unknown names or parameters raise ValueError saying what exists."""
+    spec = FILTERS.get(name)
+    if spec is None:
+        raise ValueError(f"unknown filter {name!r}; known filters: {', '.join(FILTERS)}")
+    unknown = sorted(set(params) - set(spec.params))
+    if unknown:
+        allowed = ", ".join(spec.params) or "none"
+        raise ValueError(f"filter {name!r} has no parameter {', '.join(unknown)} (parameters: {allowed})")
+    return spec.factory(**params)
+
+
+__all__ = ["Adwin", "FILTERS", "FilterSpec", "DEFAULT_LIVE_FILTER", "DEFAULT_BAKE_FILTER", "JointFilter",
+           "OfflineJointFilter", "filter_track", "make_filter", "measured_mask"]

@@ -21,8 +21,7 @@ from ..track import JointTrack
 
 def measured_mask(positions_mm: np.ndarray, confidence: np.ndarray) -> np.ndarray:
     """(..., 15) bool: the joint was measured (confidence > 0 and every coordinate finite)."""
-    with np.errstate(invalid="ignore"):
-        return (np.asarray(confidence) > 0) & np.isfinite(positions_mm).all(axis=-1)
+    return (np.asarray(confidence) > 0) & np.isfinite(positions_mm).all(axis=-1)
 
 
 def check_frame(positions_mm, confidence) -> tuple[np.ndarray, np.ndarray]:

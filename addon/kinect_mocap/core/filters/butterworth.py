@@ -31,8 +31,9 @@ def median_frame_rate(t: np.ndarray) -> float:
 
 
 def zero_phase_lowpass(t: np.ndarray, values: np.ndarray, seen: np.ndarray, cutoff_hz: float,
-                       order: int) -> np.ndarray:
-    """filtfilt of each joint coordinate over its measured span; NaN where not measured."""
+                       order: int, keep_bridged: bool = False) -> np.ndarray:
+    """filtfilt of each joint coordinate over its measured span; NaN where not ``seen`` (unless
+    ``keep_bridged``: then the smoothed bridge inside the span is kept)."""
     from scipy.signal import butter, filtfilt  # scipy only where an offline filter is asked for
 
     fs = median_frame_rate(t)
@@ -40,6 +41,7 @@ def zero_phase_lowpass(t: np.ndarray, values: np.ndarray, seen: np.ndarray, cuto
     out = np.full_like(values, np.nan)
     nyquist = 0.5 * fs
     if cutoff_hz >= nyquist:
+        out = fill_gaps(t, values, seen) if keep_bridged else out
         out[seen] = values[seen]      # nothing to remove below Nyquist: pass through
         return out
     b, a = butter(order, cutoff_hz / nyquist)
@@ -55,7 +57,8 @@ def zero_phase_lowpass(t: np.ndarray, values: np.ndarray, seen: np.ndarray, cuto
         else:
             smoothed = filtfilt(b, a, span, axis=0, padlen=len(span) - 1) if len(span) > 1 else span
         out[lo:hi + 1, j] = smoothed
-    out[~seen] = np.nan
+    if not keep_bridged:
+        out[~seen] = np.nan
     return out
 
 

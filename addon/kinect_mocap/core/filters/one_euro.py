@@ -16,6 +16,9 @@ from ..joints import JOINT_COUNT
 from .base import HoldLast, JointFilter, check_frame, measured_mask
 
 
+_TWO_PI = 2.0 * math.pi
+
+
 def smoothing_factor(cutoff_hz, dt_s):
     """alpha of an exponential smoother equivalent to a first-order low-pass at ``cutoff_hz``."""
     tau = 1.0 / (2.0 * math.pi * np.asarray(cutoff_hz, float))
@@ -31,6 +34,7 @@ class OneEuroFilter(JointFilter):
             raise ValueError(f"one_euro: mincutoff and dcutoff must be > 0 and beta >= 0, got "
                              f"mincutoff={mincutoff}, beta={beta}, dcutoff={dcutoff}")
         self.mincutoff, self.beta, self.dcutoff = float(mincutoff), float(beta), float(dcutoff)
+        self._tau_d = 1.0 / (_TWO_PI * self.dcutoff)
         self._hold = HoldLast()
         self.reset()
 
@@ -44,26 +48,34 @@ class OneEuroFilter(JointFilter):
 
     def update(self, t_s, positions_mm, confidence) -> np.ndarray:
         z, c = check_frame(positions_mm, confidence)
-        t = float(t_s)
         seen = measured_mask(z, c)
+        return self._hold.apply(self._x, self.step(float(t_s), np.where(seen[:, None], z, 0.0), seen))
+
+    def step(self, t: float, z: np.ndarray, seen: np.ndarray) -> np.ndarray:
+        """Feed the measured joints of one frame (``z`` finite where ``seen``); returns the mask of
+        joints whose estimate (``self.estimate``) this frame updated."""
         first = seen & ~self._started
         dt = t - self._t
         # A repeated or backwards timestamp carries no new information about speed: skip it.
         step = seen & self._started & (dt > 0)
-        if first.any():
-            self._x[first] = z[first]
-            self._raw[first] = z[first]
-            self._dx[first] = 0.0
-            self._t[first] = t
-            self._started |= first
-        if step.any():
-            d = dt[step, None]
-            speed = (z[step] - self._raw[step]) / d
-            a_d = smoothing_factor(self.dcutoff, d)
-            self._dx[step] += a_d * (speed - self._dx[step])
-            cutoff = self.mincutoff + self.beta * np.abs(self._dx[step])
-            a = smoothing_factor(cutoff, d)
-            self._x[step] += a * (z[step] - self._x[step])
-            self._raw[step] = z[step]
-            self._t[step] = t
-        return self._hold.apply(self._x, first | step)
+        d = np.where(step, dt, 1.0)[:, None]
+        speed = (z - self._raw) / d
+        dx = self._dx + (speed - self._dx) / (1.0 + self._tau_d / d)
+        cutoff = self.mincutoff + self.beta * np.abs(dx)
+        x = self._x + (z - self._x) / (1.0 + 1.0 / (_TWO_PI * cutoff * d))
+        if step.all():      # the usual frame: every joint measured and under way
+            self._dx, self._x, self._raw = dx, x, z
+            self._t[:] = t
+            return step
+        s3, f3 = step[:, None], first[:, None]
+        self._dx = np.where(s3, dx, np.where(f3, 0.0, self._dx))
+        self._x = np.where(s3, x, np.where(f3, z, self._x))
+        updated = step | first
+        self._raw = np.where(updated[:, None], z, self._raw)
+        self._t = np.where(updated, t, self._t)
+        self._started |= first
+        return updated
+
+    @property
+    def estimate(self) -> np.ndarray:
+        return self._x

@@ -1,32 +1,33 @@
 """``skeletal``: the default live filter. It uses what a per-coordinate filter cannot know.
 
-* **Joints move with bounded acceleration.** Each joint coordinate is a constant-velocity Kalman
-  filter (white-acceleration process noise, larger for the limbs' ends than for the trunk), on the
-  frame's actual time step. Zero steady-state lag on steady motion, smoothing where it is slow.
+* **Joints move with bounded acceleration.** Each joint coordinate has a constant-velocity Kalman
+  predictor (white-acceleration process noise, larger for the limbs' ends than for the trunk) on the
+  frame's actual time step. A measurement farther from its prediction than the gate (a multiple of
+  the joint's running RMS innovation, at least ``min_jump_mm``) is *held back*: not used.
+* **A jump the next frames do not confirm is a glitch.** A held-back jump is taken as a real move
+  once it persists: on its ``confirm_frames + 1``-th frame if it kept the joint's bone lengths on
+  every frame held, otherwise after ``max_reject_frames``. Taking it restarts the joint at the new
+  place (velocity from the held samples) and keeps the track it left alive for a few frames: when
+  the measurement comes back to that track, the jump was a glitch after all and the joint resumes it.
+* **Bone lengths are constant.** Every bone's length (and its spread) is a running median of the
+  accepted measurements. A held-back joint is carried along by its accepted neighbours (the mean
+  of their motion this frame) instead of coasting blind.
 * **NiTE's confidence.** An inferred joint (confidence below 1) is trusted less: its measurement
-  noise is divided by the confidence.
-* **A jump the next frames do not confirm is a glitch.** A measurement far outside the predicted
-  innovation (Mahalanobis gate plus a minimum jump in mm) is held back, not used. It is accepted as
-  a real move once it persists: on its ``confirm_frames``+1-th frame when it keeps the joint's bone
-  lengths, and at the latest after ``max_reject_frames`` frames in any case (the filter then
-  restarts the joint at the new place, velocity from the held-back samples).
-* **Bone lengths are constant.** Each bone's length (and its spread) is fitted online as a running
-  median of the accepted measurements. A held-back jump that stretches every bone of the joint
-  (compared with its neighbours' measurements) is a NiTE glitch, one that keeps them is the whole
-  limb moving fast.
+  noise and gate are divided by the confidence.
+* The cleaned measurements (accepted ones as measured, held-back ones replaced by the carried
+  estimate) are smoothed by the One Euro filter (3 Hz, beta 0.01 mm/s), which does the jitter.
 
-All of it is vectorised over the 15 joints: a frame costs a few dozen small numpy operations.
+Everything is vectorised over the 15 joints; a frame is a few dozen numpy operations on (15, 3)
+arrays. ``held_back`` is the mask of the joints whose measurement the last frame did not use.
 """
 from __future__ import annotations
-
-import warnings
 
 import numpy as np
 
 from ..joints import (BONES, HEAD, JOINT_COUNT, L_ELBOW, L_FOOT, L_HAND, L_HIP, L_KNEE, L_SHOULDER,
                       NECK, R_ELBOW, R_FOOT, R_HAND, R_HIP, R_KNEE, R_SHOULDER, TORSO)
-from .one_euro import OneEuroFilter
 from .base import HoldLast, JointFilter, check_frame, measured_mask
+from .one_euro import OneEuroFilter
 
 # Segments whose length does not change: the bone tree's joint-to-joint bones plus the trunk's
 # rigid cross pairs (shoulder to shoulder, hip to hip, torso to each hip and shoulder).
@@ -35,54 +36,56 @@ LENGTH_PAIRS: np.ndarray = np.array(
     + [(L_SHOULDER, R_SHOULDER), (L_HIP, R_HIP), (TORSO, L_HIP), (TORSO, R_HIP),
        (TORSO, L_SHOULDER), (TORSO, R_SHOULDER)], dtype=np.int64)
 
-# How freely each joint accelerates, relative to the trunk: hands and feet most, the head least.
+# How freely each joint accelerates, relative to the trunk: hands and feet most.
 MOBILITY = np.ones(JOINT_COUNT)
 MOBILITY[[L_HAND, R_HAND, L_FOOT, R_FOOT]] = 6.0
 MOBILITY[[L_ELBOW, R_ELBOW, L_KNEE, R_KNEE]] = 3.0
 MOBILITY[[HEAD, NECK, L_SHOULDER, R_SHOULDER]] = 1.5
+
+_MIN_LENGTH_SAMPLES = 8      # a bone's length is not used as evidence before this many samples
+_LENGTH_REFRESH = 8          # frames between refreshes of the running medians
+_INNOVATION_MEMORY = 0.05    # weight of a new accepted innovation in the running mean square
+_ONES3 = np.ones(3)
 
 
 class SkeletalFilter(JointFilter):
     name = "skeletal"
     causal = True
 
-    def __init__(self, noise_mm: float = 15.0, depth_factor: float = 1.5,
-                 accel_mm_s2: float = 3000.0, gate_sigma: float = 3.5, min_jump_mm: float = 110.0,
-                 bone_tolerance: float = 3.0, bone_floor_mm: float = 25.0, confirm_frames: int = 1,
-                 max_reject_frames: int = 6, gap_reset_s: float = 0.5, bone_window: int = 64,
-                 smooth: str = 'euro', mincutoff: float = 3.0, beta: float = 0.01) -> None:
-        if not (noise_mm > 0 and depth_factor > 0 and accel_mm_s2 > 0 and gate_sigma > 0):
-            raise ValueError("skeletal: noise_mm, depth_factor, accel_mm_s2 and gate_sigma must be > 0")
+    def __init__(self, accel_mm_s2: float = 6000.0, noise_mm: float = 15.0, depth_factor: float = 1.5,
+                 gate_sigma: float = 3.5, min_jump_mm: float = 110.0, bone_tolerance: float = 3.0,
+                 bone_floor_mm: float = 25.0, confirm_frames: int = 1, max_reject_frames: int = 6,
+                 gap_reset_s: float = 0.5, bone_window: int = 64, mincutoff: float = 3.0,
+                 beta: float = 0.01) -> None:
+        if not (noise_mm > 0 and depth_factor > 0 and accel_mm_s2 > 0 and gate_sigma > 0
+                and min_jump_mm >= 0 and bone_tolerance > 0 and bone_floor_mm >= 0 and gap_reset_s > 0):
+            raise ValueError("skeletal: accel_mm_s2, noise_mm, depth_factor, gate_sigma, bone_tolerance and "
+                             "gap_reset_s must be > 0; min_jump_mm and bone_floor_mm >= 0")
         if not 0 <= int(confirm_frames) <= int(max_reject_frames):
-            raise ValueError("skeletal: need 0 <= confirm_frames <= max_reject_frames")
-        if int(bone_window) < 8:
-            raise ValueError("skeletal: bone_window must be at least 8 frames")
+            raise ValueError(f"skeletal: need 0 <= confirm_frames <= max_reject_frames, got "
+                             f"{confirm_frames}, {max_reject_frames}")
+        if int(bone_window) < _MIN_LENGTH_SAMPLES:
+            raise ValueError(f"skeletal: bone_window must be at least {_MIN_LENGTH_SAMPLES} frames")
         self.noise_var = (float(noise_mm) * np.array([1.0, 1.0, float(depth_factor)])) ** 2
-        # Spectral density of the white-acceleration model, per joint (mm^2 / s^3).
+        # Spectral density of the white-acceleration model, per joint and axis (mm^2 / s^3).
         self.q = ((float(accel_mm_s2) * MOBILITY) ** 2 / 30.0)[:, None] * np.ones(3)
-        self.gate_sigma = float(gate_sigma)
-        self.min_jump = float(min_jump_mm)
+        self.gate_sigma, self.min_jump = float(gate_sigma), float(min_jump_mm)
         self.bone_tolerance, self.bone_floor = float(bone_tolerance), float(bone_floor_mm)
         self.confirm_frames, self.max_reject = int(confirm_frames), int(max_reject_frames)
         self.gap_reset_s = float(gap_reset_s)
         self.bone_window = int(bone_window)
-        npairs = len(LENGTH_PAIRS)
-        # incidence[j, p]: pair p touches joint j.
-        self._incidence = np.zeros((JOINT_COUNT, npairs), bool)
-        self._incidence[LENGTH_PAIRS[:, 0], np.arange(npairs)] = True
-        self._incidence[LENGTH_PAIRS[:, 1], np.arange(npairs)] = True
-        # adjacency[j, k]: j and k are the two ends of a constant-length segment.
+        self._a, self._b = LENGTH_PAIRS[:, 0].copy(), LENGTH_PAIRS[:, 1].copy()
+        self._pair_index = np.arange(len(LENGTH_PAIRS))
+        # adjacency[j, k] = 1: j and k are the two ends of a constant-length segment.
         self._adjacency = np.zeros((JOINT_COUNT, JOINT_COUNT))
-        self._adjacency[LENGTH_PAIRS[:, 0], LENGTH_PAIRS[:, 1]] = 1.0
-        self._adjacency[LENGTH_PAIRS[:, 1], LENGTH_PAIRS[:, 0]] = 1.0
-        self._hold = HoldLast()
-        self.smooth = smooth
+        self._adjacency[self._a, self._b] = 1.0
+        self._adjacency[self._b, self._a] = 1.0
         self._smoother = OneEuroFilter(mincutoff, beta)
+        self._hold = HoldLast()
         self.reset()
 
     def reset(self) -> None:
-        n = JOINT_COUNT
-        self._smoother.reset()
+        n, npairs = JOINT_COUNT, len(LENGTH_PAIRS)
         self._x = np.zeros((n, 3))
         self._v = np.zeros((n, 3))
         self._p00 = np.zeros((n, 3))
@@ -90,64 +93,77 @@ class SkeletalFilter(JointFilter):
         self._p11 = np.zeros((n, 3))
         self._t = np.zeros(n)
         self._live = np.zeros(n, bool)
-        self._held_frames = np.zeros(n, np.int64)    # consecutive measurements held back
-        self._held_z = np.zeros((n, 3))              # the first one held back, and when
-        self._held_t = np.zeros(n)
         # Running mean square of each joint's accepted innovations (mm^2): the gate's scale. It is
         # not fed while a jump is held back, so a glitch cannot widen the gate that catches it.
         self._innov2 = np.full(n, float(self.noise_var.sum()))
-        self._held_violated = np.zeros(n, bool)
+        # The jump being held back: frames so far, its first and latest sample, bones broken.
+        self._held_frames = np.zeros(n, np.int64)
+        self._held_first = np.zeros((n, 3))
+        self._held_t = np.zeros(n)
         self._held_last = np.zeros((n, 3))
-        # The track left behind by the last jump taken, kept alive for a few frames.
+        self._held_broke_bones = np.zeros(n, bool)
+        # The track left behind by the last jump taken, kept alive for max_reject_frames frames.
         self._alt_x = np.zeros((n, 3))
         self._alt_v = np.zeros((n, 3))
         self._alt_frames = np.zeros(n, np.int64)
-        npairs = len(LENGTH_PAIRS)
+        # Bone lengths: a ring buffer of accepted samples (samples in it per bone), its median
+        # and the tolerance from its robust spread.
         self._lengths = np.full((self.bone_window, npairs), np.nan)
         self._length_n = np.zeros(npairs, np.int64)
-        self._length_cursor = np.zeros(npairs, np.int64)
         self._length_median = np.full(npairs, np.nan)
-        self._length_spread = np.full(npairs, np.nan)
+        self._length_tolerance = np.full(npairs, np.inf)
         self._frames = 0
+        self.held_back = np.zeros(n, bool)
+        self._smoother.reset()
         self._hold.reset()
+
+    @property
+    def bone_lengths(self) -> np.ndarray:
+        """Fitted length (mm) of each segment in ``LENGTH_PAIRS``, NaN while unknown."""
+        return self._length_median.copy()
 
     # -- bone lengths ----------------------------------------------------------------------------
     def _fit_lengths(self, z: np.ndarray, good: np.ndarray) -> None:
-        a, b = LENGTH_PAIRS[:, 0], LENGTH_PAIRS[:, 1]
+        a, b = self._a, self._b
         use = good[a] & good[b]
-        if not use.any():
-            return
-        length = np.sqrt(((z[a] - z[b]) ** 2).sum(axis=1))
-        cols = np.flatnonzero(use)
-        self._lengths[self._length_cursor[cols] % self.bone_window, cols] = length[cols]
-        self._length_cursor[cols] += 1
-        self._length_n[cols] += 1
-        # A median over a couple of seconds, refreshed every few frames: robust and cheap.
-        if self._frames < 16 or self._frames % 8 == 0:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)   # all-NaN columns: unknown yet
-                med = np.nanmedian(self._lengths, axis=0)
-                spread = 1.4826 * np.nanmedian(np.abs(self._lengths - med), axis=0)
-            self._length_median = med
-            self._length_spread = spread
+        diff = z[a] - z[b]
+        row = self._frames % self.bone_window
+        # One ring-buffer row per frame; a bone not measured in it gets NaN (sorted last below).
+        self._length_n += use.astype(np.int64) - np.isfinite(self._lengths[row])
+        self._lengths[row] = np.where(use, np.sqrt((diff * diff) @ _ONES3), np.nan)
+        if self._frames % _LENGTH_REFRESH == 0 or self._frames < 2 * _MIN_LENGTH_SAMPLES:
+            self._refresh_lengths()
 
-    def _keeps_bone_lengths(self, z: np.ndarray, seen: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        """(15,) bool: the joint's measurement keeps every segment length known so far (against the
-        neighbours' measurements this frame); a joint with nothing known keeps them by default."""
-        a, b = LENGTH_PAIRS[:, 0], LENGTH_PAIRS[:, 1]
-        # Each end's measurement against the other end's reference (its filtered estimate when its
-        # own measurement was accepted, else that measurement): one noisy point rather than two.
+    def _refresh_lengths(self) -> None:
+        """Median and 1.4826 x median absolute deviation of each bone's samples in the window."""
+        count = self._length_n
+        if not count.any():
+            return
+        cols = self._pair_index
+        ordered = np.sort(self._lengths, axis=0)       # NaNs (no sample) sort last
+        lo, hi = np.maximum(count - 1, 0) // 2, count // 2
+        med = 0.5 * (ordered[lo, cols] + ordered[hi, cols])
+        dev = np.sort(np.abs(self._lengths - med), axis=0)
+        mad = 0.5 * (dev[lo, cols] + dev[hi, cols])
+        known = count >= _MIN_LENGTH_SAMPLES
+        self._length_median = np.where(known, med, np.nan)
+        self._length_tolerance = np.where(
+            known, np.maximum(self.bone_tolerance * 1.4826 * mad, self.bone_floor), np.inf)
+
+    def _breaks_bones(self, z: np.ndarray, seen: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """(15,) bool: the joint's measurement breaks a fitted segment length, measured against the
+        other end's reference (its filtered estimate when accepted this frame, else its sample)."""
+        a, b = self._a, self._b
         la = np.sqrt(((z[a] - reference[b]) ** 2).sum(axis=1))
         lb = np.sqrt(((z[b] - reference[a]) ** 2).sum(axis=1))
-        tol = np.maximum(self.bone_tolerance * self._length_spread, self.bone_floor)
-        known = (self._length_n >= 8) & self._live[a] & self._live[b] & np.isfinite(self._length_median)
-        with np.errstate(invalid="ignore"):
-            bad_a = known & seen[a] & ~(np.abs(la - self._length_median) <= tol)
-            bad_b = known & seen[b] & ~(np.abs(lb - self._length_median) <= tol)
-        violated = np.zeros(JOINT_COUNT, bool)
-        violated[a[bad_a]] = True
-        violated[b[bad_b]] = True
-        return ~violated
+        both = seen[a] & seen[b]
+        # Comparisons with an unknown (NaN) median are False: no evidence, nothing broken.
+        bad_a = both & (np.abs(la - self._length_median) > self._length_tolerance)
+        bad_b = both & (np.abs(lb - self._length_median) > self._length_tolerance)
+        broken = np.zeros(JOINT_COUNT, bool)
+        broken[a[bad_a]] = True
+        broken[b[bad_b]] = True
+        return broken
 
     # -- one frame -------------------------------------------------------------------------------
     def update(self, t_s, positions_mm, confidence) -> np.ndarray:
@@ -161,105 +177,115 @@ class SkeletalFilter(JointFilter):
         restart = seen & (~self._live | (dt > self.gap_reset_s))
         track = seen & self._live & ~restart & (dt > 0)
 
-        # Predict (constant velocity), every tracked joint.
-        d = np.where(track, dt, 0.0)[:, None]
-        qd = self.q
-        x_old = self._x
-        x_pred = x_old + self._v * d
-        p00 = self._p00 + d * (2.0 * self._p01 + d * self._p11) + qd * d ** 3 / 3.0
-        p01 = self._p01 + d * self._p11 + qd * d ** 2 / 2.0
-        p11 = self._p11 + qd * d
-        alt_pred = self._alt_x + self._alt_v * d
+        # Predict, constant velocity, with the white-acceleration covariance growth.
+        d = (dt * track)[:, None]
+        x_old, v_old = self._x, self._v
+        x_pred = x_old + v_old * d
+        qd = self.q * d
+        p00 = self._p00 + d * (2.0 * self._p01 + d * self._p11) + qd * d * d / 3.0
+        p01 = self._p01 + d * self._p11 + 0.5 * qd * d
+        p11 = self._p11 + qd
 
-        r = self.noise_var[None, :] / np.maximum(c, 0.25)[:, None] ** 2
+        trust = np.maximum(c, 0.25)
+        r = self.noise_var / (trust * trust)[:, None]
+        gate = np.maximum(self.min_jump, self.gate_sigma * np.sqrt(self._innov2)) / trust
+        gate2 = gate * gate
         innov = z - x_pred
-        jump2 = (innov ** 2).sum(axis=1)
-        gate2 = (np.maximum(self.min_jump, self.gate_sigma * np.sqrt(self._innov2)) / np.maximum(c, 0.25)) ** 2
+        jump2 = (innov * innov) @ _ONES3
         suspect = track & (jump2 > gate2)
 
-        # The measurement went back to where the joint was before a jump we took: the jump was a
-        # glitch after all; resume the old track at once.
         alt_live = self._alt_frames > 0
-        back = suspect & alt_live & (((z - alt_pred) ** 2).sum(axis=1) <= gate2)
-        if back.any():
-            b3 = back[:, None]
-            x_pred = np.where(b3, alt_pred, x_pred)
-            self._v = np.where(b3, self._alt_v, self._v)
-            innov = z - x_pred
-            jump2 = (innov ** 2).sum(axis=1)
-            suspect &= ~back
-        self._alt_frames = np.where(back | ~alt_live, 0, self._alt_frames - 1)
+        any_alt = alt_live.any()
+        if any_alt:
+            alt_pred = self._alt_x + self._alt_v * d
+            # Back onto the track a taken jump left: that jump was a glitch; resume the old track.
+            back = suspect & alt_live & ((((z - alt_pred) ** 2) @ _ONES3) <= gate2)
+            if back.any():
+                b3 = back[:, None]
+                x_pred = np.where(b3, alt_pred, x_pred)
+                v_old = np.where(b3, self._alt_v, v_old)
+                innov = z - x_pred
+                jump2 = (innov * innov) @ _ONES3
+                suspect = suspect & ~back
+            self._alt_frames = np.where(back | ~alt_live, 0, self._alt_frames - 1)
 
-        # Kalman update of the joints whose measurement is within the gate.
+        # Kalman update of the joints inside the gate.
         accept = track & ~suspect
-        s = p00 + r
-        k0 = p00 / s
-        k1 = p01 / s
-        upd = accept[:, None]
-        x_new = np.where(upd, x_pred + k0 * innov, x_old)
-        v_new = np.where(upd, self._v + k1 * innov, self._v)
+        k0, k1 = p00 / (p00 + r), p01 / (p00 + r)
+        a3 = accept[:, None]
+        x_new, v_new = x_pred + k0 * innov, v_old + k1 * innov
+        p00_new, p01_new, p11_new = (1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01
+        if not accept.all():
+            np.copyto(x_new, x_old, where=~a3)
+            np.copyto(v_new, v_old, where=~a3)
+            np.copyto(p00_new, self._p00, where=~a3)
+            np.copyto(p01_new, self._p01, where=~a3)
+            np.copyto(p11_new, self._p11, where=~a3)
 
-        # A jump outside the gate is a new held-back run unless it continues the one being held.
-        cont = (self._held_frames > 0) & (((z - self._held_last) ** 2).sum(axis=1) <= gate2)
-        held_frames = np.where(suspect & cont, self._held_frames, 0)
-        # It is taken as real once it persists: soon if it kept the bones' lengths on every frame
-        # held, late (max_reject_frames) if not.
-        reference = np.where(upd, x_new, z)
-        violated = suspect & ~self._keeps_bone_lengths(z, seen | accept, reference)
-        self._held_violated = np.where(held_frames > 0, self._held_violated | violated, violated)
-        persisted = held_frames + 1          # frames this jump has lasted, this one included
-        confirmed = suspect & (((persisted > self.confirm_frames) & ~self._held_violated)
-                               | (persisted > self.max_reject))
-        reject = suspect & ~confirmed
-        self._dbg = dict(gate=np.sqrt(gate2), jump=np.sqrt(jump2), suspect=suspect, keeps=~violated,
-                         confirmed=confirmed, reject=reject)
-        self._p00 = np.where(upd, (1.0 - k0) * p00, np.where(reject[:, None], p00, self._p00))
-        self._p01 = np.where(upd, (1.0 - k0) * p01, np.where(reject[:, None], p01, self._p01))
-        self._p11 = np.where(upd, p11 - k1 * p01, np.where(reject[:, None], p11, self._p11))
+        any_suspect = suspect.any()
+        if any_suspect:
+            # The jumps outside the gate: a new held-back run unless it continues the one held.
+            continues = (self._held_frames > 0) & ((((z - self._held_last) ** 2) @ _ONES3) <= gate2)
+            held_frames = np.where(suspect & continues, self._held_frames, 0)
+            broke = suspect & self._breaks_bones(z, seen, z)
+            broke_bones = np.where(held_frames > 0, self._held_broke_bones | broke, broke)
+            lasted = held_frames + 1
+            confirmed = suspect & (((lasted > self.confirm_frames) & ~broke_bones)
+                                   | (lasted > self.max_reject))
+            reject = suspect & ~confirmed
+        else:
+            confirmed = reject = suspect
 
-        # A held-back joint is carried along by its accepted neighbours (bones are rigid), or coasts
-        # on its own velocity when none of them was accepted this frame.
         if reject.any():
-            moved = np.where(upd, x_new - x_old, 0.0)
+            r3 = reject[:, None]
+            np.copyto(p00_new, p00, where=r3)
+            np.copyto(p01_new, p01, where=r3)
+            np.copyto(p11_new, p11, where=r3)
+            # A held-back joint is carried along by its accepted neighbours, else coasts on its velocity.
             w = self._adjacency * accept[None, :]
             n = w.sum(axis=1, keepdims=True)
-            carried = x_old + (w @ moved) / np.maximum(n, 1.0)
+            carried = x_old + (w @ (x_new - x_old)) / np.maximum(n, 1.0)
             coast = np.where(n > 0, carried, x_pred)
-            r3 = reject[:, None]
-            x_new = np.where(r3, coast, x_new)
-            v_new = np.where(r3, (coast - x_old) / np.maximum(d, 1e-3), v_new)
+            np.copyto(x_new, coast, where=r3)
+            np.copyto(v_new, (coast - x_old) / np.maximum(d, 1e-3), where=r3)
+            first = reject & (held_frames == 0)
+            self._held_first = np.where(first[:, None], z, self._held_first)
+            self._held_t = np.where(first, t, self._held_t)
+            self._held_last = np.where(r3, z, self._held_last)
+            self._held_frames = np.where(reject, lasted, 0)
+            self._held_broke_bones = broke_bones & reject
+            cleaned = np.where(r3, x_new, z)
+        else:
+            self._held_frames[:] = 0
+            cleaned = z
 
-        self._alt_x = np.where(alt_live[:, None], alt_pred, self._alt_x)
-        # Restarts: first sight, back after a gap, or a confirmed jump (velocity from its samples).
+        if any_alt:
+            self._alt_x = np.where(alt_live[:, None], alt_pred, self._alt_x)
+        # Restarts: first sight, back after a gap, or a jump taken (velocity from its samples).
         fresh = restart | confirmed
         if fresh.any():
+            c3, f3 = confirmed[:, None], fresh[:, None]
             span = np.where(confirmed, t - self._held_t, 0.0)
             moving = (confirmed & (span > 0))[:, None]
-            v0 = np.where(moving, (z - self._held_z) / np.where(span > 0, span, 1.0)[:, None], 0.0)
-            f3 = fresh[:, None]
-            # Keep the track we left, in case this jump turns out to be a glitch that ends.
-            c3 = confirmed[:, None]
-            self._alt_x = np.where(c3, x_pred, self._alt_x)
-            self._alt_v = np.where(c3, self._v, self._alt_v)
-            self._alt_frames = np.where(confirmed, self.max_reject, self._alt_frames)
-            x_new = np.where(f3, z, x_new)
-            v_new = np.where(f3, v0, v_new)
-            self._p00 = np.where(f3, r, self._p00)
-            self._p01 = np.where(f3, 0.0, self._p01)
-            self._p11 = np.where(f3, r * (4.0 * 900.0), self._p11)
+            v_jump = np.where(moving, (z - self._held_first) / np.where(span > 0, span, 1.0)[:, None], 0.0)
+            if confirmed.any():
+                self._alt_x = np.where(c3, x_pred, self._alt_x)
+                self._alt_v = np.where(c3, v_old, self._alt_v)
+                self._alt_frames = np.where(confirmed, self.max_reject, self._alt_frames)
+            np.copyto(x_new, z, where=f3)
+            np.copyto(v_new, v_jump, where=f3)
+            np.copyto(p00_new, r, where=f3)
+            np.copyto(p01_new, 0.0, where=f3)
+            np.copyto(p11_new, r * 3600.0, where=f3)   # speed unknown to ~2 noise sigmas per frame
             self._live |= fresh
         self._x, self._v = x_new, v_new
+        self._p00, self._p01, self._p11 = p00_new, p01_new, p11_new
 
-        self._innov2 = np.where(accept, 0.95 * self._innov2 + 0.05 * jump2, self._innov2)
-        first_held = reject & (held_frames == 0)
-        self._held_z[first_held] = z[first_held]
-        self._held_t[first_held] = t
-        self._held_last = np.where(reject[:, None], z, self._held_last)
-        self._held_frames = np.where(reject, held_frames + 1, 0)
-        self._t = np.where(track | fresh, t, self._t)
-        self._fit_lengths(z, accept | restart)
+        self._innov2 = np.where(accept, self._innov2 + _INNOVATION_MEMORY * (jump2 - self._innov2), self._innov2)
         live = track | fresh
-        if self.smooth == 'none':
-            return self._hold.apply(self._x, live)
-        src = self._x if self.smooth == 'euro_x' else np.where(reject[:, None], self._x, z)
-        return self._smoother.update(t, src, live.astype(float))
+        np.copyto(self._t, t, where=live)
+        self.held_back = reject
+        self._fit_lengths(z, accept | restart)
+
+        self._smoother.step(t, cleaned, live)
+        return self._hold.apply(self._smoother.estimate, live)

@@ -173,7 +173,7 @@ def test_straight_from_the_start_then_bending_has_no_jump():
     # Straight, the twist is the minimal one; it turns to the hinge plane over the blend band only.
     assert step.max() < 15.0, step.max()
     bent = bends > BEND_FULL_DEG
-    assert np.degrees(matrix_angle(upper[bent], truth[bent])).max() < 1e-6
+    assert np.degrees(matrix_angle(upper[bent], truth[bent])).max() < 1e-4
 
 
 def test_bent_arm_twist_follows_the_hinge_plane():
@@ -182,7 +182,7 @@ def test_bent_arm_twist_follows_the_hinge_plane():
     motion = PoseSolver(fit).solve_track(pos, np.ones(pos.shape[:2], bool))
     got = quat_to_matrix(motion.local_quats[:, BI["LEFT_SHOULDER"]])
     want = quat_to_matrix(to_basis(fit, np.tile(_asf("LEFT_SHOULDER", (0.0, 30.0, -60.0)), (5, B, 1, 1))))
-    assert np.degrees(matrix_angle(got, want[:, BI["LEFT_SHOULDER"]])).max() < 1e-6
+    assert np.degrees(matrix_angle(got, want[:, BI["LEFT_SHOULDER"]])).max() < 1e-4
 
 
 def _assert_finite(motion):

@@ -152,29 +152,81 @@ class Limits:
     joints: dict[int, JointLimit]
     violations: np.ndarray = field(default_factory=lambda: np.zeros((J.BONE_COUNT, 3), np.int64))
     tolerance: float = np.radians(0.01)
+    _plans: dict = field(default_factory=dict, repr=False)
 
     def clamp(self, bone: int, q: np.ndarray, count: np.ndarray | None = None) -> np.ndarray:
         """Clamp parent-relative armature-space rotations ``q`` (N, 3, 3) of ``bone``.
 
         ``count`` (N,) bool selects which rows are counted as measurements in ``violations``
         (held or invalid frames should not be); default all."""
-        lim = self.joints.get(bone)
-        if lim is None:
+        c = None if count is None else np.asarray(count, bool)[:, None]
+        return self.clamp_bones([bone], q[:, None], c)[:, 0]
+
+    def clamp_bones(self, bones, q: np.ndarray, count: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`clamp` for several bones at once: ``q`` (N, K, 3, 3), ``count`` (N, K).
+        Bones without limits pass through; all limited bones given must share one Euler order."""
+        key = bones if isinstance(bones, tuple) else tuple(int(b) for b in bones)
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = self._plans[key] = self._plan(key)
+        if plan is None:
             return q
-        a = lim.frame
-        e = a.T @ q @ a
-        ang = matrix_to_euler(e, lim.order)
-        lo, hi = lim.bounds()
+        limited, rows, order, a, a_t, lo, hi, everyone = plan
+        sub = q if everyone else q[:, limited]
+        e = a_t @ sub @ a
+        ang = matrix_to_euler(e, order)
         clamped = np.clip(ang, lo, hi)
         out_of_range = np.abs(clamped - ang) > self.tolerance
         if count is not None:
-            out_of_range &= np.asarray(count, bool)[:, None]
-        self.violations[bone] += out_of_range.sum(axis=0)
-        changed = np.any(clamped != ang, axis=1)
+            count = np.asarray(count, bool)
+            out_of_range &= (count if everyone else count[:, limited])[..., None]
+        self.violations[rows] += out_of_range.sum(axis=0)
+        # Locked angles come out of the decomposition as ~1e-17, not 0: not worth recomposing.
+        changed = np.any(np.abs(clamped - ang) > 1e-12, axis=-1)
         if not changed.any():
             return q
-        e2 = euler_to_matrix(clamped, lim.order)
-        return np.where(changed[:, None, None], a @ e2 @ a.T, q)
+        fixed = np.where(changed[..., None, None], a @ euler_to_matrix(clamped, order) @ a_t, sub)
+        if everyone:
+            return fixed
+        out = q.copy()
+        out[:, limited] = fixed
+        return out
+
+    def _plan(self, bones: tuple):
+        limited = [k for k, b in enumerate(bones) if b in self.joints]
+        if not limited:
+            return None
+        lims = [self.joints[bones[k]] for k in limited]
+        order = lims[0].order
+        if any(lim.order != order for lim in lims):
+            raise ValueError("clamp_bones: bones with different Euler orders: clamp them separately")
+        a = np.stack([lim.frame for lim in lims])                 # (K', 3, 3)
+        lo, hi = (np.stack(x) for x in zip(*(lim.bounds() for lim in lims)))
+        rows = np.array([bones[k] for k in limited])
+        return (np.array(limited), rows, order, a, np.swapaxes(a, -1, -2).copy(), lo, hi,
+                len(limited) == len(bones))
+
+    def hinge_range(self, bone: int, axis: np.ndarray) -> tuple[float, float, float] | None:
+        """For a one-DOF bone (rx only, ry and rz locked) whose rotation is about the armature-space
+        rest ``axis``: (sign, lo, hi) such that the ASF rx = sign * angle about ``axis``, so the
+        clamp can act on the hinge angle directly (the same clamp, without decomposing). None when
+        the bone has no limits or is not such a hinge."""
+        lim = self.joints.get(bone)
+        if lim is None or lim.ranges[1] != LOCKED or lim.ranges[2] != LOCKED:
+            return None
+        c = float(lim.frame[:, 0] @ np.asarray(axis, float))
+        if abs(abs(c) - 1) > 1e-9:
+            return None
+        lo, hi = lim.bounds()
+        return (1.0, lo[0], hi[0]) if c > 0 else (-1.0, -hi[0], -lo[0])
+
+    def clamp_hinge(self, bones, theta: np.ndarray, ranges, count: np.ndarray) -> np.ndarray:
+        """Clamp hinge angles ``theta`` (N, K) with ``ranges`` from :meth:`hinge_range`."""
+        lo = np.array([r[1] for r in ranges])
+        hi = np.array([r[2] for r in ranges])
+        out = np.clip(theta, lo, hi)
+        self.violations[np.asarray(bones), 0] += ((np.abs(out - theta) > self.tolerance) & count).sum(axis=0)
+        return out
 
     def angles(self, bone: int, q: np.ndarray) -> np.ndarray:
         """ASF Euler angles (N, 3) in radians of parent-relative rotations ``q`` (N, 3, 3)."""

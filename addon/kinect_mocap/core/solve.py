@@ -41,7 +41,7 @@ import numpy as np
 
 from . import joints as J
 from .limits import Limits, thesis_limits
-from .rotations import (axis_angle_to_matrix, euler_to_matrix, make_sign_continuous, matrix_to_quat,
+from .rotations import (axis_angle_to_matrix, cross, dot, euler_to_matrix, make_sign_continuous, matrix_to_quat,
                         normalize, quat_to_matrix, rot_x, rotate_about, signed_angle, swing_vector)
 from .skeleton_fit import (ANKLE_HEIGHT_PER_LEG, JOINT_BONE, STANCE_PERCENTILE, SkeletonFit,
                            stance_foot_heights)
@@ -52,7 +52,10 @@ MIN_SEGMENT_M = 0.01
 BEND_FREE_DEG = 10.0
 BEND_FULL_DEG = 25.0
 
+# How each bone is solved (see the module docstring).
 _ROOT, _AIM_HINT, _AIM_MIN, _AIM_EULER, _AIM_HINGE, _HINGE, _LEAF = range(7)
+# The pelvis point (the hips' mid-point, PELVIS's head) is appended to the 15 joints at this index.
+_PELVIS16 = J.JOINT_COUNT
 
 
 @dataclass
@@ -71,41 +74,89 @@ class Motion:
 @dataclass
 class _BoneRule:
     kind: int
-    head: int            # joint index, or J.PELVIS_HEAD
-    tail: int            # joint index or J.LEAF
-    hint: tuple = ()     # (a, b): X axis along a - b
-    child: int = -1      # the limb's far joint (hand / foot) for the hinge plane
-    sign: float = 1.0    # hinge axis = sign * (bone dir x child dir)
-    asf: np.ndarray | None = None   # clavicle frame for the closed-form ry/rz
-    asf_sign: float = 1.0
+    head: int             # index into the 16 points (15 joints + pelvis point)
+    tail: int             # index into the 16 points (= head for leaves)
+    ref: tuple = (_PELVIS16, _PELVIS16)   # hint bones: X along ref[0] - ref[1]
+    child: int = _PELVIS16                # limb bones: the far joint (hand / foot)
+    sign: float = 1.0     # limb bones: hinge axis = sign * (bone dir x far segment dir)
 
 
-def _rules(limits_for_frames: Limits) -> list[_BoneRule]:
+def _p16(j: int) -> int:
+    return _PELVIS16 if j == J.PELVIS_HEAD else j
+
+
+def _rules() -> list[_BoneRule]:
     rules = []
     for i, b in enumerate(J.BONES):
+        head = _p16(b.head)
+        tail = head if b.tail == J.LEAF else b.tail
         if b.parent is None:
-            rules.append(_BoneRule(_ROOT, b.head, b.tail, hint=(J.L_HIP, J.R_HIP)))
+            rules.append(_BoneRule(_ROOT, head, tail, ref=(J.L_HIP, J.R_HIP)))
         elif b.tail == J.LEAF:
-            rules.append(_BoneRule(_LEAF, b.head, b.tail))
+            rules.append(_BoneRule(_LEAF, head, tail))
         elif b.name == "TORSO":
-            rules.append(_BoneRule(_AIM_HINT, b.head, b.tail, hint=(J.L_SHOULDER, J.R_SHOULDER)))
+            rules.append(_BoneRule(_AIM_HINT, head, tail, ref=(J.L_SHOULDER, J.R_SHOULDER)))
         elif b.name.endswith("CLAVICLE"):
-            a = limits_for_frames.joints[i].frame
-            rules.append(_BoneRule(_AIM_EULER, b.head, b.tail, asf=a,
-                                   asf_sign=float(np.sign(a[:, 0] @ np.asarray(b.rest_direction)))))
+            rules.append(_BoneRule(_AIM_EULER, head, tail))
         elif b.name.endswith(("_SHOULDER", "_HIP")):
-            child_bone = J.BONES[J.BONE_INDEX[b.name.replace("SHOULDER", "ELBOW").replace("HIP", "KNEE")]]
-            # Flexion carries the far segment forward (elbow) or backward (knee): the hinge axis sign
-            # that makes flexion the positive/negative rotation about the bone's X, as the rest frame has it.
+            far = J.BONES[J.BONE_INDEX[b.name.replace("SHOULDER", "ELBOW").replace("HIP", "KNEE")]].tail
+            # Flexion carries the far segment forward (elbow) or backward (knee); the sign makes the
+            # hinge axis the bone's X with flexion the rotation the rest frame gives it.
             flex = J.FORWARD if b.name.endswith("_SHOULDER") else -J.FORWARD
             rest = J.REST_FRAMES[i]
-            sign = float(np.sign(np.cross(rest[:, 1], flex) @ rest[:, 0]))
-            rules.append(_BoneRule(_AIM_HINGE, b.head, b.tail, child=child_bone.tail, sign=sign))
+            sign = float(np.sign(cross(rest[:, 1], flex) @ rest[:, 0]))
+            rules.append(_BoneRule(_AIM_HINGE, head, tail, child=far, sign=sign))
         elif b.name.endswith(("_ELBOW", "_KNEE")):
-            rules.append(_BoneRule(_HINGE, b.head, b.tail))
+            rules.append(_BoneRule(_HINGE, head, tail))
         else:
-            rules.append(_BoneRule(_AIM_MIN, b.head, b.tail))
+            rules.append(_BoneRule(_AIM_MIN, head, tail))
     return rules
+
+
+@dataclass
+class _Group:
+    """Bones at one depth of the tree solved the same way, all at once (the live path's cost is
+    numpy call overhead, so fewer, wider calls)."""
+    hinge: bool
+    bones: np.ndarray        # (K,)
+    parents: np.ndarray      # (K,) into the world array, whose last slot is the identity
+    rest: np.ndarray         # (K, 3, 3)
+    rest_t: np.ndarray
+    is_root: np.ndarray      # (K,) bool
+    euler: np.ndarray        # positions within the group of the clavicles
+    euler_frames: np.ndarray  # (E, 3, 3) their ASF frames
+    euler_sign: np.ndarray   # (E,) +1 if the rest direction is the ASF +x, -1 if -x
+    key: tuple = ()          # the bones as a tuple (the limits' cache key)
+    hinge_ranges: list | None = None   # hinge groups: (sign, lo, hi) per bone, see Limits.hinge_range
+
+
+def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> list[_Group]:
+    nb = len(rules)
+    depth = []
+    for b in range(nb):
+        d, p = 0, fit.parents[b]
+        while p >= 0:
+            d, p = d + 1, fit.parents[p]
+        depth.append(d)
+    keys = sorted({(depth[b], rules[b].kind == _HINGE, rules[b].kind == _ROOT)
+                   for b in range(nb) if rules[b].kind != _LEAF})
+    groups = []
+    for d, hinge, root in keys:
+        bones = np.array([b for b in range(nb) if rules[b].kind != _LEAF and depth[b] == d
+                          and (rules[b].kind == _HINGE) == hinge and (rules[b].kind == _ROOT) == root])
+        rest = fit.rest_frames[bones]
+        euler = np.array([k for k, b in enumerate(bones) if rules[b].kind == _AIM_EULER], int)
+        ef = np.stack([frames_from.joints[bones[k]].frame for k in euler]) if len(euler) else np.zeros((0, 3, 3))
+        es = np.array([np.sign(ef[i][:, 0] @ J.BONES[bones[k]].rest_direction) for i, k in enumerate(euler)])
+        ranges = None
+        if hinge:
+            ranges = [frames_from.hinge_range(int(b), fit.rest_frames[b][:, 0]) for b in bones]
+            ranges = None if any(r is None for r in ranges) else ranges
+        groups.append(_Group(hinge, bones, np.array([p if p >= 0 else nb for p in np.asarray(fit.parents)[bones]]),
+                             rest, np.swapaxes(rest, -1, -2),
+                             np.array([rules[b].kind == _ROOT for b in bones]), euler, ef, es,
+                             tuple(int(b) for b in bones), ranges))
+    return groups
 
 
 def _smoothstep(x, lo, hi):
@@ -118,17 +169,18 @@ def _wrap(a):
 
 
 def _ffill(ok: np.ndarray, values: np.ndarray, seed) -> np.ndarray:
-    """values[f] where ok[f], else the last ok value before f, else ``seed``."""
+    """Along axis 0: values[f] where ok[f], else the last ok value before f, else ``seed``.
+    ``ok`` (F, K), ``values`` (F, K, ...), ``seed`` (K, ...)."""
     if ok.all():
         return values
-    idx = np.where(ok, np.arange(len(ok)), -1)
-    np.maximum.accumulate(idx, out=idx)
-    held = values[np.maximum(idx, 0)]
-    seeded = idx < 0
-    if seeded.any():
-        held = held.copy()
-        held[seeded] = seed
-    return held
+    f = len(ok)
+    idx = np.where(ok, np.arange(f)[:, None], -1)
+    np.maximum.accumulate(idx, axis=0, out=idx)
+    extra = values.ndim - 2
+    take = np.maximum(idx, 0).reshape(idx.shape + (1,) * extra)
+    held = np.take_along_axis(values, take, axis=0)
+    seeded = (idx < 0).reshape(idx.shape + (1,) * extra)
+    return np.where(seeded, np.asarray(seed)[None], held)
 
 
 @dataclass
@@ -161,7 +213,19 @@ class PoseSolver:
         else:
             self.limits = limits
         self.floor = None if floor is None else np.asarray(floor, float)
-        self._rules = _rules(self.limits or thesis_limits())
+        rules = _rules()
+        self._groups = _groups(fit, rules, self.limits or thesis_limits())
+        leaves = [b for b, r in enumerate(rules) if r.kind == _LEAF]
+        self._leaves = (np.array(leaves), np.array([fit.parents[b] for b in leaves]))
+        self._head = np.array([r.head for r in rules])
+        self._tail = np.array([r.tail for r in rules])
+        hint = [b for b, r in enumerate(rules) if r.kind in (_ROOT, _AIM_HINT)]
+        limb = [b for b, r in enumerate(rules) if r.kind == _AIM_HINGE]
+        self._hint = (np.array(hint), np.array([rules[b].ref[0] for b in hint]),
+                      np.array([rules[b].ref[1] for b in hint]))
+        self._limb = (np.array(limb), np.array([rules[b].child for b in limb]),
+                      np.array([rules[b].sign for b in limb]))
+        self._needs_twist = np.array([r.kind in (_ROOT, _AIM_HINT, _AIM_HINGE) for r in rules])
         self._state = _State.rest(fit)
         self._frames = fit.rest_frames
         self._frames_t = np.swapaxes(fit.rest_frames, -1, -2)
@@ -200,32 +264,67 @@ class PoseSolver:
         p = np.where(v[..., None], p, 0.0)
         pelvis = 0.5 * (p[:, J.L_HIP] + p[:, J.R_HIP])
         pelvis_ok = v[:, J.L_HIP] & v[:, J.R_HIP]
+        p16 = np.concatenate([p, pelvis[:, None]], axis=1)
+        v16 = np.concatenate([v, pelvis_ok[:, None]], axis=1)
 
-        world = np.empty((f, nb, 3, 3))
+        # Everything that does not depend on the parents, for all bones at once.
+        y, n = normalize(p16[:, self._tail] - p16[:, self._head])
+        ok_dir = v16[:, self._head] & v16[:, self._tail] & (n > MIN_SEGMENT_M)
+        x_ref = np.zeros((f, nb, 3))
+        w_ref = np.zeros((f, nb))
+        tw_ok = ~np.broadcast_to(self._needs_twist, (f, nb))
+        hb, ha, hz = self._hint
+        h = p16[:, ha] - p16[:, hz]
+        hn = np.sqrt(dot(h, h))
+        yh = y[:, hb]
+        hp, hpn = normalize(h - yh * dot(h, yh)[..., None])
+        x_ref[:, hb] = hp
+        w_ref[:, hb] = 1.0
+        tw_ok[:, hb] = v16[:, ha] & v16[:, hz] & (hn > MIN_SEGMENT_M) & (hpn > 0.3 * hn)
+        lb, lc, ls = self._limb
+        yl = y[:, lb]
+        d2, n2 = normalize(p16[:, lc] - p16[:, self._tail[lb]])
+        cr = cross(yl, d2)
+        sin_b = np.sqrt(dot(cr, cr))
+        bend = np.degrees(np.arctan2(sin_b, dot(yl, d2)))
+        x_ref[:, lb] = normalize(cr * ls[:, None])[0]
+        w_ref[:, lb] = _smoothstep(bend, BEND_FREE_DEG, BEND_FULL_DEG)
+        tw_ok[:, lb] = v16[:, lc] & v16[:, self._tail[lb]] & (n2 > MIN_SEGMENT_M)
+
+        world = np.empty((f, nb + 1, 3, 3))
+        world[:, nb] = np.eye(3)
         local = np.empty((f, nb, 3, 3))
         solved = np.zeros((f, nb), bool)
-        eye = np.broadcast_to(np.eye(3), (f, 3, 3))
-        for b, rule in enumerate(self._rules):
-            parent = self.fit.parents[b]
-            dp = eye if parent < 0 else world[:, parent]
-            rest = self._frames[b]
-            if rule.kind == _LEAF:
-                q = eye
-                ok = solved[:, parent]
-            elif rule.kind == _HINGE:
-                q, ok = self._hinge(p, v, dp, rest, rule)
+        for g in self._groups:
+            bones = g.bones
+            dp = world[:, g.parents]
+            carried = dp @ g.rest
+            yg = y[:, bones]
+            ok = ok_dir[:, bones]
+            if g.hinge:
+                a = dot(yg, carried[..., 1])
+                c = dot(yg, carried[..., 2])
+                ok = ok & (np.hypot(a, c) > 0.3)   # a segment along the hinge axis has no angle
+                theta = np.arctan2(c, a)
+                if self.limits is not None and g.hinge_ranges is not None:
+                    theta = self.limits.clamp_hinge(bones, theta, g.hinge_ranges, ok)
+                q = g.rest @ rot_x(theta) @ g.rest_t
             else:
-                q, ok = self._aim(p, v, pelvis, pelvis_ok, dp, rest, rule, b, st)
-            if self.limits is not None and rule.kind != _LEAF:
-                q = self.limits.clamp(b, q, count=ok)
-            if rule.kind != _LEAF:
-                q = _ffill(ok, q, st.local[b])
-                st.local[b] = q[-1]
-            local[:, b] = q
-            world[:, b] = dp @ q
-            solved[:, b] = ok
+                q, ok = self._aim(g, dp, carried, yg, ok, x_ref[:, bones], w_ref[:, bones],
+                                  tw_ok[:, bones], st)
+            if self.limits is not None and not (g.hinge and g.hinge_ranges is not None):
+                q = self.limits.clamp_bones(g.key, q, ok)
+            q = _ffill(ok, q, st.local[bones])
+            st.local[bones] = q[-1]
+            local[:, bones] = q
+            world[:, bones] = dp @ q
+            solved[:, bones] = ok
+        leaves, leaf_parents = self._leaves
+        local[:, leaves] = np.eye(3)
+        world[:, leaves] = world[:, leaf_parents]
+        solved[:, leaves] = solved[:, leaf_parents]
 
-        pel = _ffill(pelvis_ok, pelvis, st.pelvis)
+        pel = _ffill(pelvis_ok[:, None], pelvis[:, None], st.pelvis[None])[:, 0]
         st.pelvis = pel[-1].copy()
         basis = self._frames_t[None] @ local @ self._frames[None]
         quats = make_sign_continuous(matrix_to_quat(basis), st.quat)
@@ -233,79 +332,45 @@ class PoseSolver:
         root_loc = (pel - self.fit.rest_heads[0]) @ self._frames[0]
         return quats, root_loc, solved, pel
 
-    def _aim(self, p, v, pelvis, pelvis_ok, dp, rest, rule: _BoneRule, b: int, st: _State):
-        if rule.head == J.PELVIS_HEAD:
-            hp, hv = pelvis, pelvis_ok
-        else:
-            hp, hv = p[:, rule.head], v[:, rule.head]
-        y, n = normalize(p[:, rule.tail] - hp)
-        ok = hv & v[:, rule.tail] & (n > MIN_SEGMENT_M)
-        dpt = np.swapaxes(dp, -1, -2)
-
-        if rule.kind == _AIM_EULER:
-            a = rule.asf
-            d = np.einsum("ij,fj->fi", a.T, np.einsum("fij,fj->fi", dpt, y)) * rule.asf_sign
-            ok &= np.hypot(d[:, 0], d[:, 1]) > 0.2   # pointing straight forward/back: no clavicle
-            ry = np.arcsin(np.clip(-d[:, 2], -1, 1))
-            rz = np.arctan2(d[:, 1], d[:, 0])
-            e = euler_to_matrix(np.stack([np.zeros_like(ry), ry, rz], -1), "XYZ")
-            return a @ e @ a.T, ok
-
-        carried = dp @ rest
+    @staticmethod
+    def _aim(g: _Group, dp, carried, y, ok, x_ref, w, tw_ok, st: _State):
+        """Aimed bones: the swing from the parent-carried rest frame to the measured direction, then
+        the twist about it (see the module docstring)."""
         cx, cy = carried[..., 0], carried[..., 1]
         xm = swing_vector(cx, cy, y)
-        opposite = np.sum(cy * y, -1) < -0.99
+        opposite = dot(cy, y) < -0.99
         if opposite.any():
-            xm = np.where(opposite[:, None], cx, xm)
-        xm, xn = normalize(xm - y * np.sum(xm * y, -1, keepdims=True))
-        ok &= xn > 1e-6
-
-        if rule.kind == _AIM_MIN:
-            phi = np.zeros(len(y))
-        else:
-            if rule.kind == _AIM_HINGE:
-                d2, n2 = normalize(p[:, rule.child] - p[:, rule.tail])
-                tw_ok = v[:, rule.child] & v[:, rule.tail] & (n2 > MIN_SEGMENT_M)
-                cr = np.cross(y, d2)
-                sin_b = np.linalg.norm(cr, axis=-1)
-                bend = np.degrees(np.arctan2(sin_b, np.sum(y * d2, -1)))
-                w = _smoothstep(bend, BEND_FREE_DEG, BEND_FULL_DEG)
-                xh, _ = normalize(cr * rule.sign)
-                phi_h = np.where(sin_b > 1e-9, signed_angle(xm, xh, y), 0.0)
-                # The twist of the last fully bent frame, carried (relative to the parent's
-                # frame) while the limb is straight; blended toward the new plane as it bends.
-                full = tw_ok & ok & (w >= 1.0)
-                anchor = _ffill(full, phi_h, st.anchor[b])
-                st.anchor[b] = anchor[-1]
-                phi_m = anchor + w * _wrap(phi_h - anchor)
-            else:
-                ia, ib = rule.hint
-                h = p[:, ia] - p[:, ib]
-                hn = np.linalg.norm(h, axis=-1)
-                hp_ = h - y * np.sum(h * y, -1, keepdims=True)
-                xh, hpn = normalize(hp_)
-                tw_ok = v[:, ia] & v[:, ib] & (hn > MIN_SEGMENT_M) & (hpn > 0.3 * hn)
-                phi_m = signed_angle(xm, xh, y)
-            if rule.kind == _ROOT:
-                # Without the hips line there is no pelvis orientation worth having: hold it whole.
-                ok &= tw_ok
-            tw_ok &= ok
-            phi = _ffill(tw_ok, phi_m, st.twist[b])
-            st.twist[b] = phi[-1]
+            xm = np.where(opposite[..., None], cx, xm)
+        xm, xn = normalize(xm - y * dot(xm, y)[..., None])
+        ok = ok & (xn > 1e-6)
+        if g.is_root.any():
+            # Without the hips line there is no pelvis orientation worth having: hold it whole.
+            ok = np.where(g.is_root, ok & tw_ok, ok)
+        tw = tw_ok & ok
+        phi_ref = signed_angle(xm, x_ref, y)
+        # The twist of the last frame whose reference was fully trusted is carried while the
+        # reference fades (a straightening limb) and blended toward it as it returns; hint bones
+        # have w = 1 (the reference itself), minimal-twist bones w = 0 (their anchor stays 0).
+        anchor = _ffill(tw & (w >= 1.0), phi_ref, st.anchor[g.bones])
+        st.anchor[g.bones] = anchor[-1]
+        phi = _ffill(tw, anchor + w * _wrap(phi_ref - anchor), st.twist[g.bones])
+        st.twist[g.bones] = phi[-1]
         x = rotate_about(xm, y, phi)
-        z = np.cross(x, y)
-        m = np.stack([x, y, z], axis=-1)
-        q = dpt @ m @ rest.T
+        m = np.stack([x, y, cross(x, y)], axis=-1)
+        q = np.swapaxes(dp, -1, -2) @ m @ g.rest_t
+        if len(g.euler):
+            # Clavicles: rx (the twist about the clavicle) is null in the table, so the aim is
+            # solved directly for (0, ry, rz) in the ASF frame: closed form, no twist to choose.
+            e = g.euler
+            a = g.euler_frames
+            d = np.einsum("kji,fkj->fki", a, np.einsum("fkji,fkj->fki", dp[:, e], y[:, e]))
+            d = d * g.euler_sign[:, None]
+            ok[:, e] &= np.hypot(d[..., 0], d[..., 1]) > 0.2   # pointing straight ahead: no answer
+            ry = np.arcsin(np.clip(-d[..., 2], -1, 1))
+            rz = np.arctan2(d[..., 1], d[..., 0])
+            rot = euler_to_matrix(np.stack([np.zeros_like(ry), ry, rz], -1), "XYZ")
+            q[:, e] = a @ rot @ np.swapaxes(a, -1, -2)
         return q, ok
-
-    def _hinge(self, p, v, dp, rest, rule: _BoneRule):
-        d, n = normalize(p[:, rule.tail] - p[:, rule.head])
-        carried = dp @ rest
-        a = np.sum(d * carried[..., 1], -1)
-        c = np.sum(d * carried[..., 2], -1)
-        ok = v[:, rule.head] & v[:, rule.tail] & (n > MIN_SEGMENT_M) & (np.hypot(a, c) > 0.3)
-        theta = np.arctan2(c, a)
-        return rest @ rot_x(theta) @ rest.T, ok
 
 
 def forward_kinematics(fit: SkeletonFit, local_quats, root_location, return_world: bool = False):
@@ -356,7 +421,7 @@ class FloorEstimate:
 def _level_transform(n: np.ndarray, offset: float) -> np.ndarray:
     """Rotate ``n`` onto +Z by the minimal rotation (keeps the camera's heading) and drop the floor to z = 0."""
     z = np.array([0.0, 0.0, 1.0])
-    axis = np.cross(n, z)
+    axis = cross(n, z)
     ang = np.arctan2(np.linalg.norm(axis), n @ z)
     r = axis_angle_to_matrix(axis, ang) if np.linalg.norm(axis) > 1e-12 else np.eye(3)
     t = np.eye(4)

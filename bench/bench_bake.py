@@ -86,7 +86,8 @@ def pipeline_errors(report, clips=None) -> dict:
     from kinect_mocap.validation.metrics import bone_direction_error_deg, mean_position_error_mm
     from kinect_mocap.validation.noise import KinectNoise, apply_noise
 
-    filters = ["none", pipeline.default_bake_filter(), "adwin"]
+    from kinect_mocap.core.filters import DEFAULT_LIVE_FILTER
+    filters = ["none", pipeline.default_bake_filter(), DEFAULT_LIVE_FILTER, "one_euro", "adwin"]
     filters = [f for i, f in enumerate(filters) if f in pipeline.filter_names() and f not in filters[:i]]
     sums = {f: [] for f in filters}
     for clip in clips or ERROR_CLIPS:

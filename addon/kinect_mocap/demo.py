@@ -120,7 +120,7 @@ def main(argv=None) -> int:
     except pipeline.PipelineInputError as exc:
         print(f"demo: error: {exc}", file=sys.stderr)
         return 2
-    _stage(f"{len(track)} frames at {track.frame_rate:.1f} Hz, filter {processed.filter_name}")
+    _stage(f"{len(track)} frames at {processed.fps:.1f} Hz, filter {processed.filter_name}")
 
     import bpy
 

@@ -117,14 +117,22 @@ class CaptureSession:
                 s.status = self.client.message
             return not stopped
         if self.applier is None:
-            arm = s.armature if is_capture_armature(s.armature) else None
+            try:
+                arm = s.armature if is_capture_armature(s.armature) else None
+            except ReferenceError:
+                arm = None
             if arm is None:
                 arm = build_armature(self.live.fit, name="KinectMocap")
                 s.armature = arm
             self.applier = PoseApplier(arm)
             s.status = "Capturing: Esc or Stop to end"
         if pose is not None:
-            self.applier.apply(pose.local_quats, pose.root_location)
+            try:
+                self.applier.apply(pose.local_quats, pose.root_location)
+            except ReferenceError:
+                # The armature was deleted or undone away mid-capture: rebuild on the next tick.
+                self.applier = None
+                return not stopped
             self.poses_applied += 1
             viewer.set_measured_joints(pose.positions_m, pose.valid)
         now = time.monotonic()

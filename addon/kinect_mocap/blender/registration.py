@@ -3,6 +3,7 @@ when it is present)."""
 from __future__ import annotations
 
 import importlib
+import sys
 
 import bpy
 
@@ -12,13 +13,15 @@ _registered: list = []
 
 
 def _rigging_module():
-    """``ops_rig`` when it can be imported; rigging is optional (it needs scipy from the wheel)."""
+    """``ops_rig`` when it can be imported. Rigging needs scipy (from the bundled wheel); when that
+    is unavailable the capture side still registers, and the reason is printed once."""
     try:
         return importlib.import_module(f"{__package__}.ops_rig")
     except ModuleNotFoundError as exc:
         if exc.name and exc.name.endswith("ops_rig"):
             return None
-        raise
+        print(f"Kinect Mocap: rigging disabled: {exc}", file=sys.stderr)
+        return None
 
 
 def classes() -> list:
@@ -36,6 +39,7 @@ def register() -> None:
         bpy.utils.register_class(cls)
         _registered.append(cls)
     props.register_properties()
+    viewer.register()
 
 
 def unregister() -> None:

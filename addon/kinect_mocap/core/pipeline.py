@@ -38,7 +38,15 @@ class ProcessedTake:
 
     @property
     def fps(self) -> float:
-        return self.track_filtered.frame_rate
+        """The take's frame rate: its nominal rate when the timestamps agree with it within 5 %
+        (millisecond timestamps make a 30 Hz stream's median step read as 30.3 Hz), else measured."""
+        measured = self.track_filtered.frame_rate
+        nominal = self.track_filtered.meta.get("nominal_fps")
+        try:
+            nominal = float(nominal)
+        except (TypeError, ValueError):
+            return measured
+        return nominal if nominal > 0 and abs(nominal - measured) <= 0.05 * measured else measured
 
     @property
     def time_s(self) -> np.ndarray:

@@ -11,7 +11,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from kinect_mocap.capture.client import StreamClient
 from kinect_mocap.capture.replay import serve_take

@@ -101,6 +101,25 @@ def test_csv_accepts_unseen_joints_and_windows_line_ends(tmp_path):
     assert take.frames[1].users[0].positions_mm[J["TORSO"]].tolist() == [10, 20, 30]
 
 
+def test_csv_fast_reader_agrees_with_the_checked_reader(tmp_path):
+    """load_skeleton_csv parses column-wise and falls back to the row-by-row reader on anything
+    odd; on valid files both must give the same frames."""
+    import csv
+    import io
+    from test_take import assert_frames_equal
+    take = small_take()
+    texts = [I.save_skeleton_csv(take, tmp_path / "a.csv").read_text(),
+             I.save_skeleton_csv(take.to_track(4), tmp_path / "b.csv").read_text(),
+             GOOD + "2,0.5,3,TORSO, 1.5 ,NaN,3,0\n2,0.5,-1,HEAD,1,2,3,0.25\n2,0.5,3,HEAD,,,,0\n"]
+    for text in texts:
+        fast = I._csv_frames_fast(text)
+        assert fast is not None
+        reader = csv.reader(io.StringIO(text))
+        next(reader)
+        assert_frames_equal(fast, I._csv_frames_checked("x.csv", reader))
+    assert I._csv_frames_fast(GOOD + '0,0.0,1,"TORSO",1,2,3,1\n') is None   # quoting: the csv module's job
+
+
 def test_load_any_dispatches_and_explains_unknown_formats(tmp_path):
     take = small_take()
     csv_path = I.save_skeleton_csv(take, tmp_path / "x.csv")

@@ -1,7 +1,6 @@
 """The take format: round trip, a cut at every byte, corruption, crash recovery, the stream decoder."""
 from __future__ import annotations
 
-import os
 import struct
 import subprocess
 import sys

@@ -191,7 +191,76 @@ def load_skeleton_csv(path) -> Take:
         raise ImportFormatError(path, f"empty file: expected the header {CSV_HEADER!r}", 1) from None
     if tuple(c.strip() for c in first) != CSV_FIELDS:
         raise ImportFormatError(path, f"expected the header {CSV_HEADER!r}, got {','.join(first)!r}", 1)
+    frames = _csv_frames_fast(text)
+    if frames is None:   # something is off: the row-by-row reader finds and names it
+        frames = _csv_frames_checked(path, reader)
+    if not frames:
+        raise ImportFormatError(path, "no rows after the header: expected one row per joint per frame")
+    times = np.array([f.timestamp_us for f in frames], float) * 1e-6
+    fps = 1.0 / float(np.median(np.diff(times))) if len(times) > 1 else KINECT_FPS
+    return Take(_header(path, "skeleton_csv", fps), frames)
 
+
+def _csv_frames_fast(text: str) -> list[SkeletonFrame] | None:
+    """The skeleton CSV's frames parsed column-wise with numpy, or None when any rule of
+    ``load_skeleton_csv`` might be broken (then the checked reader decides, and says where)."""
+    if '"' in text:
+        return None
+    lines = [ln for ln in text.splitlines()[1:] if ln]
+    if not lines or any(ln.count(",") != 7 for ln in lines):
+        return None
+    # One split of the whole body, columns by list slicing, numbers by map(float): the C loops.
+    cells = ",".join(lines).split(",")
+    n = len(lines)
+    try:
+        frame = np.fromiter(map(int, cells[0::8]), np.int64, n)
+        t = np.fromiter(map(float, cells[1::8]), np.float64, n)
+        user = np.fromiter(map(int, cells[2::8]), np.int64, n)
+        xyz_text = [cells[k::8] for k in (4, 5, 6)]
+        xyz = np.stack([np.fromiter(map(float, [c or "nan" for c in col]), np.float64, n) for col in xyz_text], 1)
+        conf = np.fromiter(map(float, cells[7::8]), np.float64, n)
+    except ValueError:
+        return None
+    index = JOINT_INDEX.get
+    joint = np.fromiter((index(name, -1) for name in cells[3::8]), np.int64, n)
+    if ((joint < 0).any() or (frame < 0).any() or (user < -32768).any() or (user > 32767).any()
+            or not np.isfinite(t).all() or not np.isfinite(conf).all() or (conf < 0).any() or (conf > 1).any()):
+        return None
+    unseen = ~np.isfinite(xyz)
+    if unseen.any():
+        r, c = np.nonzero(unseen)
+        if (conf[r] > 0).any() or any(xyz_text[c[k]][r[k]].strip().lower() not in ("", "nan") for k in range(len(r))):
+            return None
+    step = np.diff(frame)
+    if (step < 0).any():
+        return None
+    starts = np.concatenate([[0], np.nonzero(step)[0] + 1])
+    group_of_row = np.cumsum(np.concatenate([[0], step != 0]))
+    if (t != t[starts][group_of_row]).any() or (np.diff(t[starts]) <= 0).any():
+        return None
+    key = (group_of_row * 65536 + (user + 32768)) * JOINT_COUNT + joint
+    if len(np.unique(key)) != n:
+        return None                                       # a joint twice in a frame
+    pair = key // JOINT_COUNT
+    uniq, first_row, inverse = np.unique(pair, return_index=True, return_inverse=True)
+    pos = np.full((len(uniq), JOINT_COUNT, 3), np.nan, np.float32)
+    cf = np.zeros((len(uniq), JOINT_COUNT), np.float32)
+    pos[inverse, joint] = xyz
+    cf[inverse, joint] = conf
+    tracked = (cf > 0).any(axis=1)
+    frames: list[SkeletonFrame] = []
+    for g in np.argsort(first_row, kind="stable").tolist():   # users in order of appearance, as written
+        row = first_row[g]
+        fg = group_of_row[row]
+        if len(frames) <= fg:
+            frames.append(SkeletonFrame(int(round(float(t[row]) * 1e6)), int(frame[row]), []))
+        frames[fg].users.append(UserSkeleton(int(user[row]), SKELETON_TRACKED if tracked[g] else SKELETON_NONE,
+                                             pos[g], cf[g]))
+    return frames
+
+
+def _csv_frames_checked(path, reader) -> list[SkeletonFrame]:
+    """Row by row, every rule checked, the first broken one raised with its line and field."""
     frames: list[SkeletonFrame] = []
     users: dict[int, UserSkeleton] = {}
     cur_frame = cur_time = None
@@ -268,11 +337,7 @@ def load_skeleton_csv(path) -> Take:
         u.positions_mm[j] = xyz
         u.confidence[j] = c
     close_frame()
-    if not frames:
-        raise ImportFormatError(path, "no rows after the header: expected one row per joint per frame")
-    times = np.array([f.timestamp_us for f in frames], float) * 1e-6
-    fps = 1.0 / float(np.median(np.diff(times))) if len(times) > 1 else KINECT_FPS
-    return Take(_header(path, "skeleton_csv", fps), frames)
+    return frames
 
 
 def _atomic_write_text(path, text: str) -> None:

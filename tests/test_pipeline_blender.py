@@ -305,3 +305,51 @@ def test_capture_session_streams_records_and_poses(blender, truth_and_noisy, tmp
         assert np.isfinite(q).all() and not np.allclose(q, [1, 0, 0, 0])  # posed, not at rest
     finally:
         kinect_mocap.unregister()
+
+
+def _a_pose_target(fit, arm_drop_deg=40.0, scale=1.15):
+    """Another armature of the same tree: bigger, arms dropped into an A-pose, rest frames from the
+    new directions (as a rig embedded in a character gets them)."""
+    from types import SimpleNamespace
+
+    from kinect_mocap.core import joints
+    from kinect_mocap.core.rotations import axis_angle_to_matrix
+    heads = np.asarray(fit.rest_heads) * scale
+    tails = np.asarray(fit.rest_tails) * scale
+    frames = np.asarray(fit.rest_frames).copy()
+    for side, sign in (("LEFT", -1.0), ("RIGHT", 1.0)):
+        drop = axis_angle_to_matrix(joints.FORWARD, np.radians(sign * arm_drop_deg))
+        chain = [f"{side}_SHOULDER", f"{side}_ELBOW", f"{side}_HAND"]
+        pivot = heads[joints.BONE_INDEX[chain[0]]].copy()
+        for name in chain:
+            b = joints.BONE_INDEX[name]
+            heads[b] = pivot + drop @ (heads[b] - pivot)
+            tails[b] = pivot + drop @ (tails[b] - pivot)
+            frames[b] = drop @ frames[b]
+    return SimpleNamespace(bone_names=fit.bone_names, parents=fit.parents, rest_heads=heads,
+                           rest_tails=tails, rest_frames=frames)
+
+
+def test_retargeted_character_points_its_bones_like_the_performer(blender, processed):
+    """A character armature with its own rest pose, driven through pipeline.retarget_motion and the
+    bulk bake: every bone's posed direction in Blender equals the performer's."""
+    from kinect_mocap.blender import bake
+    from kinect_mocap.blender.armature import build_armature
+    from kinect_mocap.core import joints, pipeline
+    from kinect_mocap.core.solve import forward_kinematics
+    fit, motion = processed.fit, processed.motion
+    target = _a_pose_target(fit)
+    moved = pipeline.retarget_motion(fit, motion, target.rest_heads, target.rest_frames)
+    assert np.isfinite(moved.local_quats).all() and abs(moved.scale - 1.15) < 1e-6
+    character = build_armature(target, name="Character")
+    bake.bake_motion(character, moved, processed.fps)
+    _, delta, heads = forward_kinematics(fit, motion.local_quats, motion.root_location, return_world=True)
+    scene = blender.context.scene
+    for f in range(0, len(motion.local_quats), 15):
+        scene.frame_set(f + 1)
+        for b, bone in enumerate(joints.BONES):
+            posed = np.array(character.pose.bones[bone.name].matrix)[:3, :3]
+            captured = delta[f, b] @ fit.rest_frames[b]
+            assert np.allclose(posed, captured, atol=1e-4), (f, bone.name)
+        pelvis = np.array(character.pose.bones["PELVIS"].head)
+        assert np.allclose(pelvis, heads[f, 0] * 1.15, atol=1e-4)

@@ -287,3 +287,43 @@ class LivePipeline:
         on_floor = apply_matrix(self.floor_matrix, blender_m)
         quats, root = self.solver.solve_frame(on_floor, valid)
         return LivePose(np.asarray(quats), np.asarray(root), on_floor, valid)
+
+
+@dataclass
+class RetargetedMotion:
+    bone_names: tuple
+    local_quats: np.ndarray    # (F, B, 4) wxyz for the target armature's pose bones
+    root_location: np.ndarray  # (F, 3) the target PELVIS pose-bone location
+    scale: float               # target pelvis height / performer pelvis height
+
+
+def retarget_motion(fit, motion, target_rest_heads, target_rest_frames) -> RetargetedMotion:
+    """The solved motion for another armature with the same bone tree but its own rest pose (a
+    character rigged in an A-pose, say): every bone takes the captured bone's armature-space
+    orientation, so limbs point where the performer's did whatever the character's rest angles;
+    the root travels scaled by the ratio of pelvis heights, so feet stay on the floor.
+
+    Blender poses a bone as G_b = G_parent R_parent^T R_b L_b (R rest frames, L the pose-bone
+    rotation), so the target's L_b = R'_b^T R'_parent G_parent^T G_b with G the captured rotations.
+    """
+    from .rotations import matrix_to_quat, make_sign_continuous
+    from .solve import forward_kinematics
+
+    _, delta, heads = forward_kinematics(fit, motion.local_quats, motion.root_location, return_world=True)
+    captured = delta @ np.asarray(fit.rest_frames)[None]          # (F, B, 3, 3): G_b
+    target_frames = np.asarray(target_rest_frames, float)
+    target_heads = np.asarray(target_rest_heads, float)
+    local = np.empty_like(captured)
+    for b, parent in enumerate(fit.parents):
+        if parent < 0:
+            local[:, b] = target_frames[b].T @ captured[:, b]
+        else:
+            to_parent = target_frames[b].T @ target_frames[parent]
+            local[:, b] = to_parent @ np.swapaxes(captured[:, parent], -1, -2) @ captured[:, b]
+    quats = make_sign_continuous(matrix_to_quat(local))
+    root = joints.BONE_INDEX[joints.ROOT_BONE]
+    performer_height = float(fit.rest_heads[root][2])
+    scale = float(target_heads[root][2]) / performer_height if performer_height > 1e-6 else 1.0
+    travel = (heads[:, root] - fit.rest_heads[root]) * scale
+    root_location = travel @ target_frames[root]                  # R'^T d, row-vector form
+    return RetargetedMotion(tuple(fit.bone_names), quats, root_location, scale)

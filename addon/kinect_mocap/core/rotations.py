@@ -51,23 +51,24 @@ def quat_to_matrix(q) -> np.ndarray:
     return m.reshape(q.shape[:-1] + (3, 3))
 
 
-_QUAT_SIGNS = np.array([[1.0, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]])
-
-
 def matrix_to_quat(m) -> np.ndarray:
-    """Rotation matrices -> unit quaternions (w >= 0).
-
-    Each component's magnitude comes from the diagonal (|w| = sqrt(1 + m00 + m11 + m22) / 2, ...)
-    and the x, y, z signs from the antisymmetric part, so there is no branch and no division by a
-    small denominator; a component near 0 only loses precision where it does not matter (its
-    square root of a tiny number is still tiny)."""
+    """Rotation matrices -> unit quaternions (w >= 0), Shepperd's method vectorised: the symmetric
+    matrix K = 4 q q^T is built from m, and q is its column with the largest diagonal entry (the
+    largest |component|), so no precision is lost near 180 degrees or near the identity."""
     m = np.asarray(m, float)
-    diag = np.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], -1)
-    mag = 0.5 * np.sqrt(np.maximum(1.0 + diag @ _QUAT_SIGNS.T, 0.0))
-    anti = np.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
-                     m[..., 1, 0] - m[..., 0, 1]], -1)
-    q = np.concatenate([mag[..., :1], np.copysign(mag[..., 1:], anti)], -1)
-    return q / np.sqrt((q * q).sum(-1, keepdims=True))
+    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    a, b, c = m21 - m12, m02 - m20, m10 - m01
+    d, e, f = m01 + m10, m02 + m20, m12 + m21
+    k = np.stack([1 + m00 + m11 + m22, a, b, c,
+                  a, 1 + m00 - m11 - m22, d, e,
+                  b, d, 1 - m00 + m11 - m22, f,
+                  c, e, f, 1 - m00 - m11 + m22], -1).reshape(m.shape[:-2] + (4, 4))
+    best = np.argmax(np.diagonal(k, axis1=-2, axis2=-1), axis=-1)
+    q = np.take_along_axis(k, best[..., None, None], axis=-1)[..., 0]
+    q = q / np.sqrt((q * q).sum(-1, keepdims=True))
+    return np.where(q[..., :1] < 0, -q, q)
 
 
 def quat_mul(a, b) -> np.ndarray:
@@ -89,9 +90,12 @@ def quat_conj(q) -> np.ndarray:
 
 
 def quat_angle(a, b) -> np.ndarray:
-    """Angle in radians of the rotation taking a to b (sign of either quaternion irrelevant)."""
-    d = np.abs(np.sum(np.asarray(a, float) * np.asarray(b, float), axis=-1))
-    return 2 * np.arccos(np.clip(d, 0.0, 1.0))
+    """Angle in radians of the rotation taking a to b (sign of either quaternion irrelevant).
+    As 4 atan2(|a - b|, |a + b|) after aligning hemispheres: exact near 0, where arccos is not."""
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    b = np.where((a * b).sum(-1, keepdims=True) < 0, -b, b)
+    return 4 * np.arctan2(np.linalg.norm(a - b, axis=-1), np.linalg.norm(a + b, axis=-1))
 
 
 def matrix_angle(a, b) -> np.ndarray:
@@ -138,13 +142,12 @@ def signed_angle(a, b, axis_unit) -> np.ndarray:
 
 def swing_vector(v, a_unit, b_unit) -> np.ndarray:
     """Apply to ``v`` the minimal rotation taking unit ``a`` to unit ``b`` (the thesis's
-    cross/dot axis-angle, written without trigonometry). Undefined when b = -a: callers check
-    ``a . b`` and pick their own fallback there."""
-    w = cross(a_unit, b_unit)
-    c = np.sum(a_unit * b_unit, -1)[..., None]
-    wv = cross(w, v)
-    k = 1.0 / np.maximum(1.0 + c, 1e-9)
-    return v + wv + cross(w, wv) * k
+    cross/dot axis-angle). Written as two reflections, R = I - s s^T / (1 + a.b) + 2 b a^T with
+    s = a + b, which needs no cross product or trigonometry. Undefined when b = -a: callers
+    check ``a . b`` and pick their own fallback there."""
+    s = a_unit + b_unit
+    k = 1.0 / np.maximum(1.0 + (a_unit * b_unit).sum(-1), 1e-9)
+    return v - s * ((v * s).sum(-1) * k)[..., None] + 2.0 * b_unit * (v * a_unit).sum(-1)[..., None]
 
 
 _ORDERS = ("XYZ", "YXZ")

@@ -1,0 +1,157 @@
+"""The thesis's DOF limits: the table as printed, its joint frames and mirror, and the solver's output
+staying inside it."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kinect_mocap.core import joints as J
+from kinect_mocap.core.limits import FREE, LOCKED, THESIS_TABLE, thesis_limits
+from kinect_mocap.core.rotations import axis_angle_to_matrix, euler_to_matrix, matrix_to_euler, quat_to_matrix
+from kinect_mocap.core.solve import PoseSolver, forward_kinematics
+
+from tests.test_solve import BI, make_fit, posed, to_basis
+
+LIM = thesis_limits()
+MIRROR = np.diag([-1.0, 1.0, 1.0])
+
+
+def test_table_is_the_thesis_degree_column():
+    assert THESIS_TABLE["femur"] == ((-160, -70, -70), (20, 70, 60))   # the radian column's slips not copied
+    assert THESIS_TABLE["tibia"] == ((-10, None, None), (110, None, None))
+    tibia = LIM.joints[BI["LEFT_KNEE"]]
+    assert tibia.ranges[1:] == (LOCKED, LOCKED)
+    np.testing.assert_allclose(np.degrees(tibia.ranges[0]), (-10, 110))
+    femur_r = LIM.joints[BI["RIGHT_HIP"]]
+    np.testing.assert_allclose(np.degrees(femur_r.ranges[0]), (-160, 20))
+    np.testing.assert_allclose(np.degrees(femur_r.ranges[1]), (-70, 70))
+    np.testing.assert_allclose(np.degrees(femur_r.ranges[2]), (-60, 70))   # mirrored: (-b, -a)
+    hip = LIM.joints[BI["PELVIS"]]
+    assert hip.ranges[0] == LOCKED and hip.ranges[2] == LOCKED and hip.order == "YXZ"
+    assert LIM.joints[BI["LEFT_CLAVICLE"]].ranges[1] == FREE   # (-20, -10) excludes the rest pose
+    assert all(j.ranges[1] in (FREE, LOCKED) for j in thesis_limits(use_ry=False).joints.values())
+    assert J.BONE_INDEX["TORSO"] not in LIM.joints and J.BONE_INDEX["LEFT_HAND"] not in LIM.joints
+
+
+@pytest.mark.parametrize("name", ["CLAVICLE", "SHOULDER", "ELBOW", "HIP", "KNEE", "FOOT"])
+def test_right_side_is_the_mirror_with_ry_rz_negated(name):
+    rng = np.random.default_rng(0)
+    left, right = LIM.joints[BI["LEFT_" + name]], LIM.joints[BI["RIGHT_" + name]]
+    q = axis_angle_to_matrix(rng.normal(size=(200, 3)), rng.uniform(0, 1.2, 200))
+    a_l = matrix_to_euler(left.frame.T @ q @ left.frame, "XYZ")
+    a_r = matrix_to_euler(right.frame.T @ (MIRROR @ q @ MIRROR) @ right.frame, "XYZ")
+    np.testing.assert_allclose(a_r, a_l * [1, -1, -1], atol=1e-9)
+    assert np.isclose(np.linalg.det(right.frame), 1.0)
+
+
+def _angles(bone, q):
+    return np.degrees(LIM.angles(BI[bone], q[None]))[0]
+
+
+def test_anatomical_meaning_of_the_angles():
+    # Knee flexion carries the foot backward (+Y in Blender): +rx on both sides, as the table's 0..110.
+    for side in ("LEFT", "RIGHT"):
+        back = axis_angle_to_matrix([1.0, 0, 0], np.radians(50))    # shin (down) swings toward +Y
+        assert np.allclose(back @ [0, 0, -1.0], [0, np.sin(np.radians(50)), -np.cos(np.radians(50))])
+        np.testing.assert_allclose(_angles(f"{side}_KNEE", back), (50, 0, 0), atol=1e-9)
+        # Hip flexion (the thigh forward, toward -Y) is -rx, up to 160.
+        np.testing.assert_allclose(_angles(f"{side}_HIP", back.T), (-50, 0, 0), atol=1e-9)
+    # Elbow flexion carries the hand forward (-Y): +rx on both sides (0..170).
+    fwd_l = axis_angle_to_matrix([0, 0, -1.0], np.radians(70))      # +X arm toward -Y
+    assert np.allclose(fwd_l @ [1.0, 0, 0], [np.cos(np.radians(70)), -np.sin(np.radians(70)), 0])
+    np.testing.assert_allclose(_angles("LEFT_ELBOW", fwd_l), (70, 0, 0), atol=1e-9)
+    np.testing.assert_allclose(_angles("RIGHT_ELBOW", MIRROR @ fwd_l @ MIRROR), (70, 0, 0), atol=1e-9)
+    # Upper arm: reaching forward is -rx (90 allowed), hanging at the side rz = -90, raised +rz.
+    np.testing.assert_allclose(_angles("LEFT_SHOULDER", fwd_l), (-70, 0, 0), atol=1e-9)
+    down_l = axis_angle_to_matrix([0, 1.0, 0], np.radians(90))      # +X arm to -Z
+    assert np.allclose(down_l @ [1.0, 0, 0], [0, 0, -1])
+    np.testing.assert_allclose(_angles("LEFT_SHOULDER", down_l), (0, 0, -90), atol=1e-9)
+    np.testing.assert_allclose(_angles("RIGHT_SHOULDER", MIRROR @ down_l @ MIRROR), (0, 0, 90), atol=1e-9)
+    # Clavicle: elevation (shrug) is +rz on the left, inside the table's 0..20.
+    shrug = axis_angle_to_matrix([0, -1.0, 0], np.radians(15))      # about forward: +X toward +Z
+    np.testing.assert_allclose(_angles("LEFT_CLAVICLE", shrug), (0, 0, 15), atol=1e-9)
+    # The root: yaw is ry and survives past the XYZ middle-angle range.
+    yaw = axis_angle_to_matrix([0, 0, 1.0], np.radians(120))
+    assert np.isclose(_angles("PELVIS", yaw)[1], 120)
+
+
+def test_clamp_recomposes_inside_the_box_and_is_idempotent():
+    rng = np.random.default_rng(1)
+    lim = thesis_limits()
+    for b, jl in lim.joints.items():
+        q = axis_angle_to_matrix(rng.normal(size=(300, 3)), rng.uniform(0, np.pi, 300))
+        c = lim.clamp(b, q)
+        lo, hi = jl.bounds()
+        ang = lim.angles(b, c)
+        assert (ang >= lo - 1e-9).all() and (ang <= hi + 1e-9).all(), jl.bone
+        np.testing.assert_allclose(lim.clamp(b, c), c, atol=1e-9)
+        np.testing.assert_allclose(np.swapaxes(c, -1, -2) @ c, np.broadcast_to(np.eye(3), c.shape), atol=1e-9)
+    assert lim.violations.sum() > 0
+
+
+def test_rotations_inside_the_limits_pass_untouched():
+    rng = np.random.default_rng(2)
+    lim = thesis_limits()
+    for b, jl in lim.joints.items():
+        lo, hi = jl.bounds()
+        lo_f = np.where(np.isfinite(lo), lo, -0.5)
+        hi_f = np.where(np.isfinite(hi), hi, 0.5)
+        ang = rng.uniform(lo_f, hi_f, (100, 3)) * 0.98
+        q = jl.frame @ euler_to_matrix(ang, jl.order) @ jl.frame.T
+        np.testing.assert_allclose(lim.clamp(b, q), q, atol=1e-12)
+    assert lim.violations.sum() == 0
+
+
+def test_solver_output_respects_the_limits_and_counts_violations():
+    rng = np.random.default_rng(3)
+    fit = make_fit()
+    # Far outside the table: arbitrary rotations everywhere (arms behind the back, knees backward...).
+    n = 300
+    q = axis_angle_to_matrix(rng.normal(size=(n, J.BONE_COUNT, 3)), rng.uniform(0, np.pi, (n, J.BONE_COUNT)))
+    for b in ("HEAD", "LEFT_HAND", "RIGHT_HAND", "LEFT_FOOT", "RIGHT_FOOT"):
+        q[:, BI[b]] = np.eye(3)
+    pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
+    solver = PoseSolver(fit, limits=True)
+    motion = solver.solve_track(pos, np.ones((n, 15), bool))
+    rel = quat_to_matrix(motion.local_quats)
+    rel = fit.rest_frames[None] @ rel @ np.swapaxes(fit.rest_frames, -1, -2)[None]   # basis -> Q
+    for b, jl in solver.limits.joints.items():
+        lo, hi = jl.bounds()
+        ang = solver.limits.angles(b, rel[:, b])
+        assert (ang >= lo - 1e-6).all() and (ang <= hi + 1e-6).all(), (jl.bone, np.degrees(ang.min(0)))
+    rep = motion.limit_violations
+    assert rep["PELVIS"]["rx"] > 0 and rep["LEFT_KNEE"]["rx"] > 0 and rep["RIGHT_SHOULDER"]
+    assert "TORSO" not in rep
+
+
+def test_knee_clamp_keeps_the_hinge():
+    fit = make_fit()
+    bends = np.array([30.0, 109.0, 125.0, 160.0])
+    n = len(bends)
+    q = np.tile(np.eye(3), (n, J.BONE_COUNT, 1, 1))
+    jl = LIM.joints[BI["LEFT_KNEE"]]
+    q[:, BI["LEFT_KNEE"]] = jl.frame @ euler_to_matrix(np.c_[np.radians(bends), np.zeros(n), np.zeros(n)]) @ jl.frame.T
+    pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
+    motion = PoseSolver(fit).solve_track(pos, np.ones((n, 15), bool))
+    rel = fit.rest_frames @ quat_to_matrix(motion.local_quats) @ np.swapaxes(fit.rest_frames, -1, -2)
+    got = np.degrees(LIM.angles(BI["LEFT_KNEE"], rel[:, BI["LEFT_KNEE"]]))
+    np.testing.assert_allclose(got[:, 0], np.minimum(bends, 110), atol=1e-6)
+    np.testing.assert_allclose(got[:, 1:], 0, atol=1e-9)
+    assert motion.limit_violations["LEFT_KNEE"]["rx"] == 2
+    # The thigh was not disturbed by the knee's clamp.
+    thigh = quat_to_matrix(motion.local_quats[:, BI["LEFT_HIP"]])
+    np.testing.assert_allclose(thigh, np.broadcast_to(np.eye(3), thigh.shape), atol=1e-6)
+
+
+def test_pelvis_tilt_is_locked_and_the_torso_takes_it():
+    fit = make_fit()
+    rng = np.random.default_rng(4)
+    quats, root, pos = posed(fit, rng, 50, within_limits=False)
+    motion = PoseSolver(fit, limits=True).solve_track(pos, np.ones((50, 15), bool))
+    _, world, _ = forward_kinematics(fit, motion.local_quats, motion.root_location, return_world=True)
+    up = world[:, BI["PELVIS"]] @ [0, 0, 1.0]
+    np.testing.assert_allclose(up, np.tile([0, 0, 1.0], (50, 1)), atol=1e-9)
+    # The chest still points where it was measured: the unlimited TORSO absorbs the pelvis's tilt.
+    chest = pos[:, J.NECK] - pos[:, J.TORSO]
+    chest /= np.linalg.norm(chest, axis=-1, keepdims=True)
+    np.testing.assert_allclose(world[:, BI["TORSO"]] @ [0, 0, 1.0], chest, atol=1e-6)

@@ -1,6 +1,7 @@
 """The take format: round trip, a cut at every byte, corruption, crash recovery, the stream decoder."""
 from __future__ import annotations
 
+import os
 import struct
 import subprocess
 import sys
@@ -116,8 +117,9 @@ def test_cut_at_every_byte_reads_every_complete_frame(tmp_path):
     path = tmp_path / "cut.kmt"
     header_end = len(T.encode_header(HEADER))
     record_starts = set(_record_offsets(data)) | {len(data)}
-    for cut in range(len(data) + 1):
-        path.write_bytes(data[:cut])
+    path.write_bytes(data)
+    for cut in range(len(data), -1, -1):            # shortening one file: cheap on a busy disk
+        os.truncate(path, cut)
         take = T.read_take(path)                    # never raises
         expect = sum(1 for e in frame_ends if e <= cut)
         assert len(take.frames) == expect, cut

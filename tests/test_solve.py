@@ -328,3 +328,40 @@ def test_floor_from_the_feet_alone():
     est3 = estimate_floor(sensor, valid)
     assert est3.method == "pelvis" and abs(est3.camera_height - 0.9) < 0.25
     assert np.isfinite(floor_transform(np.full((3, 15, 3), np.nan), np.zeros((3, 15), bool))).all()
+
+
+@pytest.mark.blender
+def test_forward_kinematics_is_what_blender_poses(blender):
+    """Our conventions (rest frames, basis = R^T D_p^T D R, root location in the PELVIS's axes) checked
+    against real Blender: an armature built from the fit, posed with the solver's output."""
+    bpy = blender
+    from mathutils import Quaternion, Vector
+    fit = make_fit()
+    rng = np.random.default_rng(9)
+    quats, root, pos = posed(fit, rng, 3, within_limits=False)
+    arm = bpy.data.armatures.new("capture")
+    obj = bpy.data.objects.new("capture", arm)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    for i, name in enumerate(fit.bone_names):
+        eb = arm.edit_bones.new(name)
+        eb.head, eb.tail = Vector(fit.rest_heads[i]), Vector(fit.rest_tails[i])
+        eb.align_roll(Vector(fit.rest_frames[i][:, 2]))
+    for i, name in enumerate(fit.bone_names):
+        if fit.parents[i] >= 0:
+            arm.edit_bones[name].parent = arm.edit_bones[fit.bone_names[fit.parents[i]]]
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for i, name in enumerate(fit.bone_names):
+        np.testing.assert_allclose(np.array(arm.bones[name].matrix_local)[:3, :3], fit.rest_frames[i], atol=1e-6)
+    motion = PoseSolver(fit, limits=False).solve_track(pos, np.ones(pos.shape[:2], bool))
+    for f in range(len(pos)):
+        for i, name in enumerate(fit.bone_names):
+            pb = obj.pose.bones[name]
+            pb.rotation_mode = "QUATERNION"
+            pb.rotation_quaternion = Quaternion(motion.local_quats[f, i])
+        obj.pose.bones["PELVIS"].location = Vector(motion.root_location[f])
+        bpy.context.view_layer.update()
+        heads = np.array([obj.pose.bones[J.BONES[b].name].head for b in range(B)])
+        joint_heads = heads[[BI[n] for n in J.JOINTS]]
+        np.testing.assert_allclose(joint_heads, pos[f], atol=1e-5)

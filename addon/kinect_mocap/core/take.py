@@ -715,6 +715,16 @@ class TakeWriter:
             finally:
                 os.close(self._fd)
 
+    def __del__(self) -> None:
+        # Forgotten without close(): release the descriptor but write no end record, so the take
+        # reads as not cleanly closed (which it was not). Everything appended is already written.
+        if not getattr(self, "closed", True) and hasattr(self, "_fd"):
+            self.closed = True
+            try:
+                os.close(self._fd)
+            except OSError:
+                pass
+
     def __enter__(self) -> "TakeWriter":
         return self
 

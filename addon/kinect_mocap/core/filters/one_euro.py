@@ -49,7 +49,8 @@ class OneEuroFilter(JointFilter):
     def update(self, t_s, positions_mm, confidence) -> np.ndarray:
         z, c = check_frame(positions_mm, confidence)
         seen = measured_mask(z, c)
-        return self._hold.apply(self._x, self.step(float(t_s), np.where(seen[:, None], z, 0.0), seen))
+        updated = self.step(float(t_s), np.where(seen[:, None], z, 0.0), seen)
+        return self._hold.apply(self._x, updated)
 
     def step(self, t: float, z: np.ndarray, seen: np.ndarray) -> np.ndarray:
         """Feed the measured joints of one frame (``z`` finite where ``seen``); returns the mask of

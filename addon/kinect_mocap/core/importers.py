@@ -398,7 +398,8 @@ def save_skeleton_csv(take_or_track, path) -> Path:
 def load_msrc12(path) -> Take:
     """MSRC-12 ``.csv``: space-separated, per line the time in microseconds then 20 joints x (x, y, z,
     confidence), metres. The leading all-zero rows (no skeleton yet) are skipped; an all-zero row
-    later is a frame without a user."""
+    later is a frame without a user. Frame indices are the rows' positions in the file (from 0),
+    so they count the skipped rows too."""
     table, lines = _numeric_table(path, 1 + 20 * 4, "MSRC-12: time in µs, then 20 joints x (x, y, z, confidence)")
     joints = table[:, 1:].reshape(-1, 20, 4)
     present = (joints != 0).any(axis=(1, 2))

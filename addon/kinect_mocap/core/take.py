@@ -568,7 +568,7 @@ class StreamDecoder:
                 if self.header is not None and rtype == REC_HEADER:
                     raise TakeFormatError(self.name, offset, "unexpected second take header record")
                 start = pos + RECORD_HEADER_SIZE
-                payload = bytes(buf[start:start + length])
+                payload = bytes(memoryview(buf)[start:start + length])   # one copy; the view dies here
                 rec = _decode(rtype, version, payload, self.name, offset)
                 pos = start + length
                 if rec is None:

@@ -11,7 +11,6 @@ from dataclasses import dataclass
 
 import bpy
 import numpy as np
-from mathutils import Matrix
 
 from ..core import joints
 
@@ -119,11 +118,14 @@ class CaptureFit:
     rest_frames: np.ndarray
 
 
-def capture_fit(joint_positions) -> CaptureFit:
+def capture_fit(joint_positions, heads=None, tails=None) -> CaptureFit:
     """The capture armature's rest pose from (15,3) world-space joint positions (bones as
-    :func:`rig.attach.capture_bones` lays them out, rest frames from each bone's own direction)."""
+    :func:`rig.attach.capture_bones` lays them out unless ``heads``/``tails`` (18,3) are given),
+    rest frames from each bone's own direction."""
     from ..rig.attach import capture_bones
-    names, heads, tails = capture_bones(joint_positions)
+    names, h, t = capture_bones(joint_positions)
+    heads = h if heads is None else np.asarray(heads, float)
+    tails = t if tails is None else np.asarray(tails, float)
     frames = []
     for i, b in enumerate(joints.BONES):
         d = tails[i] - heads[i]
@@ -148,7 +150,6 @@ def blender_auto_weights(mesh_obj, arm_obj, names) -> tuple[np.ndarray, float, s
     copy.vertex_groups.clear()
     prev_active = context.view_layer.objects.active
     prev_selected = [o for o in context.view_layer.objects if o.select_get()]
-    prev_arm_parent = None
     error = None
     try:
         for o in prev_selected:
@@ -172,7 +173,6 @@ def blender_auto_weights(mesh_obj, arm_obj, names) -> tuple[np.ndarray, float, s
         for o in context.view_layer.objects:
             o.select_set(o in prev_selected)
         context.view_layer.objects.active = prev_active
-        del prev_arm_parent
     return w, seconds, error
 
 
@@ -188,6 +188,7 @@ def write_difference(obj, diff) -> None:
         attr = me.color_attributes.new(DIFF_ATTRIBUTE, 'FLOAT_COLOR', 'POINT')
     rgba = np.stack([diff, 1.0 - diff, 1.0 - diff, np.ones_like(diff)], 1).astype(np.float32)
     attr.data.foreach_set("color", rgba.ravel())
+    me.color_attributes.active_color = attr
     old = obj.vertex_groups.get(DIFF_GROUP)
     if old is not None:
         obj.vertex_groups.remove(old)
@@ -200,6 +201,3 @@ def write_difference(obj, diff) -> None:
         group.add(np.flatnonzero(q == level).tolist(), level / 255.0, 'REPLACE')
     # The difference group must never deform: the Armature modifier ignores groups without a bone.
 
-
-def world_matrix_identity() -> Matrix:
-    return Matrix.Identity(4)

@@ -1,0 +1,183 @@
+"""`kinect-mocap rig`: a character (OBJ, glTF/GLB, FBX or .blend) -> rigged .blend.
+
+Without ``--keep-armature`` the 15-joint capture skeleton is embedded in the largest mesh
+(Pinocchio) and every mesh is skinned to it; with it, the file's own armature (bones, names, rest
+pose) is kept and only the weights are replaced. ``--compare`` also runs Blender's Automatic Weights
+on a copy and records the difference; ``--report`` writes every figure as JSON. The .blend is
+written to a temporary file beside OUT and renamed, so OUT is either the old file or the whole new
+one.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from ..cli import UserError
+
+HELP = "auto-rig a character (OBJ, glTF/GLB, FBX, .blend) and save it as a .blend"
+
+IMPORTERS = {".obj": "obj", ".gltf": "gltf", ".glb": "gltf", ".fbx": "fbx", ".blend": "blend"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", metavar="INPUT", help="character file: .obj, .gltf, .glb, .fbx or .blend")
+    parser.add_argument("--out", metavar="OUT.blend", required=True, help=".blend file to write")
+    parser.add_argument("--keep-armature", action="store_true",
+                        help="keep the armature the file has (bones, names, rest pose); replace only the weights")
+    parser.add_argument("--compare", action="store_true",
+                        help="also compute Blender's Automatic Weights on a copy and record the difference")
+    parser.add_argument("--report", metavar="REPORT.json", help="write the figures (times, counts, comparison) as JSON")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+
+
+class Progress:
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+        self.last = (None, -10)
+        self.started = time.perf_counter()
+
+    def __call__(self, fraction: float, message: str) -> None:
+        if self.quiet:
+            return
+        percent = int(round(100 * max(0.0, min(1.0, fraction))))
+        stage = message.split(":")[0]
+        if stage == self.last[0] and percent < self.last[1] + 10 and percent < 100:
+            return
+        self.last = (stage, percent)
+        print(f"kinect-mocap rig: {percent:3d}% {message}", file=sys.stderr, flush=True)
+
+
+def _check_paths(args) -> tuple[Path, Path, Path | None]:
+    src = Path(args.input).expanduser()
+    if not src.is_file():
+        raise UserError(f"{src}: no such file")
+    kind = IMPORTERS.get(src.suffix.lower())
+    if kind is None:
+        raise UserError(f"{src}: unsupported file type {src.suffix!r}; expected one of "
+                        f"{', '.join(sorted(IMPORTERS))}")
+    out = Path(args.out).expanduser().resolve()
+    if out.suffix.lower() != ".blend":
+        raise UserError(f"--out {args.out}: expected a file name ending in .blend")
+    if not out.parent.is_dir():
+        raise UserError(f"--out {args.out}: folder {out.parent} does not exist")
+    if out == src.resolve():
+        raise UserError(f"--out {args.out}: would overwrite the input")
+    report = None
+    if args.report:
+        report = Path(args.report).expanduser().resolve()
+        if not report.parent.is_dir():
+            raise UserError(f"--report {args.report}: folder {report.parent} does not exist")
+    return src, out, report
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Blender's importers print from C straight to file descriptor 1; stdout stays for results."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def _import(bpy, src: Path) -> None:
+    kind = IMPORTERS[src.suffix.lower()]
+    with _quiet_stdout():
+        try:
+            if kind == "blend":
+                bpy.ops.wm.open_mainfile(filepath=str(src))
+            elif kind == "obj":
+                bpy.ops.wm.obj_import(filepath=str(src))
+            elif kind == "gltf":
+                import addon_utils
+                addon_utils.enable("io_scene_gltf2", default_set=False)
+                bpy.ops.import_scene.gltf(filepath=str(src))
+            else:
+                import addon_utils
+                addon_utils.enable("io_scene_fbx", default_set=False)
+                bpy.ops.import_scene.fbx(filepath=str(src))
+        except RuntimeError as exc:
+            raise UserError(f"{src}: Blender could not import it: {str(exc).strip()}") from None
+
+
+def _save_atomically(bpy, out: Path) -> None:
+    tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp.blend")
+    try:
+        with _quiet_stdout():
+            bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=False)
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def run(args) -> int:
+    src, out, report_path = _check_paths(args)
+    progress = Progress(args.quiet)
+    import bpy
+    from ..blender import ops_rig
+
+    t0 = time.perf_counter()
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    progress(0.0, f"import: {src.name}")
+    _import(bpy, src)
+    t_import = time.perf_counter() - t0
+    meshes = [o for o in bpy.context.scene.objects if o.type == 'MESH' and len(o.data.vertices)]
+    if not meshes:
+        raise UserError(f"{src}: contains no mesh with vertices")
+    if bpy.context.object is not None and bpy.context.object.mode != 'OBJECT':
+        bpy.ops.object.mode_set(mode='OBJECT')
+    figures: dict = {"input": str(src), "output": str(out), "import_seconds": t_import, "meshes": {}}
+
+    try:
+        if args.keep_armature:
+            arms = [o for o in bpy.context.scene.objects if o.type == 'ARMATURE']
+            bound = {ops_rig.target_armature(m) for m in meshes} - {None}
+            arm = next(iter(bound)) if len(bound) == 1 else (arms[0] if len(arms) == 1 else None)
+            if arm is None:
+                raise UserError(f"{src}: --keep-armature needs exactly one armature in the file "
+                                f"(found {len(arms)})")
+            targets = [m for m in meshes if ops_rig.target_armature(m) in (arm, None)]
+            result = ops_rig.replace_weights(targets, arm, progress=progress)
+            figures["armature"] = arm.name
+        else:
+            arm, result = ops_rig.auto_rig(bpy.context, meshes, progress=progress)
+            targets = meshes
+            figures["armature"] = arm.name
+            figures["joints"] = result.joints.tolist()
+        figures["timings"] = result.timings
+        for m in targets:
+            w = result.weights[m.name]
+            figures["meshes"][m.name] = {k: v for k, v in w.stats.items()
+                                         if isinstance(v, (int, float, str))}
+        if args.compare:
+            progress(0.95, "compare: Blender's Automatic Weights")
+            figures["compare"] = {}
+            for m in targets:
+                figures["compare"][m.name] = ops_rig.compare_with_blender(
+                    bpy.context, m, arm, ours=result.weights[m.name])
+    except ops_rig.RigError as exc:
+        raise UserError(f"{src}: {exc}") from None
+
+    progress(0.99, f"save: {out.name}")
+    _save_atomically(bpy, out)
+    figures["total_seconds"] = time.perf_counter() - t0
+    if report_path is not None:
+        tmp = report_path.with_name(report_path.name + ".tmp")
+        tmp.write_text(json.dumps(figures, indent=1, default=float))
+        os.replace(tmp, report_path)
+    progress(1.0, f"done in {figures['total_seconds']:.1f} s")
+    print(f"blend: {out}")
+    if report_path is not None:
+        print(f"report: {report_path}")
+    return 0

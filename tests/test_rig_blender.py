@@ -1,0 +1,303 @@
+"""Rigging in real Blender: the operators end to end, their failure paths, the `rig` command, and
+ours against Blender's Automatic Weights on the MakeHuman ground truth."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from blender_test_scenes.capsule_figure import capsule_figure, write_obj
+from conftest import REPO
+
+pytestmark = pytest.mark.blender
+
+
+def _register(bpy):
+    from kinect_mocap.blender import ops_rig
+    for cls in ops_rig.CLASSES:
+        if not hasattr(bpy.types, cls.__name__):
+            bpy.utils.register_class(cls)
+    return ops_rig
+
+
+def _figure_object(bpy, name="figure", scale=1.0):
+    v, quads, joints_xyz = capsule_figure()
+    me = bpy.data.meshes.new(name)
+    me.from_pydata((v * scale).tolist(), [], quads.tolist())
+    me.update()
+    obj = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj, joints_xyz * scale
+
+
+def _capture_armature(bpy, joints_xyz):
+    from kinect_mocap.blender import armature, rig_io
+    return armature.build_armature(rig_io.capture_fit(joints_xyz), name="Rig")
+
+
+def _activate(bpy, obj):
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+
+
+def _evaluated_positions(bpy, obj):
+    deps = bpy.context.evaluated_depsgraph_get()
+    ev = obj.evaluated_get(deps)
+    me = ev.to_mesh()
+    co = np.array([v.co[:] for v in me.vertices])
+    ev.to_mesh_clear()
+    m = np.array(obj.matrix_world)
+    return co @ m[:3, :3].T + m[:3, 3]
+
+
+@pytest.fixture
+def rigged_figure(blender):
+    bpy = blender
+    ops_rig = _register(bpy)
+    obj, joints_xyz = _figure_object(bpy)
+    arm = _capture_armature(bpy, joints_xyz)
+    ops_rig.rig_io.bind(obj, arm)
+    _activate(bpy, obj)
+    return bpy, obj, arm
+
+
+def test_replace_weights_operator_skins_the_figure(rigged_figure):
+    bpy, obj, arm = rigged_figure
+    from kinect_mocap.blender import rig_io
+    from kinect_mocap.core import joints
+    assert bpy.ops.kinect_mocap.replace_weights() == {'FINISHED'}
+    names = [b.name for b in joints.BONES]
+    assert sorted(g.name for g in obj.vertex_groups) == sorted(names)
+    w = rig_io.read_weights(obj, names)
+    assert np.allclose(w.sum(1), 1, atol=1e-5) and (w.max(1) > 0).all()
+    mods = [m for m in obj.modifiers if m.type == 'ARMATURE']
+    assert len(mods) == 1 and mods[0].object == arm and obj.parent == arm
+    assert obj["kinect_mocap_rig_vertices"] == len(obj.data.vertices)
+
+    rest = _evaluated_positions(bpy, obj)
+    pb = arm.pose.bones["LEFT_ELBOW"]
+    pb.rotation_mode = 'XYZ'
+    pb.rotation_euler = (0.0, 0.0, 1.2)
+    bpy.context.view_layer.update()
+    posed = _evaluated_positions(bpy, obj)
+    moved = np.linalg.norm(posed - rest, axis=1)
+    v = rest
+    forearm = v[:, 0] > 0.6
+    torso = (np.abs(v[:, 0]) < 0.1) & (v[:, 2] > 1.0) & (v[:, 2] < 1.3)
+    assert moved[forearm].min() > 0.05
+    assert moved[torso].max() < 1e-4
+    # the mesh does not tear: neighbouring vertices stay neighbours
+    e = np.array([ed.vertices[:] for ed in obj.data.edges])
+    rest_len = np.linalg.norm(rest[e[:, 0]] - rest[e[:, 1]], axis=1)
+    posed_len = np.linalg.norm(posed[e[:, 0]] - posed[e[:, 1]], axis=1)
+    assert (posed_len < 3 * rest_len + 1e-3).all()
+
+
+def test_failure_leaves_existing_weights_untouched(blender):
+    bpy = blender
+    ops_rig = _register(bpy)
+    _, joints_xyz = capsule_figure()[0], capsule_figure()[2]
+    arm = _capture_armature(bpy, joints_xyz)
+    me = bpy.data.meshes.new("sheet")
+    me.from_pydata([(-1, 0, 1), (1, 0, 1), (1, 0, 2), (-1, 0, 2)], [], [(0, 1, 2, 3)])
+    obj = bpy.data.objects.new("sheet", me)
+    bpy.context.scene.collection.objects.link(obj)
+    group = obj.vertex_groups.new(name="TORSO")
+    group.add([0, 1, 2, 3], 0.25, 'REPLACE')
+    ops_rig.rig_io.bind(obj, arm)
+    _activate(bpy, obj)
+    with pytest.raises(RuntimeError, match="sheet.*no interior"):
+        bpy.ops.kinect_mocap.replace_weights()
+    assert [g.name for g in obj.vertex_groups] == ["TORSO"]
+    assert [round(g.weight, 3) for v in obj.data.vertices for g in v.groups] == [0.25] * 4
+
+
+def test_compare_with_blender_shows_the_difference(rigged_figure):
+    bpy, obj, arm = rigged_figure
+    from kinect_mocap.blender import rig_io
+    n_objects = len(bpy.data.objects)
+    assert bpy.ops.kinect_mocap.compare_weights() == {'FINISHED'}
+    assert len(bpy.data.objects) == n_objects          # Blender's copy is gone
+    p = rig_io.COMPARE_PREFIX
+    assert obj[p + "blender_unweighted"] == 0 and obj[p + "blender_error"] == ""
+    assert 0 <= obj[p + "mean_difference"] < 0.2 and obj[p + "dominant_agreement"] > 0.9
+    attr = obj.data.color_attributes[rig_io.DIFF_ATTRIBUTE]
+    assert attr.domain == 'POINT' and len(attr.data) == len(obj.data.vertices)
+    assert rig_io.DIFF_GROUP in obj.vertex_groups
+    # the comparison does not write bone groups
+    assert not any(g.name in ("TORSO", "HEAD") for g in obj.vertex_groups)
+
+
+def test_tiny_character_weighted_where_blender_gives_up(blender):
+    bpy = blender
+    ops_rig = _register(bpy)
+    obj, joints_xyz = _figure_object(bpy, scale=0.2)     # 37 cm tall
+    arm = _capture_armature(bpy, joints_xyz)
+    ops_rig.rig_io.bind(obj, arm)
+    _activate(bpy, obj)
+    figures = ops_rig.compare_with_blender(bpy.context, obj, arm)
+    assert figures["ours_unweighted"] == 0
+    # recorded, not asserted: Blender's outcome is its own (5.0.1 fails below ~0.9 units)
+    print("Blender at 0.37 m:", figures["blender_unweighted"], "unweighted;", figures["blender_error"])
+
+
+def test_auto_rig_reports_clearly_or_rigs(blender):
+    bpy = blender
+    ops_rig = _register(bpy)
+    obj, _ = _figure_object(bpy)
+    _activate(bpy, obj)
+    n_objects = len(bpy.data.objects)
+    why = ops_rig.embedding_available()
+    if why:
+        with pytest.raises(RuntimeError, match="embedding is not available"):
+            bpy.ops.kinect_mocap.auto_rig()
+        assert len(bpy.data.objects) == n_objects and len(obj.vertex_groups) == 0
+        pytest.skip(f"success path needs the embedding: {why}")
+    assert bpy.ops.kinect_mocap.auto_rig() == {'FINISHED'}
+    arm = obj.parent
+    assert arm is not None and arm.type == 'ARMATURE'
+    from kinect_mocap.core import joints
+    assert {b.name for b in arm.data.bones} == {b.name for b in joints.BONES}
+    w = ops_rig.rig_io.read_weights(obj, [b.name for b in joints.BONES])
+    assert np.allclose(w.sum(1), 1, atol=1e-5)
+
+
+def test_draw_panel_draws(rigged_figure):
+    bpy, obj, arm = rigged_figure
+    from kinect_mocap.blender import ops_rig
+
+    class Layout:                      # records what the panel asks for
+        def __init__(self):
+            self.calls = []
+
+        def __getattr__(self, name):
+            def call(*a, **k):
+                self.calls.append((name, a, k))
+                return self
+            return call
+
+    bpy.ops.kinect_mocap.compare_weights()
+    layout = Layout()
+    ops_rig.draw_panel(layout, bpy.context)
+    texts = [k.get("text", "") for n, a, k in layout.calls if n == "label"]
+    assert any("Compared with Blender" in t for t in texts)
+    assert any(a and a[0] == "kinect_mocap.auto_rig" for n, a, k in layout.calls if n == "operator")
+
+
+# --- the command line -------------------------------------------------------------------------
+def _cli(*args):
+    exe = Path(sys.executable).with_name("kinect-mocap")
+    return subprocess.run([str(exe), "rig", *map(str, args)], capture_output=True, text=True,
+                          timeout=300, cwd=REPO)
+
+
+def test_cli_keeps_armature_and_reports(blender, tmp_path):
+    bpy = blender
+    ops_rig = _register(bpy)
+    obj, joints_xyz = _figure_object(bpy)
+    arm = _capture_armature(bpy, joints_xyz)
+    ops_rig.rig_io.bind(obj, arm)
+    src = tmp_path / "character.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(src), copy=True)
+    out, report = tmp_path / "rigged.blend", tmp_path / "report.json"
+    run = _cli(src, "--out", out, "--keep-armature", "--compare", "--report", report)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.splitlines() == [f"blend: {out}", f"report: {report}"]
+    assert "%" in run.stderr
+    figures = json.loads(report.read_text())
+    assert figures["armature"] == "Rig"
+    assert figures["meshes"]["figure"]["vertices"] == len(obj.data.vertices)
+    assert figures["compare"]["figure"]["blender_unweighted"] == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    rigged = bpy.data.objects["figure"]
+    assert rigged.parent.name == "Rig" and len(rigged.vertex_groups) >= 18
+    assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_cli_bad_input_is_one_clear_line(tmp_path):
+    bad = tmp_path / "broken.obj"
+    bad.write_text("v 0 0 0\nv 1 0 0\nf 1 2 9\n")
+    out = tmp_path / "out.blend"
+    for args, expected in (
+        ((tmp_path / "missing.obj", "--out", out), "no such file"),
+        ((tmp_path / "out.txt", "--out", out), "no such file"),
+        ((bad, "--out", tmp_path / "x.txt"), "ending in .blend"),
+        ((bad, "--out", out, "--keep-armature"), "armature"),
+    ):
+        run = _cli(*args)
+        assert run.returncode == 2, run.stderr
+        assert expected in run.stderr and "Traceback" not in run.stderr
+    assert not out.exists()
+
+
+def test_cli_auto_rigs_an_obj(tmp_path):
+    v, quads, _ = capsule_figure()
+    src = tmp_path / "figure.obj"
+    write_obj(src, v, quads)
+    out = tmp_path / "figure.blend"
+    run = _cli(src, "--out", out)
+    from kinect_mocap.blender import ops_rig
+    why = ops_rig.embedding_available()
+    if why:
+        assert run.returncode == 2 and "embedding is not available" in run.stderr
+        assert not out.exists()
+        pytest.skip(f"success path needs the embedding: {why}")
+    assert run.returncode == 0, run.stderr
+    assert out.exists()
+
+
+# --- ground truth, ours and Blender's in the same run -------------------------------------------
+@pytest.mark.slow
+def test_makehuman_ours_closer_to_truth_than_blender(blender):
+    bpy = blender
+    from conftest import shared_path
+    from kinect_mocap.blender import rig_io
+    from kinect_mocap.rig import accuracy, attach
+    root = shared_path("meshes", "makehuman_mpfb2")
+    gt = accuracy.load_makehuman(root)
+    bpy.ops.wm.obj_import(filepath=str(root / "derived" / "base_body_only.obj"))
+    obj = bpy.context.selected_objects[0]
+    arm = build_truth_armature(bpy, gt, np.array(obj.matrix_world))
+    v, tris = rig_io.mesh_arrays(obj)
+    names, bh, bt = rig_io.deform_bones(arm)        # the armature's order, deforming bones only
+    ours = attach.attach(v, tris, bh, bt, names)
+    theirs, blender_s, error = rig_io.blender_auto_weights(obj, arm, names)
+    truth = gt.weights[:, [gt.bone_names.index(n) for n in names]]
+    e_ours = accuracy.weight_errors(ours.dense(), truth)
+    e_blender = accuracy.weight_errors(theirs, truth)
+    print(f"ours {e_ours} in {ours.stats['seconds']:.2f} s; Blender {e_blender} in {blender_s:.2f} s")
+    assert error is None
+    assert e_ours["mean_l1"] < e_blender["mean_l1"]
+    assert e_ours["dominant_agreement"] > e_blender["dominant_agreement"]
+    assert e_ours["unweighted_vertices"] == 0
+
+
+def build_truth_armature(bpy, gt, matrix_world):
+    """The ground-truth skeleton as an armature in the imported mesh's world space; bones without
+    ground-truth weight (Root) do not deform, so both methods weight the same bones."""
+    data = bpy.data.armatures.new("GroundTruth")
+    arm = bpy.data.objects.new("GroundTruth", data)
+    bpy.context.scene.collection.objects.link(arm)
+    bpy.context.view_layer.objects.active = arm
+    m = np.asarray(matrix_world)
+    heads = gt.heads @ m[:3, :3].T + m[:3, 3]
+    tails = gt.tails @ m[:3, :3].T + m[:3, 3]
+    bpy.ops.object.mode_set(mode='EDIT')
+    edit = {}
+    for i, name in enumerate(gt.bone_names):
+        eb = data.edit_bones.new(name)
+        eb.head, eb.tail = heads[i], tails[i]
+        edit[name] = eb
+    for name, parent in zip(gt.bone_names, gt.parents):
+        if parent:
+            edit[name].parent = edit[parent]
+    bpy.ops.object.mode_set(mode='OBJECT')
+    for name, deforms in zip(gt.bone_names, gt.deforming()):
+        data.bones[name].use_deform = bool(deforms)
+    return arm

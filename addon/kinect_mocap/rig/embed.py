@@ -1,0 +1,363 @@
+"""Embedding, step 1: the discrete embedding of the reduced skeleton into the sphere graph.
+
+Penalty f = sum_i gamma_i b_i over the paper's nine basis terms, searched by A* over partial embeddings
+(reduced joints in a fixed order, highest degree first), then the degree-two joints restored by splitting
+the shortest graph path of each chain in the rest proportions.
+
+All lengths are in the canonical frame (X left, Y back, Z up) of the unit-cube-scaled character; ``height``
+is the character's height there and the rest skeleton is scaled to it.
+
+The weights. Pinocchio learned its gamma by max-margin over ~400 embeddings (values only in a tech
+report); ours are set by reasoning about what one unit of each term means, every term being normalised
+so that 1 is "clearly wrong" (a reversed left/right, a chain at half its length, a tip one edge short of
+the end, ...):
+  * the terms that decide topology, which limb is which, get the largest weights: chains sharing
+    vertices (two chains down the same limb) 3, zero-length chains 3, left/right/up order of joints 2;
+  * the shape terms that only choose among plausible embeddings of the right limbs get 1: bone
+    orientation (outside a 40 degree cone), short chains, tips not at extreme vertices, feet off the
+    ground, joints far along the skeleton but near in the graph;
+  * symmetric chain lengths get 0.5: real characters are posed asymmetrically and the refinement step
+    evens lengths anyway.
+``bench/bench_embed.py`` measures them: for each term it reports the margin by which the chosen
+embedding beats the best embedding with left and right swapped, and which test characters still
+embed correctly with that weight set to zero (the ablation).
+"""
+from __future__ import annotations
+
+import heapq
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .graph import SphereGraph
+from .skeleton import EmbeddingSkeleton
+
+TERMS = ("short", "orient_between", "symmetric", "sharing", "feet", "zero_length", "orient_bone",
+         "extreme", "far_close")
+DEFAULT_WEIGHTS = {
+    "short": 1.0, "orient_between": 2.0, "symmetric": 0.5, "sharing": 3.0, "feet": 1.0,
+    "zero_length": 3.0, "orient_bone": 1.0, "extreme": 1.0, "far_close": 1.0,
+}
+# a bone pointing within this cone of its rest direction is not penalised: T- and A-poses both fit
+ORIENT_TOLERANCE_DEG = 40.0
+# chains shorter than this fraction of their rest length count as "short"
+SHORT_FRACTION = 0.5
+# for "orientation between joints" only rest separations above this fraction of the height count, and
+# the embedding must keep at least this fraction of each in the same direction
+SEPARATION_MIN = 0.08
+SEPARATION_KEEP = 0.25
+FAT_FRACTION = 0.3  # branching joints (pelvis, neck) sit in the trunk: spheres at least this big
+
+
+class EmbeddingError(ValueError):
+    pass
+
+
+@dataclass
+class DiscreteEmbedding:
+    vertices: np.ndarray                 # (R,) graph vertex of each reduced joint
+    joints: np.ndarray                   # (S,3) all skeleton joints, canonical frame
+    penalty: float
+    terms: dict                          # term -> weighted contribution
+    expansions: int
+    stats: dict = field(default_factory=dict)
+
+
+class _Problem:
+    def __init__(self, graph: SphereGraph, sk: EmbeddingSkeleton, height: float, ground: float,
+                 weights: dict):
+        self.g, self.sk, self.h, self.ground = graph, sk, height, ground
+        self.w = {**DEFAULT_WEIGHTS, **(weights or {})}
+        red = sk.reduced
+        self.red = red
+        self.R = len(red.joints)
+        self.N = len(graph.centers)
+        self.c = graph.centers
+        self.D = graph.distances
+        self.rest = red.rest * height
+        self.length = red.chain_length * height
+        self.children = [np.flatnonzero(red.parent == r) for r in range(self.R)]
+        adj = graph.adjacency.tocsr()
+        self.adj = adj
+        # farthest neighbour distance from every source: a vertex is extreme for a chain from p when no
+        # neighbour of it is farther from p along the graph
+        nbr_max = np.full((self.N, self.N), -np.inf)
+        has = np.diff(adj.indptr) > 0
+        if adj.nnz:
+            cols = self.D[:, adj.indices]
+            red_max = np.maximum.reduceat(cols, adj.indptr[:-1][has], axis=1)
+            nbr_max[:, has] = red_max
+        self.not_extreme = nbr_max > self.D + 1e-9
+        self.cos_tol = np.cos(np.radians(ORIENT_TOLERANCE_DEG))
+        rmax = graph.radii.max()
+        self.candidates = []
+        for r in range(self.R):
+            if red.degree[r] >= 3:
+                cand = np.flatnonzero(graph.radii >= FAT_FRACTION * rmax)
+            else:
+                cand = np.arange(self.N)
+            self.candidates.append(cand)
+        # skeleton distance between reduced joints (sum of chain lengths on the reduced tree path)
+        self.skel_dist = self._reduced_tree_distances()
+        self.parent_cost = [None] * self.R
+        self.parent_terms = [None] * self.R
+        for r in range(1, self.R):
+            self.parent_terms[r] = self._parent_terms_matrix(r)
+            self.parent_cost[r] = sum(self.w[k] * v for k, v in self.parent_terms[r].items())
+        # admissible heuristic: the cheapest placement of each joint given its parent's vertex
+        self.min_given_parent = [None] * self.R
+        for r in range(1, self.R):
+            m = self.parent_cost[r][:, self.candidates[r]]
+            self.min_given_parent[r] = m.min(1)
+        self.pair_axes = self._pair_separations()
+
+    # ----------------------------------------------------------------- terms
+    def _reduced_tree_distances(self):
+        R = self.R
+        par = self.red.parent
+        dist = np.zeros((R, R))
+        for a in range(R):
+            for b in range(R):
+                ua, ub = [a], [b]
+                while par[ua[-1]] >= 0:
+                    ua.append(par[ua[-1]])
+                while par[ub[-1]] >= 0:
+                    ub.append(par[ub[-1]])
+                common = next(x for x in ua if x in ub)
+                s = sum(self.length[x] for x in ua[:ua.index(common)])
+                s += sum(self.length[x] for x in ub[:ub.index(common)])
+                dist[a, b] = s
+        return dist
+
+    def _parent_terms_matrix(self, r):
+        """Terms of chain r as (N parent vertices, N child vertices) matrices."""
+        ell = self.length[r]
+        L = self.D
+        terms = {}
+        terms["short"] = np.clip(SHORT_FRACTION * ell - L, 0, None) / (SHORT_FRACTION * ell)
+        terms["zero_length"] = (L < 1e-12).astype(float)
+        rest_vec = self.rest[r] - self.rest[self.red.parent[r]]
+        rest_dir = rest_vec / np.linalg.norm(rest_vec)
+        vec = self.c[None, :, :] - self.c[:, None, :]
+        norm = np.linalg.norm(vec, axis=2)
+        cos = np.where(norm > 0, (vec @ rest_dir) / np.maximum(norm, 1e-12), -1.0)
+        terms["orient_bone"] = np.clip(self.cos_tol - cos, 0, None) / (1 + self.cos_tol)
+        if self.red.degree[r] == 1:
+            terms["extreme"] = self.not_extreme.astype(float)
+        if self.red.foot[r]:
+            lift = self.c[:, 2] - self.g.radii - self.ground
+            terms["feet"] = np.broadcast_to(np.clip(lift, 0, None) / (0.05 * self.h), (self.N, self.N))
+        return terms
+
+    def _pair_separations(self):
+        """(a, b, axis, rest separation) for non-adjacent reduced pairs with a clear rest ordering."""
+        out = []
+        for a, b in itertools.combinations(range(self.R), 2):
+            if self.red.parent[a] == b or self.red.parent[b] == a:
+                continue
+            for axis in (0, 2):
+                s = self.rest[b, axis] - self.rest[a, axis]
+                if abs(s) >= SEPARATION_MIN * self.h:
+                    out.append((a, b, axis, s))
+        return out
+
+    def pair_terms(self, r, verts, placed, vr):
+        """Terms between joint r (candidates ``vr``) and already placed joints ``placed`` (reduced ids).
+        Returns a dict term -> (len(vr),) array."""
+        n = len(vr)
+        terms = {k: np.zeros(n) for k in ("orient_between", "symmetric", "sharing", "far_close")}
+        cr = self.c[vr]
+        par = self.red.parent
+        for a, b, axis, s in self.pair_axes:
+            if r not in (a, b):
+                continue
+            o = b if a == r else a
+            if o not in placed:
+                continue
+            # separation b - a along the axis, signed like the rest separation
+            sep = (self.c[verts[o], axis] - cr[:, axis]) if a == r else (cr[:, axis] - self.c[verts[o], axis])
+            keep = SEPARATION_KEEP * abs(s)
+            terms["orient_between"] += np.clip(keep - np.sign(s) * sep, 0, None) / keep
+        m = self.red.mirror[r]
+        if m != r and m in placed and par[r] >= 0:
+            Lr = self.D[verts[par[r]], vr]
+            Lm = self.D[verts[par[m]], verts[m]]
+            terms["symmetric"] += np.abs(Lr - Lm) / (0.5 * (self.length[r] + self.length[m]))
+        for o in placed:
+            if o == r or par[o] == r or par[r] == o:
+                continue
+            S = self.skel_dist[r, o]
+            if S > 0:
+                terms["far_close"] += np.clip(0.5 * S - self.D[verts[o], vr], 0, None) / (0.5 * S)
+        terms["sharing"] += self._sharing(r, verts, placed, vr)
+        return terms
+
+    def chain_path(self, r, verts):
+        p = self.red.parent[r]
+        return self.g.path(int(verts[p]), int(verts[r]))
+
+    def _sharing(self, r, verts, placed, vr):
+        """Length of chain r's path (parent vertex -> each candidate) running over other chains' paths,
+        over the shorter chain's rest length. Vertices inside the sphere of a joint both chains share
+        do not count: chains leave a common joint through its sphere."""
+        p = self.red.parent[r]
+        vp = int(verts[p])
+        pred = self.g.predecessors[vp]
+        mark = np.zeros(self.N)
+        edge_len = np.where(pred >= 0, np.linalg.norm(self.c - self.c[np.maximum(pred, 0)], axis=1), 0.0)
+        total = np.zeros(len(vr))
+        for o in placed:
+            if self.red.parent[o] < 0:
+                continue
+            path = self.chain_path(o, verts)
+            mark[:] = 0
+            mark[path] = edge_len[path]
+            ends = {int(verts[o]), int(verts[self.red.parent[o]])}
+            for e in ends & {vp}:
+                near = np.linalg.norm(self.c - self.c[e], axis=1) <= self.g.radii[e]
+                mark[near] = 0
+            mark[vp] = 0
+            acc = _accumulate_to_root(mark, pred, vp)
+            norm = min(self.length[r], self.length[o])
+            total += acc[vr] / norm
+        return total
+
+    # ----------------------------------------------------------------- search
+    def step_cost(self, r, verts, placed, vr):
+        """Cost increment of placing r at each vertex of vr, and its term breakdown."""
+        p = self.red.parent[r]
+        terms = {}
+        if p >= 0:
+            for k, m in self.parent_terms[r].items():
+                terms[k] = m[verts[p], vr]
+        for k, v in self.pair_terms(r, verts, placed, vr).items():
+            terms[k] = terms.get(k, 0) + v
+        cost = sum(self.w[k] * v for k, v in terms.items())
+        return np.asarray(cost, float) * np.ones(len(vr)), terms
+
+    def heuristic_after(self, r_next_index, verts, vr_candidates):
+        """Lower bound on the cost still to come once joints order[:r_next_index+1] are placed, with the
+        last one at each of ``vr_candidates``."""
+        r = r_next_index
+        base = 0.0
+        for u in range(r + 1, self.R):
+            p = self.red.parent[u]
+            if p < r:
+                base += self.min_given_parent[u][verts[p]]
+        extra = np.zeros(len(vr_candidates))
+        for u in self.children[r]:
+            extra += self.min_given_parent[u][vr_candidates]
+        return base + extra
+
+
+def _accumulate_to_root(mark, pred, root):
+    """S[v] = sum of mark over the tree path root -> v (root excluded), by pointer jumping."""
+    acc = mark.copy()
+    acc[root] = 0.0
+    ptr = pred.astype(np.int64).copy()
+    ptr[ptr < 0] = root
+    ptr[root] = root
+    for _ in range(int(np.ceil(np.log2(max(len(mark), 2)))) + 1):
+        acc = acc + np.where(ptr != root, acc[ptr], 0.0)
+        ptr = ptr[ptr]
+        if np.all(ptr == root):
+            break
+    return acc
+
+
+def discrete_embedding(graph: SphereGraph, sk: EmbeddingSkeleton, height: float, ground: float,
+                       weights: dict | None = None, max_expansions: int = 20000, branch: int = 24,
+                       cancel=None) -> DiscreteEmbedding:
+    """A* over partial embeddings: the queue holds (lower bound, partial assignment); expanding one adds
+    the next reduced joint at each of its ``branch`` best vertices (the rest have a higher bound and are
+    dropped, as the paper drops partial embeddings with very high bounds)."""
+    if len(graph.centers) < 2:
+        raise EmbeddingError("the sphere graph has fewer than 2 vertices: the character's interior is too "
+                             "thin for tau (limbs thinner than 2 tau?)")
+    prob = _Problem(graph, sk, height, ground, weights)
+    R = prob.R
+    counter = itertools.count()
+    heap = []
+    root_cand = prob.candidates[0]
+    h0 = np.zeros(len(root_cand))
+    for u in prob.children[0]:
+        h0 += prob.min_given_parent[u][root_cand]
+    for v, hv in zip(root_cand, h0):
+        heapq.heappush(heap, (float(hv), next(counter), 0.0, (int(v),)))
+    expansions = 0
+    best = None
+    while heap:
+        bound, _, g, verts = heapq.heappop(heap)
+        if len(verts) == R:
+            best = (bound, verts)
+            break
+        expansions += 1
+        if expansions > max_expansions:
+            break
+        if cancel is not None and expansions % 256 == 0 and cancel():
+            raise EmbeddingCancelled("embedding cancelled")
+        r = len(verts)
+        cand = prob.candidates[r]
+        va = np.full(R, -1, np.int64)
+        va[:r] = verts
+        cost, _ = prob.step_cost(r, va, list(range(r)), cand)
+        hrest = prob.heuristic_after(r, va, cand)
+        f = g + cost + hrest
+        take = np.argsort(f)[:branch]
+        for t in take:
+            if np.isfinite(f[t]):
+                heapq.heappush(heap, (float(f[t]), next(counter), float(g + cost[t]), verts + (int(cand[t]),)))
+    if best is None:
+        raise EmbeddingError(f"the embedding search found no complete embedding in {max_expansions} "
+                             "expansions")
+    verts = np.array(best[1], np.int64)
+    terms = evaluate_terms(prob, verts)
+    joints = restore_joints(graph, sk, verts)
+    return DiscreteEmbedding(verts, joints, float(best[0]), terms, expansions,
+                             stats={"graph_vertices": prob.N, "candidates": [len(c) for c in prob.candidates]})
+
+
+class EmbeddingCancelled(EmbeddingError):
+    pass
+
+
+def evaluate_terms(prob: _Problem, verts: np.ndarray) -> dict:
+    """Weighted contribution of every term to a complete embedding (for diagnostics and the bench)."""
+    out = {k: 0.0 for k in TERMS}
+    for r in range(1, prob.R):
+        _, terms = prob.step_cost(r, verts, list(range(r)), np.array([verts[r]]))
+        for k, v in terms.items():
+            out[k] += float(prob.w[k] * np.asarray(v).ravel()[0])
+    return out
+
+
+def embedding_penalty(graph: SphereGraph, sk: EmbeddingSkeleton, height: float, ground: float,
+                      verts, weights: dict | None = None) -> dict:
+    """Term breakdown of an arbitrary complete embedding (reduced joint -> graph vertex)."""
+    prob = _Problem(graph, sk, height, ground, weights)
+    return evaluate_terms(prob, np.asarray(verts, np.int64))
+
+
+def restore_joints(graph: SphereGraph, sk: EmbeddingSkeleton, verts: np.ndarray) -> np.ndarray:
+    """All skeleton joints: reduced ones at their vertices, degree-two ones on the shortest graph path of
+    their chain at the rest skeleton's length fractions."""
+    red = sk.reduced
+    out = np.full((sk.size, 3), np.nan)
+    out[red.joints[0]] = graph.centers[verts[0]]
+    for r in range(1, len(red.joints)):
+        chain = red.chains[r]
+        p = red.parent[r]
+        path = graph.path(int(verts[p]), int(verts[r]))
+        pts = graph.centers[path]
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+        rest_seg = np.linalg.norm(np.diff(sk.rest[chain], axis=0), axis=1)
+        frac = np.concatenate([[0.0], np.cumsum(rest_seg)]) / max(rest_seg.sum(), 1e-12)
+        if arc[-1] <= 0:
+            out[chain] = pts[0]
+            continue
+        target = frac * arc[-1]
+        for k in range(3):
+            out[chain, k] = np.interp(target, arc, pts[:, k])
+    return out

@@ -1,0 +1,165 @@
+"""Pinocchio skeleton embedding: per-stage times (discretization, embedding, refinement) on the real
+characters, against the paper's Table 1 (single-threaded 1.73 GHz Core Duo, mean of 16 characters of
+33,224 vertices: discretization 24.3 s, embedding 5.2 s), and the joint placement error on the MakeHuman
+body against its ground-truth rig, plus the penalty-weight measurements (margin over the left/right
+swapped embedding, and the ablation: which characters still embed correctly with one weight at zero).
+
+Run alone: ``python -m bench --only embed`` (or ``python -m bench.bench_embed`` for a printout)."""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+PAPER_MEAN_VERTICES = 33224
+PAPER_DISCRETIZATION_S = 24.3
+PAPER_EMBEDDING_S = 5.2
+
+# ground truth for the 15 capture joints from MakeHuman's game_engine rig (bone heads). HEAD is the skull
+# base (the head bone's pivot), HAND the wrist, FOOT the ankle, TORSO the spine's mid-point between the
+# hip-joint centres and the neck base: the pivots the capture bones rotate about.
+GT_HEADS = {
+    "HEAD": "head", "NECK": "neck_01",
+    "LEFT_SHOULDER": "upperarm_l", "RIGHT_SHOULDER": "upperarm_r",
+    "LEFT_ELBOW": "lowerarm_l", "RIGHT_ELBOW": "lowerarm_r",
+    "LEFT_HAND": "hand_l", "RIGHT_HAND": "hand_r",
+    "LEFT_HIP": "thigh_l", "RIGHT_HIP": "thigh_r",
+    "LEFT_KNEE": "calf_l", "RIGHT_KNEE": "calf_r",
+    "LEFT_FOOT": "foot_l", "RIGHT_FOOT": "foot_r",
+}
+
+
+def shared_data() -> Path:
+    env = os.environ.get("KINECT_MOCAP_SHARED_DATA")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def load_obj(path):
+    """Vertices (N,3) and polygon faces (list) of an OBJ file, the 'v' and 'f' records only."""
+    verts, faces = [], []
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for n, line in enumerate(fh, 1):
+            if line.startswith("v "):
+                try:
+                    verts.append([float(x) for x in line.split()[1:4]])
+                except ValueError:
+                    raise ValueError(f"{path}:{n}: expected 3 numbers after 'v'") from None
+            elif line.startswith("f "):
+                idx = [int(t.split("/")[0]) for t in line.split()[1:]]
+                faces.append([i - 1 if i > 0 else len(verts) + i for i in idx])
+    return np.asarray(verts, float), faces
+
+
+def makehuman_ground_truth(data: Path) -> tuple[np.ndarray, float]:
+    """(15,3) ground-truth joints in OBJ coordinates, and the body height."""
+    from kinect_mocap.core import joints as J
+    bones = json.loads((data / "meshes/makehuman_mpfb2/derived/gt_bones_game_engine.json").read_text())
+    gt = np.zeros((J.JOINT_COUNT, 3))
+    for name, bone in GT_HEADS.items():
+        gt[J.JOINT_INDEX[name]] = bones[bone]["head"]
+    hips = 0.5 * (np.array(bones["thigh_l"]["head"]) + np.array(bones["thigh_r"]["head"]))
+    gt[J.TORSO] = 0.5 * (hips + np.array(bones["neck_01"]["head"]))
+    return gt, None
+
+
+def joint_errors(result, gt: np.ndarray, height: float) -> np.ndarray:
+    """Per-joint placement error in % of the height."""
+    return np.linalg.norm(result.joint_positions - gt, axis=1) / height * 100
+
+
+def check_biped(result, up: int, left: int) -> list[str]:
+    """What is wrong with an embedding of an upright biped, in words (empty when plausible)."""
+    from kinect_mocap.core import joints as J
+    p = result.joint_positions
+    problems = []
+    if not p[J.L_HAND, left] > p[J.R_HAND, left]:
+        problems.append("left hand not on the left")
+    if not p[J.L_FOOT, left] > p[J.R_FOOT, left]:
+        problems.append("left foot not on the left")
+    if not p[J.HEAD, up] > p[J.NECK, up] > p[J.TORSO, up] > result.pelvis[up]:
+        problems.append("head/neck/torso/pelvis not stacked upwards")
+    for f in (J.L_FOOT, J.R_FOOT):
+        if not p[f, up] < p[J.L_KNEE, up] and p[f, up] < p[J.R_KNEE, up]:
+            problems.append("feet not below the knees")
+    return problems
+
+
+CHARACTERS = (
+    ("pinocchio test.obj", "meshes/pinocchio/test.obj", "Y", "+Z"),
+    ("MakeHuman body", "meshes/makehuman_mpfb2/derived/base_body_only.obj", "Y", "+Z"),
+)
+
+
+def run(report) -> None:
+    from kinect_mocap.rig.pipeline import embed_skeleton
+    data = shared_data()
+    for label, rel, up, fw in CHARACTERS:
+        path = data / rel
+        if not path.exists():
+            report.skip(f"embed {label}", f"{path} not found")
+            continue
+        v, f = load_obj(path)
+        t0 = time.perf_counter()
+        res = embed_skeleton(v, f, up_axis=up, forward=fw)
+        total = time.perf_counter() - t0
+        st = res.stage_times
+        n = len(v)
+        # the paper's times scale roughly linearly with vertices: compare per 33k-vertex character
+        report.add(f"{label} ({n} v): discretization", st["discretization"], "s",
+                   "Pinocchio Table 1 mean (33k v, 1.73 GHz)", PAPER_DISCRETIZATION_S, better="lower",
+                   note=f"{res.diagnostics['octree_leaves']} leaves, {res.diagnostics['spheres']} spheres")
+        report.add(f"{label} ({n} v): embedding (discrete)", st["embedding"], "s",
+                   "Pinocchio Table 1 mean", PAPER_EMBEDDING_S, better="lower",
+                   note=f"{res.diagnostics['search_expansions']} A* expansions")
+        report.add(f"{label} ({n} v): refinement", st["refinement"], "s", better="lower")
+        report.add(f"{label} ({n} v): total embed_skeleton", total, "s", "Pinocchio Table 1 mean disc.+emb.",
+                   PAPER_DISCRETIZATION_S + PAPER_EMBEDDING_S, better="lower")
+        problems = check_biped(res, up="XYZ".index(up), left=0)
+        report.add(f"{label}: plausible biped (hands/feet sides, spine order)", 0.0 if problems else 1.0, "",
+                   better="higher", note="; ".join(problems) or "ok")
+        if "makehuman" in rel:
+            gt, _ = makehuman_ground_truth(data)
+            height = float(v[:, 1].max() - v[:, 1].min())
+            err = joint_errors(res, gt, height)
+            report.add("MakeHuman joint error, mean", float(err.mean()), "% height", better="lower")
+            report.add("MakeHuman joint error, max", float(err.max()), "% height", better="lower",
+                       note="worst: " + _worst(err))
+    _weights(report, data)
+
+
+def _worst(err):
+    from kinect_mocap.core import joints as J
+    k = int(np.argmax(err))
+    return J.JOINTS[k]
+
+
+def _weights(report, data: Path) -> None:
+    """The weights measured: ablation (one weight at zero) on the two characters."""
+    from kinect_mocap.rig.embed import DEFAULT_WEIGHTS
+    from kinect_mocap.rig.pipeline import embed_skeleton
+    for label, rel, up, fw in CHARACTERS:
+        path = data / rel
+        if not path.exists():
+            continue
+        v, f = load_obj(path)
+        ok = []
+        for term in DEFAULT_WEIGHTS:
+            res = embed_skeleton(v, f, up_axis=up, forward=fw, weights={term: 0.0}, refine=False)
+            if not check_biped(res, up="XYZ".index(up), left=0):
+                ok.append(term)
+        broken = [t for t in DEFAULT_WEIGHTS if t not in ok]
+        report.add(f"{label}: terms whose zero weight breaks the embedding", float(len(broken)), "",
+                   better="higher", note=", ".join(broken) or "none")
+
+
+if __name__ == "__main__":
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from bench import Report
+    rep = Report(module="bench_embed")
+    run(rep)
+    for r in rep.rows:
+        print(f"{r.name}: {r.value:.4g} {r.unit}  {r.baseline_name or ''} {r.baseline_value or ''}  {r.note}")

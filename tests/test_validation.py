@@ -133,6 +133,14 @@ def test_lag_recovers_shift(shift):
     truth = motion(t)
     pred = motion(t - shift / 30.0)  # pred runs `shift` frames behind
     assert metrics.lag_frames(pred, truth) == pytest.approx(shift, abs=0.1)
+    # steady travel (a walk) on top does not hide the shift
+    travel = np.zeros((1, 15, 3))
+    travel[..., 2] = -40.0  # mm per frame toward the camera
+    frames = np.arange(300)[:, None, None]
+    walk_truth = truth + travel * frames
+    walk_pred = pred + travel * (frames - shift)
+    noisy = walk_pred + np.random.default_rng(2).standard_normal(walk_pred.shape) * 15.0
+    assert metrics.lag_frames(noisy, walk_truth) == pytest.approx(shift, abs=0.25)
 
 
 def test_jitter_of_white_noise_and_of_a_line():
@@ -204,6 +212,10 @@ def test_noise_grows_with_depth():
     s_far = np.std(far.positions_mm[..., 0])
     ratio = depth_scale(np.array(4000.0), KinectNoise()) / depth_scale(np.array(1500.0), KinectNoise())
     assert s_far / s_near == pytest.approx(ratio, rel=0.01)  # same seed: exactly the scale, up to f.p.
+    n = KinectNoise()
+    assert depth_scale(np.array(2500.0), n) == pytest.approx(1.0)
+    assert depth_scale(np.array(9000.0), n) == depth_scale(np.array(4500.0), n) == pytest.approx(2.0)
+    assert depth_scale(np.array(-300.0), n) == depth_scale(np.array(800.0), n)
 
 
 def test_noise_is_seeded_and_deterministic():

@@ -145,16 +145,21 @@ def lag_frames(pred, truth, max_lag: int = 30) -> float:
     velocity with the true one: positive when ``pred`` runs behind (pred[t] ~ truth[t - lag]).
 
     Velocities (first differences) are compared, not positions, so a constant offset does not
-    count; the cross-correlation is summed over every joint and axis and normalised per overlap.
+    count, and each channel's mean velocity is removed, so steady travel (a walk's root moving at
+    constant speed, equally similar at every shift) does not drown the motion that pins the shift.
+    The cross-correlation is summed over every joint and axis and normalised per overlap; the
+    search is limited to a quarter of the take so every shift keeps most of it.
     """
     p, t = _arrays(pred, truth)
     vp = np.diff(p, axis=0).reshape(len(p) - 1, -1)
     vt = np.diff(t, axis=0).reshape(len(t) - 1, -1)
     ok = np.isfinite(vp) & np.isfinite(vt)
-    vp = np.where(ok, vp, 0.0)
-    vt = np.where(ok, vt, 0.0)
+    with np.errstate(invalid="ignore"):
+        vp = np.where(ok, vp - np.nanmean(np.where(ok, vp, np.nan), axis=0), 0.0)
+        vt = np.where(ok, vt - np.nanmean(np.where(ok, vt, np.nan), axis=0), 0.0)
+    vp, vt = np.nan_to_num(vp), np.nan_to_num(vt)
     n = len(vp)
-    max_lag = int(min(max_lag, n - 2))
+    max_lag = int(min(max_lag, n // 4))
     if max_lag < 1:
         return float("nan")
     lags = np.arange(-max_lag, max_lag + 1)

@@ -9,9 +9,11 @@ Per joint and per axis, in sensor millimetres, every term scaled by the joint's 
 * the **depth axis** (sensor Z) gets both terms multiplied by ``depth_factor`` (a depth camera is
   least sure along its rays);
 * the **depth dependence**: every standard deviation is multiplied by
-  ``max(0.25, 1 + depth_scale_per_m * (z_m - reference_depth_mm / 1000))``, so the figures above hold
-  at the reference distance and grow linearly in depth beyond it (depth error grows with distance;
-  linear is the local slope of the structured-light quadratic law over the 1.5-4 m working range);
+  ``1 + depth_scale_per_m * (z_m - reference_depth_mm / 1000)``, with the depth clamped to the
+  sensor's range ``[min_depth_mm, max_depth_mm]`` (and the factor to at least 0.25), so the figures
+  above hold at the reference distance and grow linearly with depth (depth error grows with
+  distance; linear is the local slope of the structured-light quadratic law over the working
+  range); a performer a take carries beyond the range gets the noise of its edge;
 * **glitches**: with probability ``glitch_p`` per joint-frame a joint jumps by a random direction of
   length uniform in ``glitch_mm`` and stays off for a number of frames uniform in ``glitch_frames``
   (inclusive): NiTE snapping a hand onto the body or a foot onto the floor;
@@ -56,6 +58,8 @@ class KinectNoise:
     lost_tracking_frames: tuple[int, int] = (5, 30)
     depth_scale_per_m: float = 0.5
     reference_depth_mm: float = 2500.0
+    min_depth_mm: float = 800.0      # Kinect v1 working range
+    max_depth_mm: float = 4500.0
     zero_confidence: str = "nan"   # "nan" or "hold"
 
     def __post_init__(self) -> None:
@@ -74,6 +78,8 @@ class KinectNoise:
         lo, hi = self.glitch_mm
         if not 0 <= lo <= hi:
             raise ValueError("KinectNoise.glitch_mm must be (min, max) with 0 <= min <= max")
+        if not 0 < self.min_depth_mm <= self.max_depth_mm:
+            raise ValueError("KinectNoise: need 0 < min_depth_mm <= max_depth_mm")
         if self.zero_confidence not in ("nan", "hold"):
             raise ValueError(f"KinectNoise.zero_confidence must be 'nan' or 'hold', got {self.zero_confidence!r}")
 
@@ -88,7 +94,8 @@ class KinectNoise:
 
 def depth_scale(z_mm: np.ndarray, noise: KinectNoise) -> np.ndarray:
     """The multiplier of every noise standard deviation at depth ``z_mm``."""
-    z_m = np.nan_to_num(np.asarray(z_mm, float), nan=noise.reference_depth_mm) / 1000.0
+    z = np.nan_to_num(np.asarray(z_mm, float), nan=noise.reference_depth_mm)
+    z_m = np.clip(z, noise.min_depth_mm, noise.max_depth_mm) / 1000.0
     return np.maximum(0.25, 1.0 + noise.depth_scale_per_m * (z_m - noise.reference_depth_mm / 1000.0))
 
 

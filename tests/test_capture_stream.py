@@ -203,3 +203,22 @@ def test_replay_serves_an_imported_recording(shared_data):
         assert client.join(WAIT)
     assert client.state == "ended" and client.frames_received == 519
     client.close()
+
+
+def test_close_interrupts_a_hanging_connect():
+    """A helper that never answers (its accept queue is full) must not hold close() for the
+    connect timeout: the UI calls close() on its own thread."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(0)
+    filler = socket.create_connection(server.getsockname())   # the queue is full now: SYNs go unanswered
+    try:
+        client = StreamClient("127.0.0.1", server.getsockname()[1], connect_timeout=120)
+        time.sleep(0.3)                                        # let it get into the connect
+        assert client.state == "connecting"
+        client.close()
+        assert client.join(0), "the reader thread is still stuck in connect"
+        assert client.state == "closed"
+    finally:
+        filler.close()
+        server.close()

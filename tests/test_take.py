@@ -482,3 +482,36 @@ def test_native_header_writes_what_python_reads(tmp_path):
         got += dec.feed(data[k:k + 37])
     assert_frames_equal([r for r in got if isinstance(r, T.SkeletonFrame)], expected)
     assert dec.records_skipped == 1 and dec.ended
+
+
+def test_any_single_damaged_byte_is_reported_or_cut_never_misread(tmp_path):
+    """Flip one byte anywhere: the reader either raises TakeFormatError or returns a prefix of the
+    true frames; the stream decoder raises or yields a prefix. Never wrong data, never another error."""
+    data, frames, _ = small_take_bytes()
+    path = tmp_path / "flip.kmt"
+    rng = np.random.default_rng(17)
+    outcomes = {"error": 0, "prefix": 0}
+    for pos in rng.choice(len(data), 250, replace=False):
+        bad = bytearray(data)
+        bad[pos] ^= 1 << int(rng.integers(8))
+        path.write_bytes(bytes(bad))
+        try:
+            take = T.read_take(path)
+        except T.TakeFormatError as exc:
+            assert exc.offset <= pos
+            outcomes["error"] += 1
+        else:
+            assert take.truncated_at is not None and take.truncated_at <= pos
+            assert_frames_equal(take.frames, frames[:len(take.frames)])
+            outcomes["prefix"] += 1
+        dec = T.StreamDecoder()
+        got = []
+        try:
+            for k in range(0, len(bad), 97):
+                got += dec.feed(bytes(bad[k:k + 97]))
+        except T.TakeFormatError as exc:
+            got += exc.partial_records
+            assert exc.offset <= pos
+        streamed = [r for r in got if isinstance(r, T.SkeletonFrame)]
+        assert_frames_equal(streamed, frames[:len(streamed)])
+    assert outcomes["error"] > 0 and outcomes["prefix"] > 0    # flips in the last records are a torn tail

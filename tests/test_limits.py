@@ -147,7 +147,7 @@ def test_pelvis_tilt_is_locked_and_the_torso_takes_it():
     fit = make_fit()
     rng = np.random.default_rng(4)
     quats, root, pos = posed(fit, rng, 50, within_limits=False)
-    motion = PoseSolver(fit, limits=True).solve_track(pos, np.ones((50, 15), bool))
+    motion = PoseSolver(fit, limits=True, calibrate=False).solve_track(pos, np.ones((50, 15), bool))
     _, world, _ = forward_kinematics(fit, motion.local_quats, motion.root_location, return_world=True)
     up = world[:, BI["PELVIS"]] @ [0, 0, 1.0]
     np.testing.assert_allclose(up, np.tile([0, 0, 1.0], (50, 1)), atol=1e-9)
@@ -155,3 +155,37 @@ def test_pelvis_tilt_is_locked_and_the_torso_takes_it():
     chest = pos[:, J.NECK] - pos[:, J.TORSO]
     chest /= np.linalg.norm(chest, axis=-1, keepdims=True)
     np.testing.assert_allclose(world[:, BI["TORSO"]] @ [0, 0, 1.0], chest, atol=1e-6)
+
+
+def test_calibration_measures_the_table_from_the_subjects_neutral():
+    """A tracker whose NECK sits above the shoulders (clavicles drooping 30 degrees on every frame)
+    and whose pelvis bone leans 8 degrees: clamping from the T-pose's zero drags the shoulders up;
+    measured from the subject's neutral, the same table leaves them where they were seen."""
+    fit = make_fit()
+    rng = np.random.default_rng(5)
+    n = 120
+    q = np.tile(np.eye(3), (n, J.BONE_COUNT, 1, 1))
+    shrug = np.where(rng.random(n) < 0.7, 0.0, rng.uniform(0, 15, n))   # mostly relaxed, some shrugs
+    clav = np.c_[np.zeros(n), rng.uniform(-3, 3, n), -30 + shrug]
+    for side, sgn in (("LEFT", 1), ("RIGHT", -1)):
+        jl = LIM.joints[BI[f"{side}_CLAVICLE"]]
+        q[:, BI[f"{side}_CLAVICLE"]] = jl.frame @ euler_to_matrix(np.radians(clav * [1, sgn, sgn])) @ jl.frame.T
+    jl = LIM.joints[BI["PELVIS"]]
+    q[:, 0] = jl.frame @ euler_to_matrix(np.radians(np.c_[np.full(n, 8.0), rng.uniform(-60, 60, n), np.zeros(n)]),
+                                         "YXZ") @ jl.frame.T
+    pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
+    valid = np.ones((n, 15), bool)
+    raw = PoseSolver(fit, calibrate=False).solve_track(pos, valid)
+    cal = PoseSolver(fit).solve_track(pos, valid)
+    err_raw = np.linalg.norm(forward_kinematics(fit, raw.local_quats, raw.root_location) - pos, axis=-1)
+    err_cal = np.linalg.norm(forward_kinematics(fit, cal.local_quats, cal.root_location) - pos, axis=-1)
+    assert err_raw[:, J.L_SHOULDER].mean() > 0.05          # 5 cm and more, on every frame
+    assert err_cal.max() < 1e-6
+    assert raw.limit_violations["LEFT_CLAVICLE"]["rz"] == n and "LEFT_CLAVICLE" not in cal.limit_violations
+    assert np.isclose(cal.limit_neutral["PELVIS"][0], 8.0, atol=0.01)
+    assert np.isclose(cal.limit_neutral["LEFT_CLAVICLE"][2], -30.0, atol=0.01)
+    # The box is shifted, not widened: a shrug past neutral + 20 degrees is still clamped.
+    q[:10, BI["LEFT_CLAVICLE"]] = LIM.joints[BI["LEFT_CLAVICLE"]].frame @ euler_to_matrix(
+        np.radians([0, 0, -5.0])) @ LIM.joints[BI["LEFT_CLAVICLE"]].frame.T
+    pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
+    assert PoseSolver(fit).solve_track(pos, valid).limit_violations["LEFT_CLAVICLE"]["rz"] == 10

@@ -109,7 +109,8 @@ def test_known_rotations_recovered(limits):
     rng = np.random.default_rng(1 if limits else 2)
     fit = make_fit()
     quats, root, pos = posed(fit, rng, 400, within_limits=limits)
-    motion = PoseSolver(fit, limits=limits).solve_track(pos, np.ones(pos.shape[:2], bool))
+    # calibrate=False: the table as printed, measured from the T-pose (the poses are inside it).
+    motion = PoseSolver(fit, limits=limits, calibrate=False).solve_track(pos, np.ones(pos.shape[:2], bool))
     err = np.degrees(quat_angle(motion.local_quats, quats))
     assert err.max() < 0.5, {J.BONES[b].name: err[:, b].max() for b in range(B)}
     np.testing.assert_allclose(motion.root_location, root, atol=1e-9)
@@ -125,8 +126,9 @@ def test_live_path_matches_the_track_path():
     fit = make_fit()
     _, _, pos = posed(fit, rng, 30)
     valid = rng.random(pos.shape[:2]) > 0.15
-    track = PoseSolver(fit).solve_track(pos, valid)
-    live = PoseSolver(fit)
+    track_solver = PoseSolver(fit)
+    track = track_solver.solve_track(pos, valid)
+    live = PoseSolver(fit, limits=track_solver.limits)   # the neutral calibrated on the take
     for f in range(len(pos)):
         q, loc = live.solve_frame(pos[f], valid[f])
         np.testing.assert_allclose(q, track.local_quats[f], atol=1e-12)

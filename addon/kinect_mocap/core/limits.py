@@ -114,15 +114,17 @@ class JointLimit:
     frame: np.ndarray          # (3, 3) ASF axes in armature space (columns), at rest
     order: str
     ranges: tuple
+    # The subject's neutral angles (radians) the table is measured from, see ``Limits.calibrated``.
+    neutral: tuple = (0.0, 0.0, 0.0)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         lo = np.full(3, -np.inf)
         hi = np.full(3, np.inf)
         for i, r in enumerate(self.ranges):
             if r == LOCKED:
-                lo[i] = hi[i] = 0.0
+                lo[i] = hi[i] = self.neutral[i]
             elif r != FREE:
-                lo[i], hi[i] = r
+                lo[i], hi[i] = r[0] + self.neutral[i], r[1] + self.neutral[i]
         return lo, hi
 
 
@@ -243,6 +245,28 @@ class Limits:
 
     def reset_counts(self) -> None:
         self.violations[:] = 0
+
+    def calibrated(self, neutrals: dict[int, np.ndarray]) -> "Limits":
+        """A copy whose ranges are measured from the subject's neutral angles instead of the T-pose.
+
+        ASF limits are relative to each subject's own calibrated bones (its ``direction`` and
+        ``axis``: the CMU clavicles rest 20 degrees up, for instance), while our rest is an ideal
+        T-pose. On a depth sensor's skeleton some of that geometry is fixed by the tracker, not by
+        the pose: NiTE's NECK sits above the shoulder line, so the clavicles droop some 30 degrees
+        in every frame, and the pelvis bone (hips mid-point to TORSO) leans by a constant amount.
+        Clamping those to the T-pose's zero would drag the shoulders 10 cm up on every frame.
+        ``neutrals`` maps bone index -> (3,) radians; ranges shift by it, locked angles lock at it."""
+        out = {}
+        for b, jl in self.joints.items():
+            n = neutrals.get(b)
+            out[b] = jl if n is None else JointLimit(jl.bone, jl.table_row, jl.frame, jl.order,
+                                                      jl.ranges, tuple(float(x) for x in n))
+        return Limits(out, tolerance=self.tolerance)
+
+    def neutral_report(self) -> dict[str, tuple]:
+        """{bone: (rx, ry, rz) degrees} of the non-zero neutrals."""
+        return {jl.bone: tuple(np.round(np.degrees(jl.neutral), 2)) for jl in self.joints.values()
+                if any(jl.neutral)}
 
 
 def thesis_limits(use_ry: bool = True) -> Limits:

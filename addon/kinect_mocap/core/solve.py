@@ -66,6 +66,7 @@ class Motion:
     solved: np.ndarray                 # (F, B) bool: measured this frame (False = held)
     armature_space_pelvis: np.ndarray  # (F, 3) pelvis head in armature (= floor) space, metres
     limit_violations: dict = field(default_factory=dict)  # {bone: {"rx": n, "ry": n, "rz": n}}
+    limit_neutral: dict = field(default_factory=dict)     # {bone: (rx, ry, rz) degrees}, see calibrate_limits
 
     def __len__(self) -> int:
         return len(self.local_quats)
@@ -204,7 +205,8 @@ class PoseSolver:
     ``floor``: a 4x4 from :func:`floor_transform` applied to every input (None = the inputs are
     already in the level floor frame)."""
 
-    def __init__(self, fit: SkeletonFit, limits: bool | Limits = True, floor: np.ndarray | None = None):
+    def __init__(self, fit: SkeletonFit, limits: bool | Limits = True, floor: np.ndarray | None = None,
+                 calibrate: bool = True):
         self.fit = fit
         if limits is True:
             self.limits: Limits | None = thesis_limits()
@@ -212,6 +214,10 @@ class PoseSolver:
             self.limits = None
         else:
             self.limits = limits
+        # solve_track measures the subject's neutral from the take (see calibrate_limits) and
+        # keeps it for later live frames; the table itself stays in _table.
+        self.calibrate = calibrate
+        self._table = self.limits
         self.floor = None if floor is None else np.asarray(floor, float)
         rules = _rules()
         self._groups = _groups(fit, rules, self.limits or thesis_limits())
@@ -248,11 +254,14 @@ class PoseSolver:
         if p.ndim != 3 or p.shape[1:] != (J.JOINT_COUNT, 3) or v.shape != p.shape[:2]:
             raise ValueError(f"solve_track: expected positions (F, 15, 3) and valid (F, 15), "
                              f"got {p.shape} and {v.shape}")
+        if self.limits is not None and self.calibrate:
+            self.limits = calibrate_limits(self.fit, p, v, self._table, floor=self.floor)
         if self.limits is not None:
             self.limits.reset_counts()
         q, loc, solved, pelvis = self._solve(p, v, _State.rest(self.fit))
         report = self.limits.violation_report() if self.limits is not None else {}
-        return Motion(self.fit.bone_names, q, loc, solved, pelvis, report)
+        neutral = self.limits.neutral_report() if self.limits is not None else {}
+        return Motion(self.fit.bone_names, q, loc, solved, pelvis, report, neutral)
 
     # -- the kernel --------------------------------------------------------------------------------
     def _solve(self, p: np.ndarray, v: np.ndarray, st: _State):
@@ -371,6 +380,51 @@ class PoseSolver:
             rot = euler_to_matrix(np.stack([np.zeros_like(ry), ry, rz], -1), "XYZ")
             q[:, e] = a @ rot @ np.swapaxes(a, -1, -2)
         return q, ok
+
+
+# Angles whose zero the sensor's skeleton fixes rather than the pose (see Limits.calibrated):
+# table row -> ASF axes (0 = rx, 1 = ry, 2 = rz) measured from the take.
+CALIBRATED_DOFS = {"clavicle": (1, 2), "hip": (0, 2), "femur": (0,)}
+MAX_NEUTRAL_DEG = 45.0
+# A leg counts as straight (standing) for the femur's neutral below this knee bend.
+STRAIGHT_KNEE_DEG = 15.0
+
+
+def calibrate_limits(fit: SkeletonFit, positions_m, valid, limits: Limits | None = None,
+                     floor: np.ndarray | None = None) -> Limits:
+    """The table measured from this subject's neutral: an unlimited solve of the take, then the
+    median ASF angle of each ``CALIBRATED_DOFS`` angle over the frames that measured it (for the
+    femur only frames with that knee straight, i.e. standing on it), capped at 45 degrees so a
+    garbage take cannot switch a limit off. Everything else keeps the T-pose's zero."""
+    base = limits if limits is not None else thesis_limits()
+    p = np.asarray(positions_m, float)
+    v = np.asarray(valid, bool)
+    free = PoseSolver(fit, limits=False, floor=floor).solve_track(p, v)
+    rel = fit.rest_frames[None] @ quat_to_matrix(free.local_quats) @ np.swapaxes(fit.rest_frames, -1, -2)[None]
+    if floor is not None:
+        p = apply_transform(floor, p)
+    neutrals = {}
+    for b, jl in base.joints.items():
+        axes = CALIBRATED_DOFS.get(jl.table_row)
+        if not axes:
+            continue
+        use = free.solved[:, b].copy()
+        if jl.table_row == "femur":
+            name = J.BONES[b].name
+            hip, knee, foot = (J.JOINT_INDEX[name.replace("HIP", k)] for k in ("HIP", "KNEE", "FOOT"))
+            d1, _ = normalize(p[:, knee] - p[:, hip])
+            d2, _ = normalize(p[:, foot] - p[:, knee])
+            bend = np.degrees(np.arccos(np.clip(dot(d1, d2), -1, 1)))
+            use &= v[:, hip] & v[:, knee] & v[:, foot] & (bend < STRAIGHT_KNEE_DEG)
+        if use.sum() < 10:
+            continue
+        ang = base.angles(b, rel[use, b])
+        n = np.zeros(3)
+        lim = np.radians(MAX_NEUTRAL_DEG)
+        for a in axes:
+            n[a] = np.clip(np.median(ang[:, a]), -lim, lim)
+        neutrals[b] = n
+    return base.calibrated(neutrals)
 
 
 def forward_kinematics(fit: SkeletonFit, local_quats, root_location, return_world: bool = False):

@@ -14,6 +14,8 @@ from pathlib import Path
 
 DATA = Path(__file__).resolve().parent / "data"
 DEMO_TAKE = DATA / "demo_take.kmt"
+DEMO_CHARACTER = DATA / "demo_character.obj"   # MakeHuman base body, CC0 (NOTICE_makehuman.txt)
+CHARACTER_OFFSET_M = 1.1                       # the character stands this far to the skeleton's left (+X)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -23,6 +25,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--filter", default=None, help="filter name (default: the bake default)")
     p.add_argument("--frame", type=float, default=0.5,
                    help="frame to render, as a fraction of the take (default 0.5)")
+    p.add_argument("--character", default=str(DEMO_CHARACTER),
+                   help="mesh to auto-rig and drive beside the skeleton (default: the bundled body)")
+    p.add_argument("--no-character", action="store_true", help="skeleton only")
+    p.add_argument("--strip", type=int, default=4,
+                   help="also render this many frames spread over the take into OUT/demo_frames/ (default 4)")
     return p
 
 
@@ -30,8 +37,9 @@ def _stage(name: str) -> None:
     print(f"demo: {name}", file=sys.stderr, flush=True)
 
 
-def _setup_render(scene, arm_obj, frame: int):
-    """Camera, light, floor and Workbench settings so the skeleton fills the frame."""
+def _setup_render(scene, arm_obj, frame: int, character=None):
+    """Camera, light, floor and Workbench settings so the skeleton (and the character beside it)
+    fill the frame."""
     import bpy
     import numpy as np
 
@@ -40,11 +48,22 @@ def _setup_render(scene, arm_obj, frame: int):
     body = bone_mesh(arm_obj, name="KinectMocap_bones")
     body.color = (0.95, 0.55, 0.15, 1.0)
 
+    from .blender.apply import sample_heads
+    from .core import joints
+
+    # Frame the whole performance, not one pose: the joints over the take, every 10th frame.
+    frames = range(scene.frame_start, scene.frame_end + 1, 10)
+    pts = sample_heads(arm_obj, list(joints.JOINTS), frames).reshape(-1, 3)
     scene.frame_set(frame)
-    world = np.array(arm_obj.matrix_world)
-    heads = np.array([(world @ np.append(np.array(pb.head), 1.0))[:3] for pb in arm_obj.pose.bones])
-    tails = np.array([(world @ np.append(np.array(pb.tail), 1.0))[:3] for pb in arm_obj.pose.bones])
-    pts = np.vstack([heads, tails])
+    if character is not None:
+        rig = character[1]
+        pts = np.vstack([pts, sample_heads(rig, list(joints.JOINTS), frames).reshape(-1, 3)])
+        mesh = character[0]
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        evaluated = mesh.evaluated_get(depsgraph)
+        m = np.array(evaluated.matrix_world)
+        co = np.array([v.co for v in evaluated.data.vertices])
+        pts = np.vstack([pts, co @ m[:3, :3].T + m[:3, 3]])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     centre = 0.5 * (lo + hi)
     height = max(hi[2], 1.0)
@@ -96,6 +115,41 @@ def _setup_render(scene, arm_obj, frame: int):
     return body
 
 
+def rig_character(context, processed, path: Path, key_frames):
+    """Import the character, auto-rig it (Pinocchio embedding + heat skinning, ``ops_rig``), and
+    drive it with the take through ``pipeline.retarget_motion``. Returns (mesh, armature), or
+    raises with the reason (the demo then renders the skeleton alone and says why)."""
+    import bpy
+    import numpy as np
+
+    from .blender import bake
+    from .blender import ops_rig
+    from .core import joints, pipeline
+
+    before = set(bpy.data.objects)
+    result = bpy.ops.wm.obj_import(filepath=str(path), forward_axis='NEGATIVE_Z', up_axis='Y')
+    meshes = [o for o in bpy.data.objects if o not in before and o.type == 'MESH']
+    if 'FINISHED' not in result or not meshes:
+        raise RuntimeError(f"{path}: no mesh imported")
+    mesh = meshes[0]
+    mesh.name = "Character"
+    try:
+        rig, _ = ops_rig.auto_rig(context, [mesh])
+    except Exception:
+        bpy.data.objects.remove(mesh, do_unlink=True)
+        raise
+    rig.name = "CharacterRig"
+    bones = [rig.data.bones[b.name] for b in joints.BONES]
+    heads = np.array([b.head_local for b in bones])
+    frames = np.array([np.array(b.matrix_local)[:3, :3] for b in bones])
+    moved = pipeline.retarget_motion(processed.fit, processed.motion, heads, frames)
+    bake.bake_motion(rig, moved, bpy.context.scene.render.fps / bpy.context.scene.render.fps_base,
+                     frame_numbers=key_frames, action_name="Character_mocap", set_scene=False)
+    rig.location.x += CHARACTER_OFFSET_M
+    mesh.color = (0.55, 0.75, 0.95, 1.0)
+    return mesh, rig
+
+
 def _render(scene, path: Path) -> Path:
     import bpy
 
@@ -131,7 +185,16 @@ def main(argv=None) -> int:
     _stage(f"baked {len(processed.motion.local_quats)} frames into action {action.name}")
 
     frame = int(round(scene.frame_start + args.frame * (scene.frame_end - scene.frame_start)))
-    _setup_render(scene, arm_obj, frame)
+    character = None
+    if not args.no_character:
+        try:
+            frames = bake.key_frames(processed.time_s, processed.fps, scene.frame_start)
+            with contextlib.redirect_stdout(sys.stderr):
+                character = rig_character(bpy.context, processed, Path(args.character), frames)
+            _stage(f"auto-rigged {Path(args.character).name} and drove it with the take")
+        except Exception as exc:  # the skeleton demo stands on its own; say why the character is missing
+            _stage(f"character skipped: {type(exc).__name__}: {exc}")
+    _setup_render(scene, arm_obj, frame, character)
     outputs = {"bvh": out / "demo.bvh", "fbx": out / "demo.fbx", "blend": out / "demo.blend"}
     with contextlib.redirect_stdout(sys.stderr):
         written = export.export_all(arm_obj, outputs)
@@ -140,6 +203,15 @@ def main(argv=None) -> int:
     scene.frame_set(frame)
     png = _render(scene, out / "demo_frame.png")
     print(f"frame {frame}: {png}", flush=True)
+    if args.strip > 0:
+        strip = out / "demo_frames"
+        strip.mkdir(exist_ok=True)
+        span = scene.frame_end - scene.frame_start
+        for k in range(args.strip):
+            f = int(round(scene.frame_start + span * (k + 0.5) / args.strip))
+            scene.frame_set(f)
+            path = _render(scene, strip / f"frame_{f:04d}.png")
+            print(f"frame {f}: {path}", flush=True)
     return 0
 
 

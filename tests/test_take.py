@@ -422,12 +422,13 @@ def expected_native_frames():
     frames = []
     j = np.arange(JOINT_COUNT, dtype=np.float32)[:, None]
     a = np.arange(3, dtype=np.float32)[None, :]
+    ji, ai = np.arange(JOINT_COUNT)[:, None], np.arange(3)[None, :]   # integers first, as the C++ does (+0.0)
     for k in range(3):
         users = [T.UserSkeleton(1, T.SKELETON_TRACKED, (100 * j + 10 * a + k + 0.25).astype(np.float32),
                                 (0.5 * (np.arange(JOINT_COUNT) % 3)).astype(np.float32))]
         if k == 1:
             q = np.where((np.arange(JOINT_COUNT) % 2 == 0)[:, None], [0.5, -0.5, 0.5, 0.5], [0, 0, 0, 1])
-            users.append(T.UserSkeleton(-2, T.SKELETON_CALIBRATING, (-1.0 * j - a).astype(np.float32),
+            users.append(T.UserSkeleton(-2, T.SKELETON_CALIBRATING, (-(ji + ai)).astype(np.float32),
                                         np.ones(JOINT_COUNT, np.float32), q.astype(np.float32),
                                         (np.arange(JOINT_COUNT) % 2).astype(np.float32)))
         ts = 1_000_000_000_000 + 33_333 * k
@@ -446,7 +447,8 @@ def test_native_header_writes_what_python_reads(tmp_path):
     if gxx is None:
         pytest.skip("g++ not installed: cannot build the native test vector")
     exe = tmp_path / "write_stream"
-    build = subprocess.run([gxx, "-std=c++17", "-Wall", "-Wextra", "-Werror", "-I", str(REPO / "native/include"),
+    warnings = ["-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wsign-conversion", "-Wshadow", "-Werror"]
+    build = subprocess.run([gxx, "-std=c++17", *warnings, "-I", str(REPO / "native/include"),
                             str(REPO / "native/tests/write_stream.cpp"), "-o", str(exe)],
                            capture_output=True, text=True, timeout=120)
     assert build.returncode == 0, build.stderr

@@ -100,7 +100,8 @@ inline void put_f32(std::vector<uint8_t>& b, float f) {
 inline std::string json_string(const std::string& s) {
     static const char* hex = "0123456789abcdef";
     std::string out = "\"";
-    for (unsigned char c : s) {
+    for (char ch : s) {
+        const unsigned char c = static_cast<unsigned char>(ch);
         switch (c) {
             case '"': out += "\\\""; break;
             case '\\': out += "\\\\"; break;

@@ -2,7 +2,8 @@
 // (tests/test_take.py::test_native_header_writes_what_python_reads) decodes it and compares every
 // value with the same formulas below, and every frame record byte for byte with Python's encoder.
 //
-//   g++ -std=c++17 -Wall -Wextra -Werror -I native/include native/tests/write_stream.cpp -o write_stream
+//   g++ -std=c++17 -Wall -Wextra -Wpedantic -Wconversion -Wsign-conversion -Werror
+//       -I native/include native/tests/write_stream.cpp -o write_stream
 //   ./write_stream OUT.kmt
 #include "kinect_mocap_protocol.h"
 
@@ -29,7 +30,7 @@ int main(int argc, char** argv) {
                               "{\"helper\":\"write_stream\",\"n\":3}"));
     for (int k = 0; k < 3; ++k) {
         p::SkeletonFrame frame;
-        frame.timestamp_us = 1000000000000ull + 33333ull * k;
+        frame.timestamp_us = UINT64_C(1000000000000) + UINT64_C(33333) * static_cast<uint64_t>(k);
         frame.frame_index = 7 + 2 * k;
         if (k != 1) {
             frame.has_floor = true;
@@ -44,8 +45,8 @@ int main(int argc, char** argv) {
         user.user_id = 1;
         user.state = p::kSkeletonTracked;
         for (int j = 0; j < p::kJointCount; ++j) {
-            for (int a = 0; a < 3; ++a) user.positions_mm[j][a] = 100.0f * j + 10.0f * a + k + 0.25f;
-            user.confidence[j] = 0.5f * (j % 3);
+            for (int a = 0; a < 3; ++a) user.positions_mm[j][a] = static_cast<float>(100 * j + 10 * a + k) + 0.25f;
+            user.confidence[j] = 0.5f * static_cast<float>(j % 3);
         }
         frame.users.push_back(user);
         if (k == 1) {
@@ -54,7 +55,7 @@ int main(int argc, char** argv) {
             second.state = p::kSkeletonCalibrating;
             second.has_orientation = true;
             for (int j = 0; j < p::kJointCount; ++j) {
-                for (int a = 0; a < 3; ++a) second.positions_mm[j][a] = -1.0f * j - a;
+                for (int a = 0; a < 3; ++a) second.positions_mm[j][a] = static_cast<float>(-j - a);
                 second.confidence[j] = 1.0f;
                 const float even[4] = {0.5f, -0.5f, 0.5f, 0.5f}, odd[4] = {0.0f, 0.0f, 0.0f, 1.0f};
                 for (int c = 0; c < 4; ++c) second.orientations[j][c] = (j % 2 == 0) ? even[c] : odd[c];

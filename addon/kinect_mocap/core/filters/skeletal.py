@@ -55,7 +55,7 @@ class SkeletalFilter(JointFilter):
     def __init__(self, accel_mm_s2: float = 6000.0, noise_mm: float = 15.0, depth_factor: float = 1.5,
                  gate_sigma: float = 3.5, min_jump_mm: float = 110.0, bone_tolerance: float = 3.0,
                  bone_floor_mm: float = 25.0, confirm_frames: int = 1, max_reject_frames: int = 6,
-                 gap_reset_s: float = 0.5, bone_window: int = 64, mincutoff: float = 3.0,
+                 gap_reset_s: float = 0.15, bone_window: int = 64, mincutoff: float = 3.0,
                  beta: float = 0.01) -> None:
         if not (noise_mm > 0 and depth_factor > 0 and accel_mm_s2 > 0 and gate_sigma > 0
                 and min_jump_mm >= 0 and bone_tolerance > 0 and bone_floor_mm >= 0 and gap_reset_s > 0):

@@ -1,7 +1,7 @@
 // kinect_mocap capture protocol: the record framing shared by take files (.kmt) and the TCP stream.
 //
 // The C++ twin of addon/kinect_mocap/core/take.py; the byte layout is specified in
-// docs/take_format.md. Header-only, C++17, no dependencies. Every multi-byte value is written
+// docs/take_format.md. Header-only, C++11 or later, no dependencies. Every multi-byte value is written
 // little-endian byte by byte, so the output is the same on any host.
 //
 // A stream = encode_header(...) then encode_frame(...) / encode_image(...) records, then

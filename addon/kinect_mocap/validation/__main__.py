@@ -248,9 +248,13 @@ def run_clip(path: Path, index: int, args, stages: Stages, noise: KinectNoise, f
         results["trace"] = trace
 
     if args.blender and processed_for_bake:
-        wanted = list(processed_for_bake) if args.reimport_all else \
-            [n for n in (stages.default_bake, stages.default_live) if n in processed_for_bake][:1] or \
-            [next(iter(processed_for_bake))]
+        if args.reimport_all:
+            wanted = list(processed_for_bake)
+        else:  # the bake default only, so the table's rows cover the same takes
+            first = stages.default_bake if stages.default_bake in filters else next(iter(processed_for_bake))
+            wanted = [first] if first in processed_for_bake else []
+            if not wanted:
+                results["notes"].append(f"{path.name}: no Blender re-import: the solver failed with {first!r}")
         for label in wanted:
             processed, solved = processed_for_bake[label]
             try:

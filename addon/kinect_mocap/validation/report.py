@@ -129,16 +129,22 @@ def write_report(results: dict, out_dir: Path) -> Path:
         lines.append("_Not measured: see the notes below._")
         lines.append("")
 
-    dof = [(c["clip"], s, c["stages"][s]["dof_violation_fraction"]) for c in results["clips"]
-           for s in c["stages"] if "dof_violation_fraction" in c["stages"][s]]
+    dof = [(s, c["stages"][s]["dof_violation_fraction"], c["stages"][s].get("dof_violation_max_deg", np.nan))
+           for c in results["clips"] for s in c["stages"] if "dof_violation_fraction" in c["stages"][s]]
     if dof:
-        lines.append("## DOF-limit violations (solver output, share of bone-frames outside the limits)")
+        lines.append("## DOF-limit violations of the solver output")
         lines.append("")
-        per_stage: dict[str, list[float]] = {}
-        for _, s, v in dof:
-            per_stage.setdefault(s, []).append(v)
-        lines.append(table(["stage", "violating share", "clips"],
-                           [[s, fmt(np.mean(v), "{:.4f}"), str(len(v))] for s, v in per_stage.items()]))
+        lines.append("Each limited bone's rotation re-measured from the solved motion and decomposed into the "
+                     "thesis's ASF angles (core.limits); a bone-frame violates when an angle is more than 0.5° "
+                     "outside its range.")
+        lines.append("")
+        per_stage: dict[str, list[tuple[float, float]]] = {}
+        for s, v, mx in dof:
+            per_stage.setdefault(s, []).append((v, mx))
+        lines.append(table(["stage", "violating share of bone-frames", "largest excess (°)", "clips"],
+                           [[s.split(":", 1)[1], fmt(np.mean([a for a, _ in v]), "{:.4f}"),
+                             fmt(np.nanmax([b for _, b in v]), "{:.2f}"), str(len(v))]
+                            for s, v in per_stage.items()]))
         lines.append("")
 
     for title, key in (("Plots", None),):
@@ -177,13 +183,22 @@ def write_report(results: dict, out_dir: Path) -> Path:
                 if s not in names:
                     names.append(s)
         rows = []
-        for rec in results["kinect"]:
-            for s in names:
-                m = rec["stages"].get(s)
-                if m:
-                    rows.append([rec["recording"], s, str(rec["frames"]), fmt(m.get("bone_std_mm"), "{:.1f}"),
-                                 fmt(m.get("jitter"), "{:.1f}")])
-        lines.append(table(["recording", "stage", "frames", "bone-length std (mm)", "jitter (mm/f²)"], rows))
+        for s in names:
+            got = [rec["stages"][s] for rec in results["kinect"] if s in rec["stages"]]
+            raw = [rec["stages"]["raw"] for rec in results["kinect"] if s in rec["stages"] and "raw" in rec["stages"]]
+            std = np.nanmean([g["bone_std_mm"] for g in got])
+            jit = np.nanmean([g["jitter"] for g in got])
+            ratio = np.nanmean([g["jitter"] / r["jitter"] for g, r in zip(got, raw) if r["jitter"]])
+            rows.append([_kinect_label(s), str(len(got)),
+                         fmt(std, "{:.1f}"), fmt(jit, "{:.1f}"), fmt(ratio, "{:.2f}")])
+        lines.append(table(["stage", "recordings", "bone-length std (mm)", "jitter (mm/f²)", "jitter / raw"], rows))
+        lines.append("")
+        lines.append("Per recording, bone-length std (mm) / jitter (mm/frame²):")
+        lines.append("")
+        rows = [[rec["recording"], str(rec["frames"])] +
+                [f"{fmt(rec['stages'][s]['bone_std_mm'], '{:.1f}')} / {fmt(rec['stages'][s]['jitter'], '{:.1f}')}"
+                 if s in rec["stages"] else "–" for s in names] for rec in results["kinect"]]
+        lines.append(table(["recording", "frames"] + [_kinect_label(s) for s in names], rows))
         lines.append("")
 
     lines.append("## Notes")
@@ -194,6 +209,13 @@ def write_report(results: dict, out_dir: Path) -> Path:
     path = out_dir / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def _kinect_label(stage: str) -> str:
+    if stage == "raw":
+        return "raw (as recorded)"
+    kind, _, name = stage.partition(":")
+    return f"solved ({name})" if kind == "solve" else name
 
 
 def grouped_notes(notes: list[str]) -> list[str]:

@@ -55,7 +55,19 @@ would decompose as (180, 60, 180) and lose the yaw when rx and rz are locked. Th
 outermost. XYZ keeps the common poses away from gimbal lock for the limbs: the arm hanging at the
 side is rz = -90 with the twist ry in the middle at 0, and the femur's wide rx is an outer angle.
 
-Clamp = decompose, clamp each angle (locked -> 0), recompose. Clamping one angle can change the
+Zero of the angles. The table is relative to the subject's own rest bones (ASF gives every subject
+its ``direction`` and ``axis``; the CMU clavicles rest 20 degrees up). Our rest is an ideal T-pose,
+and on a depth sensor's skeleton some of the difference is fixed by the tracker, not by the pose:
+NiTE's NECK sits above the shoulder line, so the clavicles droop about 30 degrees on every frame,
+and the pelvis bone (hips' mid-point to TORSO) leans by a constant amount. Measured from the
+T-pose those would violate the clavicle's rz (0..20) and the root's locked rx/rz on every frame
+and drag the shoulders 10 cm up (measured: MSRC-12 re-FK error 55-70 mm instead of 10-13 mm).
+``Limits.calibrated`` therefore shifts chosen angles' ranges (locked ones lock at the value) by
+the subject's neutral, which ``solve.calibrate_limits`` measures from the take (median angle of
+an unlimited solve): clavicle ry/rz, the root's rx/rz, the femur's rx on frames standing on a
+straight leg. ``PoseSolver(..., calibrate=False)`` applies the table from the T-pose's zero.
+
+Clamp = decompose, clamp each angle (locked -> its neutral, 0 by default), recompose. Clamping one angle can change the
 bone's direction; the solver therefore clamps top-down and re-solves each child relative to its
 parent's clamped rotation, and hinge children (elbow, knee) re-measure their angle about the
 parent's clamped hinge axis, so a clamp never fights the hinge logic.

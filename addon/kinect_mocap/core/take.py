@@ -139,20 +139,17 @@ def _pad4(n: int) -> int:
     return (n + 3) & ~3
 
 
-def _record(rtype: int, payload: bytes) -> bytes:
-    pad = _pad4(len(payload)) - len(payload)
-    if pad:
-        payload += b"\0" * pad
-    head = struct.pack("<2sBBII", RECORD_MAGIC, rtype, RECORD_VERSIONS.get(rtype, 1), len(payload),
-                       zlib.crc32(payload))
-    return head + struct.pack("<I", zlib.crc32(head)) + payload
-
-
 def encode_record(rtype: int, version: int, payload: bytes) -> bytes:
-    """Frame an arbitrary payload (a record type this module does not know, say)."""
-    payload = bytes(payload) + b"\0" * (_pad4(len(payload)) - len(payload))
+    """Frame a payload as one record (zero-padded to a multiple of 4): also for record types this
+    module does not know."""
+    payload = bytes(payload)
+    payload += b"\0" * (_pad4(len(payload)) - len(payload))
     head = struct.pack("<2sBBII", RECORD_MAGIC, rtype, version, len(payload), zlib.crc32(payload))
     return head + struct.pack("<I", zlib.crc32(head)) + payload
+
+
+def _record(rtype: int, payload: bytes) -> bytes:
+    return encode_record(rtype, RECORD_VERSIONS[rtype], payload)
 
 
 def encode_header(header: TakeHeader) -> bytes:

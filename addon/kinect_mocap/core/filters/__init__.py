@@ -50,6 +50,7 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
            "bone_floor_mm": "smallest bone-length tolerance, mm (25)",
            "confirm_frames": "frames a bone-consistent jump is held before it is taken (1)",
            "max_reject_frames": "frames any jump is held at most (6)",
+           "max_hold_s": "time any jump is held at most, s (0.25; for irregular frame steps)",
            "gap_reset_s": "a joint unseen this long restarts where it reappears, s (0.15)",
            "bone_window": "frames in the running median of each bone length (64)",
            "mincutoff": "One Euro stage minimum cutoff, Hz (3)",

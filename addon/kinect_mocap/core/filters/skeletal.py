@@ -46,6 +46,8 @@ _MIN_LENGTH_SAMPLES = 8      # a bone's length is not used as evidence before th
 _LENGTH_REFRESH = 8          # frames between refreshes of the running medians
 _INNOVATION_MEMORY = 0.05    # weight of a new accepted innovation in the running mean square
 _ONES3 = np.ones(3)
+_NOMINAL_RATE_HZ = 30.0      # NiTE's frame rate: the gate widens for longer steps than this
+_COAST_FADE = 0.5            # a held-back joint's velocity is halved every frame it is held
 
 
 class SkeletalFilter(JointFilter):
@@ -55,12 +57,13 @@ class SkeletalFilter(JointFilter):
     def __init__(self, accel_mm_s2: float = 6000.0, noise_mm: float = 15.0, depth_factor: float = 1.5,
                  gate_sigma: float = 3.5, min_jump_mm: float = 110.0, bone_tolerance: float = 3.0,
                  bone_floor_mm: float = 25.0, confirm_frames: int = 1, max_reject_frames: int = 6,
-                 gap_reset_s: float = 0.15, bone_window: int = 64, mincutoff: float = 3.0,
-                 beta: float = 0.01) -> None:
+                 gap_reset_s: float = 0.15, max_hold_s: float = 0.25, bone_window: int = 64,
+                 mincutoff: float = 3.0, beta: float = 0.01) -> None:
         if not (noise_mm > 0 and depth_factor > 0 and accel_mm_s2 > 0 and gate_sigma > 0
-                and min_jump_mm >= 0 and bone_tolerance > 0 and bone_floor_mm >= 0 and gap_reset_s > 0):
+                and min_jump_mm >= 0 and bone_tolerance > 0 and bone_floor_mm >= 0 and gap_reset_s > 0
+                and max_hold_s > 0):
             raise ValueError("skeletal: accel_mm_s2, noise_mm, depth_factor, gate_sigma, bone_tolerance and "
-                             "gap_reset_s must be > 0; min_jump_mm and bone_floor_mm >= 0")
+                             "gap_reset_s and max_hold_s must be > 0; min_jump_mm and bone_floor_mm >= 0")
         if not 0 <= int(confirm_frames) <= int(max_reject_frames):
             raise ValueError(f"skeletal: need 0 <= confirm_frames <= max_reject_frames, got "
                              f"{confirm_frames}, {max_reject_frames}")
@@ -73,6 +76,7 @@ class SkeletalFilter(JointFilter):
         self.bone_tolerance, self.bone_floor = float(bone_tolerance), float(bone_floor_mm)
         self.confirm_frames, self.max_reject = int(confirm_frames), int(max_reject_frames)
         self.gap_reset_s = float(gap_reset_s)
+        self.max_hold_s = float(max_hold_s)
         self.bone_window = int(bone_window)
         self._a, self._b = LENGTH_PAIRS[:, 0].copy(), LENGTH_PAIRS[:, 1].copy()
         self._pair_index = np.arange(len(LENGTH_PAIRS))
@@ -188,7 +192,9 @@ class SkeletalFilter(JointFilter):
 
         trust = np.maximum(c, 0.25)
         r = self.noise_var / (trust * trust)[:, None]
-        gate = np.maximum(self.min_jump, self.gate_sigma * np.sqrt(self._innov2)) / trust
+        # Frames further apart than the sensor's 30 Hz leave room for proportionally bigger moves.
+        stretch = np.maximum(1.0, dt * track * _NOMINAL_RATE_HZ)
+        gate = np.maximum(self.min_jump, self.gate_sigma * np.sqrt(self._innov2)) * stretch / trust
         gate2 = gate * gate
         innov = z - x_pred
         jump2 = (innov * innov) @ _ONES3
@@ -230,8 +236,9 @@ class SkeletalFilter(JointFilter):
             broke = suspect & self._breaks_bones(z, seen, z)
             broke_bones = np.where(held_frames > 0, self._held_broke_bones | broke, broke)
             lasted = held_frames + 1
+            held_for = np.where(held_frames > 0, t - self._held_t, 0.0)
             confirmed = suspect & (((lasted > self.confirm_frames) & ~broke_bones)
-                                   | (lasted > self.max_reject))
+                                   | (lasted > self.max_reject) | (held_for > self.max_hold_s))
             reject = suspect & ~confirmed
         else:
             confirmed = reject = suspect
@@ -241,13 +248,14 @@ class SkeletalFilter(JointFilter):
             np.copyto(p00_new, p00, where=r3)
             np.copyto(p01_new, p01, where=r3)
             np.copyto(p11_new, p11, where=r3)
-            # A held-back joint is carried along by its accepted neighbours, else coasts on its velocity.
+            # A held-back joint is carried along by its accepted neighbours, else coasts on its
+            # velocity, which fades: a guess must not run away while the measurements are doubted.
             w = self._adjacency * accept[None, :]
             n = w.sum(axis=1, keepdims=True)
             carried = x_old + (w @ (x_new - x_old)) / np.maximum(n, 1.0)
             coast = np.where(n > 0, carried, x_pred)
             np.copyto(x_new, coast, where=r3)
-            np.copyto(v_new, (coast - x_old) / np.maximum(d, 1e-3), where=r3)
+            np.copyto(v_new, _COAST_FADE * (coast - x_old) / np.maximum(d, 1e-3), where=r3)
             first = reject & (held_frames == 0)
             self._held_first = np.where(first[:, None], z, self._held_first)
             self._held_t = np.where(first, t, self._held_t)

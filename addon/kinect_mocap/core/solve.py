@@ -19,6 +19,12 @@ measured vector. A direction leaves the twist about the bone free; we fix it so 
 * forearm / shin: hinges, the angle about the parent's (possibly clamped) X axis.
 * HEAD, hands, feet: no measured tail, kept at rest relative to their parent.
 
+DOF limits (``limits.py``) are clamps applied top-down: each bone's parent-relative rotation is
+clamped in its ASF frame and the children are solved relative to the clamped parent, so an
+unlimited child (TORSO) still points where it was measured and a hinge re-measures its angle
+about its parent's clamped axis. ``solve_track`` first measures the subject's neutral
+(:func:`calibrate_limits`) unless ``calibrate=False``.
+
 Missing, NaN, coincident or degenerate joints make a bone unsolved for that frame; it then holds its
 last good parent-relative rotation (the rest pose before the first good one), so the output is never
 NaN. A twist whose reference is missing (hand lost, elbow still seen) holds the last twist angle.
@@ -41,8 +47,9 @@ import numpy as np
 
 from . import joints as J
 from .limits import Limits, thesis_limits
-from .rotations import (axis_angle_to_matrix, cross, dot, euler_to_matrix, make_sign_continuous, matrix_to_quat,
-                        normalize, quat_to_matrix, rot_x, rotate_about, signed_angle, swing_vector)
+from .rotations import (axis_angle_to_matrix, cross, dot, euler_to_matrix, make_sign_continuous,
+                        matrix_to_quat, normalize, quat_to_matrix, rot_x, rotate_about, signed_angle,
+                        swing_vector)
 from .skeleton_fit import (ANKLE_HEIGHT_PER_LEG, JOINT_BONE, STANCE_PERCENTILE, SkeletonFit,
                            stance_foot_heights)
 
@@ -129,6 +136,7 @@ class _Group:
     euler_sign: np.ndarray   # (E,) +1 if the rest direction is the ASF +x, -1 if -x
     key: tuple = ()          # the bones as a tuple (the limits' cache key)
     hinge_ranges: list | None = None   # hinge groups: (sign, lo, hi) per bone, see Limits.hinge_range
+    twists: bool = True      # some bone of the group takes its twist from a reference
 
 
 def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> list[_Group]:
@@ -156,7 +164,8 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> li
         groups.append(_Group(hinge, bones, np.array([p if p >= 0 else nb for p in np.asarray(fit.parents)[bones]]),
                              rest, np.swapaxes(rest, -1, -2),
                              np.array([rules[b].kind == _ROOT for b in bones]), euler, ef, es,
-                             tuple(int(b) for b in bones), ranges))
+                             tuple(int(b) for b in bones), ranges,
+                             any(rules[b].kind in (_ROOT, _AIM_HINT, _AIM_HINGE) for b in bones)))
     return groups
 
 
@@ -355,16 +364,19 @@ class PoseSolver:
         if g.is_root.any():
             # Without the hips line there is no pelvis orientation worth having: hold it whole.
             ok = np.where(g.is_root, ok & tw_ok, ok)
-        tw = tw_ok & ok
-        phi_ref = signed_angle(xm, x_ref, y)
-        # The twist of the last frame whose reference was fully trusted is carried while the
-        # reference fades (a straightening limb) and blended toward it as it returns; hint bones
-        # have w = 1 (the reference itself), minimal-twist bones w = 0 (their anchor stays 0).
-        anchor = _ffill(tw & (w >= 1.0), phi_ref, st.anchor[g.bones])
-        st.anchor[g.bones] = anchor[-1]
-        phi = _ffill(tw, anchor + w * _wrap(phi_ref - anchor), st.twist[g.bones])
-        st.twist[g.bones] = phi[-1]
-        x = rotate_about(xm, y, phi)
+        if g.twists:
+            tw = tw_ok & ok
+            phi_ref = signed_angle(xm, x_ref, y)
+            # The twist of the last frame whose reference was fully trusted is carried while the
+            # reference fades (a straightening limb) and blended toward it as it returns; hint
+            # bones have w = 1 (the reference itself), minimal-twist bones w = 0 (anchor stays 0).
+            anchor = _ffill(tw & (w >= 1.0), phi_ref, st.anchor[g.bones])
+            st.anchor[g.bones] = anchor[-1]
+            phi = _ffill(tw, anchor + w * _wrap(phi_ref - anchor), st.twist[g.bones])
+            st.twist[g.bones] = phi[-1]
+            x = rotate_about(xm, y, phi)
+        else:
+            x = xm   # minimal twist (and the clavicles, solved in closed form below)
         m = np.stack([x, y, cross(x, y)], axis=-1)
         q = np.swapaxes(dp, -1, -2) @ m @ g.rest_t
         if len(g.euler):

@@ -334,3 +334,17 @@ def test_bake_filter_beats_the_live_filter_on_real_motion():
     bake = _real_clip_runs(DEFAULT_BAKE_FILTER)
     for key in ("position_mm", "direction_deg", "p999_mm"):
         assert _pooled(bake, key)[1] < _pooled(live, key)[1]
+
+
+@pytest.mark.parametrize("parts", [("kinect", "utkinect", "joints_s01_e01.txt"),
+                                   ("kinect", "msrc12", "P2_2_11_p05.csv")])
+def test_default_filter_on_real_kinect_recordings_smooths_without_running_away(parts):
+    """Real sensors (UTKinect's irregular 7-30 Hz steps, MSRC-12): no truth, but the output must stay
+    with the measurements (no runaway coasting while samples are doubted) and be smoother."""
+    from kinect_mocap.core.importers import load_any
+    from kinect_mocap.validation.metrics import jitter
+    track = load_any(shared_path(*parts)).to_track()
+    out = filter_track(track, DEFAULT_LIVE_FILTER).positions_mm
+    dev = np.linalg.norm(out - track.positions_mm, axis=-1)
+    assert np.nanpercentile(dev, 99) < 80.0
+    assert jitter(out) < 0.9 * jitter(track.positions_mm)

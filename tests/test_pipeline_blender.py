@@ -145,6 +145,10 @@ def test_operators_bake_and_export_a_take(blender, truth_and_noisy, tmp_path):
     take.write_take(path, frames, take.TakeHeader(source="test"))
     kinect_mocap.register()
     try:
+        import importlib.util
+        if importlib.util.find_spec("kinect_mocap.blender.ops_rig") is not None:
+            assert hasattr(blender.types, "KINECT_MOCAP_PT_rigging")   # the rigging sub-panel
+            assert hasattr(blender.ops.kinect_mocap, "auto_rig")
         settings = blender.context.scene.kinect_mocap
         assert blender.ops.kinect_mocap.load_take(filepath=str(path)) == {'FINISHED'}
         assert settings.source == 'FILE' and f"{len(noisy)} frames" in settings.status
@@ -353,3 +357,21 @@ def test_retargeted_character_points_its_bones_like_the_performer(blender, proce
             assert np.allclose(posed, captured, atol=1e-4), (f, bone.name)
         pelvis = np.array(character.pose.bones["PELVIS"].head)
         assert np.allclose(pelvis, heads[f, 0] * 1.15, atol=1e-4)
+
+
+def test_demo_bakes_the_bundled_take_and_renders_the_skeleton(blender, tmp_path, capsys):
+    """`python -m kinect_mocap.demo` minus the character: every output written and named, and the
+    rendered frame really shows the (orange) skeleton."""
+    from kinect_mocap import demo
+    assert demo.DEMO_TAKE.stat().st_size < 200 * 1024
+    assert demo.main(["--out", str(tmp_path), "--no-character", "--strip", "0"]) == 0
+    printed = capsys.readouterr().out
+    for name in ("demo.bvh", "demo.fbx", "demo.blend", "demo_frame.png"):
+        assert (tmp_path / name).stat().st_size > 0 and str(tmp_path / name) in printed
+    image = blender.data.images.load(str(tmp_path / "demo_frame.png"))
+    w, h = image.size
+    px = np.empty(w * h * 4, np.float32)
+    image.pixels.foreach_get(px)
+    rgb = px.reshape(h, w, 4)[..., :3]
+    orange = (rgb[..., 0] > 0.35) & (rgb[..., 0] > 1.6 * rgb[..., 2])
+    assert orange.mean() > 0.005, "the skeleton is not in the picture"

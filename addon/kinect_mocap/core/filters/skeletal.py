@@ -6,12 +6,15 @@
   the joint's running RMS innovation, at least ``min_jump_mm``) is *held back*: not used.
 * **A jump the next frames do not confirm is a glitch.** A held-back jump is taken as a real move
   once it persists: on its ``confirm_frames + 1``-th frame if it kept the joint's bone lengths on
-  every frame held, otherwise after ``max_reject_frames``. Taking it restarts the joint at the new
-  place (velocity from the held samples) and keeps the track it left alive for a few frames: when
-  the measurement comes back to that track, the jump was a glitch after all and the joint resumes it.
+  every frame held, otherwise after ``max_reject_frames`` frames or ``max_hold_s`` seconds. Taking
+  it restarts the joint at the new place (velocity from the held samples) and keeps the track it
+  left alive for a few frames: when the measurement comes back to that track, the jump was a glitch
+  after all and the joint resumes it. The gate widens in proportion for frame steps longer than
+  NiTE's 1/30 s (recordings with irregular steps), and a joint unseen for ``gap_reset_s`` restarts
+  where it reappears instead of being extrapolated across the gap.
 * **Bone lengths are constant.** Every bone's length (and its spread) is a running median of the
   accepted measurements. A held-back joint is carried along by its accepted neighbours (the mean
-  of their motion this frame) instead of coasting blind.
+  of their motion this frame); with none, it coasts on a velocity halved every frame held.
 * **NiTE's confidence.** An inferred joint (confidence below 1) is trusted less: its measurement
   noise and gate are divided by the confidence.
 * The cleaned measurements (accepted ones as measured, held-back ones replaced by the carried
@@ -174,7 +177,7 @@ class SkeletalFilter(JointFilter):
         z, c = check_frame(positions_mm, confidence)
         t = float(t_s)
         seen = measured_mask(z, c)
-        z = np.where(seen[:, None], z, 0.0)
+        z = z.copy() if seen.all() else np.where(seen[:, None], z, 0.0)   # never the caller's array
         self._frames += 1
 
         dt = t - self._t
@@ -289,7 +292,8 @@ class SkeletalFilter(JointFilter):
         self._x, self._v = x_new, v_new
         self._p00, self._p01, self._p11 = p00_new, p01_new, p11_new
 
-        self._innov2 = np.where(accept, self._innov2 + _INNOVATION_MEMORY * (jump2 - self._innov2), self._innov2)
+        innov2 = self._innov2 + _INNOVATION_MEMORY * (jump2 - self._innov2)
+        self._innov2 = innov2 if accept.all() else np.where(accept, innov2, self._innov2)
         live = track | fresh
         np.copyto(self._t, t, where=live)
         self.held_back = reject

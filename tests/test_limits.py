@@ -184,8 +184,8 @@ def test_calibration_measures_the_table_from_the_subjects_neutral():
     assert raw.limit_violations["LEFT_CLAVICLE"]["rz"] == n and "LEFT_CLAVICLE" not in cal.limit_violations
     assert np.isclose(cal.limit_neutral["PELVIS"][0], 8.0, atol=0.01)
     assert np.isclose(cal.limit_neutral["LEFT_CLAVICLE"][2], -30.0, atol=0.01)
-    # The box is shifted, not widened: a shrug past neutral + 20 degrees is still clamped.
-    q[:10, BI["LEFT_CLAVICLE"]] = LIM.joints[BI["LEFT_CLAVICLE"]].frame @ euler_to_matrix(
+    # The box is shifted, not widened: a rare shrug past neutral + 20 degrees is still clamped.
+    q[:2, BI["LEFT_CLAVICLE"]] = LIM.joints[BI["LEFT_CLAVICLE"]].frame @ euler_to_matrix(
         np.radians([0, 0, -5.0])) @ LIM.joints[BI["LEFT_CLAVICLE"]].frame.T
     pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
-    assert PoseSolver(fit).solve_track(pos, valid).limit_violations["LEFT_CLAVICLE"]["rz"] == 10
+    assert PoseSolver(fit).solve_track(pos, valid).limit_violations["LEFT_CLAVICLE"]["rz"] == 2

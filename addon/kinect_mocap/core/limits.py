@@ -63,9 +63,9 @@ and the pelvis bone (hips' mid-point to TORSO) leans by a constant amount. Measu
 T-pose those would violate the clavicle's rz (0..20) and the root's locked rx/rz on every frame
 and drag the shoulders 10 cm up (measured: MSRC-12 re-FK error 55-70 mm instead of 10-13 mm).
 ``Limits.calibrated`` therefore shifts chosen angles' ranges (locked ones lock at the value) by
-the subject's neutral, which ``solve.calibrate_limits`` measures from the take (median angle of
-an unlimited solve): clavicle ry/rz, the root's rx/rz, the femur's rx on frames standing on a
-straight leg. ``PoseSolver(..., calibrate=False)`` applies the table from the T-pose's zero.
+the subject's neutral, which ``solve.calibrate_limits`` measures from the take (an unlimited
+solve; the median angle, moved just enough for the box to hold 96 % of the frames): clavicle
+ry/rz, the root's rx/rz, the femur's rx on frames standing on that leg. ``PoseSolver(..., calibrate=False)`` applies the table from the T-pose's zero.
 
 Clamp = decompose, clamp each angle (locked -> its neutral, 0 by default), recompose. Clamping one angle can change the
 bone's direction; the solver therefore clamps top-down and re-solves each child relative to its
@@ -129,14 +129,16 @@ class JointLimit:
     # The subject's neutral angles (radians) the table is measured from, see ``Limits.calibrated``.
     neutral: tuple = (0.0, 0.0, 0.0)
 
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+    def bounds(self, with_neutral: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) radians per angle, -inf/inf where free, lo = hi where locked."""
+        n = self.neutral if with_neutral else (0.0, 0.0, 0.0)
         lo = np.full(3, -np.inf)
         hi = np.full(3, np.inf)
         for i, r in enumerate(self.ranges):
             if r == LOCKED:
-                lo[i] = hi[i] = self.neutral[i]
+                lo[i] = hi[i] = n[i]
             elif r != FREE:
-                lo[i], hi[i] = r[0] + self.neutral[i], r[1] + self.neutral[i]
+                lo[i], hi[i] = r[0] + n[i], r[1] + n[i]
         return lo, hi
 
 

@@ -397,17 +397,32 @@ class PoseSolver:
 # Angles whose zero the sensor's skeleton fixes rather than the pose (see Limits.calibrated):
 # table row -> ASF axes (0 = rx, 1 = ry, 2 = rz) measured from the take.
 CALIBRATED_DOFS = {"clavicle": (1, 2), "hip": (0, 2), "femur": (0,)}
-MAX_NEUTRAL_DEG = 45.0
-# A leg counts as straight (standing) for the femur's neutral below this knee bend.
-STRAIGHT_KNEE_DEG = 15.0
+MAX_NEUTRAL_DEG = {"clavicle": 45.0, "hip": 45.0, "femur": 30.0}
+# The femur's neutral is measured standing: that knee straight and the thigh near vertical.
+STANDING_DEG = 15.0
+
+
+def _neutral(samples: np.ndarray, lo: float, hi: float) -> float:
+    """The shift of the box [lo, hi] that fits the subject's samples: the median when the box can
+    be put around it, else the nearest shift that still holds 96 % of the samples (a relaxed
+    clavicle is at the bottom of its range, not in the middle), else the box centred on them."""
+    med = float(np.median(samples))
+    if lo == hi:                     # locked: lock at the subject's value
+        return med
+    p2, p98 = np.percentile(samples, [2, 98])
+    low, high = p98 - hi, p2 - lo    # shifts that keep the 2..98 % band inside
+    if low <= high:
+        return float(np.clip(med, low, high))
+    return float(0.5 * (p2 + p98) - 0.5 * (lo + hi))
 
 
 def calibrate_limits(fit: SkeletonFit, positions_m, valid, limits: Limits | None = None,
                      floor: np.ndarray | None = None) -> Limits:
-    """The table measured from this subject's neutral: an unlimited solve of the take, then the
-    median ASF angle of each ``CALIBRATED_DOFS`` angle over the frames that measured it (for the
-    femur only frames with that knee straight, i.e. standing on it), capped at 45 degrees so a
-    garbage take cannot switch a limit off. Everything else keeps the T-pose's zero."""
+    """The table measured from this subject's neutral: an unlimited solve of the take, then for each
+    ``CALIBRATED_DOFS`` angle the shift of its range that fits the frames that measured it (see
+    :func:`_neutral`; for the femur only frames standing on that leg), capped
+    (``MAX_NEUTRAL_DEG``) so a garbage take cannot switch a limit off. Other angles keep the
+    T-pose's zero."""
     base = limits if limits is not None else thesis_limits()
     p = np.asarray(positions_m, float)
     v = np.asarray(valid, bool)
@@ -427,14 +442,16 @@ def calibrate_limits(fit: SkeletonFit, positions_m, valid, limits: Limits | None
             d1, _ = normalize(p[:, knee] - p[:, hip])
             d2, _ = normalize(p[:, foot] - p[:, knee])
             bend = np.degrees(np.arccos(np.clip(dot(d1, d2), -1, 1)))
-            use &= v[:, hip] & v[:, knee] & v[:, foot] & (bend < STRAIGHT_KNEE_DEG)
+            tilt = np.degrees(np.arccos(np.clip(-d1[:, 2], -1, 1)))
+            use &= v[:, hip] & v[:, knee] & v[:, foot] & (bend < STANDING_DEG) & (tilt < STANDING_DEG)
         if use.sum() < 10:
             continue
         ang = base.angles(b, rel[use, b])
+        lo, hi = jl.bounds(with_neutral=False)
         n = np.zeros(3)
-        lim = np.radians(MAX_NEUTRAL_DEG)
+        cap = np.radians(MAX_NEUTRAL_DEG[jl.table_row])
         for a in axes:
-            n[a] = np.clip(np.median(ang[:, a]), -lim, lim)
+            n[a] = np.clip(_neutral(ang[:, a], lo[a], hi[a]), -cap, cap)
         neutrals[b] = n
     return base.calibrated(neutrals)
 

@@ -5,6 +5,13 @@ the pelvis, the PELVIS head at ``(0, 0, pelvis_height)``, the performer facing -
 at +X (see ``joints.py``). ``pelvis_height`` is the legs' length plus the height of the NiTE foot
 joint above the floor, so a root translation measured in a floor frame (``solve.floor_transform``)
 puts the armature's feet where the performer's were.
+
+Lengths: every bone with a measured tail (``MEASURED``) is the median over frames where both of its
+ends are valid, after a 3-sigma (MAD) trim, pooled with its mirror bone so left and right are equal.
+The clavicles are bones from the NECK joint, so their length is the measured NECK-shoulder distance
+(on NiTE's skeleton the NECK sits above the shoulder line, so that is a little more than half the
+shoulder width; a solved pose reproduces the shoulders exactly). The hips are offsets of the
+PELVIS head, the hips' mid-point, by half the measured hip width.
 """
 from __future__ import annotations
 

@@ -238,6 +238,20 @@ def test_butterworth_is_zero_phase():
     assert 0.9 < gain / 100.0 <= 1.0
 
 
+def test_butterworth_filters_dropped_frames_in_time_not_in_samples():
+    """A 30 Hz stream logged with dropped frames (UTKinect-like steps of 1, 2 or 4 frames): the
+    filter runs on the 30 Hz grid, so the wave comes out unshifted and barely attenuated."""
+    rng = np.random.default_rng(12)
+    t = np.concatenate([[0.0], np.cumsum(rng.choice([1, 2, 4], size=160) / FPS)])
+    pos = np.repeat(STANDING[None], len(t), axis=0)
+    pos[:, :, 0] += 100.0 * np.sin(2 * math.pi * 1.0 * t)[:, None]
+    out = make_filter("butterworth").filter_arrays(t, pos, np.ones((len(t), JOINT_COUNT)))
+    mid = (t > 1.0) & (t < t[-1] - 1.0)
+    gain, delay = _fit_sine(t[mid], out[mid, 0, 0] - STANDING[0, 0], 2 * math.pi * 1.0)
+    assert abs(delay) < 2e-3
+    assert 0.95 < gain / 100.0 <= 1.0
+
+
 # -- the default live filter ---------------------------------------------------------------------
 
 def test_default_filter_rejects_a_two_frame_glitch():

@@ -2,8 +2,8 @@
 
 Forward-backward filtering cancels the phase (no lag) and squares the magnitude response. Gaps are
 bridged by linear interpolation only so the filter has a continuous signal to run on; the bridged
-samples are put back as missing (NaN) in the output. Samples are treated as evenly spaced at the
-track's median frame rate.
+samples are put back as missing (NaN) in the output. A track with irregular steps (dropped frames)
+is filtered on its base-step grid, dropped frames bridged the same way, and read back at its times.
 """
 from __future__ import annotations
 
@@ -24,39 +24,61 @@ def fill_gaps(t: np.ndarray, values: np.ndarray, seen: np.ndarray) -> np.ndarray
     return out
 
 
-def median_frame_rate(t: np.ndarray) -> float:
+def sampling_step(t: np.ndarray) -> tuple[float, bool]:
+    """The track's base time step (its finest regular step) and whether every step is that one.
+
+    A sensor that drops frames (UTKinect's 30 Hz stream logged at 7-30 Hz) has steps that are
+    multiples of its base step: the filter then runs on that base grid with the drops bridged.
+    """
     dt = np.diff(t)
     dt = dt[dt > 0]
-    return float(1.0 / np.median(dt)) if len(dt) else 30.0
+    if not len(dt):
+        return 1.0 / 30.0, True
+    base = float(np.median(dt))
+    finest = float(np.percentile(dt, 2))   # a stray near-duplicate timestamp is not a step
+    if finest < 0.6 * base:                # most steps skip frames: the base is the finest step
+        base = float(np.median(dt[(dt >= finest) & (dt <= 1.5 * finest)]))
+    # Logging jitter (MSRC-12's 21-47 ms around 33 ms) is not a dropped frame.
+    return base, bool(np.all(np.abs(dt - base) <= 0.5 * base))
+
+
+def _filtfilt_span(b, a, span: np.ndarray) -> np.ndarray:
+    from scipy.signal import filtfilt
+
+    pad = 3 * max(len(a), len(b))
+    if len(span) > pad:
+        return filtfilt(b, a, span, axis=0)
+    return filtfilt(b, a, span, axis=0, padlen=len(span) - 1) if len(span) > 1 else span
 
 
 def zero_phase_lowpass(t: np.ndarray, values: np.ndarray, seen: np.ndarray, cutoff_hz: float,
                        order: int, keep_bridged: bool = False) -> np.ndarray:
     """filtfilt of each joint coordinate over its measured span; NaN where not ``seen`` (unless
-    ``keep_bridged``: then the smoothed bridge inside the span is kept)."""
-    from scipy.signal import butter, filtfilt  # scipy only where an offline filter is asked for
+    ``keep_bridged``: then the smoothed bridge inside the span is kept). Irregular time steps are
+    filtered on the base-step grid and read back at the track's own times."""
+    from scipy.signal import butter  # scipy only where an offline filter is asked for
 
-    fs = median_frame_rate(t)
-    filled = fill_gaps(t, values, seen)
-    out = np.full_like(values, np.nan)
-    nyquist = 0.5 * fs
-    if cutoff_hz >= nyquist:
-        out = fill_gaps(t, values, seen) if keep_bridged else out
-        out[seen] = values[seen]      # nothing to remove below Nyquist: pass through
+    step, regular = sampling_step(t)
+    nyquist = 0.5 / step
+    if cutoff_hz >= nyquist:          # nothing to remove below Nyquist: pass through
+        out = fill_gaps(t, values, seen) if keep_bridged else np.full_like(values, np.nan)
+        out[seen] = values[seen]
         return out
     b, a = butter(order, cutoff_hz / nyquist)
-    pad = 3 * max(len(a), len(b))
+    out = np.full_like(values, np.nan)
+    filled = fill_gaps(t, values, seen) if regular else None
     for j in range(values.shape[1]):
         ok = seen[:, j]
         if not ok.any():
             continue
         lo, hi = np.flatnonzero(ok)[[0, -1]]
-        span = filled[lo:hi + 1, j]
-        if len(span) > pad:
-            smoothed = filtfilt(b, a, span, axis=0)
-        else:
-            smoothed = filtfilt(b, a, span, axis=0, padlen=len(span) - 1) if len(span) > 1 else span
-        out[lo:hi + 1, j] = smoothed
+        if regular:
+            out[lo:hi + 1, j] = _filtfilt_span(b, a, filled[lo:hi + 1, j])
+            continue
+        grid = np.arange(t[lo], t[hi] + 0.5 * step, step)
+        on_grid = np.stack([np.interp(grid, t[ok], values[ok, j, k]) for k in range(3)], axis=1)
+        smoothed = _filtfilt_span(b, a, on_grid)
+        out[lo:hi + 1, j] = np.stack([np.interp(t[lo:hi + 1], grid, smoothed[:, k]) for k in range(3)], axis=1)
     if not keep_bridged:
         out[~seen] = np.nan
     return out

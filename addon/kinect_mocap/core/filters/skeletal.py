@@ -83,6 +83,11 @@ class SkeletalFilter(JointFilter):
         self.bone_window = int(bone_window)
         self._a, self._b = LENGTH_PAIRS[:, 0].copy(), LENGTH_PAIRS[:, 1].copy()
         self._pair_index = np.arange(len(LENGTH_PAIRS))
+        # (pairs, 15) incidence: +1 at a segment's first end, -1 at its second (diff = ends @ z).
+        self._signed_ends = np.zeros((len(LENGTH_PAIRS), JOINT_COUNT))
+        self._signed_ends[self._pair_index, self._a] = 1.0
+        self._signed_ends[self._pair_index, self._b] = -1.0
+        self._ends = np.abs(self._signed_ends)
         # adjacency[j, k] = 1: j and k are the two ends of a constant-length segment.
         self._adjacency = np.zeros((JOINT_COUNT, JOINT_COUNT))
         self._adjacency[self._a, self._b] = 1.0
@@ -131,9 +136,8 @@ class SkeletalFilter(JointFilter):
 
     # -- bone lengths ----------------------------------------------------------------------------
     def _fit_lengths(self, z: np.ndarray, good: np.ndarray) -> None:
-        a, b = self._a, self._b
-        use = good[a] & good[b]
-        diff = z[a] - z[b]
+        use = (self._ends @ good) > 1.5                  # both ends accepted this frame
+        diff = self._signed_ends @ z
         row = self._frames % self.bone_window
         # One ring-buffer row per frame; a bone not measured in it gets NaN (sorted last below).
         self._length_n += use.astype(np.int64) - np.isfinite(self._lengths[row])

@@ -140,15 +140,15 @@ def axes_segments(arm_obj) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(pts, np.float32).reshape(-1, 3), np.asarray(cols, np.float32).reshape(-1, 4)
 
 
-def _draw_lines(points, colours, width: float) -> None:
+def draw_lines(points, colours, width: float, viewport_size) -> None:
+    """Draw line segments (pairs of points, world space) into the bound framebuffer."""
     if len(points) == 0:
         return
     import gpu
     from gpu_extras.batch import batch_for_shader
     shader = _shader()
     batch = batch_for_shader(shader, 'LINES', {"pos": points.tolist(), "color": colours.tolist()})
-    region = bpy.context.region
-    shader.uniform_float("viewportSize", (region.width, region.height))
+    shader.uniform_float("viewportSize", tuple(viewport_size))
     shader.uniform_float("lineWidth", width)
     gpu.state.depth_test_set('NONE')
     batch.draw(shader)
@@ -157,17 +157,19 @@ def _draw_lines(points, colours, width: float) -> None:
 def _draw_callback() -> None:
     scene = bpy.context.scene
     settings = getattr(scene, "kinect_mocap", None)
-    if settings is None:
+    region = bpy.context.region
+    if settings is None or region is None:
         return
+    size = (region.width, region.height)
     if settings.show_skeleton and _state["joints_m"] is not None:
         arm = settings.armature
         pts, cols = skeleton_segments(_state["joints_m"], _state["valid"])
         if arm is not None and len(pts):
             world = np.array(arm.matrix_world, np.float32)
             pts = pts @ world[:3, :3].T + world[:3, 3]
-        _draw_lines(pts, cols, 3.0)
+        draw_lines(pts, cols, 3.0, size)
     if settings.show_axes:
-        _draw_lines(*axes_segments(settings.armature), 2.0)
+        draw_lines(*axes_segments(settings.armature), 2.0, size)
 
 
 def sync(context) -> None:

@@ -86,9 +86,10 @@ def test_rest_pose_is_a_t_pose_on_the_floor():
 def test_foot_height_from_the_floor_or_in_proportion():
     _, pos, _ = _take(n=100, noise=0.0)
     valid = np.ones(pos.shape[:2], bool)
-    shift = -pos[..., 2].min() + 0.2              # put the take's lowest foot joint 0.2 m above z=0
-    pos = pos + [0, 0, shift]
+    stance = np.minimum(pos[:, J.L_FOOT, 2], pos[:, J.R_FOOT, 2])
+    pos = pos + [0, 0, 0.17 - np.percentile(stance, 10)]   # stance foot joints 12 cm above z = 0.05
     low = np.percentile(np.minimum(pos[:, J.L_FOOT, 2], pos[:, J.R_FOOT, 2]), 10)
+    assert np.isclose(low, 0.17)
     fit = fit_skeleton(pos, valid, floor_height=0.05)
     assert np.isclose(fit.foot_joint_height, low - 0.05)
     fit2 = fit_skeleton(pos, valid)

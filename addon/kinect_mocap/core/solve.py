@@ -55,9 +55,13 @@ from .skeleton_fit import (ANKLE_HEIGHT_PER_LEG, JOINT_BONE, STANCE_PERCENTILE, 
 
 # A segment shorter than this is two coincident joints, not a direction.
 MIN_SEGMENT_M = 0.01
-# Bend angles (degrees) between which the limb twist moves from "carried" to "hinge plane".
-BEND_FREE_DEG = 10.0
-BEND_FULL_DEG = 25.0
+# Bend angles (degrees) between which the limb twist moves from "carried" to "hinge plane". The
+# plane's normal is as noisy as sigma * sqrt(2) / (L sin(bend)): for Kinect's 1-2 cm on a 25 cm
+# forearm that is 7-13 degrees of twist at a 32-degree bend. A wider band steadies raw Kinect
+# limbs but projects more small bends onto a carried hinge (measured: raw MSRC-12/kinectron limb
+# steps > 45 degrees 22 -> 15 going from 10..25 to 12..32; clean BVH re-FK 2.3 -> 2.7 mm).
+BEND_FREE_DEG = 12.0
+BEND_FULL_DEG = 32.0
 
 # How each bone is solved (see the module docstring).
 _ROOT, _AIM_HINT, _AIM_MIN, _AIM_EULER, _AIM_HINGE, _HINGE, _LEAF = range(7)

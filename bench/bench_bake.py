@@ -90,22 +90,35 @@ def pipeline_errors(report, clips=None) -> dict:
     filters = ["none", pipeline.default_bake_filter(), DEFAULT_LIVE_FILTER, "one_euro", "adwin"]
     filters = [f for i, f in enumerate(filters) if f in pipeline.filter_names() and f not in filters[:i]]
     sums = {f: [] for f in filters}
+    failures: dict[str, list[str]] = {}
     for clip in clips or ERROR_CLIPS:
         truth = mocap_to_nite_track(clip, frame_rate=30.0)
         noisy = apply_noise(truth, KinectNoise(), seed=NOISE_SEED)
         truth_mm = joints.nite_to_blender(truth.positions_mm) * 1000.0
         for name in filters:
-            result = pipeline.process_track(noisy, filter_name=name)
+            try:
+                result = pipeline.process_track(noisy, filter_name=name)
+            except pipeline.PipelineInputError as exc:
+                failures.setdefault(name, []).append(f"{clip.name}: {exc}")
+                continue
             fk = forward_kinematics(result.fit, result.motion.local_quats, result.motion.root_location) * 1000.0
             sums[name].append((mean_position_error_mm(fk, truth_mm), bone_direction_error_deg(fk, truth_mm),
                                len(truth)))
     out = {}
     for name, rows in sums.items():
+        if not rows:
+            report({"name": f"pipeline error, filter {name}", "value": float("nan"), "unit": "mm",
+                    "note": "not measured: " + " | ".join(failures.get(name, []))})
+            continue
         a = np.array(rows)
         w = a[:, 2] / a[:, 2].sum()   # frame-weighted over clips
         out[name] = (float(w @ a[:, 0]), float(w @ a[:, 1]))
+        failed = failures.get(name, [])
+        note = f"bone direction {out[name][1]:.1f} deg, {len(rows)} clips at 30 Hz, noise seed {NOISE_SEED}"
+        if failed:
+            note += f"; FAILED on {len(failed)}: " + " | ".join(failed)
         report({"name": f"pipeline error, filter {name}", "value": out[name][0], "unit": "mm",
-                "note": f"bone direction {out[name][1]:.1f} deg, {len(rows)} clips at 30 Hz, noise seed {NOISE_SEED}"})
+                "better": "lower", "note": note})
     return out
 
 

@@ -141,6 +141,14 @@ def test_bad_inputs_exit_2_naming_the_file_and_leave_no_output(track, tmp_path):
     run = run_cli("bake", garbage, "--bvh", bvh)
     assert run.returncode == 2 and "garbage.kmt" in run.stderr and "byte" in run.stderr, run.stderr
 
+    arms_only = tmp_path / "arms_only.csv"   # parses, but no leg is ever seen: nothing to fit
+    head = "frame,time_s,user,joint,x_mm,y_mm,z_mm,confidence"
+    rows = [f"{f},{f / 30:.4f},1,{j},{10 * f},{500 + k},2000,1" for f in range(5)
+            for k, j in enumerate(("HEAD", "NECK", "LEFT_SHOULDER"))]
+    arms_only.write_text("\n".join([head] + rows) + "\n")
+    run = run_cli("bake", arms_only, "--bvh", bvh)
+    assert run.returncode == 2 and "arms_only.csv" in run.stderr and "Traceback" not in run.stderr, run.stderr
+
     run = run_cli("bake", good, "--bvh", bvh, "--filter", "no_such_filter")
     assert run.returncode == 2 and "no_such_filter" in run.stderr
 

@@ -138,7 +138,12 @@ def process_track(track: JointTrack, filter_name: str | None = None, limits: boo
     _note(progress, "floor", 1.0)
 
     _note(progress, "fit", 0.0)
-    fit = fit_skeleton(on_floor, valid)
+    try:
+        fit = fit_skeleton(on_floor, valid)
+    except ValueError as exc:  # too little of the body was seen to fit bone lengths
+        where = track.source or "track"
+        after = "" if name == NO_FILTER else f" after the {name!r} filter"
+        raise PipelineInputError(f"{where}: cannot fit the skeleton{after}: {exc}") from exc
     _note(progress, "fit", 1.0)
 
     _note(progress, "solve", 0.0)

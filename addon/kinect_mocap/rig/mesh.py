@@ -228,28 +228,34 @@ def orient_faces(faces) -> np.ndarray:
     # consistent when the two faces run the edge in opposite directions
     consistent = directed[a, 0] == directed[b, 1]
     sign_edge = np.where(consistent, 1, -1)
-    g = sp.coo_matrix((np.ones(len(fa)), (fa, fb)), shape=(n_f, n_f)).tocsr()
-    g = g + g.T
-    lookup_key = np.concatenate([fa * n_f + fb, fb * n_f + fa])
-    lookup_val = np.concatenate([sign_edge, sign_edge])
+    # One breadth-first search for all patches: a virtual face n_f is joined to the first face
+    # of every patch (its relation +1), so each patch keeps the winding of that face.
+    n_patch, patch = connected_components(
+        sp.coo_matrix((np.ones(len(fa)), (fa, fb)), shape=(n_f, n_f)), directed=False)
+    _, first_face = np.unique(patch, return_index=True)
+    va = np.concatenate([fa, np.full(n_patch, n_f)])
+    vb = np.concatenate([fb, first_face])
+    vs = np.concatenate([sign_edge, np.ones(n_patch, np.int64)])
+    g = sp.coo_matrix((np.ones(len(va)), (va, vb)), shape=(n_f + 1, n_f + 1)).tocsr()
+    lookup_key = np.concatenate([va * (n_f + 1) + vb, vb * (n_f + 1) + va])
+    lookup_val = np.concatenate([vs, vs])
     srt = np.argsort(lookup_key)
     lookup_key, lookup_val = lookup_key[srt], lookup_val[srt]
     from scipy.sparse.csgraph import breadth_first_order
-    flip = np.ones(n_f, np.int8)
-    seen = np.zeros(n_f, bool)
-    for root in range(n_f):
-        if seen[root]:
-            continue
-        order_f, pred = breadth_first_order(g, root, directed=False, return_predecessors=True)
-        seen[order_f] = True
-        child = order_f[1:]
-        parent = pred[child]
-        rel = lookup_val[np.searchsorted(lookup_key, child * n_f + parent)]
-        # BFS order puts every parent before its child, so one pass settles the signs
-        rel_list = rel.tolist()
-        fl = flip
-        for c_, p_, r_ in zip(child.tolist(), parent.tolist(), rel_list):
-            fl[c_] = fl[p_] * r_
+    order_f, pred = breadth_first_order(g, n_f, directed=False, return_predecessors=True)
+    child = order_f[1:]
+    parent = pred[child]
+    rel = lookup_val[np.searchsorted(lookup_key, child * (n_f + 1) + parent)]
+    # The winding of a face relative to its patch's first face is the product of the relations
+    # along its tree path: pointer jumping multiplies them in O(log depth) vectorised rounds.
+    jump = np.full(n_f + 1, n_f, np.int64)
+    jump[child] = parent
+    flip = np.ones(n_f + 1, np.int64)
+    flip[child] = rel
+    while (jump != n_f).any():
+        flip = flip * flip[jump]
+        jump = jump[jump]
+    flip = flip[:n_f]
     out = f.copy()
     out[flip < 0] = out[flip < 0][:, [0, 2, 1]]
     return out

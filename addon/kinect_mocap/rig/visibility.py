@@ -83,6 +83,16 @@ class SegmentTester:
         dx, rem = np.divmod(local, sy * sz)
         dy, dz = np.divmod(rem, sz)
         c = lo[tri_id] + np.stack([dx, dy, dz], 1)
+        # keep only the cells the triangle's plane passes through (a box-plane test): a sloped
+        # triangle's bounding box holds many cells its plane never reaches
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        off = (n * tri[:, 0]).sum(1)
+        centre = self.origin + (c + 0.5) * self.cell
+        ne = n[tri_id]
+        gap = np.abs((centre * ne).sum(1) - off[tri_id])
+        reach = 0.5 * self.cell * np.abs(ne).sum(1) * (1 + 1e-6) + pad * np.linalg.norm(ne, axis=1)
+        near = gap <= reach
+        tri_id, c = tri_id[near], c[near]
         cell_id = (c[:, 0] * self.dims[1] + c[:, 1]) * self.dims[2] + c[:, 2]
         order = np.argsort(cell_id, kind="stable")
         self.bucket_tris = tri_id[order]

@@ -126,9 +126,9 @@ def test_live_path_matches_the_track_path():
     fit = make_fit()
     _, _, pos = posed(fit, rng, 30)
     valid = rng.random(pos.shape[:2]) > 0.15
-    track_solver = PoseSolver(fit)
-    track = track_solver.solve_track(pos, valid)
-    live = PoseSolver(fit, limits=track_solver.limits)   # the neutral calibrated on the take
+    track = PoseSolver(fit).solve_track(pos, valid)
+    live = PoseSolver(fit)
+    live.calibrate_from(pos, valid)        # the same neutral the track path measured
     for f in range(len(pos)):
         q, loc = live.solve_frame(pos[f], valid[f])
         np.testing.assert_allclose(q, track.local_quats[f], atol=1e-12)

@@ -253,6 +253,12 @@ class PoseSolver:
         """Forget the held pose (a new performer or a new take)."""
         self._state = _State.rest(self.fit)
 
+    def calibrate_from(self, positions_m, valid) -> None:
+        """Measure the subject's neutral for the limits from some frames (the live path: the frames
+        the skeleton was fitted on, or a few seconds of warm-up); solve_track does it by itself."""
+        if self._table is not None:
+            self.limits = calibrate_limits(self.fit, positions_m, valid, self._table, floor=self.floor)
+
     # -- public API ------------------------------------------------------------------------------
     def solve_frame(self, positions_m, valid) -> tuple[np.ndarray, np.ndarray]:
         """One live frame: (local_quats (B, 4) wxyz, root_location (3,)). Holds the last good pose."""

@@ -362,3 +362,15 @@ def test_default_filter_on_real_kinect_recordings_smooths_without_running_away(p
     dev = np.linalg.norm(out - track.positions_mm, axis=-1)
     assert np.nanpercentile(dev, 99) < 80.0
     assert jitter(out) < 0.9 * jitter(track.positions_mm)
+
+
+def test_default_filter_picks_up_a_performer_already_running_when_tracking_starts():
+    """Tracking starts mid-sprint (4.5 m/s toward the camera): no held-back run may freeze it."""
+    track = moving_skeleton(40, seed=13)
+    run = -4500.0 * track.time_s[:, None]
+    for arr in (track.positions_mm, track.meta["truth"]):
+        arr[:, :, 2] += run
+    out, held = run_live(DEFAULT_LIVE_FILTER, track)
+    err = np.linalg.norm(out - track.meta["truth"], axis=-1)
+    assert held.sum(axis=0).max() <= 1
+    assert err[5:].max() < 60.0

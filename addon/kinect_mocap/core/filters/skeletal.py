@@ -51,6 +51,8 @@ _INNOVATION_MEMORY = 0.05    # weight of a new accepted innovation in the runnin
 _ONES3 = np.ones(3)
 _NOMINAL_RATE_HZ = 30.0      # NiTE's frame rate: the gate widens for longer steps than this
 _COAST_FADE = 0.5            # a held-back joint's velocity is halved every frame it is held
+_WARM_FRAMES, _WARM_GATE = 2, 3.0   # a (re)started joint's gate is 3x wider for 2 frames
+_MAX_SPEED_MM_S = 8000.0     # a jump taken starts at most this fast (a punching hand's peak)
 
 
 class SkeletalFilter(JointFilter):
@@ -105,14 +107,15 @@ class SkeletalFilter(JointFilter):
         self._p11 = np.zeros((n, 3))
         self._t = np.zeros(n)
         self._live = np.zeros(n, bool)
+        self._warming = np.zeros(n, np.int64)        # frames left with the start-up gate
         # Running mean square of each joint's accepted innovations (mm^2): the gate's scale. It is
         # not fed while a jump is held back, so a glitch cannot widen the gate that catches it.
         self._innov2 = np.full(n, float(self.noise_var.sum()))
-        # The jump being held back: frames so far, its first and latest sample, bones broken.
+        # The jump being held back: frames so far, when it began, its latest sample, bones broken.
         self._held_frames = np.zeros(n, np.int64)
-        self._held_first = np.zeros((n, 3))
         self._held_t = np.zeros(n)
         self._held_last = np.zeros((n, 3))
+        self._held_last_t = np.zeros(n)
         self._held_broke_bones = np.zeros(n, bool)
         # The track left behind by the last jump taken, kept alive for max_reject_frames frames.
         self._alt_x = np.zeros((n, 3))
@@ -200,7 +203,8 @@ class SkeletalFilter(JointFilter):
         trust = np.maximum(c, 0.25)
         r = self.noise_var / (trust * trust)[:, None]
         # Frames further apart than the sensor's 30 Hz leave room for proportionally bigger moves.
-        stretch = np.maximum(1.0, dt * track * _NOMINAL_RATE_HZ)
+        # So do the first frames after a joint (re)starts, its velocity still unknown.
+        stretch = np.maximum(1.0, dt * track * _NOMINAL_RATE_HZ) * np.where(self._warming > 0, _WARM_GATE, 1.0)
         gate = np.maximum(self.min_jump, self.gate_sigma * np.sqrt(self._innov2)) * stretch / trust
         gate2 = gate * gate
         innov = z - x_pred
@@ -237,11 +241,14 @@ class SkeletalFilter(JointFilter):
 
         any_suspect = suspect.any()
         if any_suspect:
-            # The jumps outside the gate: a new held-back run unless it continues the one held.
-            continues = (self._held_frames > 0) & ((((z - self._held_last) ** 2) @ _ONES3) <= gate2)
-            held_frames = np.where(suspect & continues, self._held_frames, 0)
+            # The jumps outside the gate: consecutive ones are one held-back run. A bone broken on
+            # any frame of it counts against it, unless the samples jumped again since (a glitch
+            # ending, the joint back where it belongs): then only this frame's bones count.
+            continues = suspect & (self._held_frames > 0)
+            moved = continues & ((((z - self._held_last) ** 2) @ _ONES3) > gate2)
+            held_frames = np.where(continues, self._held_frames, 0)
             broke = suspect & self._breaks_bones(z, seen, z)
-            broke_bones = np.where(held_frames > 0, self._held_broke_bones | broke, broke)
+            broke_bones = np.where(continues & ~moved, self._held_broke_bones | broke, broke)
             lasted = held_frames + 1
             held_for = np.where(held_frames > 0, t - self._held_t, 0.0)
             confirmed = suspect & (((lasted > self.confirm_frames) & ~broke_bones)
@@ -264,9 +271,9 @@ class SkeletalFilter(JointFilter):
             np.copyto(x_new, coast, where=r3)
             np.copyto(v_new, _COAST_FADE * (coast - x_old) / np.maximum(d, 1e-3), where=r3)
             first = reject & (held_frames == 0)
-            self._held_first = np.where(first[:, None], z, self._held_first)
             self._held_t = np.where(first, t, self._held_t)
             self._held_last = np.where(r3, z, self._held_last)
+            self._held_last_t = np.where(reject, t, self._held_last_t)
             self._held_frames = np.where(reject, lasted, 0)
             self._held_broke_bones = broke_bones & reject
             cleaned = np.where(r3, x_new, z)
@@ -280,9 +287,12 @@ class SkeletalFilter(JointFilter):
         fresh = restart | confirmed
         if fresh.any():
             c3, f3 = confirmed[:, None], fresh[:, None]
-            span = np.where(confirmed, t - self._held_t, 0.0)
-            moving = (confirmed & (span > 0))[:, None]
-            v_jump = np.where(moving, (z - self._held_first) / np.where(span > 0, span, 1.0)[:, None], 0.0)
+            # The jump's own speed: its last two samples, within what a human joint can do.
+            step = np.where(confirmed & (self._held_frames > 0), t - self._held_last_t, 0.0)
+            moving = (step > 0)[:, None]
+            v_jump = np.where(moving, (z - self._held_last) / np.where(step > 0, step, 1.0)[:, None], 0.0)
+            speed = np.sqrt((v_jump * v_jump) @ _ONES3)[:, None]
+            v_jump *= np.minimum(1.0, _MAX_SPEED_MM_S / np.maximum(speed, 1e-9))
             if confirmed.any():
                 self._alt_x = np.where(c3, x_pred, self._alt_x)
                 self._alt_v = np.where(c3, v_old, self._alt_v)
@@ -293,6 +303,7 @@ class SkeletalFilter(JointFilter):
             np.copyto(p01_new, 0.0, where=f3)
             np.copyto(p11_new, r * 3600.0, where=f3)   # speed unknown to ~2 noise sigmas per frame
             self._live |= fresh
+        self._warming = np.where(restart, _WARM_FRAMES, np.maximum(self._warming - track, 0))
         self._x, self._v = x_new, v_new
         self._p00, self._p01, self._p11 = p00_new, p01_new, p11_new
 

@@ -157,6 +157,19 @@ def test_operators_bake_and_export_a_take(blender, truth_and_noisy, tmp_path):
         assert blender.ops.kinect_mocap.bake() == {'FINISHED'}
         action = settings.armature.animation_data.action
         assert action is not None and "walk" in action.name
+        # Baking onto an armature that was not fitted to this take retargets onto its rest pose.
+        from kinect_mocap.blender.armature import build_armature
+        from kinect_mocap.core import pipeline
+        processed = pipeline.process_track(pipeline.load_input(path))
+        character = build_armature(_a_pose_target(processed.fit), name="Character")
+        settings.armature = character
+        assert blender.ops.kinect_mocap.bake() == {'FINISHED'}
+        blender.context.scene.frame_set(40)
+        arm_l = np.array(character.pose.bones["LEFT_SHOULDER"].matrix)[:3, 1]
+        blender.context.scene.frame_set(40)
+        fitted = blender.data.objects["KinectMocap"]
+        assert np.allclose(arm_l, np.array(fitted.pose.bones["LEFT_SHOULDER"].matrix)[:3, 1], atol=1e-3)
+        settings.armature = fitted
         out = tmp_path / "op.fbx"
         assert blender.ops.kinect_mocap.export(filepath=str(out), format='FBX') == {'FINISHED'}
         assert out.read_bytes()[:18] == b"Kaydara FBX Binary"

@@ -120,11 +120,10 @@ def rig_character(context, processed, path: Path, key_frames):
     drive it with the take through ``pipeline.retarget_motion``. Returns (mesh, armature), or
     raises with the reason (the demo then renders the skeleton alone and says why)."""
     import bpy
-    import numpy as np
 
-    from .blender import bake
-    from .blender import ops_rig
-    from .core import joints, pipeline
+    from .blender import bake, ops_rig
+    from .blender.armature import rest_pose
+    from .core import pipeline
 
     before = set(bpy.data.objects)
     result = bpy.ops.wm.obj_import(filepath=str(path), forward_axis='NEGATIVE_Z', up_axis='Y')
@@ -139,9 +138,7 @@ def rig_character(context, processed, path: Path, key_frames):
         bpy.data.objects.remove(mesh, do_unlink=True)
         raise
     rig.name = "CharacterRig"
-    bones = [rig.data.bones[b.name] for b in joints.BONES]
-    heads = np.array([b.head_local for b in bones])
-    frames = np.array([np.array(b.matrix_local)[:3, :3] for b in bones])
+    heads, frames = rest_pose(rig)
     moved = pipeline.retarget_motion(processed.fit, processed.motion, heads, frames)
     bake.bake_motion(rig, moved, bpy.context.scene.render.fps / bpy.context.scene.render.fps_base,
                      frame_numbers=key_frames, action_name="Character_mocap", set_scene=False)

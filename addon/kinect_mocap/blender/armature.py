@@ -131,3 +131,12 @@ def bone_mesh(arm_obj, name: str | None = None, width: float = 0.12, collection=
     obj.parent = arm_obj
     obj.matrix_parent_inverse = arm_obj.matrix_world.inverted()
     return obj
+
+
+def rest_pose(obj) -> tuple[np.ndarray, np.ndarray]:
+    """Armature-space rest heads (B, 3) and rest frames (B, 3, 3) of ``joints.BONES`` in ``obj``:
+    what ``pipeline.retarget_motion`` needs to drive an armature not built from the take's fit."""
+    bones = [obj.data.bones[b.name] for b in joints.BONES]
+    heads = np.array([b.head_local for b in bones], dtype=np.float64)
+    frames = np.array([np.array(b.matrix_local)[:3, :3] for b in bones], dtype=np.float64)
+    return heads, frames

@@ -124,9 +124,18 @@ class KINECT_MOCAP_OT_bake(bpy.types.Operator):
         progress = _Progress(context)
         try:
             result = processed_take(context, progress)
-            obj = _target_armature(context) or build_armature(result.fit, name="KinectMocap")
+            obj = _target_armature(context)
+            motion = result.motion
+            if obj is None:
+                obj = build_armature(result.fit, name="KinectMocap")
+            else:
+                # An armature from another take or a rigged character: its own bone lengths and rest
+                # angles, so the motion is retargeted onto its rest pose rather than copied.
+                from .armature import rest_pose
+                heads, frames = rest_pose(obj)
+                motion = pipeline.retarget_motion(result.fit, result.motion, heads, frames)
             fps = s.fps or result.fps
-            action = bake_motion(obj, result.motion, fps, frame_start=context.scene.frame_start,
+            action = bake_motion(obj, motion, fps, frame_start=context.scene.frame_start,
                                  frame_numbers=key_frames(result.time_s, fps, context.scene.frame_start),
                                  action_name=f"{Path(s.take_path).stem}_{result.filter_name}",
                                  progress=lambda f: progress("bake", f))

@@ -320,6 +320,25 @@ def test_capture_session_streams_records_and_poses(blender, truth_and_noisy, tmp
         assert arm is not None and not settings.is_capturing
         q = np.array([pb.rotation_quaternion for pb in arm.pose.bones])
         assert np.isfinite(q).all() and not np.allclose(q, [1, 0, 0, 0])  # posed, not at rest
+
+        # A second capture onto an armature of another rest pose is retargeted frame by frame.
+        from kinect_mocap.blender.armature import build_armature
+        character = build_armature(_a_pose_target(session.live.fit), name="Character")
+        settings.armature = character
+        with ReplayServer(take.read_take(source), speed=0.0) as server:
+            settings.port = server.port
+            again = CaptureSession(blender.context)
+            deadline = time.monotonic() + 60
+            while again.step(blender.context):
+                assert time.monotonic() < deadline, "stream never ended"
+                time.sleep(0.01)
+            again.stop()
+        assert again.target_rest is not None and again.poses_applied >= 1
+        blender.context.view_layer.update()
+        for name in ("LEFT_SHOULDER", "RIGHT_KNEE"):
+            got = np.array(character.pose.bones[name].matrix)[:3, 1]
+            want = np.array(arm.pose.bones[name].matrix)[:3, 1]   # the same last frame, fitted armature
+            assert np.allclose(got, want, atol=1e-3), name
     finally:
         kinect_mocap.unregister()
 

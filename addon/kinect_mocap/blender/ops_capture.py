@@ -59,6 +59,14 @@ def user_arrays(frame, user_id):
         np.asarray(user.confidence, float), user.user_id, floor
 
 
+class _OneFrame:
+    """A one-frame motion for ``pipeline.retarget_motion`` on the live path."""
+
+    def __init__(self, local_quats, root_location):
+        self.local_quats = local_quats
+        self.root_location = root_location
+
+
 class CaptureSession:
     """One capture: a StreamClient recording to a take, a LivePipeline, and the armature it poses."""
 
@@ -72,6 +80,7 @@ class CaptureSession:
         self.client = client or StreamClient(host, s.port, recorder=self.record)
         self.user = None if s.user_id < 0 else s.user_id
         self.applier = None
+        self.target_rest = None
         self.frames = 0
         self.poses_applied = 0
         self._last_preview = 0.0
@@ -121,14 +130,24 @@ class CaptureSession:
                 arm = s.armature if is_capture_armature(s.armature) else None
             except ReferenceError:
                 arm = None
+            self.target_rest = None
             if arm is None:
                 arm = build_armature(self.live.fit, name="KinectMocap")
                 s.armature = arm
+            else:
+                # Not fitted to this performer: retarget every frame onto the armature's own rest pose.
+                from .armature import rest_pose
+                self.target_rest = rest_pose(arm)
             self.applier = PoseApplier(arm)
             s.status = "Capturing: Esc or Stop to end"
         if pose is not None:
+            quats, root = pose.local_quats, pose.root_location
+            if self.target_rest is not None:
+                one = _OneFrame(quats[None], root[None])
+                moved = pipeline.retarget_motion(self.live.fit, one, *self.target_rest)
+                quats, root = moved.local_quats[0], moved.root_location[0]
             try:
-                self.applier.apply(pose.local_quats, pose.root_location)
+                self.applier.apply(quats, root)
             except ReferenceError:
                 # The armature was deleted or undone away mid-capture: rebuild on the next tick.
                 self.applier = None

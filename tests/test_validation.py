@@ -283,3 +283,20 @@ def test_bench_report_rows_and_ratios(tmp_path):
     assert r.rows[3].ratio is None and "not measured: module absent" in r.rows[3].note
     text = render(r)
     assert "| x | throughput | 300 frames/s | baseline | 100 frames/s | 3× (higher is better) |" in text
+
+
+def test_validation_run_writes_a_report(tmp_path, shared_data):
+    """The harness end to end on one short real clip (no Blender stage, no Kinect recordings)."""
+    shared_data("bvh", "bandai_namco", "dataset-1_run_normal_001.bvh")
+    from kinect_mocap.validation.__main__ import main
+    out = tmp_path / "validate"
+    assert main(["--out", str(out), "--clips", "dataset-1_run_normal_001.bvh", "--filters", "none", "one_euro",
+                 "--no-blender", "--no-kinect", "--noise-glitch-p", "0.01"]) == 0
+    text = (out / "report.md").read_text()
+    assert "| raw (noisy input) |" in text and "| one_euro |" in text
+    import json
+    res = json.loads((out / "results.json").read_text())
+    assert res["config"]["noise"]["glitch_p"] == 0.01
+    st = res["clips"][0]["stages"]
+    assert st["filter:one_euro"]["jitter"] < st["raw"]["jitter"]
+    assert (out / "trace.png").stat().st_size > 0

@@ -368,6 +368,7 @@ def main(argv: list[str] | None = None) -> int:
         "placement": f"hip-centre travel centred 2.5 m from the camera (further if any joint came nearer "
                      f"than {MIN_DEPTH_MM / 1000:g} m), camera 0.8 m above the floor",
         "quick": args.quick, "data": str(data),
+        "default_live_filter": stages.default_live, "default_bake_filter": stages.default_bake,
     }
     for i, path in enumerate(clips):
         t0 = time.perf_counter()

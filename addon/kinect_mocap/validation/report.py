@@ -76,6 +76,33 @@ def headline_rows(results: dict, prefix: str, raw_stage: str | None = "raw") -> 
 HEAD_COLS = ["filter"] + [h for _, h, _ in HEADLINE] + ["dir. / raw", "p99.9 / raw", "clips"]
 
 
+def default_filter_check(results: dict) -> list[str]:
+    """Issue 3's bar for the live default (on filtered joints, against the raw input): bone direction
+    error <= 0.8x raw, lag <= 1 frame, p99.9 <= 0.5x raw; and the bake default beating it."""
+    cfg = results.get("config", {})
+    live, bake = cfg.get("default_live_filter"), cfg.get("default_bake_filter")
+    raw = mean_over_clips(results, "raw")
+    out = []
+    if live and mean_over_clips(results, f"filter:{live}").get("clips"):
+        m = mean_over_clips(results, f"filter:{live}")
+        checks = [("bone direction ≤ 0.8× raw", m["direction_deg"] / raw["direction_deg"], 0.8),
+                  ("lag ≤ 1 frame", m["lag_frames"], 1.0),
+                  ("p99.9 ≤ 0.5× raw", m["p999_mm"] / raw["p999_mm"], 0.5)]
+        out.append(f"Live default **{live}** against issue 3's bar (filtered joints vs raw): " + "; ".join(
+            f"{label}: {fmt(v, '{:.2f}')} {'✓' if v <= bar else '✗'}" for label, v, bar in checks) + ".")
+        out.append("")
+        if bake and mean_over_clips(results, f"filter:{bake}").get("clips"):
+            b = mean_over_clips(results, f"filter:{bake}")
+            better = [k for k, _, _ in HEADLINE if k in b and k in m and b[k] <= m[k] + 1e-9 and k != "lag_frames"]
+            out.append(f"Bake default **{bake}** (offline) against the live default: lower on "
+                       f"{', '.join(better) or 'nothing'} "
+                       f"({fmt(b['position_mm'], '{:.1f}')} mm / {fmt(b['direction_deg'], '{:.2f}')}° / "
+                       f"p99.9 {fmt(b['p999_mm'], '{:.0f}')} mm vs {fmt(m['position_mm'], '{:.1f}')} mm / "
+                       f"{fmt(m['direction_deg'], '{:.2f}')}° / {fmt(m['p999_mm'], '{:.0f}')} mm).")
+            out.append("")
+    return out
+
+
 def write_report(results: dict, out_dir: Path) -> Path:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -107,6 +134,7 @@ def write_report(results: dict, out_dir: Path) -> Path:
     lines.append("")
     lines.append(table(HEAD_COLS, headline_rows(results, "filter:")))
     lines.append("")
+    lines += default_filter_check(results)
     solve_rows = headline_rows(results, "solve:", raw_stage=None)
     lines.append("## After the solver (fitted skeleton, joint limits, forward kinematics)")
     lines.append("")

@@ -10,10 +10,11 @@ import pytest
 from conftest import shared_path
 
 CLIP = ("bvh", "bandai_namco", "dataset-1_walk_normal_001.bvh")   # 195 frames, walks 3 m: root travel
-# Measured on this clip (noise seed 11, limits on), through export and Blender's re-import: raw
-# (filter none) 36.4 mm / 7.3 deg, the bake default (skeletal_zero_phase) 23.1 mm / 5.2 deg, the
-# live path (skeletal) 21.6 mm. The bounds sit above the raw figure, so filter tuning cannot trip
-# them, while a broken link (axes, root, floor, names, units) gives hundreds of mm.
+# Measured on this clip (noise seed 11, limits on), through export and Blender's re-import (equal to
+# the solver's FK to < 1 mm): raw (filter none) 36.0 mm / 6.8 deg, the bake default
+# (skeletal_zero_phase) 13.4 mm / 2.7 deg, the live path (skeletal) 21.4 mm, ADWIN 148 mm. The
+# bounds sit above the raw figure, so filter tuning cannot trip them, while a broken link (axes,
+# root, floor, names, units) gives hundreds of mm.
 MEAN_ERROR_BOUND_MM = 45.0
 BONE_DIRECTION_BOUND_DEG = 10.0
 

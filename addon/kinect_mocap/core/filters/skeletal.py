@@ -108,6 +108,7 @@ class SkeletalFilter(JointFilter):
         self._t = np.zeros(n)
         self._live = np.zeros(n, bool)
         self._warming = np.zeros(n, np.int64)        # frames left with the start-up gate
+        self._steady = None          # (step, confidence, k0, k1) once the covariance has converged
         # Running mean square of each joint's accepted innovations (mm^2): the gate's scale. It is
         # not fed while a jump is held back, so a glitch cannot widen the gate that catches it.
         self._innov2 = np.full(n, float(self.noise_var.sum()))
@@ -191,14 +192,10 @@ class SkeletalFilter(JointFilter):
         restart = seen & (~self._live | (dt > self.gap_reset_s))
         track = seen & self._live & ~restart & (dt > 0)
 
-        # Predict, constant velocity, with the white-acceleration covariance growth.
+        # Predict, constant velocity.
         d = (dt * track)[:, None]
         x_old, v_old = self._x, self._v
         x_pred = x_old + v_old * d
-        qd = self.q * d
-        p00 = self._p00 + d * (2.0 * self._p01 + d * self._p11) + qd * d * d / 3.0
-        p01 = self._p01 + d * self._p11 + 0.5 * qd * d
-        p11 = self._p11 + qd
 
         trust = np.maximum(c, 0.25)
         r = self.noise_var / (trust * trust)[:, None]
@@ -228,16 +225,36 @@ class SkeletalFilter(JointFilter):
 
         # Kalman update of the joints inside the gate.
         accept = track & ~suspect
-        k0, k1 = p00 / (p00 + r), p01 / (p00 + r)
         a3 = accept[:, None]
-        x_new, v_new = x_pred + k0 * innov, v_old + k1 * innov
-        p00_new, p01_new, p11_new = (1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01
-        if not accept.all():
-            np.copyto(x_new, x_old, where=~a3)
-            np.copyto(v_new, v_old, where=~a3)
-            np.copyto(p00_new, self._p00, where=~a3)
-            np.copyto(p01_new, self._p01, where=~a3)
-            np.copyto(p11_new, self._p11, where=~a3)
+        every = accept.all()
+        steady = self._steady
+        step = float(dt[0])
+        if (every and steady is not None and abs(step - steady[0]) <= 1e-6 * step
+                and np.ptp(dt) <= 1e-6 * step and np.array_equal(steady[1], c)):
+            # Same step, same confidences, covariance at its fixed point: the gains are known.
+            k0, k1 = steady[2], steady[3]
+            x_new, v_new = x_pred + k0 * innov, v_old + k1 * innov
+            p00_new, p01_new, p11_new = self._p00, self._p01, self._p11
+        else:
+            # The white-acceleration covariance growth, then the update.
+            qd = self.q * d
+            p00 = self._p00 + d * (2.0 * self._p01 + d * self._p11) + qd * d * d / 3.0
+            p01 = self._p01 + d * self._p11 + 0.5 * qd * d
+            p11 = self._p11 + qd
+            k0, k1 = p00 / (p00 + r), p01 / (p00 + r)
+            x_new, v_new = x_pred + k0 * innov, v_old + k1 * innov
+            p00_new, p01_new, p11_new = (1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01
+            if every:
+                change = np.abs(p00_new - self._p00).max() / p00_new.max() \
+                    + np.abs(p11_new - self._p11).max() / p11_new.max()
+                self._steady = (step, c.copy(), k0, k1) if change <= 1e-10 else None
+            else:
+                self._steady = None
+                np.copyto(x_new, x_old, where=~a3)
+                np.copyto(v_new, v_old, where=~a3)
+                np.copyto(p00_new, self._p00, where=~a3)
+                np.copyto(p01_new, self._p01, where=~a3)
+                np.copyto(p11_new, self._p11, where=~a3)
 
         any_suspect = suspect.any()
         if any_suspect:

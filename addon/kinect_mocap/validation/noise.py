@@ -51,12 +51,13 @@ class KinectNoise:
     glitch_frames: tuple[int, int] = (1, 5)
     dropout_p: float = 0.0
     confidence_drop_p: float = 0.0
-    confidence_drop_frames: tuple[int, int] = (1, 10)
-    confidence_half_share: float = 0.7
-    inferred_noise_factor: float = 2.0
     lost_tracking_p: float = 0.0
     lost_tracking_frames: tuple[int, int] = (5, 30)
     depth_scale_per_m: float = 0.5
+    # beyond the agreed signature: the finer knobs of the terms above
+    confidence_drop_frames: tuple[int, int] = (1, 10)
+    confidence_half_share: float = 0.7
+    inferred_noise_factor: float = 2.0
     reference_depth_mm: float = 2500.0
     min_depth_mm: float = 800.0      # Kinect v1 working range
     max_depth_mm: float = 4500.0

@@ -156,12 +156,9 @@ def process_track(track: JointTrack, filter_name: str | None = None, limits: boo
 
 def sniff_take(path: Path) -> bool:
     """True when the file starts with the take format's magic bytes."""
-    from . import take
-    magic = getattr(take, "MAGIC", None)
-    if magic is None:
-        return path.suffix.lower() in (".kmt", ".take")
+    from .take import MAGIC
     with open(path, "rb") as fh:
-        return fh.read(len(magic)) == magic
+        return fh.read(len(MAGIC)) == MAGIC
 
 
 def load_input(path, user_id: int | None = None) -> JointTrack:

@@ -275,7 +275,8 @@ def _synthetic_fit():
                            lengths=np.full(joints.BONE_COUNT, 0.2))
 
 
-def _write_take(path, track, user_id=1):
+def _write_take(path, track, user_id=1, depth_every=0):
+    """A take of ``track``; with ``depth_every`` also a small depth preview image every N frames."""
     from kinect_mocap.core import take
     frames = []
     for f in range(len(track)):
@@ -285,7 +286,12 @@ def _write_take(path, track, user_id=1):
                                  np.where(ok, track.confidence[f], 0).astype(np.float32))
         frames.append(take.SkeletonFrame(int(round(track.time_s[f] * 1e6)), f, [user] if ok.any() else [],
                                          track.floor_point_mm[f], track.floor_normal[f], 1.0))
-    take.write_take(path, frames, take.TakeHeader(source="test_pipeline_blender"))
+    with take.TakeWriter(path, take.TakeHeader(source="test_pipeline_blender")) as writer:
+        for f, frame in enumerate(frames):
+            if depth_every and f % depth_every == 0:
+                depth = np.full((24, 32), 1000 + 10 * f, np.uint16)
+                writer.append_image("depth", 32, 24, frame.timestamp_us, depth)
+            writer.append(frame)
     return path
 
 
@@ -300,12 +306,14 @@ def test_capture_session_streams_records_and_poses(blender, truth_and_noisy, tmp
     from kinect_mocap.capture.replay import ReplayServer
     from kinect_mocap.core import take
     _, noisy = truth_and_noisy
-    source = _write_take(tmp_path / "source.kmt", noisy)
+    from kinect_mocap.blender import viewer
+    source = _write_take(tmp_path / "source.kmt", noisy, depth_every=10)
     kinect_mocap.register()
     try:
-        with ReplayServer(take.read_take(source), speed=0.0) as server:
+        with ReplayServer(take.read_take(source, load_images=True), speed=0.0) as server:
             settings = blender.context.scene.kinect_mocap
             settings.source, settings.host, settings.port = 'NETWORK', server.host, server.port
+            settings.background = 'DEPTH'   # the stream's depth previews go behind the performer
             settings.record_dir = str(tmp_path / "takes")
             session = CaptureSession(blender.context)
             deadline = time.monotonic() + 60
@@ -315,6 +323,9 @@ def test_capture_session_streams_records_and_poses(blender, truth_and_noisy, tmp
             status = session.stop()
         recorded = take.read_take(session.record)
         assert len(recorded.frames) == len(noisy)
+        preview = blender.data.images.get(viewer.IMAGE_NAME)
+        assert preview is not None and tuple(preview.size) == (32, 24)
+        settings.background = 'NONE'
         assert session.frames == len(noisy) and session.poses_applied >= 1
         assert settings.take_path == str(session.record) and "Recorded" in status
         arm = settings.armature

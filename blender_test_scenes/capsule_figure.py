@@ -38,16 +38,27 @@ CAPSULES = [
 ]
 
 
-def _point(j):
+def posed_joints(arm_drop_deg: float = 0.0) -> np.ndarray:
+    """The joints with both arms rotated down about the shoulders (0 = T-pose, 90 = arms down)."""
+    j = JOINTS.copy()
+    a = np.radians(arm_drop_deg)
+    for shoulder, chain in ((2, (4, 6)), (3, (5, 7))):
+        for k in chain:
+            r = j[k] - j[shoulder]
+            j[k] = j[shoulder] + np.array([r[0] * np.cos(a), r[1], -abs(r[0]) * np.sin(a)])
+    return j
+
+
+def _point(j, joints_xyz):
     if isinstance(j, tuple):
-        return JOINTS[list(j)].mean(0)
-    return JOINTS[j]
+        return joints_xyz[list(j)].mean(0)
+    return joints_xyz[j]
 
 
-def _inside(points):
+def _inside(points, joints_xyz):
     inside = np.zeros(len(points), bool)
     for a, b, r in CAPSULES:
-        pa, pb = _point(a), _point(b)
+        pa, pb = _point(a, joints_xyz), _point(b, joints_xyz)
         d = pb - pa
         dd = max(float(d @ d), 1e-12)
         t = np.clip((points - pa) @ d / dd, 0, 1)
@@ -84,17 +95,19 @@ def voxel_surface(occupied: np.ndarray, origin, voxel: float):
     return verts, inverse.reshape(-1, 4)
 
 
-def capsule_figure(voxel: float = 0.03):
-    """(vertices (V,3), quads (F,4), joints (15,3)) of the figure, Blender axes, metres."""
+def capsule_figure(voxel: float = 0.03, arm_drop_deg: float = 0.0):
+    """(vertices (V,3), quads (F,4), joints (15,3)) of the figure, Blender axes, metres; the arms
+    ``arm_drop_deg`` below horizontal."""
+    joints_xyz = posed_joints(arm_drop_deg)
     # The grid is offset from the joints' round coordinates and the surface smoothed, so no face
     # lies exactly in a symmetry plane of the skeleton (exact ties are not what meshes look like).
     lo = np.array([-0.9137, -0.2071, -0.0123])
     hi = np.array([0.9, 0.2, 1.85])
     n = np.ceil((hi - lo) / voxel).astype(int)
     centres = lo + (np.indices(n).reshape(3, -1).T + 0.5) * voxel
-    occupied = _inside(centres).reshape(n)
+    occupied = _inside(centres, joints_xyz).reshape(n)
     verts, quads = voxel_surface(occupied, lo, voxel)
-    return smooth(verts, quads, iterations=3), quads, JOINTS.copy()
+    return smooth(verts, quads, iterations=3), quads, joints_xyz
 
 
 def smooth(verts, quads, iterations: int = 3, lam: float = 0.5):

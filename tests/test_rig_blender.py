@@ -147,25 +147,47 @@ def test_tiny_character_weighted_where_blender_gives_up(blender):
     print("Blender at 0.37 m:", figures["blender_unweighted"], "unweighted;", figures["blender_error"])
 
 
-def test_auto_rig_reports_clearly_or_rigs(blender):
+def test_auto_rig_refuses_a_sheet_and_writes_nothing(blender):
     bpy = blender
-    ops_rig = _register(bpy)
-    obj, _ = _figure_object(bpy)
+    _register(bpy)
+    me = bpy.data.meshes.new("sheet")
+    me.from_pydata([(-1, 0, 0), (1, 0, 0), (1, 0, 2), (-1, 0, 2)], [], [(0, 1, 2, 3)])
+    obj = bpy.data.objects.new("sheet", me)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.vertex_groups.new(name="mine").add([0, 1, 2, 3], 0.5, 'REPLACE')
     _activate(bpy, obj)
     n_objects = len(bpy.data.objects)
-    why = ops_rig.embedding_available()
-    if why:
-        with pytest.raises(RuntimeError, match="embedding is not available"):
-            bpy.ops.kinect_mocap.auto_rig()
-        assert len(bpy.data.objects) == n_objects and len(obj.vertex_groups) == 0
-        pytest.skip(f"success path needs the embedding: {why}")
+    with pytest.raises(RuntimeError, match="sheet.*no interior"):
+        bpy.ops.kinect_mocap.auto_rig()
+    assert len(bpy.data.objects) == n_objects and len(bpy.data.armatures) == 0
+    assert [g.name for g in obj.vertex_groups] == ["mine"] and not obj.modifiers
+
+
+@pytest.mark.slow
+def test_auto_rig_operator_rigs_the_figure(blender):
+    bpy = blender
+    ops_rig = _register(bpy)
+    if ops_rig.embedding_available():
+        pytest.skip(ops_rig.embedding_available())
+    v, quads, truth = capsule_figure(arm_drop_deg=60)
+    me = bpy.data.meshes.new("figure")
+    me.from_pydata(v.tolist(), [], quads.tolist())
+    obj = bpy.data.objects.new("figure", me)
+    bpy.context.scene.collection.objects.link(obj)
+    _activate(bpy, obj)
     assert bpy.ops.kinect_mocap.auto_rig() == {'FINISHED'}
     arm = obj.parent
     assert arm is not None and arm.type == 'ARMATURE'
     from kinect_mocap.core import joints
-    assert {b.name for b in arm.data.bones} == {b.name for b in joints.BONES}
-    w = ops_rig.rig_io.read_weights(obj, [b.name for b in joints.BONES])
+    names = [b.name for b in joints.BONES]
+    assert {b.name for b in arm.data.bones} == set(names)
+    assert [m.object for m in obj.modifiers if m.type == 'ARMATURE'] == [arm]
+    w = ops_rig.rig_io.read_weights(obj, names)
     assert np.allclose(w.sum(1), 1, atol=1e-5)
+    # the left hand's vertices follow the left arm's bones
+    hand = np.linalg.norm(v - truth[joints.L_HAND], axis=1) < 0.05
+    arm_l = [names.index(n) for n in ("LEFT_SHOULDER", "LEFT_ELBOW", "LEFT_HAND")]
+    assert w[hand][:, arm_l].sum(1).min() > 0.9
 
 
 def test_draw_panel_draws(rigged_figure):
@@ -236,20 +258,20 @@ def test_cli_bad_input_is_one_clear_line(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_cli_auto_rigs_an_obj(tmp_path):
-    v, quads, _ = capsule_figure()
+    from kinect_mocap.blender import ops_rig
+    if ops_rig.embedding_available():
+        pytest.skip(ops_rig.embedding_available())
+    v, quads, _ = capsule_figure(arm_drop_deg=60)
     src = tmp_path / "figure.obj"
     write_obj(src, v, quads)
-    out = tmp_path / "figure.blend"
-    run = _cli(src, "--out", out)
-    from kinect_mocap.blender import ops_rig
-    why = ops_rig.embedding_available()
-    if why:
-        assert run.returncode == 2 and "embedding is not available" in run.stderr
-        assert not out.exists()
-        pytest.skip(f"success path needs the embedding: {why}")
+    out, report = tmp_path / "figure.blend", tmp_path / "figure.json"
+    run = _cli(src, "--out", out, "--report", report, "--compare")
     assert run.returncode == 0, run.stderr
-    assert out.exists()
+    figures = json.loads(report.read_text())
+    assert len(figures["joints"]) == 15 and "embedding" in figures["timings"]
+    assert figures["compare"]["figure"]["ours_unweighted"] == 0
 
 
 # --- ground truth, ours and Blender's in the same run -------------------------------------------

@@ -115,8 +115,12 @@ def embed(vertices, triangles, progress=None, cancel=None):
         kwargs["cancel"] = cancel
     try:
         result = fn(vertices, triangles, **kwargs)
-    except MeshError as exc:
-        raise RigError(f"embedding: {exc}") from exc
+    except attach_mod.Cancelled:
+        raise
+    except ValueError as exc:   # the embedding's RigError/EmbeddingError/MeshError are ValueErrors
+        if "cancel" in type(exc).__name__.lower():
+            raise attach_mod.Cancelled(str(exc)) from exc
+        raise RigError(f"skeleton embedding failed: {exc}") from exc
     stats = dict(getattr(result, "stats", {}) or {})
     return _embedded_bones(result), stats
 
@@ -151,6 +155,11 @@ def compute_weights(meshes, names, heads, tails, settings: Settings, progress, c
 
 def compute_auto_rig(meshes, settings: Settings, progress, cancel) -> Result:
     result = Result()
+    for m in meshes:
+        try:
+            attach_mod.check_mesh(m.vertices, m.triangles)
+        except MeshError as exc:
+            raise RigError(f"mesh {m.obj_name!r}: {exc}") from exc
     body = max(meshes, key=lambda m: len(m.vertices))
     t0 = time.perf_counter()
     (joints_xyz, heads, tails), stats = embed(

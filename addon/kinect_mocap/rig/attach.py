@@ -361,6 +361,20 @@ def _normalise(w: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
     return w / s
 
 
+def check_mesh(vertices, faces) -> None:
+    """Fail fast, with the reason, on a mesh no skin can be attached to (no faces, no area, flat):
+    cheap enough to run before the minutes-long embedding."""
+    verts = np.asarray(vertices, float)
+    tris, _ = meshlib.triangulate(faces)
+    if len(tris) == 0:
+        raise meshlib.MeshError(f"mesh has no faces ({len(verts)} loose vertices)")
+    if tris.min() < 0 or tris.max() >= len(verts):
+        raise meshlib.MeshError(f"a face refers to vertex {int(tris.max())} but the mesh has "
+                                f"{len(verts)} vertices")
+    unit = meshlib.unit_cube_transform(verts)
+    _check_has_interior(unit.apply(verts), meshlib.drop_degenerate_faces(tris))
+
+
 def _check_has_interior(v, f):
     area = meshlib.triangle_areas(v, f)
     if len(f) == 0 or area.sum() <= 1e-12:

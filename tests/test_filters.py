@@ -374,3 +374,16 @@ def test_default_filter_picks_up_a_performer_already_running_when_tracking_start
     err = np.linalg.norm(out - track.meta["truth"], axis=-1)
     assert held.sum(axis=0).max() <= 1
     assert err[5:].max() < 60.0
+
+
+def test_bake_filter_removes_a_five_frame_glitch_without_delay():
+    """Offline, both ends of a glitch are known: a 5-frame, 300 mm glitch leaves no trace, where
+    the live filter (which must take a persisting jump within frames) cannot do as well."""
+    track = moving_skeleton(150, seed=14)
+    hand = JOINT_INDEX["LEFT_HAND"]
+    track.positions_mm[70:75, hand] += (0.0, 300.0, 0.0)
+    out = make_filter(DEFAULT_BAKE_FILTER).filter_arrays(track.time_s, track.positions_mm, track.confidence)
+    err = np.linalg.norm(out - track.meta["truth"], axis=-1)
+    assert err[68:77, hand].max() < 40.0
+    live, _ = run_live(DEFAULT_LIVE_FILTER, track)
+    assert np.linalg.norm(live - track.meta["truth"], axis=-1)[68:77, hand].max() > err[68:77, hand].max()

@@ -135,22 +135,31 @@ class Stages:
 
         A bone's parent-relative armature-space rotation is ``Q = R_rest L R_rest^T`` (L its local
         pose rotation, R_rest its rest frame), which core.limits decomposes into the thesis's ASF
-        angles; each angle is compared with its range (a locked DOF with 0)."""
+        angles; each angle is compared with its range (a locked DOF with its lock value). Measured
+        twice: against the limits the solver applied (Table 1 shifted to the subject's neutral,
+        ``motion.limit_neutral``: this checks the clamp) and against Table 1 as printed, from the
+        T-pose (how far the calibration moved the limits)."""
         if self.limits is None:
             return None
+        from ..core.joints import BONE_INDEX
         from ..core.rotations import quat_to_matrix
-        lim = self.limits.thesis_limits()
+        table = self.limits.thesis_limits()
+        neutral = getattr(processed.motion, "limit_neutral", None) or {}
+        applied = table.calibrated({BONE_INDEX[k]: np.radians(np.asarray(v, float)) for k, v in neutral.items()}) \
+            if neutral and hasattr(table, "calibrated") else table
         rest = np.asarray(processed.fit.rest_frames, float)
         quats = np.asarray(processed.motion.local_quats, float)
-        angles, ranges = {}, {}
-        for b, jl in lim.joints.items():
-            local = quat_to_matrix(quats[:, b])
-            q = rest[b] @ local @ rest[b].T
-            angles[jl.bone] = np.degrees(lim.angles(b, q))
-            lo, hi = jl.bounds()
-            ranges[jl.bone] = [None if not (np.isfinite(a) and np.isfinite(c)) else
-                               (float(np.degrees(a)), float(np.degrees(c))) for a, c in zip(lo, hi)]
-        return metrics.dof_violations(angles, ranges, tolerance_deg=0.5)
+        out = {}
+        for label, lim in (("applied", applied), ("table", table)):
+            angles, ranges = {}, {}
+            for b, jl in lim.joints.items():
+                q = rest[b] @ quat_to_matrix(quats[:, b]) @ rest[b].T
+                angles[jl.bone] = np.degrees(lim.angles(b, q))
+                lo, hi = jl.bounds()
+                ranges[jl.bone] = [None if not (np.isfinite(a) and np.isfinite(c)) else
+                                   (float(np.degrees(a)), float(np.degrees(c))) for a, c in zip(lo, hi)]
+            out[label] = metrics.dof_violations(angles, ranges, tolerance_deg=0.5)
+        return out
 
 
 def figures(pred_mm: np.ndarray, truth_mm: np.ndarray) -> dict:
@@ -239,8 +248,14 @@ def run_clip(path: Path, index: int, args, stages: Stages, noise: KinectNoise, f
         try:
             v = stages.dof(processed)
             if v is not None:
-                st[f"solve:{label}"]["dof_violation_fraction"] = v["_all"]["fraction"]
-                st[f"solve:{label}"]["dof_violation_max_deg"] = v["_all"]["max_deg"]
+                fig = st[f"solve:{label}"]
+                fig["dof_violation_fraction"] = v["applied"]["_all"]["fraction"]
+                fig["dof_violation_max_deg"] = v["applied"]["_all"]["max_deg"]
+                fig["dof_table_violation_fraction"] = v["table"]["_all"]["fraction"]
+                fig["dof_table_violation_max_deg"] = v["table"]["_all"]["max_deg"]
+                fig["dof_worst_bones"] = sorted(
+                    (k for k in v["applied"] if k != "_all" and v["applied"][k]["fraction"] > 0),
+                    key=lambda k: -v["applied"][k]["fraction"])[:3]
         except Exception as exc:
             results["notes"].append(f"{path.name}: DOF violations with filter {name!r} failed: {exc!r}")
         processed_for_bake[label] = (processed, solved)

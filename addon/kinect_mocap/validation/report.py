@@ -157,22 +157,30 @@ def write_report(results: dict, out_dir: Path) -> Path:
         lines.append("_Not measured: see the notes below._")
         lines.append("")
 
-    dof = [(s, c["stages"][s]["dof_violation_fraction"], c["stages"][s].get("dof_violation_max_deg", np.nan))
-           for c in results["clips"] for s in c["stages"] if "dof_violation_fraction" in c["stages"][s]]
+    dof: dict[str, list[dict]] = {}
+    for c in results["clips"]:
+        for s, m in c["stages"].items():
+            if "dof_violation_fraction" in m:
+                dof.setdefault(s, []).append(m)
     if dof:
         lines.append("## DOF-limit violations of the solver output")
         lines.append("")
         lines.append("Each limited bone's rotation re-measured from the solved motion and decomposed into the "
                      "thesis's ASF angles (core.limits); a bone-frame violates when an angle is more than 0.5° "
-                     "outside its range.")
+                     "outside its range. *Applied*: the limits the solver clamped to (Table 1 measured from "
+                     "the subject's neutral); *Table 1 from the T-pose*: the table as printed.")
         lines.append("")
-        per_stage: dict[str, list[tuple[float, float]]] = {}
-        for s, v, mx in dof:
-            per_stage.setdefault(s, []).append((v, mx))
-        lines.append(table(["stage", "violating share of bone-frames", "largest excess (°)", "clips"],
-                           [[s.split(":", 1)[1], fmt(np.mean([a for a, _ in v]), "{:.4f}"),
-                             fmt(np.nanmax([b for _, b in v]), "{:.2f}"), str(len(v))]
-                            for s, v in per_stage.items()]))
+        rows = []
+        for s, ms in dof.items():
+            worst = sorted({b for m in ms for b in m.get("dof_worst_bones", [])})
+            rows.append([s.split(":", 1)[1], fmt(np.mean([m["dof_violation_fraction"] for m in ms]), "{:.4f}"),
+                         fmt(np.nanmax([m.get("dof_violation_max_deg", np.nan) for m in ms]), "{:.2f}"),
+                         fmt(np.mean([m.get("dof_table_violation_fraction", np.nan) for m in ms]), "{:.4f}"),
+                         fmt(np.nanmax([m.get("dof_table_violation_max_deg", np.nan) for m in ms]), "{:.1f}"),
+                         ", ".join(worst) or "–", str(len(ms))])
+        lines.append(table(["stage", "applied: violating share", "applied: largest excess (°)",
+                            "Table 1 from T-pose: share", "Table 1: largest excess (°)",
+                            "bones outside the applied limits", "clips"], rows))
         lines.append("")
 
     for title, key in (("Plots", None),):

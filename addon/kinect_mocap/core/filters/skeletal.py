@@ -165,20 +165,16 @@ class SkeletalFilter(JointFilter):
         self._length_tolerance = np.where(
             known, np.maximum(self.bone_tolerance * 1.4826 * mad, self.bone_floor), np.inf)
 
-    def _breaks_bones(self, z: np.ndarray, seen: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        """(15,) bool: the joint's measurement breaks a fitted segment length, measured against the
-        other end's reference (its filtered estimate when accepted this frame, else its sample)."""
-        a, b = self._a, self._b
-        la = np.sqrt(((z[a] - reference[b]) ** 2).sum(axis=1))
-        lb = np.sqrt(((z[b] - reference[a]) ** 2).sum(axis=1))
-        both = seen[a] & seen[b]
+    def _breaks_bones(self, z: np.ndarray, seen: np.ndarray) -> np.ndarray:
+        """(15,) bool: a segment of the joint, measured end to end this frame, is off its fitted
+        length (the fit and its tolerance are of measured pairs too, so the noise matches).
+        Measurements, not estimates, at the other end: a smoothed neighbour lags a fast limb."""
+        diff = self._signed_ends @ z
+        length = np.sqrt((diff * diff) @ _ONES3)
+        both = (self._ends @ seen) > 1.5
         # Comparisons with an unknown (NaN) median are False: no evidence, nothing broken.
-        bad_a = both & (np.abs(la - self._length_median) > self._length_tolerance)
-        bad_b = both & (np.abs(lb - self._length_median) > self._length_tolerance)
-        broken = np.zeros(JOINT_COUNT, bool)
-        broken[a[bad_a]] = True
-        broken[b[bad_b]] = True
-        return broken
+        bad = both & (np.abs(length - self._length_median) > self._length_tolerance)
+        return (self._ends.T @ bad) > 0.5
 
     # -- one frame -------------------------------------------------------------------------------
     def update(self, t_s, positions_mm, confidence) -> np.ndarray:
@@ -264,7 +260,7 @@ class SkeletalFilter(JointFilter):
             continues = suspect & (self._held_frames > 0)
             moved = continues & ((((z - self._held_last) ** 2) @ _ONES3) > gate2)
             held_frames = np.where(continues, self._held_frames, 0)
-            broke = suspect & self._breaks_bones(z, seen, z)
+            broke = suspect & self._breaks_bones(z, seen)
             broke_bones = np.where(continues & ~moved, self._held_broke_bones | broke, broke)
             lasted = held_frames + 1
             held_for = np.where(held_frames > 0, t - self._held_t, 0.0)

@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 # Perturbation of the parity rays off the dyadic lattice so a ray never runs exactly through a mesh edge
 # or vertex of a mesh whose coordinates happen to be round numbers.
 _RAY_JITTER = np.array([1.2345678e-7, 7.654321e-8, 3.1415926e-8])
+_CENTRE_NUDGE = np.array([0.3719, 0.2683, 0.1571])
 
 
 def triangulate(faces) -> np.ndarray:
@@ -54,8 +55,11 @@ class Normalization:
         if not np.isfinite(extent) or extent <= 0:
             raise ValueError("vertices: the mesh has zero extent (all vertices coincide)")
         scale = (1.0 - 2 * margin) / extent
-        # centred, so the thin axes get the same margin from the faces of the cube
-        shift = 0.5 - 0.5 * (hi - lo) * scale
+        # centred, so the thin axes get the same margin from the faces of the cube, but nudged off the
+        # dyadic planes: a symmetric character's axes would otherwise lie exactly on octree cell edges,
+        # where the four cells around an axis all see diagonal gradients 90 degrees apart and the 120
+        # degree medial test cannot fire
+        shift = 0.5 - 0.5 * (hi - lo) * scale + _CENTRE_NUDGE * margin
         return cls(lo.astype(float), scale, shift)
 
     def to_unit(self, p):

@@ -48,6 +48,10 @@ SHORT_FRACTION = 0.5
 SEPARATION_MIN = 0.08
 SEPARATION_KEEP = 0.25
 FAT_FRACTION = 0.3  # branching joints (pelvis, neck) sit in the trunk: spheres at least this big
+# chains leaving a common joint run together for a little while (the arms and the spine both cross the
+# chest from the neck): sharing up to this fraction of the shorter chain is free, two chains down the
+# same limb share far more
+SHARING_FREE = 0.25
 
 
 class EmbeddingError(ValueError):
@@ -220,7 +224,7 @@ class _Problem:
             mark[vp] = 0
             acc = _accumulate_to_root(mark, pred, vp)
             norm = min(self.length[r], self.length[o])
-            total += acc[vr] / norm
+            total += np.clip(acc[vr] / norm - SHARING_FREE, 0, None)
         return total
 
     # ----------------------------------------------------------------- search
@@ -361,3 +365,9 @@ def restore_joints(graph: SphereGraph, sk: EmbeddingSkeleton, verts: np.ndarray)
         for k in range(3):
             out[chain, k] = np.interp(target, arc, pts[:, k])
     return out
+
+
+def embed_skeleton(vertices, faces, **kwargs):
+    """The whole embedding (``pipeline.embed_skeleton``), importable from here as well."""
+    from .pipeline import embed_skeleton as run
+    return run(vertices, faces, **kwargs)

@@ -48,6 +48,13 @@ class EmbeddedSkeleton:
     def bone_names(self):
         return tuple(b.name for b in J.BONES)
 
+    @property
+    def stats(self) -> dict:
+        """Stage times and the scalar diagnostics, flat (for panels and reports)."""
+        out = {f"{k}_s": v for k, v in self.stage_times.items()}
+        out.update({k: v for k, v in self.diagnostics.items() if isinstance(v, (int, float, str))})
+        return out
+
 
 _AXES = {"X": 0, "Y": 1, "Z": 2}
 

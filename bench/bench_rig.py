@@ -6,10 +6,12 @@
    bones): our attachment and ``parent_set(type='ARMATURE_AUTO')`` on the same mesh and bones in
    this process, best of ``REPEATS`` each; accuracy of both against the ground-truth weights
    (mean L1, dominant bone, influence precision/recall at weight > 0.05); our per-stage times.
-2. The same body subdivided (Blender's Subdivision Surface, applied) to ~53k and ~214k vertices:
+2. Robustness: the body scaled to 0.83 units, with flipped normals, with a loose cube: accuracy
+   and unweighted vertices of both.
+3. The same body subdivided (Blender's Subdivision Surface, applied) to ~53k and ~214k vertices:
    time and peak traced memory of ours (the largest on a simplified copy) vs Blender's.
-3. When the embedding (rig/embed.py) is present: embedding time and joint placement error against
-   the ground truth in % of height, on MakeHuman and Pinocchio's own demo character.
+4. Auto-Rig end to end on MakeHuman and Pinocchio's demo character (embedding + attachment), our
+   attachment vs Blender's on the embedded skeleton, joint placement error vs the ground truth.
 """
 from __future__ import annotations
 
@@ -83,6 +85,65 @@ def makehuman_attachment(report) -> None:
                    note=f"dominant agreement {e['dominant_agreement']:.3f}; default c = 4")
 
 
+def robustness(report) -> None:
+    """The same body and skeleton, altered the ways issue 4 lists: scaled to 0.83 units tall,
+    normals flipped, a loose cube beside the body. Accuracy of both on the body's vertices."""
+    import bmesh
+    import bpy
+    from mathutils import Matrix
+    from kinect_mocap.blender import rig_io
+    from kinect_mocap.rig import accuracy, attach
+
+    gt = accuracy.load_makehuman(MAKEHUMAN)
+
+    def scaled(obj, arm):
+        obj.scale = arm.scale = (0.05, 0.05, 0.05)
+
+    def flipped(obj, arm):
+        obj.data.flip_normals()
+
+    def island(obj, arm):
+        bm = bmesh.new()
+        bm.from_mesh(obj.data)
+        bmesh.ops.create_cube(bm, size=1.0, matrix=Matrix.Translation((6.0, 0.0, 0.0)))
+        bm.to_mesh(obj.data)
+        bm.free()
+
+    for label, change in (("scaled to 0.83 units", scaled), ("normals flipped", flipped),
+                          ("loose cube beside the body", island)):
+        obj, arm = _scene_with_truth(bpy, gt)
+        change(obj, arm)
+        bpy.context.view_layer.update()
+        v, tris = rig_io.mesh_arrays(obj)
+        names, heads, tails = rig_io.deform_bones(arm)
+        truth = gt.weights[:, [gt.bone_names.index(n) for n in names]]
+        ours = attach.attach(v, tris, heads, tails, names).dense()
+        with _quiet():
+            theirs, _, error = rig_io.blender_auto_weights(obj, arm, names)
+        n = len(truth)
+        e_o = accuracy.weight_errors(ours[:n], truth)
+        e_b = accuracy.weight_errors(theirs[:n], truth)
+        report.add(f"robustness, {label}: mean L1", e_o["mean_l1"], "", "Blender Automatic Weights",
+                   e_b["mean_l1"], "lower",
+                   f"unweighted vertices: ours {int((ours.sum(1) == 0).sum())}, Blender "
+                   f"{int((theirs.sum(1) == 0).sum())} of {len(v)}" + (f"; Blender: {error}" if error else ""))
+
+
+class _quiet:
+    """Blender prints its bone-heat warning straight to fd 1."""
+    def __enter__(self):
+        import os
+        import sys
+        sys.stdout.flush()
+        self.saved = os.dup(1)
+        os.dup2(2, 1)
+
+    def __exit__(self, *exc):
+        import os
+        os.dup2(self.saved, 1)
+        os.close(self.saved)
+
+
 def _subdivided(bpy, obj, levels):
     mod = obj.modifiers.new("subdiv", 'SUBSURF')
     mod.levels = levels
@@ -119,35 +180,54 @@ def large_meshes(report) -> None:
                    better="lower", note="tracemalloc peak (numpy/scipy allocations)")
 
 
-def embedding(report) -> None:
+def full_rig(report) -> None:
+    """Auto-Rig end to end (embedding + attachment, as the operator runs it) on the MakeHuman body
+    and on Pinocchio's demo character, then Blender's Automatic Weights on the embedded skeleton."""
+    import bpy
     from kinect_mocap.blender import ops_rig
+    from kinect_mocap.rig import accuracy
     why = ops_rig.embedding_available()
     if why:
-        report.skip("embedding", why)
+        report.skip("auto-rig", why)
         return
-    from kinect_mocap.rig import accuracy
     gt = accuracy.load_makehuman(MAKEHUMAN)
-    from kinect_mocap.rig.mesh import triangulate
-    # embedding works in Blender axes: OBJ (x, y, z) Y-up -> (x, -z, y)
-    to_blender = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float)
-    tris, _ = triangulate(gt.faces)
-    t0 = time.perf_counter()
-    (joints_xyz, _, _), stats = ops_rig.embed(gt.vertices @ to_blender.T, tris)
-    seconds = time.perf_counter() - t0
-    truth = accuracy.capture_joints_from_truth(gt) @ to_blender.T
-    err = accuracy.joint_errors(joints_xyz, truth, gt.height)
-    report.add("embedding time (MakeHuman)", seconds, "s", better="lower",
-               note=", ".join(f"{k} {v:.2f}" for k, v in stats.items() if isinstance(v, float)))
-    report.add("joint error mean (MakeHuman)", err["mean_percent"], "% height", better="lower")
-    report.add("joint error max (MakeHuman)", err["max_percent"], "% height", better="lower",
-               note="worst: " + max(err["per_joint_percent"], key=err["per_joint_percent"].get))
-    if PINOCCHIO.exists():
-        v, faces = accuracy.read_obj(PINOCCHIO)
-        tris, _ = triangulate(faces)
-        t0 = time.perf_counter()
-        ops_rig.embed(v @ to_blender.T, tris)
-        report.add("embedding time (Pinocchio test.obj)", time.perf_counter() - t0, "s", better="lower",
-                   note=f"{len(v)} vertices")
+    for label, path in (("MakeHuman", MAKEHUMAN / "derived" / "base_body_only.obj"),
+                        ("Pinocchio test.obj", PINOCCHIO)):
+        if not path.exists():
+            report.skip(f"auto-rig {label}", f"{path} not available")
+            continue
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        with _quiet():
+            bpy.ops.wm.obj_import(filepath=str(path))
+        obj = bpy.context.selected_objects[0]
+        try:
+            arm, result = ops_rig.auto_rig(bpy.context, [obj])
+        except ops_rig.RigError as exc:
+            report.skip(f"auto-rig {label}", str(exc))
+            continue
+        w = result.weights[obj.name]
+        stats = result.embedding_stats
+        stage = {k: v for k, v in stats.items() if k.endswith("_s") and isinstance(v, float)}
+        note = f"{len(obj.data.vertices)} vertices; " + ", ".join(f"{k[:-2]} {v:.2f} s" for k, v in stage.items())
+        report.add(f"auto-rig {label}: embedding", result.timings["embedding"], "s", better="lower", note=note)
+        report.add(f"auto-rig {label}: attachment", w.stats["seconds"], "s", better="lower",
+                   note=f"18 capture bones; vertices without weight: {int((w.matrix.getnnz(axis=1) == 0).sum())}")
+        with _quiet():
+            figures = ops_rig.compare_with_blender(bpy.context, obj, arm, ours=w)
+        report.add(f"auto-rig {label}: attachment vs Blender", figures["ours_seconds"], "s",
+                   "Blender Automatic Weights", figures["blender_seconds"], "lower",
+                   f"same embedded skeleton; mean difference {figures['mean_difference']:.3f}, same "
+                   f"dominant bone {100 * figures['dominant_agreement']:.1f}%, Blender unweighted "
+                   f"{figures['blender_unweighted']}")
+        if label == "MakeHuman":
+            m = np.array(obj.matrix_world)
+            truth = accuracy.capture_joints_from_truth(gt) @ m[:3, :3].T + m[:3, 3]
+            err = accuracy.joint_errors(result.joints, truth, gt.height)
+            worst = max(err["per_joint_percent"], key=err["per_joint_percent"].get)
+            report.add("joint placement error mean (MakeHuman)", err["mean_percent"], "% height",
+                       better="lower", note="vs the game_engine rig's joints (accuracy.GAME_ENGINE_JOINTS)")
+            report.add("joint placement error max (MakeHuman)", err["max_percent"], "% height",
+                       better="lower", note=f"worst {worst}")
 
 
 def run(report) -> None:
@@ -155,8 +235,9 @@ def run(report) -> None:
         report.skip("rigging", f"{MAKEHUMAN} not available")
         return
     makehuman_attachment(report)
+    robustness(report)
     large_meshes(report)
-    embedding(report)
+    full_rig(report)
 
 
 if __name__ == "__main__":

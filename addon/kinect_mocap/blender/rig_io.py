@@ -166,6 +166,9 @@ def blender_auto_weights(mesh_obj, arm_obj, names) -> tuple[np.ndarray, float, s
             error = str(exc).strip()
         seconds = time.perf_counter() - t0
         w = read_weights(copy, names)
+        # Blender reports a failed solve as a warning on the console only; name it here
+        if error is None and len(w) and not (w.sum(1) > 0).any():
+            error = "Bone Heat Weighting failed: every vertex left unweighted"
     finally:
         bpy.data.objects.remove(copy, do_unlink=True)
         if data.users == 0:

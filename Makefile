@@ -45,6 +45,7 @@ $(SCIPY_WHEEL):
 
 addon: setup $(SCIPY_WHEEL)
 	mkdir -p dist
+	rm -f dist/kinect_mocap-*.zip
 	$(PY) $(BLENDER_EXT) build --source-dir addon/kinect_mocap --output-dir dist
 	$(PY) $(BLENDER_EXT) validate dist/kinect_mocap-*.zip
 

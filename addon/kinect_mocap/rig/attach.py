@@ -41,7 +41,6 @@ VERTEX_CHUNK = 8192
 # One crossing is a bone end poking through the skin (artist rigs do it at toes and skull);
 # two are a gap of air between the vertex and the bone.
 ALLOWED_CROSSINGS = 1
-HIDDEN_WEIGHT = 0.0
 BLENDER_PRUNE = "blender"  # Blender's ramp: < 0.025 dropped, 0.025..0.05 ramped to 0..0.05
 
 
@@ -293,16 +292,9 @@ def attach(vertices, faces, bone_heads, bone_tails, bone_names, *, c: float = DE
     stats["islands_without_visible_bone"] = int(len(np.unique(comp[blind])))
     stats["vertices_without_visible_bone"] = int((~np.isfinite(dmin)).sum())
 
-    if HIDDEN_WEIGHT > 0:
-        hidden = ~np.isfinite(dmin)
-        source[hidden] = cand_d[hidden] <= cand_d[hidden, :1] * (1 + TIE) + 1e-12
-        dmin[hidden] = cand_d[hidden, 0]
-        hidden_scale = np.where(hidden, HIDDEN_WEIGHT, 1.0)
-    else:
-        hidden_scale = 1.0
     k = source.sum(1)
     d = np.maximum(np.where(np.isfinite(dmin), dmin, 1.0), MIN_DISTANCE)
-    heat = np.where(k > 0, k * c / d ** 2, 0.0) * hidden_scale
+    heat = np.where(k > 0, k * c / d ** 2, 0.0)
     mean_area = lap.areas[in_face].mean() if in_face.any() else 1.0
     area = np.where(in_face, np.maximum(lap.areas, 1e-6 * mean_area), mean_area)
     mh = area * heat

@@ -2,9 +2,11 @@
 
 Pinocchio answers with its signed distance field, Blender ray-casts and keeps only hits on
 front-facing triangles, so a mesh with flipped normals (or a hole) changes its answer. Here a segment
-is *blocked* when it crosses any triangle of the surface other than those around its own starting
-vertex — a test that never looks at orientation, so flipped, mixed or missing normals and open
-boundaries give the same answer.
+is *blocked* when it crosses a triangle of the surface other than those around its own starting
+vertex, entering the volume (for faces whose outward side is known: the caller winds them outward
+first, from topology and signed volume, never from the file's normals) or in either direction (for
+faces of a sheet, which has no inside). So flipped, mixed or missing normals and open boundaries give
+the same answer.
 
 Acceleration is a uniform grid of triangle buckets in the mesh's own bounding box (so the test is
 scale-invariant), each segment walking exactly the cells it crosses (a 3-D DDA, Amanatides & Woo
@@ -23,9 +25,15 @@ MAX_CELLS = 6_000_000
 
 
 class SegmentTester:
-    def __init__(self, vertices, faces, resolution: int | None = None):
+    def __init__(self, vertices, faces, resolution: int | None = None, outward=None):
+        """``outward`` (T,) bool marks faces known to be wound outward (see attach.outward_faces):
+        on those only *entering* the volume blocks a segment — leaving it is a bone end poking
+        through the skin, as artist rigs do at toes and skull — while any crossing of a face of
+        unknown side (a sheet) blocks."""
         self.vertices = np.asarray(vertices, float)
         self.faces = np.asarray(faces, np.int64)
+        self.outward = (np.zeros(len(self.faces), bool) if outward is None
+                        else np.asarray(outward, bool))
         v = self.vertices
         lo, hi = v.min(0), v.max(0)
         extent = float((hi - lo).max()) or 1.0
@@ -181,6 +189,8 @@ class SegmentTester:
         side_p = sx * nx + sy * ny + sz * nz - self._off[pair_tri]
         dn = dx * nx + dy * ny + dz * nz
         straddle = side_p * (side_p + dn) < 0
+        # going against an outward normal = entering the volume; leaving does not block
+        straddle &= ~self.outward[pair_tri] | (dn < 0)
         keep = np.flatnonzero(straddle)
         pair_seg, pair_tri = pair_seg[keep], pair_tri[keep]
         t = -side_p[keep] / dn[keep]

@@ -139,7 +139,7 @@ def process_track(track: JointTrack, filter_name: str | None = None, limits: boo
 
     _note(progress, "fit", 0.0)
     try:
-        fit = fit_skeleton(on_floor, valid)
+        fit = fit_skeleton(on_floor, valid, floor_height=0.0)  # floor_transform put the floor at z=0
     except ValueError as exc:  # too little of the body was seen to fit bone lengths
         where = track.source or "track"
         after = "" if name == NO_FILTER else f" after the {name!r} filter"
@@ -268,7 +268,10 @@ class LivePipeline:
         valid = np.stack([v for _, v in self._calibration])
         floor = np.asarray(floor_transform(positions, valid, floor_point_m=self.floor_point_m,
                                            floor_normal=self.floor_normal), float)
-        self._use_fit(fit_skeleton(apply_matrix(floor, positions), valid), floor)
+        on_floor = apply_matrix(floor, positions)
+        self._use_fit(fit_skeleton(on_floor, valid, floor_height=0.0), floor)
+        # The limits are measured from this subject's resting angles, as solve_track does offline.
+        self.solver.calibrate_from(on_floor, valid)
         self._calibration.clear()
 
     def push(self, t_s: float, positions_mm, confidence) -> LivePose | None:

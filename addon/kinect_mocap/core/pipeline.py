@@ -63,15 +63,7 @@ def filter_names() -> tuple[str, ...]:
 def filter_descriptions() -> dict[str, str]:
     """name -> one-line description, for --help and the panel's filter menu."""
     from .filters import FILTERS
-    import sys
-    out = {}
-    for name, entry in FILTERS.items():
-        # A filter's own description, else its class docstring, else its module's (filters are one a file).
-        module = sys.modules.get(getattr(entry, "__module__", ""), None)
-        doc = (getattr(entry, "description", None) or getattr(entry, "__doc__", None)
-               or getattr(module, "__doc__", None) or "")
-        paragraph = " ".join(doc.strip().split("\n\n")[0].replace("``", "").split())
-        out[name] = paragraph.split(". ")[0].rstrip(".") if paragraph else name
+    out = {name: " ".join(spec.description.split()).rstrip(".") for name, spec in FILTERS.items()}
     out.setdefault(NO_FILTER, "No filtering: the raw measured joints")
     return out
 

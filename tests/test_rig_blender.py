@@ -323,3 +323,58 @@ def build_truth_armature(bpy, gt, matrix_world):
     for name, deforms in zip(gt.bone_names, gt.deforming()):
         data.bones[name].use_deform = bool(deforms)
     return arm
+
+
+@pytest.mark.slow
+def test_makehuman_scaled_flipped_or_with_a_prop_keeps_our_weights(blender):
+    """Issue 4's failure cases of Blender's bone heat, measured in the same run: ours is unchanged
+    (scale, units, normal orientation, loose islands) and at least as close to the truth."""
+    import bmesh
+    from mathutils import Matrix
+    bpy = blender
+    from conftest import shared_path
+    from kinect_mocap.blender import rig_io
+    from kinect_mocap.rig import accuracy, attach
+    root = shared_path("meshes", "makehuman_mpfb2")
+    gt = accuracy.load_makehuman(root)
+
+    def scaled(obj, arm):
+        obj.scale = arm.scale = (0.05, 0.05, 0.05)
+
+    def flipped(obj, arm):
+        obj.data.flip_normals()
+
+    def prop(obj, arm):
+        bm = bmesh.new()
+        bm.from_mesh(obj.data)
+        bmesh.ops.create_cube(bm, size=1.0, matrix=Matrix.Translation((6.0, 0.0, 0.0)))
+        bm.to_mesh(obj.data)
+        bm.free()
+
+    reference = None
+    for change in (None, scaled, flipped, prop):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        bpy.ops.wm.obj_import(filepath=str(root / "derived" / "base_body_only.obj"))
+        obj = bpy.context.selected_objects[0]
+        arm = build_truth_armature(bpy, gt, np.array(obj.matrix_world))
+        if change is not None:
+            change(obj, arm)
+        bpy.context.view_layer.update()
+        v, tris = rig_io.mesh_arrays(obj)
+        names, heads, tails = rig_io.deform_bones(arm)
+        ours = attach.attach(v, tris, heads, tails, names).dense()
+        assert (ours.sum(1) > 0).all()
+        body = ours[:accuracy.BODY_VERTICES]
+        if reference is None:
+            reference = body
+        else:
+            # float32 mesh data: a grazing segment may flip, so compare in bulk, not per entry
+            assert np.abs(body - reference).sum(1).mean() < 1e-3, change.__name__
+            assert (body.argmax(1) == reference.argmax(1)).mean() > 0.999, change.__name__
+        theirs, _, error = rig_io.blender_auto_weights(obj, arm, names)
+        truth = gt.weights[:, [gt.bone_names.index(n) for n in names]]
+        e_ours = accuracy.weight_errors(body, truth)
+        e_blender = accuracy.weight_errors(theirs[:accuracy.BODY_VERTICES], truth)
+        print(getattr(change, "__name__", "plain"), e_ours["mean_l1"], e_blender["mean_l1"],
+              int((theirs.sum(1) == 0).sum()), error)
+        assert e_ours["mean_l1"] <= e_blender["mean_l1"] + 1e-9

@@ -99,6 +99,38 @@ def test_replace_weights_operator_skins_the_figure(rigged_figure):
     assert (posed_len < 3 * rest_len + 1e-3).all()
 
 
+def test_figure_driven_by_a_real_take_does_not_tear(rigged_figure):
+    """A real Kinect recording through the foundation pipeline, retargeted onto the skinned figure's
+    own rest pose: every vertex follows a bone and no edge stretches beyond what the pose explains."""
+    bpy, obj, arm = rigged_figure
+    from conftest import shared_path
+    from kinect_mocap.blender import apply, rig_io
+    from kinect_mocap.core import joints, pipeline
+    assert bpy.ops.kinect_mocap.replace_weights() == {'FINISHED'}
+    processed = pipeline.process_track(pipeline.load_input(
+        shared_path("kinect", "msrc12", "P2_2_1_p05.csv")))       # G1: lift outstretched arms
+    fit = rig_io.capture_fit(capsule_figure()[2])
+    motion = pipeline.retarget_motion(processed.fit, processed.motion, fit.rest_heads, fit.rest_frames)
+    names = [b.name for b in joints.BONES]
+    w = rig_io.read_weights(obj, names)
+    assert (w.sum(1) > 0.999).all()
+    rest = _evaluated_positions(bpy, obj)
+    e = np.array([ed.vertices[:] for ed in obj.data.edges])
+    rest_len = np.linalg.norm(rest[e[:, 0]] - rest[e[:, 1]], axis=1)
+    worst_stretch, moved = 0.0, 0.0
+    for frame in range(0, len(motion.local_quats), 40):
+        apply.apply_frame(arm, motion.local_quats[frame], motion.root_location[frame], motion.bone_names)
+        bpy.context.view_layer.update()
+        posed = _evaluated_positions(bpy, obj)
+        assert np.isfinite(posed).all()
+        posed_len = np.linalg.norm(posed[e[:, 0]] - posed[e[:, 1]], axis=1)
+        worst_stretch = max(worst_stretch, float((posed_len / np.maximum(rest_len, 1e-9)).max()))
+        moved = max(moved, float(np.linalg.norm(posed - rest, axis=1).max()))
+    print(f"moved {moved:.3f} m, worst edge stretch {worst_stretch:.2f}x")
+    assert moved > 0.2                 # the arms really went up
+    assert worst_stretch < 3.0         # linear blend skinning folds at joints, it does not tear
+
+
 def test_failure_leaves_existing_weights_untouched(blender):
     bpy = blender
     ops_rig = _register(bpy)

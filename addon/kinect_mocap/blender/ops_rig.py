@@ -182,6 +182,9 @@ def _store_figures(obj, figures: dict, prefix=RIG_PREFIX) -> None:
 
 
 def write_weights(mesh_obj, arm_obj, w: attach_mod.Weights) -> None:
+    if w.matrix.shape[0] != len(mesh_obj.data.vertices):
+        raise RigError(f"mesh {mesh_obj.name!r} changed while its weights were computed "
+                       f"({w.matrix.shape[0]} vertices then, {len(mesh_obj.data.vertices)} now); run again")
     rig_io.write_weights(mesh_obj, w.names, w.matrix)
     rig_io.bind(mesh_obj, arm_obj)
     _store_figures(mesh_obj, {
@@ -196,6 +199,10 @@ def write_weights(mesh_obj, arm_obj, w: attach_mod.Weights) -> None:
 
 def write_auto_rig(context, result: Result) -> bpy.types.Object:
     from .armature import build_armature
+    for name, w in result.weights.items():
+        obj = bpy.data.objects.get(name)
+        if obj is None or w.matrix.shape[0] != len(obj.data.vertices):
+            raise RigError(f"mesh {name!r} was removed or changed while the rig was computed; run again")
     fit = rig_io.capture_fit(result.joints, result.heads, result.tails)
     created = None
     try:
@@ -362,8 +369,9 @@ class _RigOperator:
         worker = self._worker
         if event.type == 'ESC':
             worker.cancelled = True
+            return {'RUNNING_MODAL'}
         if event.type != 'TIMER':
-            return {'RUNNING_MODAL'} if not worker.cancelled else {'RUNNING_MODAL'}
+            return {'PASS_THROUGH'}       # the viewport stays usable while the worker computes
         context.window_manager.progress_update(100 * worker.fraction)
         context.workspace.status_text_set(f"{self.bl_label}: {worker.message} (Esc to cancel)")
         if not worker.done:

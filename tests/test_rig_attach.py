@@ -105,6 +105,28 @@ def test_segment_visibility_ignores_orientation(figure):
         assert blocked.tolist() == [False, True, True]
 
 
+def test_thin_folds_do_not_block_but_gaps_do():
+    # two parallel squares 1 mm apart (the slit between two toes) and one 5 cm further on
+    sq = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
+    v = np.vstack([sq + [0, 0, 0.1], sq + [0, 0, 0.101], sq + [0, 0, 0.151]])
+    f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7], [8, 9, 10], [8, 10, 11]])
+    start = [0.1, 0.2, 0.0]
+
+    def crossings(tester, end):
+        return next(k for k in range(5) if not tester.blocked([start], [end], allowed_crossings=k)[0])
+
+    for tol, expected in ((0.0, [2, 3]), (0.003, [0, 1])):
+        tester = visibility.SegmentTester(v, f, fold_tolerance=tol)
+        assert [crossings(tester, [0.1, 0.2, z]) for z in (0.12, 0.2)] == expected, tol
+    # a crossing right at the start is a crease the vertex sits in, not a wall
+    crease = [0.1, 0.2, 0.1005]
+    for tol, expected in ((0.0, [1, 2]), (0.003, [0, 1])):
+        tester = visibility.SegmentTester(v, f, fold_tolerance=tol)
+        got = [next(k for k in range(5) if not tester.blocked([crease], [[0.1, 0.2, z]], allowed_crossings=k)[0])
+               for z in (0.12, 0.2)]
+        assert got == expected, tol
+
+
 # --- attachment --------------------------------------------------------------------------------
 def test_capsule_weights_are_a_partition_of_unity(figure, figure_weights):
     v, *_ = figure

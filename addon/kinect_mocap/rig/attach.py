@@ -41,6 +41,9 @@ VERTEX_CHUNK = 8192
 # One crossing is a bone end poking through the skin (artist rigs do it at toes and skull);
 # two are a gap of air between the vertex and the bone.
 ALLOWED_CROSSINGS = 1
+# Folds of the surface thinner than Pinocchio's tau (its distance field's accuracy, in unit-cube
+# units) do not hide a bone: eyelids, lips, the slits between toes and fingers.
+FOLD_TOLERANCE = 0.003
 BLENDER_PRUNE = "blender"  # Blender's ramp: < 0.025 dropped, 0.025..0.05 ramped to 0..0.05
 
 
@@ -275,7 +278,7 @@ def attach(vertices, faces, bone_heads, bone_tails, bone_names, *, c: float = DE
     cand_idx, cand_d = _nearest_bones(wv, normals, h_unit, t_unit, n_keep)
     stats["t_nearest_bones"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    tester = SegmentTester(wv, wfaces)
+    tester = SegmentTester(wv, wfaces, fold_tolerance=FOLD_TOLERANCE)
     source, dmin = _heat_sources(wv, h_unit, t_unit, cand_idx, cand_d, tester, check,
                                  search_visible)
     stats["t_visibility"] = time.perf_counter() - t0

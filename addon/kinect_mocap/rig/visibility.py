@@ -25,15 +25,18 @@ MAX_CELLS = 6_000_000
 
 
 class SegmentTester:
-    def __init__(self, vertices, faces, resolution: int | None = None, outward=None):
+    def __init__(self, vertices, faces, resolution: int | None = None, outward=None,
+                 fold_tolerance: float = 0.0):
         """``outward`` (T,) bool marks faces known to be wound outward (see attach.outward_faces):
         on those only *entering* the volume blocks a segment — leaving it is a bone end poking
         through the skin, as artist rigs do at toes and skull — while any crossing of a face of
-        unknown side (a sheet) blocks."""
+        unknown side (a sheet) blocks. ``fold_tolerance`` (in the vertices' units) is the width of
+        fold below which crossings are ignored (see :meth:`_without_folds`)."""
         self.vertices = np.asarray(vertices, float)
         self.faces = np.asarray(faces, np.int64)
         self.outward = (np.zeros(len(self.faces), bool) if outward is None
                         else np.asarray(outward, bool))
+        self.fold_tolerance = float(fold_tolerance)
         v = self.vertices
         lo, hi = v.min(0), v.max(0)
         extent = float((hi - lo).max()) or 1.0
@@ -137,6 +140,30 @@ class SegmentTester:
             first = sl.stop
         return out
 
+    def _without_folds(self, seg_hit, dist_hit):
+        """Drop the crossings that only trace a thin fold of the surface: one closer than the
+        tolerance to the segment's start (a vertex in a crease), and pairs of successive crossings
+        closer than the tolerance to each other (out of an eyelid and back in, across the slit
+        between two toes). Pinocchio's distance-field test has the same slack: its field is exact
+        to tau, so gaps thinner than that are inside for it."""
+        tol = self.fold_tolerance
+        order = np.lexsort((dist_hit, seg_hit))
+        seg_hit, dist_hit = seg_hit[order], dist_hit[order]
+        n = len(seg_hit)
+        first = np.r_[True, seg_hit[1:] != seg_hit[:-1]]
+        keep = ~(first & (dist_hit < tol))
+        # rank among the crossings still kept in the segment, so pairs are (0,1), (2,3), ...
+        seg_start = np.maximum.accumulate(np.where(first, np.arange(n), 0))
+        kept_before = np.cumsum(keep) - keep
+        rank = kept_before - kept_before[seg_start] - 0
+        nxt = np.r_[np.arange(1, n), n - 1]
+        same_next = np.r_[seg_hit[1:] == seg_hit[:-1], False]
+        gap = np.r_[dist_hit[1:] - dist_hit[:-1], np.inf]
+        fold = keep & same_next & keep[nxt] & (gap < tol) & (rank % 2 == 0)
+        keep[fold] = False
+        keep[nxt[fold]] = False
+        return seg_hit[keep]
+
     def _walk(self, starts, ends):
         """(segment, cell) pairs of every grid cell each segment passes through."""
         m = len(starts)
@@ -210,8 +237,11 @@ class SegmentTester:
         bw = i00 * d21 - i01 * d20
         hit = good & (bv >= 0) & (bw >= 0) & (bv + bw <= 1)
         # a triangle reached from two buckets is one crossing
-        key = np.unique(pair_seg[hit] * len(self.faces) + pair_tri[hit])
-        return np.bincount(key // len(self.faces), minlength=m)
+        key, first = np.unique(pair_seg[hit] * len(self.faces) + pair_tri[hit], return_index=True)
+        seg_hit = key // len(self.faces)
+        if self.fold_tolerance > 0 and len(seg_hit):
+            seg_hit = self._without_folds(seg_hit, t[hit][first] * np.linalg.norm(d[seg_hit], axis=1))
+        return np.bincount(seg_hit, minlength=m)
 
 
 def segment_hits_triangle(p, q, a, b, c) -> np.ndarray:

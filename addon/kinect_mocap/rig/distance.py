@@ -316,6 +316,7 @@ def _trilinear_weights(local: np.ndarray) -> np.ndarray:
 
 
 _LATTICE_WEIGHTS = _trilinear_weights(_LATTICE / 2.0)
+_CENTRE_WEIGHTS = _trilinear_weights((_CORNERS * 2 + 1) / 4.0)
 
 
 @dataclass
@@ -441,7 +442,7 @@ class _ValueCache:
 
 
 def build_distance_field(vertices, faces, tau: float = 0.003, max_depth: int = 8, min_depth: int = 3,
-                         surface_depth: int = 5, refine_outside: bool = False,
+                         surface_depth: int = 5, refine_outside: bool = False, check_centres: bool = True,
                          normalization: Normalization | None = None) -> DistanceField:
     """Octree signed distance field of a triangle mesh, in the unit cube the mesh is scaled into.
 
@@ -486,6 +487,16 @@ def build_distance_field(vertices, faces, tau: float = 0.003, max_depth: int = 8
         half_diag = 0.5 * np.sqrt(3) * cell
         near_surface = np.abs(lat).min(1) < half_diag
         split = (err > tau) | (depth < min_depth) | (near_surface & (depth < surface_depth))
+        if check_centres:
+            # the lattice points all lie on the children's corners, where a ridge of the field (the medial
+            # surface) running between them is invisible; the children's centres see it
+            todo = np.flatnonzero(~split & (lat.max(1) < 0))
+            if len(todo):
+                centres = (origins[todo, None, :] + (_CORNERS[None] * 2 + 1) * (size / 4)) / res
+                exact_c = exact(centres.reshape(-1, 3)).reshape(len(todo), 8)
+                cache.evaluations += exact_c.size
+                interp_c = corners[todo] @ _CENTRE_WEIGHTS.T
+                split[todo] = np.abs(exact_c - interp_c).max(1) > tau
         if not refine_outside:
             split &= (lat.min(1) < half_diag) | (depth < min_depth)
         keep = ~split

@@ -36,6 +36,7 @@ DEFAULT_C = 4.0
 TIE = 1e-4                 # bones within this relative distance of the nearest count as equidistant
 CANDIDATE_BONES = 8        # nearest bones tried, in order, when looking for a visible one
 MIN_DISTANCE = 1e-6        # in unit-cube units: a vertex lying on a bone
+SOLVE_FLOOR = 1e-5               # solved weights below this are zero (far below any pruning)
 SINGLE_PRECISION_ABOVE = 30_000   # vertices beyond which the heat system is factored in float32
 VERTEX_CHUNK = 8192
 # One crossing is a bone end poking through the skin (artist rigs do it at toes and skull);
@@ -327,7 +328,9 @@ def attach(vertices, faces, bone_heads, bone_tails, bone_names, *, c: float = DE
 
     t0 = time.perf_counter()
     n_bones = len(names)
-    w = np.zeros((n, n_bones), np.float32)
+    # Columns are kept sparse as they are solved (entries above SOLVE_FLOOR), so memory grows with
+    # the weights a skin really has, not with vertices x bones.
+    rows_out, cols_out, vals_out = [], [], []
     dtype = system.dtype
     for j in range(n_bones):
         # one right-hand side at a time: SuperLU's multi-RHS solve is slower than the loop
@@ -337,31 +340,39 @@ def attach(vertices, faces, bone_heads, bone_tails, bone_names, *, c: float = DE
         col = rhs[:, j]
         if col.nnz == 0:
             continue
-        b = np.asarray(col.toarray(), dtype).ravel()
-        w[:, j] = np.clip(lu.solve(b), 0.0, 1.0)
+        x = lu.solve(np.asarray(col.toarray(), dtype).ravel())
+        keep = np.flatnonzero(x > SOLVE_FLOOR)
+        rows_out.append(keep)
+        cols_out.append(np.full(len(keep), j, np.int64))
+        vals_out.append(np.minimum(x[keep], 1.0).astype(np.float32))
     stats["t_solve"] = time.perf_counter() - t0
 
-    w = _normalise(w)
-    w = _normalise(_prune(w, prune), fallback=w)
-    matrix = sp.csr_matrix(w.astype(np.float32))
+    raw = sp.csr_matrix((np.concatenate(vals_out), (np.concatenate(rows_out), np.concatenate(cols_out))),
+                        shape=(n, n_bones), dtype=np.float32)
+    raw = _normalise_rows(raw)
+    pruned = raw.copy()
+    pruned.data = _prune(pruned.data, prune).astype(np.float32)
+    pruned.eliminate_zeros()
+    matrix = _normalise_rows(pruned, fallback=raw)
     matrix = matrix[welded_of].tocsr()
     stats["seconds"] = time.perf_counter() - t_start
     report(1.0, "skin attached")
     return Weights(names, matrix, stats)
 
 
-def _normalise(w: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
-    s = w.sum(1, keepdims=True)
-    empty = s[:, 0] <= 0
-    if empty.any():
-        # A row pruned to nothing keeps its strongest bone rather than no influence at all.
-        src = fallback if fallback is not None else w
-        w = w.copy()
-        best = np.argmax(src[empty], axis=1)
-        w[empty] = 0.0
-        w[np.flatnonzero(empty), best] = 1.0
-        s = w.sum(1, keepdims=True)
-    return w / s
+def _normalise_rows(m: sp.csr_matrix, fallback: sp.csr_matrix | None = None) -> sp.csr_matrix:
+    """Rows scaled to sum 1; a row left empty (pruned to nothing) keeps its strongest bone of
+    ``fallback`` at weight 1 rather than no influence at all."""
+    m = m.tocsr(copy=True)
+    s = np.asarray(m.sum(axis=1)).ravel()
+    empty = np.flatnonzero(s <= 0)
+    if len(empty):
+        src = fallback if fallback is not None else m
+        best = np.asarray(src[empty].argmax(axis=1)).ravel()
+        m = (m + sp.csr_matrix((np.ones(len(empty), np.float32), (empty, best)), shape=m.shape)).tocsr()
+        s = np.asarray(m.sum(axis=1)).ravel()
+    m.data = (m.data / np.repeat(s, np.diff(m.indptr))).astype(np.float32)
+    return m
 
 
 def check_mesh(vertices, faces) -> None:

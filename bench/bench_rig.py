@@ -158,7 +158,7 @@ def large_meshes(report) -> None:
     from kinect_mocap.rig import accuracy, attach
 
     gt = accuracy.load_makehuman(MAKEHUMAN)
-    for levels, simplify in ((1, None), (2, 60_000)):
+    for levels, simplify in ((1, None), (2, None), (2, 60_000)):
         obj, arm = _scene_with_truth(bpy, gt)
         _subdivided(bpy, obj, levels)
         v, tris = rig_io.mesh_arrays(obj)
@@ -166,18 +166,22 @@ def large_meshes(report) -> None:
         t0 = time.perf_counter()
         w = attach.attach(v, tris, heads, tails, names, simplify_to=simplify)
         ours_s = time.perf_counter() - t0
-        # memory in a second run: tracing slows numpy several-fold, so it is not timed
-        tracemalloc.start()
-        attach.attach(v, tris, heads, tails, names, simplify_to=simplify)
-        peak = tracemalloc.get_traced_memory()[1]
-        tracemalloc.stop()
+        peak = None
+        if len(v) < 100_000 or simplify:
+            # memory in a second run: tracing slows numpy several-fold, so it is not timed
+            tracemalloc.start()
+            attach.attach(v, tris, heads, tails, names, simplify_to=simplify)
+            peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
         _, blender_s, error = rig_io.blender_auto_weights(obj, arm, names)
         how = f"on a {w.stats['simplified_to']}-vertex copy" if simplify else "full mesh"
-        report.add(f"attachment {len(v) // 1000}k vertices", ours_s, "s", "Blender Automatic Weights",
+        label = f"attachment {len(v) // 1000}k vertices" + (" (simplified copy)" if simplify else "")
+        report.add(label, ours_s, "s", "Blender Automatic Weights",
                    blender_s, "lower", f"{how}; every vertex weighted: "
                    f"{bool((w.matrix.getnnz(axis=1) > 0).all())}" + (f"; Blender: {error}" if error else ""))
-        report.add(f"attachment {len(v) // 1000}k vertices peak memory", peak / 2**20, "MiB",
-                   better="lower", note="tracemalloc peak (numpy/scipy allocations)")
+        if peak is not None:
+            report.add(label + " peak memory", peak / 2**20, "MiB",
+                       better="lower", note="tracemalloc peak (numpy/scipy allocations)")
 
 
 def full_rig(report) -> None:

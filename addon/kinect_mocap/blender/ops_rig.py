@@ -34,7 +34,7 @@ class RigError(Exception):
 class Settings:
     c: float = attach_mod.DEFAULT_C
     prune: float = 0.01
-    simplify_above: int = 200_000      # welded vertices beyond which attachment uses a copy
+    simplify_above: int = 300_000      # vertices beyond which attachment runs on a copy
     simplify_to: int = 60_000
 
 
@@ -327,7 +327,7 @@ class _RigOperator:
                      description="c in H = c/d²: larger gives sharper transitions between bones")
     prune: FloatProperty(name="Prune below", default=0.01, min=0.0, max=0.2,
                          description="weights below this are dropped and the rest renormalised")
-    simplify_above: IntProperty(name="Simplify above", default=200_000, min=1000,
+    simplify_above: IntProperty(name="Simplify above", default=300_000, min=1000,
                                 description="attach on a simplified copy beyond this many vertices")
 
     def settings(self) -> Settings:

@@ -20,7 +20,7 @@ import numpy as np
 # segment parameters this close to either end are not crossings: the start is on the surface, the
 # end is on the bone.
 END_TOLERANCE = 1e-4
-MAX_PAIRS_PER_CHUNK = 1 << 21
+MAX_PAIRS_PER_CHUNK = 1 << 19   # candidate pairs per chunk: ~30 arrays of them live at once
 MAX_CELLS = 6_000_000
 
 

@@ -374,6 +374,7 @@ int main(int argc, char** argv) {
                     std::cref(done));
     if (!server.accept_client(g_stop, error)) {
         end = {g_stop.load() ? km::kExitOk : km::kExitRuntime, g_stop.load() ? "stopped before a client connected" : error, false};
+        if (end.code == km::kExitOk) say("%s", end.why);
     } else {
         say("client connected; streaming from %s", src.source_name());
         const OniVideoMode mode = src.depth_mode();

@@ -3,6 +3,9 @@
 #include <dlfcn.h>
 #include <sys/stat.h>
 
+#include <climits>
+#include <cstdlib>
+
 #include "exit_codes.h"
 
 namespace kinect_mocap {
@@ -42,11 +45,19 @@ int load_nite(const std::string& path, NiteApi& api, std::string& error) {
         error = "NiTE2 not found: " + path + " is a directory; give the path of libNiTE2.so itself";
         return kExitNiteNotFound;
     }
-    void* lib = dlopen(path.c_str(), RTLD_NOW | RTLD_LOCAL);
+    // An absolute path: dlopen() searches the library path, not the working directory, for a bare name.
+    char real[PATH_MAX];
+    const std::string file = ::realpath(path.c_str(), real) ? std::string(real) : path;
+    void* lib = dlopen(file.c_str(), RTLD_NOW | RTLD_LOCAL);
     if (lib == nullptr) {
         const char* why = dlerror();
-        error = "NiTE2 could not be loaded from " + path + ": " + (why ? why : "dlopen failed");
-        return kExitNiteNotFound;
+        const std::string reason = why ? why : "dlopen failed";
+        // A file that is not a shared library for this machine (a 32-bit or Windows NiTE2, a text file)
+        // is the wrong ABI; anything else (a dependency such as libOpenNI2.so missing) is "cannot load".
+        const bool not_for_us = reason.find("ELF") != std::string::npos || reason.find("file too short") != std::string::npos;
+        error = (not_for_us ? "NiTE2 ABI mismatch: " + path + " is not a shared library for this machine: "
+                            : "NiTE2 could not be loaded from " + path + ": ") + reason;
+        return not_for_us ? kExitNiteAbi : kExitNiteNotFound;
     }
     api.library = lib;
 

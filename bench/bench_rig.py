@@ -6,8 +6,8 @@
    bones): our attachment and ``parent_set(type='ARMATURE_AUTO')`` on the same mesh and bones in
    this process, best of ``REPEATS`` each; accuracy of both against the ground-truth weights
    (mean L1, dominant bone, influence precision/recall at weight > 0.05); our per-stage times.
-2. Robustness: the body scaled to 0.83 units, with flipped normals, with a loose cube: accuracy
-   and unweighted vertices of both.
+2. Robustness: the body scaled to 0.83 units, with flipped normals, with a loose cube, and the
+   whole base.obj with its helper geometry (154 islands): accuracy and unweighted vertices of both.
 3. The same body subdivided (Blender's Subdivision Surface, applied) to ~53k and ~214k vertices:
    time and peak traced memory of ours (the largest on a simplified copy) vs Blender's.
 4. Auto-Rig end to end on MakeHuman and Pinocchio's demo character (embedding + attachment), our
@@ -144,6 +144,44 @@ class _quiet:
         os.close(self.saved)
 
 
+def helper_geometry(report) -> None:
+    """MakeHuman's whole base.obj (19,158 vertices: the body plus tights, eyes, teeth and 125
+    joint-marker cubes, 154 islands, open boundaries) on the ground-truth skeleton, scored against
+    the ground-truth weights of all its vertices."""
+    import json
+    import bpy
+    from kinect_mocap.blender import rig_io
+    from kinect_mocap.rig import accuracy, attach
+
+    gt = accuracy.load_makehuman(MAKEHUMAN)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    with _quiet():
+        bpy.ops.wm.obj_import(filepath=str(MAKEHUMAN / "base.obj"))
+    obj = bpy.context.selected_objects[0]
+    arm = _truth_armature(bpy, gt, obj)
+    v, tris = rig_io.mesh_arrays(obj)
+    names, heads, tails = rig_io.deform_bones(arm)
+    ours_s, ours = _best(lambda: attach.attach(v, tris, heads, tails, names), repeats=1)
+    with _quiet():
+        theirs, blender_s, error = rig_io.blender_auto_weights(obj, arm, names)
+    data = json.loads((MAKEHUMAN / "rigs" / "weights.game_engine.json").read_text())["weights"]
+    truth = np.zeros((len(v), len(names)))
+    for j, name in enumerate(names):
+        for vertex, weight in data.get(name, []):
+            truth[int(vertex), j] += weight
+    e_o = accuracy.weight_errors(ours.dense(), truth)
+    e_b = accuracy.weight_errors(theirs, truth)
+    st = ours.stats
+    report.add("robustness, whole base.obj with helper geometry: mean L1", e_o["mean_l1"], "",
+               "Blender Automatic Weights", e_b["mean_l1"], "lower",
+               f"{len(v)} vertices, {st['islands']} islands ({st['islands_without_visible_bone']} "
+               f"weighted by distance), {st['boundary_edges']} boundary edges; unweighted: ours "
+               f"{e_o['unweighted_vertices']}, Blender {e_b['unweighted_vertices']}"
+               + (f"; Blender: {error}" if error else ""))
+    report.add("robustness, whole base.obj: attachment time", ours_s, "s", "Blender Automatic Weights",
+               blender_s, "lower", "Blender's time is to its failure" if error else "")
+
+
 def _subdivided(bpy, obj, levels):
     mod = obj.modifiers.new("subdiv", 'SUBSURF')
     mod.levels = levels
@@ -240,6 +278,7 @@ def run(report) -> None:
         return
     makehuman_attachment(report)
     robustness(report)
+    helper_geometry(report)
     large_meshes(report)
     full_rig(report)
 

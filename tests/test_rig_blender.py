@@ -410,3 +410,27 @@ def test_makehuman_scaled_flipped_or_with_a_prop_keeps_our_weights(blender):
         print(getattr(change, "__name__", "plain"), e_ours["mean_l1"], e_blender["mean_l1"],
               int((theirs.sum(1) == 0).sum()), error)
         assert e_ours["mean_l1"] <= e_blender["mean_l1"] + 1e-9
+
+
+@pytest.mark.slow
+def test_whole_makehuman_base_obj_with_helper_islands_is_weighted(blender):
+    """base.obj as shipped: the body plus helper geometry (125 marker cubes, eyes, tights...),
+    154 islands, open boundaries. Every vertex gets weights; the body keeps its accuracy."""
+    bpy = blender
+    from conftest import shared_path
+    from kinect_mocap.blender import rig_io
+    from kinect_mocap.rig import accuracy, attach
+    root = shared_path("meshes", "makehuman_mpfb2")
+    gt = accuracy.load_makehuman(root)
+    bpy.ops.wm.obj_import(filepath=str(root / "base.obj"))
+    obj = bpy.context.selected_objects[0]
+    arm = build_truth_armature(bpy, gt, np.array(obj.matrix_world))
+    v, tris = rig_io.mesh_arrays(obj)
+    names, heads, tails = rig_io.deform_bones(arm)
+    w = attach.attach(v, tris, heads, tails, names)
+    assert w.stats["islands"] > 100 and w.stats["boundary_edges"] > 0
+    d = w.dense()
+    assert (d.sum(1) > 0.999).all()
+    truth = gt.weights[:, [gt.bone_names.index(n) for n in names]]
+    body = accuracy.weight_errors(d[:accuracy.BODY_VERTICES], truth)
+    assert body["mean_l1"] < 0.5 and body["dominant_agreement"] > 0.8

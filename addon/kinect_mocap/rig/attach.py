@@ -1,10 +1,21 @@
 """Skin attachment by heat equilibrium (Baran & Popović 2007, §4).
 
 For every bone i solve  −Δwᵢ + H wᵢ = H pᵢ  on the surface, Δ the cotangent Laplace–Beltrami
-operator, H_jj = k·c / d_j² where d_j is the distance from vertex j to its nearest *visible* bone and
-k the number of bones (nearly) that near, and pᵢⱼ = 1/k when bone i is one of them. Multiplying by
-the Voronoi areas M gives the symmetric system (L + M H) wᵢ = M H pᵢ, the same for every bone: it is
+operator, H_jj = k·c / d_j² where d_j is the distance from vertex j to its nearest bone, k the number
+of bones (nearly) that near, pᵢⱼ = 1/k when bone i is one of them, and H_jj = 0 when the segment
+from the vertex to that bone leaves the character (Pinocchio's visibility). Multiplying by the
+Voronoi areas M gives the symmetric system (L + M H) wᵢ = M H pᵢ, the same for every bone: it is
 factorised once and back-substituted per bone, and Σᵢ wᵢ = 1 at every vertex by construction.
+
+Choices, each measured on the MakeHuman ground truth (bench/bench_rig.py):
+* distance is side-aware, as in Blender: divided by (1 + cos)/2 of the angle between the vertex's
+  outward normal and the direction from the bone, so the bone the skin wraps wins over an equally
+  near one across a gap. Normals are made outward from topology and signed volume, never taken
+  from the file, so flipped or mixed windings change nothing;
+* visibility counts crossings of the surface (orientation-free), allows one (a bone end poking
+  through the skin) and ignores folds thinner than Pinocchio's tau (eyelids, lips, slits between
+  toes), which the paper's distance-field test does not resolve either;
+* c = 4, the sharpness Blender's bone heat has in effect.
 
 Beyond the paper, so every vertex of any mesh gets weights:
 * the system is block diagonal over connected components; a component that sees no bone at all

@@ -274,6 +274,26 @@ def test_cli_keeps_armature_and_reports(blender, tmp_path):
     assert not list(tmp_path.glob(".*tmp*"))
 
 
+def test_cli_reads_fbx_and_glb_characters(rigged_figure, tmp_path):
+    bpy, obj, arm = rigged_figure
+    import addon_utils
+    assert bpy.ops.kinect_mocap.replace_weights() == {'FINISHED'}   # glTF exports a skin only if weighted
+    for o in (obj, arm):
+        o.select_set(True)
+    addon_utils.enable("io_scene_fbx", default_set=False)
+    addon_utils.enable("io_scene_gltf2", default_set=False)
+    bpy.ops.export_scene.fbx(filepath=str(tmp_path / "figure.fbx"))
+    bpy.ops.export_scene.gltf(filepath=str(tmp_path / "figure.glb"))
+    for name in ("figure.fbx", "figure.glb"):
+        out, report = tmp_path / (name + ".blend"), tmp_path / (name + ".json")
+        run = _cli(tmp_path / name, "--out", out, "--keep-armature", "--report", report)
+        assert run.returncode == 0, run.stderr
+        figures = json.loads(report.read_text())
+        (mesh_name, stats), = figures["meshes"].items()
+        assert stats["vertices"] >= len(obj.data.vertices)    # glTF may split seams; weld joins them
+        assert stats["welded_vertices"] == len(obj.data.vertices), name
+
+
 def test_cli_bad_input_is_one_clear_line(tmp_path):
     bad = tmp_path / "broken.obj"
     bad.write_text("v 0 0 0\nv 1 0 0\nf 1 2 9\n")

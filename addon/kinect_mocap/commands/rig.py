@@ -110,6 +110,16 @@ def _import(bpy, src: Path) -> None:
             raise UserError(f"{src}: Blender could not import it: {str(exc).strip()}") from None
 
 
+def _character_meshes(bpy) -> list:
+    """The meshes that make up the character: visible, with vertices, and not a helper such as
+    the bone display shapes glTF's importer adds."""
+    shapes = {pb.custom_shape for o in bpy.context.scene.objects if o.type == 'ARMATURE'
+              for pb in o.pose.bones if pb.custom_shape is not None}
+    return [o for o in bpy.context.view_layer.objects
+            if o.type == 'MESH' and len(o.data.vertices) and o not in shapes
+            and not o.hide_get() and not o.hide_viewport]
+
+
 def _save_atomically(bpy, out: Path) -> None:
     tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp.blend")
     try:
@@ -132,7 +142,7 @@ def run(args) -> int:
     progress(0.0, f"import: {src.name}")
     _import(bpy, src)
     t_import = time.perf_counter() - t0
-    meshes = [o for o in bpy.context.scene.objects if o.type == 'MESH' and len(o.data.vertices)]
+    meshes = _character_meshes(bpy)
     if not meshes:
         raise UserError(f"{src}: contains no mesh with vertices")
     if bpy.context.object is not None and bpy.context.object.mode != 'OBJECT':

@@ -42,7 +42,7 @@ DEFAULT_WEIGHTS = {
 # a bone pointing within this cone of its rest direction is not penalised: T- and A-poses both fit
 ORIENT_TOLERANCE_DEG = 40.0
 # chains shorter than this fraction of their rest length count as "short"
-SHORT_FRACTION = 0.5
+SHORT_FRACTION = 0.9
 # for "orientation between joints" only rest separations above this fraction of the height count, and
 # the embedding must keep at least this fraction of each in the same direction
 SEPARATION_MIN = 0.08
@@ -51,7 +51,7 @@ FAT_FRACTION = 0.3  # branching joints (pelvis, neck) sit in the trunk: spheres 
 # chains leaving a common joint run together for a little while (the arms and the spine both cross the
 # chest from the neck): sharing up to this fraction of the shorter chain is free, two chains down the
 # same limb share far more
-SHARING_FREE = 0.25
+SHARING_FREE = 0.1
 
 
 class EmbeddingError(ValueError):

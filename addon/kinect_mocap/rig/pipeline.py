@@ -197,7 +197,7 @@ def embed_skeleton(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", 
 
     mesh_joints = df.normalization.from_unit(joints @ R)
     diag["discrete_joints"] = df.normalization.from_unit(emb.joints @ R)
-    diag["facing_check"] = _facing_check(joints)
+    diag["facing_check"] = _facing_check(unit_mesh, joints, height, ground)
     report(1.0, "done")
     return _result(mesh_joints, times, diag, df)
 
@@ -229,15 +229,21 @@ def _largest_component(graph: SphereGraph, df: DistanceField, R: np.ndarray, dia
     return restrict(graph, np.flatnonzero(labels == main))
 
 
-def _facing_check(joints: np.ndarray) -> str:
-    """Toes should lie in front (-Y, canonical) of the ankles: a hint when ``forward`` is wrong."""
-    sk = SKELETON
-    d = 0.0
-    for side in ("LEFT", "RIGHT"):
-        d += joints[sk.index(f"{side}_TOE"), 1] - joints[sk.index(f"{side}_FOOT"), 1]
-    if d < 0:
+def _facing_check(unit_mesh: np.ndarray, joints: np.ndarray, height: float, ground: float) -> str:
+    """Feet stick out forward of the legs: compare where the soles lie (the mesh's bottom 3%) with the
+    knees, along the forward axis. The embedding itself cannot tell (it anchors the toes at whichever
+    end of the foot fits the forward it was given), the mesh can. Canonical forward is -Y."""
+    soles = unit_mesh[unit_mesh[:, 2] < ground + 0.03 * height]
+    if len(soles) < 3:
+        return "undetermined (no clear soles)"
+    knees = joints[[J.L_KNEE, J.R_KNEE]].mean(0)
+    ahead = knees[1] - soles[:, 1].mean()
+    if ahead > 0.01 * height:
         return "ok"
-    return "toes point backwards: the character may face the other way (check 'forward'), left/right swapped"
+    if ahead < -0.01 * height:
+        return ("feet point backwards: the character probably faces the other way (check 'forward'); "
+                "left and right are swapped")
+    return "undetermined (the feet are symmetric front to back)"
 
 
 def _result(mesh_joints: np.ndarray, times: dict, diag: dict, df: DistanceField) -> EmbeddedSkeleton:

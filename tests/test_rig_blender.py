@@ -454,3 +454,33 @@ def test_whole_makehuman_base_obj_with_helper_islands_is_weighted(blender):
     truth = gt.weights[:, [gt.bone_names.index(n) for n in names]]
     body = accuracy.weight_errors(d[:accuracy.BODY_VERTICES], truth)
     assert body["mean_l1"] < 0.5 and body["dominant_agreement"] > 0.8
+
+
+@pytest.mark.slow
+def test_pinocchio_demo_character_auto_rigs(blender):
+    """Pinocchio's own test.obj through Auto-Rig: every vertex weighted, and the extremities follow
+    the bones they should (hands, head, feet)."""
+    bpy = blender
+    ops_rig = _register(bpy)
+    if ops_rig.embedding_available():
+        pytest.skip(ops_rig.embedding_available())
+    from conftest import shared_path
+    from kinect_mocap.core import joints
+    bpy.ops.wm.obj_import(filepath=str(shared_path("meshes", "pinocchio", "test.obj")))
+    obj = bpy.context.selected_objects[0]
+    _activate(bpy, obj)
+    assert bpy.ops.kinect_mocap.auto_rig() == {'FINISHED'}
+    names = [b.name for b in joints.BONES]
+    w = ops_rig.rig_io.read_weights(obj, names)
+    assert (w.sum(1) > 0.999).all()
+    v, _ = ops_rig.rig_io.mesh_arrays(obj)
+    dom = np.array(names)[w.argmax(1)]
+    span = np.ptp(v, 0)
+    left = v[:, 0] > v[:, 0].max() - 0.1 * span[0]        # Blender axes: the character's left is +X
+    right = v[:, 0] < v[:, 0].min() + 0.1 * span[0]
+    top = v[:, 2] > v[:, 2].max() - 0.07 * span[2]
+    bottom = v[:, 2] < v[:, 2].min() + 0.05 * span[2]
+    assert np.isin(dom[left], ["LEFT_HAND", "LEFT_ELBOW"]).mean() > 0.8
+    assert np.isin(dom[right], ["RIGHT_HAND", "RIGHT_ELBOW"]).mean() > 0.8
+    assert (dom[top] == "HEAD").mean() > 0.9
+    assert np.isin(dom[bottom], ["LEFT_FOOT", "RIGHT_FOOT", "LEFT_KNEE", "RIGHT_KNEE"]).mean() > 0.9

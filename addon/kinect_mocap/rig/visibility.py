@@ -21,7 +21,7 @@ import numpy as np
 # end is on the bone.
 END_TOLERANCE = 1e-4
 MAX_PAIRS_PER_CHUNK = 1 << 19   # candidate pairs per chunk: ~30 arrays of them live at once
-MAX_CELLS = 6_000_000
+MAX_CELLS = 16_000_000        # dense bucket table: 4 bytes a cell
 
 
 class SegmentTester:
@@ -43,7 +43,7 @@ class SegmentTester:
         n_tri = max(len(self.faces), 1)
         # Fine enough that a bucket holds a few triangles (measured optimum ~6·∛T on a 27k-triangle
         # body), capped so the dense bucket table stays a few tens of MB.
-        res = resolution or int(np.clip(6.0 * np.cbrt(n_tri), 16, 320))
+        res = resolution or int(np.clip(6.0 * np.cbrt(n_tri), 16, 480))
         while True:
             self.cell = extent / res
             self.origin = lo - 0.5 * self.cell
@@ -108,7 +108,8 @@ class SegmentTester:
         order = np.argsort(cell_id, kind="stable")
         self.bucket_tris = tri_id[order]
         self.bucket_start = np.concatenate(
-            [[0], np.cumsum(np.bincount(cell_id, minlength=n_cells))]).astype(np.int64)
+            [[0], np.cumsum(np.bincount(cell_id, minlength=n_cells))]).astype(
+                np.int32 if len(cell_id) < 2**31 else np.int64)
 
     def blocked(self, starts, ends, start_vertex=None, allowed_crossings: int = 0) -> np.ndarray:
         """(N,) bool: the segment ``starts[i] -> ends[i]`` crosses a triangle not incident to

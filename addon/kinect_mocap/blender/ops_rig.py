@@ -108,10 +108,11 @@ def embed(vertices, triangles, progress=None, cancel=None):
         raise RigError(why)
     import inspect
     params = inspect.signature(fn).parameters
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
     kwargs = {}
-    if "progress" in params:
+    if "progress" in params or takes_any:
         kwargs["progress"] = progress
-    if "cancel" in params:
+    if "cancel" in params or takes_any:
         kwargs["cancel"] = cancel
     try:
         result = fn(vertices, triangles, **kwargs)

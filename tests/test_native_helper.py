@@ -439,3 +439,43 @@ def test_find_helper_names_every_place_it_looked(tmp_path, monkeypatch):
 
 def test_list_devices_via_helper(helper):
     assert isinstance(hp.list_devices_via_helper(helper), list)   # no sensor here: an empty list, no error
+
+
+# ----------------------------------------------------------------------------------------------
+# openni: ctypes bindings for device listing and recording metadata (in-process, no streaming)
+
+def test_oni_info_reads_what_the_file_holds(short_oni):
+    from kinect_mocap.capture import openni
+    info = openni.oni_info(short_oni[0])
+    depth = info.stream("depth")
+    assert [s.sensor for s in info.streams] == ["depth"]
+    assert depth.mode == openni.VideoMode("DEPTH_1_MM", 80, 60, 30)
+    assert depth.frames == 13 and info.duration_s == pytest.approx(13 / 30)
+    assert depth.hfov_rad == pytest.approx(1.0226, abs=1e-6) and depth.vfov_rad == pytest.approx(0.7966, abs=1e-6)
+    assert depth.mirrored is False and depth.max_value == 10000
+    assert openni.openni_version().startswith("2.")
+
+
+def test_a_mirrored_recording_is_reported_mirrored(helper, fake_nite, tmp_path):
+    from kinect_mocap.capture import openni
+    oni = write_depth_oni(tmp_path / "mirrored.oni", depth_frames(3), mirrored=True)
+    assert openni.oni_info(oni).stream("depth").mirrored is True
+    client, code, err = run_to_end(helper, "--oni", oni, "--nite", fake_nite, "--mirror", "off")
+    assert code == 0 and client.header.mirrored is True and client.frames_received == 3
+    assert "--mirror off ignored: a recording's mirroring is fixed (this one is mirrored)" in err
+
+
+def test_oni_info_refuses_what_openni2_cannot_open(tmp_path):
+    from kinect_mocap.capture import openni
+    bad = tmp_path / "noise.oni"
+    bad.write_bytes(bytes(range(256)) * 20)
+    with pytest.raises(openni.OpenNIError, match=f"{bad}: not a recording OpenNI2 can open"):
+        openni.oni_info(bad)
+    with pytest.raises(FileNotFoundError, match="no such recording"):
+        openni.oni_info(tmp_path / "absent.oni")
+
+
+def test_list_devices_in_process():
+    from kinect_mocap.capture import openni
+    devices = openni.list_devices()
+    assert isinstance(devices, list) and all(isinstance(d, openni.DeviceInfo) for d in devices)

@@ -326,6 +326,7 @@ int main(int argc, char** argv) {
     if (!opt.nite_path.empty()) {
         const int rc = km::load_nite(opt.nite_path, nite, error);
         if (rc != km::kExitOk) return fail(rc, error);
+        if (!nite.warning.empty()) say("warning: %s", nite.warning);
         if (!nite.test_double_label.empty())
             say("WARNING: %s is a NiTE2 TEST DOUBLE (%s): its skeletons are synthetic, not tracking",
                 opt.nite_path, nite.test_double_label);
@@ -409,6 +410,9 @@ int main(int argc, char** argv) {
     }
     done.store(true);
     dog.join();
-    if (end.code != km::kExitOk) return fail(end.code, end.why);
-    return km::kExitOk;
+    if (end.code != km::kExitOk) fail(end.code, end.why);
+    std::fflush(stdout);
+    std::fflush(stderr);
+    // _exit: OpenNI2's static teardown is as crash-prone as oniShutdown, and nothing is left to flush.
+    _exit(end.code);
 }

@@ -1,10 +1,13 @@
 #include "nite_loader.h"
 
 #include <dlfcn.h>
+#include <link.h>
 #include <sys/stat.h>
 
 #include <climits>
 #include <cstdlib>
+#include <cstring>
+#include <vector>
 
 #include "exit_codes.h"
 
@@ -28,6 +31,13 @@ bool resolve(void* lib, const char* name, Fn& out, std::string& missing) {
     }
     out = reinterpret_cast<Fn>(sym);
     return true;
+}
+
+int count_openni2(dl_phdr_info* info, size_t, void* data) {
+    const char* name = info->dlpi_name;
+    if (name != nullptr && std::strstr(name, "libOpenNI2.so") != nullptr)
+        static_cast<std::vector<std::string>*>(data)->push_back(name);
+    return 0;
 }
 
 }  // namespace
@@ -57,9 +67,21 @@ int load_nite(const std::string& path, NiteApi& api, std::string& error) {
         const bool not_for_us = reason.find("ELF") != std::string::npos || reason.find("file too short") != std::string::npos;
         error = (not_for_us ? "NiTE2 ABI mismatch: " + path + " is not a shared library for this machine: "
                             : "NiTE2 could not be loaded from " + path + ": ") + reason;
+        if (reason.find("libOpenNI2") != std::string::npos)
+            error += " (NiTE2 links against the name libOpenNI2.so: install libopenni2-dev, which provides it)";
         return not_for_us ? kExitNiteAbi : kExitNiteNotFound;
     }
     api.library = lib;
+
+    // NiTE2 must share the helper's OpenNI2: a second copy (one shipped beside NiTE2 and found
+    // through its RPATH) has its own device table, and the device NiTE2 is given means nothing there.
+    std::vector<std::string> openni;
+    dl_iterate_phdr(count_openni2, &openni);
+    if (openni.size() > 1) {
+        api.warning = "NiTE2 loaded a second OpenNI2 library:";
+        for (const std::string& o : openni) api.warning += " " + o;
+        api.warning += " -- remove the copy beside NiTE2 so that it uses the system's";
+    }
 
     std::string missing;
     nite2::niteGetVersion_fn get_version = nullptr;

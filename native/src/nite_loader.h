@@ -16,6 +16,7 @@ struct NiteApi {
     nite2::NiteVersion version{};
     size_t user_stride = 0;         // sizeof(NiteUserData) of the loaded version
     std::string test_double_label;  // non-empty when the library says it is the project's test double
+    std::string warning;            // something the user should fix, though loading worked
 
     nite2::niteInitialize_fn initialize = nullptr;
     nite2::niteShutdown_fn shutdown = nullptr;

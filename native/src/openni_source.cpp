@@ -196,10 +196,10 @@ void OpenNISource::close() {
         oniDeviceClose(device_);
         device_ = nullptr;
     }
-    if (initialized_) {
-        oniShutdown();
-        initialized_ = false;
-    }
+    // No oniShutdown(): Debian's 2.2.0.33 segfaults in it now and then after a recording was
+    // closed (measured from Python, about 1 run in 8), which would turn a clean end into a crash
+    // report. The helper exits right after this; the process exit releases the rest.
+    initialized_ = false;
 }
 
 }  // namespace kinect_mocap

@@ -281,7 +281,7 @@ def test_max_frames_stops_cleanly(helper, fake_nite, long_oni):
 
 
 def test_client_disconnect_ends_the_helper_cleanly(helper, fake_nite, long_oni):
-    run = Run(helper, "--oni", long_oni, "--nite", fake_nite)
+    run = Run(helper, "--oni", long_oni, "--nite", fake_nite, "--speed", 1)   # 13 s: still streaming
     assert run.port
     client = StreamClient("127.0.0.1", run.port)
     assert client.wait_for_frames(3, timeout=15)
@@ -292,7 +292,7 @@ def test_client_disconnect_ends_the_helper_cleanly(helper, fake_nite, long_oni):
 
 
 def test_sigterm_sends_the_end_record_and_exits_0(helper, fake_nite, long_oni):
-    run = Run(helper, "--oni", long_oni, "--nite", fake_nite)
+    run = Run(helper, "--oni", long_oni, "--nite", fake_nite, "--speed", 1)
     client = StreamClient("127.0.0.1", run.port, buffer_frames=1000)
     assert client.wait_for_frames(3, timeout=15)
     run.proc.send_signal(signal.SIGTERM)
@@ -300,6 +300,23 @@ def test_sigterm_sends_the_end_record_and_exits_0(helper, fake_nite, long_oni):
     assert code == 0, err
     assert client.join(10) and client.state == "ended", client.message
     assert 3 <= client.frames_received < 400
+    assert "stopped by a signal" in err
+
+
+def test_speed_paces_a_recording_without_dropping_frames(helper, fake_nite, short_oni):
+    # 13 frames 1/30 s apart at speed 0.25: 1.6 s from the first frame to the last. Only a lower
+    # bound is asserted, with 1.2 s of slack for a late wake-up on the first frame (unpaced, the
+    # whole stream takes some 50 ms; a busy machine is slower, never faster).
+    run = Run(helper, "--oni", short_oni[0], "--nite", fake_nite, "--speed", 0.25)
+    client = StreamClient("127.0.0.1", run.port, buffer_frames=100)
+    assert client.wait_for_frames(1, timeout=15)
+    first = time.monotonic()
+    assert client.join(30)
+    elapsed = time.monotonic() - first
+    code, err = run.finish()
+    assert code == 0 and client.state == "ended", err
+    assert [f.frame_index for f in client.drain()] == list(range(1, 14))
+    assert elapsed >= 0.4
 
 
 def test_sigterm_while_waiting_for_a_client(helper, short_oni):
@@ -398,7 +415,7 @@ def test_usage_errors(helper, args, says):
 # helper_process: launching, watching and stopping the helper from Python
 
 def test_helper_process_streams_and_stops(helper, fake_nite, long_oni):
-    with hp.HelperProcess(helper=helper, oni=long_oni, nite=fake_nite, preview_every=0) as proc:
+    with hp.HelperProcess(helper=helper, oni=long_oni, nite=fake_nite, preview_every=0, speed=1) as proc:
         assert proc.state == hp.RUNNING and proc.port
         client = StreamClient("127.0.0.1", proc.port)
         proc.watch(lambda: client.bytes_received, no_data_seconds=10)
@@ -419,7 +436,7 @@ def test_helper_process_reports_a_startup_failure(helper, short_oni, tmp_path):
 
 def test_helper_process_watchdog_kills_a_silent_helper(helper, fake_nite, long_oni):
     # SIGSTOP freezes the helper mid-stream, as a driver hang would: no data, no exit.
-    proc = hp.HelperProcess(helper=helper, oni=long_oni, nite=fake_nite)
+    proc = hp.HelperProcess(helper=helper, oni=long_oni, nite=fake_nite, speed=1)
     proc.start()
     client = StreamClient("127.0.0.1", proc.port)
     assert client.wait_for_frames(2, timeout=15)

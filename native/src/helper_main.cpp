@@ -88,6 +88,25 @@ struct Streamer {
     long long color_frames = 0;
     std::atomic<uint64_t> skeleton_frames{0};  // read by the watchdog for its end record
     bool client_left = false;
+    int64_t pace_start_ms = -1;
+    uint64_t pace_start_ts = 0;
+
+    // --speed S: hold each recorded frame until its time (S x the recording's clock) has come. The
+    // player itself stays in manual mode, so pacing never drops a frame.
+    void pace(uint64_t timestamp_us) {
+        if (opt.speed <= 0) return;
+        if (pace_start_ms < 0) {
+            pace_start_ms = now_ms();
+            pace_start_ts = timestamp_us;
+            return;
+        }
+        const double due = static_cast<double>(pace_start_ms) +
+                           static_cast<double>(timestamp_us - pace_start_ts) / 1000.0 / opt.speed;
+        while (!g_stop.load() && static_cast<double>(now_ms()) < due) {
+            const double left = due - static_cast<double>(now_ms());
+            std::this_thread::sleep_for(std::chrono::milliseconds(static_cast<int64_t>(left < 50 ? left + 1 : 50)));
+        }
+    }
 
     void send(const std::vector<uint8_t>& rec) {
         if (!client_left && !server.send_record(rec)) client_left = true;
@@ -165,6 +184,7 @@ Ending run_preview_only(km::OpenNISource& src, Streamer& st) {
                 read = oniStreamReadFrame(depth, &f);
             }
             if (read == ONI_STATUS_OK && f != nullptr) {
+                st.pace(f->timestamp);
                 waiting_since = now_ms();
                 ++st.depth_frames;
                 st.depth_preview(f);
@@ -200,6 +220,7 @@ Ending run_tracking(km::OpenNISource& src, km::NiteApi& nite, nite2::NiteUserTra
                 return {km::kExitRuntime, "NiTE2 delivered no frame for " + json_number(st.opt.stall_seconds) + " s", false};
             std::this_thread::sleep_for(std::chrono::milliseconds(5));
         } else {
+            st.pace(frame->timestamp);
             waiting_since = now_ms();
             ++st.depth_frames;
             new_users.clear();

@@ -9,7 +9,7 @@ namespace kinect_mocap {
 const char* usage_text() {
     return "usage: kinect-mocap-helper (--device URI | --oni PATH) --port N [--nite PATH_TO_libNiTE2.so]\n"
            "         [--host 127.0.0.1] [--preview-every K] [--preview-width W] [--mirror on|off]\n"
-           "         [--max-frames N] [--smoothing F] [--stall-timeout S]\n"
+           "         [--max-frames N] [--smoothing F] [--stall-timeout S] [--speed S]\n"
            "       kinect-mocap-helper --list-devices\n"
            "\n"
            "Streams NiTE2 skeletons (15 joints per user, floor plane) and downsampled depth/colour previews\n"
@@ -26,6 +26,8 @@ const char* usage_text() {
            "  --max-frames N     stop cleanly after N depth frames (default: no limit)\n"
            "  --smoothing F      NiTE skeleton smoothing, 0 none .. 1 frozen (default 0)\n"
            "  --stall-timeout S  exit (code 8) when the driver or NiTE2 blocks for S seconds (default 10)\n"
+           "  --speed S          --oni only: 0 (default) as fast as the client reads, S > 0 paced at S times\n"
+           "                     the recorded rate; every frame is delivered either way\n"
            "Exit codes: 0 clean end, 2 usage, 3 no device, 4 NiTE2 not found, 5 NiTE2 wrong ABI,\n"
            "            6 bad .oni, 7 port in use, 8 runtime failure.\n";
 }
@@ -121,6 +123,12 @@ bool parse_options(int argc, char** argv, Options& opt, std::string& error, bool
                 return false;
             }
             opt.stall_seconds = d;
+        } else if (a == "--speed") {
+            if (!to_double(v, 0.0, 100.0, d)) {
+                error = std::string("--speed: expected a number 0..100, got '") + v + "'";
+                return false;
+            }
+            opt.speed = d;
         } else {
             error = "unknown option '" + a + "'";
             return false;
@@ -129,6 +137,10 @@ bool parse_options(int argc, char** argv, Options& opt, std::string& error, bool
     if (opt.list_devices) return true;
     if (opt.device_uri.empty() == opt.oni_path.empty()) {
         error = "give exactly one of --device URI or --oni PATH";
+        return false;
+    }
+    if (opt.speed > 0 && opt.oni_path.empty()) {
+        error = "--speed applies to --oni recordings only";
         return false;
     }
     if (opt.port < 0) {

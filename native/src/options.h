@@ -18,6 +18,7 @@ struct Options {
     long long max_frames = 0; // 0: unlimited
     float smoothing = 0.0f;   // NiTE skeleton smoothing 0 (none) .. 1 (frozen); the add-on filters itself
     double stall_seconds = 10.0;
+    double speed = 0.0;       // --oni only: 0 as fast as the client reads, S > 0 paced at S x recorded time
     bool list_devices = false;
 };
 

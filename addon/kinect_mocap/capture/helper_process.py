@@ -87,7 +87,7 @@ def helper_command(helper: Path, *, device: str | None = None, oni: str | os.Pat
                    nite: str | os.PathLike | None = None, port: int = 0, host: str = "127.0.0.1",
                    preview_every: int | None = None, preview_width: int | None = None, mirror: bool | None = None,
                    max_frames: int | None = None, smoothing: float | None = None,
-                   stall_timeout: float | None = None) -> list[str]:
+                   stall_timeout: float | None = None, speed: float | None = None) -> list[str]:
     """The argv that runs ``helper`` with these settings (exactly one of ``device`` / ``oni``)."""
     if (device is None) == (oni is None):
         raise ValueError("give exactly one of device= (an OpenNI2 URI or 'any') or oni= (a recording path)")
@@ -98,7 +98,7 @@ def helper_command(helper: Path, *, device: str | None = None, oni: str | os.Pat
     cmd += ["--port", str(int(port)), "--host", host]
     for flag, value in (("--preview-every", preview_every), ("--preview-width", preview_width),
                         ("--max-frames", max_frames), ("--smoothing", smoothing),
-                        ("--stall-timeout", stall_timeout)):
+                        ("--stall-timeout", stall_timeout), ("--speed", speed)):
         if value is not None:
             cmd += [flag, str(value)]
     if mirror is not None:

@@ -484,3 +484,30 @@ def test_pinocchio_demo_character_auto_rigs(blender):
     assert np.isin(dom[right], ["RIGHT_HAND", "RIGHT_ELBOW"]).mean() > 0.8
     assert (dom[top] == "HEAD").mean() > 0.9
     assert np.isin(dom[bottom], ["LEFT_FOOT", "RIGHT_FOOT", "LEFT_KNEE", "RIGHT_KNEE"]).mean() > 0.9
+
+
+def test_background_worker_reports_progress_and_cancels(blender):
+    """The modal operators' worker thread: progress comes through, Esc (cancelled) stops the solve
+    with Cancelled and nothing is returned to write."""
+    import time as _time
+    from kinect_mocap.blender.ops_rig import _Worker
+    from kinect_mocap.rig import attach
+    v, quads, joints_xyz = capsule_figure()
+    names, heads, tails = attach.capture_bones(joints_xyz)
+    seen = []
+
+    def compute(progress, cancel):
+        def spy(f, m):
+            seen.append(m)
+            progress(f, m)
+        return attach.attach(v, quads, heads, tails, names, progress=spy, cancel=cancel)
+
+    done = _Worker(compute)
+    done.thread.join(60)
+    assert done.done and done.error is None and done.result.matrix.shape == (len(v), 18)
+    assert done.fraction == 1.0 and "skin attached" in seen
+
+    stopped = _Worker(lambda progress, cancel: (_time.sleep(0.2), compute(progress, cancel))[1])
+    stopped.cancelled = True
+    stopped.thread.join(60)
+    assert isinstance(stopped.error, attach.Cancelled) and stopped.result is None

@@ -181,9 +181,10 @@ def long_oni(tmp_path_factory):
 class Run:
     """A helper process and the port it listens on (read from its 'LISTENING host port' line)."""
 
-    def __init__(self, helper, *args, timeout=15.0):
+    def __init__(self, helper, *args, timeout=15.0, env=None):
         self.proc = subprocess.Popen([str(helper), "--port", "0", *map(str, args)], stdin=subprocess.DEVNULL,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     env=None if env is None else {**os.environ, **env})
         self.port = None
         ready, _, _ = select.select([self.proc.stdout], [], [], timeout)
         line = self.proc.stdout.readline() if ready else ""
@@ -317,6 +318,37 @@ def test_speed_paces_a_recording_without_dropping_frames(helper, fake_nite, shor
     assert code == 0 and client.state == "ended", err
     assert [f.frame_index for f in client.drain()] == list(range(1, 14))
     assert elapsed >= 0.4
+
+
+# A tracker that hangs (the double on request): the helper's watchdog must end it, never the client.
+
+def test_a_hung_tracker_is_given_up_with_exit_8(helper, fake_nite, short_oni):
+    run = Run(helper, "--oni", short_oni[0], "--nite", fake_nite, "--stall-timeout", 1,
+              env={"FAKE_NITE2_HANG_AT_FRAME": "5"})
+    client = StreamClient("127.0.0.1", run.port, buffer_frames=100)
+    code, err = run.finish()
+    assert code == hp.EXIT_RUNTIME, err
+    assert "the driver or NiTE2 has been blocked for" in err
+    assert client.join(10) and client.state == "disconnected" and client.frames_received == 4   # no end record
+
+
+def test_a_tracker_hung_at_the_end_of_a_recording_still_ends_cleanly(helper, fake_nite, short_oni):
+    run = Run(helper, "--oni", short_oni[0], "--nite", fake_nite, env={"FAKE_NITE2_HANG_AT_EOF": "1"})
+    client = StreamClient("127.0.0.1", run.port, buffer_frames=100)
+    code, err = run.finish()
+    assert code == 0, err
+    assert "end of the recording while the driver was blocked" in err
+    assert client.join(10) and client.state == "ended" and client.frames_received == 13
+
+
+def test_sigterm_ends_a_hung_tracker_with_an_end_record(helper, fake_nite, short_oni):
+    run = Run(helper, "--oni", short_oni[0], "--nite", fake_nite, env={"FAKE_NITE2_HANG_AT_FRAME": "3"})
+    client = StreamClient("127.0.0.1", run.port, buffer_frames=100)
+    assert client.wait_for_frames(2, timeout=15)
+    run.proc.send_signal(signal.SIGTERM)
+    code, err = run.finish()
+    assert code == 0 and "stopped while the driver was blocked" in err, err
+    assert client.join(10) and client.state == "ended" and client.frames_received == 2
 
 
 def test_sigterm_while_waiting_for_a_client(helper, short_oni):

@@ -15,13 +15,20 @@
 // It also exports kinect_mocap_nite2_test_double(), which the helper looks for and then logs a
 // warning that the skeletons are synthetic, and writes the label into the stream header.
 //
+// Hangs on request, to test the helper's watchdog (environment variables, read at tracker creation):
+//   FAKE_NITE2_HANG_AT_FRAME=N   the N-th niteReadUserTrackerFrame never returns (a hung tracker)
+//   FAKE_NITE2_HANG_AT_EOF=1     when no depth frame comes (end of a recording) it never returns,
+//                                where the double otherwise reports NITE_STATUS_ERROR after 500 ms
 // Build variants (compile definitions), for the helper's failure paths:
 //   FAKE_NITE_VERSION_MAJOR / _MINOR   the version niteGetVersion reports (default 2.2)
 //   FAKE_NITE_OMIT_START_TRACKING      do not export niteStartSkeletonTracking (a broken library)
 #include <OniCAPI.h>
 
+#include <unistd.h>
+
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <vector>
 
@@ -44,6 +51,8 @@ struct FakeTracker {
     // Frame index at which niteStartSkeletonTracking was called per user (-1: never).
     long long started_at[3] = {-1, -1, -1};
     long long frames_read = 0;
+    long long hang_at_frame = 0;
+    bool hang_at_eof = false;
     NiteUserTrackerFrame frame{};
     NiteUserData users[2];
     std::vector<NiteUserId> user_map;
@@ -103,6 +112,11 @@ void log_line(const char* what) {
     std::fflush(stderr);
 }
 
+[[noreturn]] void hang(const char* why) {
+    log_line(why);
+    for (;;) ::pause();
+}
+
 }  // namespace
 
 extern "C" {
@@ -134,6 +148,10 @@ __attribute__((visibility("default"))) NiteStatus niteInitializeUserTrackerByDev
         delete t;
         return NITE_STATUS_ERROR;
     }
+    const char* hang_frame = std::getenv("FAKE_NITE2_HANG_AT_FRAME");
+    const char* hang_eof = std::getenv("FAKE_NITE2_HANG_AT_EOF");
+    t->hang_at_frame = hang_frame ? std::atoll(hang_frame) : 0;
+    t->hang_at_eof = hang_eof && std::strcmp(hang_eof, "1") == 0;
     log_line("user tracker created on the openni::Device's depth stream");
     *handle = t;
     return NITE_STATUS_OK;
@@ -169,8 +187,13 @@ __attribute__((visibility("default"))) NiteStatus niteReadUserTrackerFrame(NiteU
                                                                            NiteUserTrackerFrame** out) {
     FakeTracker* t = static_cast<FakeTracker*>(handle);
     if (t == nullptr || out == nullptr) return NITE_STATUS_ERROR;
+    if (t->hang_at_frame > 0 && t->frames_read + 1 == t->hang_at_frame)
+        hang("FAKE_NITE2_HANG_AT_FRAME: niteReadUserTrackerFrame hangs, as a stuck tracker would");
     int idx = -1;
-    if (oniWaitForAnyStream(&t->depth, 1, &idx, 500) != ONI_STATUS_OK) return NITE_STATUS_ERROR;
+    if (oniWaitForAnyStream(&t->depth, 1, &idx, 500) != ONI_STATUS_OK) {
+        if (t->hang_at_eof) hang("FAKE_NITE2_HANG_AT_EOF: no more depth frames, niteReadUserTrackerFrame hangs");
+        return NITE_STATUS_ERROR;
+    }
     OniFrame* f = nullptr;
     if (oniStreamReadFrame(t->depth, &f) != ONI_STATUS_OK || f == nullptr) return NITE_STATUS_ERROR;
     const long long n = ++t->frames_read;

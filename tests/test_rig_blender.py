@@ -511,3 +511,18 @@ def test_background_worker_reports_progress_and_cancels(blender):
     stopped.cancelled = True
     stopped.thread.join(60)
     assert isinstance(stopped.error, attach.Cancelled) and stopped.result is None
+
+
+def test_write_refuses_a_mesh_edited_during_the_solve(rigged_figure):
+    bpy, obj, arm = rigged_figure
+    from kinect_mocap.blender import ops_rig
+    names, heads, tails = ops_rig.rig_io.deform_bones(arm)
+    result = ops_rig.Result()
+    ops_rig.compute_weights([ops_rig.read_mesh(obj)], names, heads, tails, ops_rig.Settings(),
+                            lambda f, m: None, None, result)
+    obj.vertex_groups.new(name="TORSO").add([0, 1], 0.5, 'REPLACE')
+    obj.data.vertices.add(1)                     # the user edits the mesh meanwhile
+    with pytest.raises(ops_rig.RigError, match="changed while"):
+        ops_rig.write_all(result.weights, arm)
+    assert [g.name for g in obj.vertex_groups] == ["TORSO"]
+    assert not any(g.name.startswith(ops_rig.rig_io.STAGING_PREFIX) for g in obj.vertex_groups)

@@ -182,39 +182,59 @@ def _store_figures(obj, figures: dict, prefix=RIG_PREFIX) -> None:
             obj[prefix + key] = value
 
 
-def write_weights(mesh_obj, arm_obj, w: attach_mod.Weights) -> None:
+def _check_unchanged(mesh_obj, w) -> None:
     if w.matrix.shape[0] != len(mesh_obj.data.vertices):
         raise RigError(f"mesh {mesh_obj.name!r} changed while its weights were computed "
                        f"({w.matrix.shape[0]} vertices then, {len(mesh_obj.data.vertices)} now); run again")
-    rig_io.write_weights(mesh_obj, w.names, w.matrix)
-    rig_io.bind(mesh_obj, arm_obj)
-    _store_figures(mesh_obj, {
-        "vertices": int(w.matrix.shape[0]), "bones": len(w.names),
-        "seconds": float(w.stats.get("seconds", 0.0)),
-        "islands": int(w.stats.get("islands", 0)),
-        "islands_by_distance": int(w.stats.get("islands_without_visible_bone", 0)),
-        "boundary_edges": int(w.stats.get("boundary_edges", 0)),
-        "non_manifold_edges": int(w.stats.get("non_manifold_edges", 0)),
-    })
+
+
+def write_all(weights: dict, arm_obj) -> None:
+    """Every mesh's new groups are staged first, then swapped in and bound: a failure while staging
+    leaves every mesh exactly as it was."""
+    objs = {name: bpy.data.objects.get(name) for name in weights}
+    for name, obj in objs.items():
+        if obj is None:
+            raise RigError(f"mesh {name!r} was removed while its weights were computed; run again")
+        _check_unchanged(obj, weights[name])
+    staged = {}
+    try:
+        for name, w in weights.items():
+            staged[name] = rig_io.stage_weights(objs[name], w.names, w.matrix)
+    except BaseException:
+        for name, st in staged.items():
+            rig_io.discard_weights(objs[name], st)
+        raise
+    for name, w in weights.items():
+        obj = objs[name]
+        rig_io.commit_weights(obj, staged[name])
+        rig_io.bind(obj, arm_obj)
+        _store_figures(obj, {
+            "vertices": int(w.matrix.shape[0]), "bones": len(w.names),
+            "seconds": float(w.stats.get("seconds", 0.0)),
+            "islands": int(w.stats.get("islands", 0)),
+            "islands_by_distance": int(w.stats.get("islands_without_visible_bone", 0)),
+            "boundary_edges": int(w.stats.get("boundary_edges", 0)),
+            "non_manifold_edges": int(w.stats.get("non_manifold_edges", 0)),
+        })
 
 
 def write_auto_rig(context, result: Result) -> bpy.types.Object:
     from .armature import build_armature
     for name, w in result.weights.items():
         obj = bpy.data.objects.get(name)
-        if obj is None or w.matrix.shape[0] != len(obj.data.vertices):
-            raise RigError(f"mesh {name!r} was removed or changed while the rig was computed; run again")
+        if obj is None:
+            raise RigError(f"mesh {name!r} was removed while the rig was computed; run again")
+        _check_unchanged(obj, w)
     fit = rig_io.capture_fit(result.joints, result.heads, result.tails)
-    created = None
+    created = build_armature(fit, name="KinectMocapRig")
     try:
-        created = build_armature(fit, name="KinectMocapRig")
-        for name, w in result.weights.items():
-            write_weights(bpy.data.objects[name], created, w)
-    except Exception:
-        # never leave a half-written rig behind: drop the armature (vertex groups it named are
-        # only written after it exists, so the undo step restores them)
-        if created is not None:
-            bpy.data.objects.remove(created, do_unlink=True)
+        write_all(result.weights, created)
+    except BaseException:
+        # never leave a half-written rig behind: the meshes were not touched, drop the armature
+        data = created.data
+        bpy.data.objects.remove(created, do_unlink=True)
+        if data.users == 0:
+            bpy.data.armatures.remove(data)
         raise
     if result.embedding_stats:
         _store_figures(created, result.embedding_stats, prefix="kinect_mocap_embed_")
@@ -252,8 +272,7 @@ def replace_weights(mesh_objs, arm_obj, settings: Settings | None = None, progre
     meshes = [read_mesh(o) for o in mesh_objs]
     result = Result()
     compute_weights(meshes, names, heads, tails, settings, progress, cancel, result)
-    for name, w in result.weights.items():
-        write_weights(bpy.data.objects[name], arm_obj, w)
+    write_all(result.weights, arm_obj)
     return result
 
 
@@ -455,9 +474,10 @@ class KINECT_MOCAP_OT_replace_weights(_RigOperator, bpy.types.Operator):
 
     def finish(self, context, payload):
         arm_name, result = payload
-        arm = bpy.data.objects[arm_name]
-        for name, w in result.weights.items():
-            write_weights(bpy.data.objects[name], arm, w)
+        arm = bpy.data.objects.get(arm_name)
+        if arm is None:
+            raise RigError(f"armature {arm_name!r} was removed while the weights were computed")
+        write_all(result.weights, arm)
         w = next(iter(result.weights.values()))
         self.report({'INFO'}, f"weights replaced on {len(w.names)} bones in {w.stats['seconds']:.2f} s")
 

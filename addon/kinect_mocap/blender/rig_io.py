@@ -62,25 +62,54 @@ def read_weights(obj, names) -> np.ndarray:
     return w
 
 
-def write_weights(obj, names, matrix) -> None:
-    """Replace the vertex groups named ``names`` with the columns of ``matrix`` (V,B, sparse or
-    dense); other groups are left alone. Called only once everything is computed."""
+STAGING_PREFIX = ".kinect_mocap_new."
+
+
+def stage_weights(obj, names, matrix) -> list:
+    """Write the columns of ``matrix`` (V,B) into new vertex groups under temporary names; the
+    mesh's own groups are not touched yet. Returns what :func:`commit_weights` swaps in."""
     import scipy.sparse as sp
     m = sp.csc_matrix(matrix)
-    for j, name in enumerate(names):
+    staged = []
+    try:
+        for j, name in enumerate(names):
+            group = obj.vertex_groups.new(name=STAGING_PREFIX + name)
+            staged.append((name, group.name))
+            start, end = m.indptr[j], m.indptr[j + 1]
+            rows = m.indices[start:end]
+            vals = m.data[start:end]
+            # exact 1.0 (the bulk of a limb) goes in one call, the blends one by one
+            ones = vals >= 1.0 - 1e-7
+            if ones.any():
+                group.add(rows[ones].tolist(), 1.0, 'REPLACE')
+            for r, w in zip(rows[~ones].tolist(), vals[~ones].tolist()):
+                group.add([r], w, 'REPLACE')
+    except BaseException:
+        discard_weights(obj, staged)
+        raise
+    return staged
+
+
+def discard_weights(obj, staged) -> None:
+    for _, temp in staged:
+        g = obj.vertex_groups.get(temp)
+        if g is not None:
+            obj.vertex_groups.remove(g)
+
+
+def commit_weights(obj, staged) -> None:
+    """Replace the groups named after the bones by the staged ones (removals and renames only)."""
+    for name, temp in staged:
         old = obj.vertex_groups.get(name)
         if old is not None:
             obj.vertex_groups.remove(old)
-        group = obj.vertex_groups.new(name=name)
-        start, end = m.indptr[j], m.indptr[j + 1]
-        rows = m.indices[start:end]
-        vals = m.data[start:end]
-        # one call per distinct weight: exact 1.0 (the bulk of a limb) goes in a single call
-        ones = vals >= 1.0 - 1e-7
-        if ones.any():
-            group.add(rows[ones].tolist(), 1.0, 'REPLACE')
-        for r, w in zip(rows[~ones].tolist(), vals[~ones].tolist()):
-            group.add([r], w, 'REPLACE')
+        obj.vertex_groups[temp].name = name
+
+
+def write_weights(obj, names, matrix) -> None:
+    """Replace the vertex groups named ``names`` with the columns of ``matrix`` (V,B, sparse or
+    dense); other groups are left alone, and if writing fails the old groups are still there."""
+    commit_weights(obj, stage_weights(obj, names, matrix))
 
 
 def bind(mesh_obj, arm_obj) -> None:

@@ -93,8 +93,49 @@ CHARACTERS = (
 )
 
 
+def subdivide_quads(v: np.ndarray, faces) -> tuple[np.ndarray, list]:
+    """Split every quad into four (edge mid-points and centre, no smoothing): the same surface with
+    about four times the vertices, to time the discretization at the paper's mean size."""
+    v = list(map(tuple, v))
+    mids: dict = {}
+
+    def mid(a, b):
+        k = (a, b) if a < b else (b, a)
+        if k not in mids:
+            mids[k] = len(v)
+            v.append(tuple((np.asarray(v[a]) + np.asarray(v[b])) / 2))
+        return mids[k]
+
+    out = []
+    for f in faces:
+        if len(f) != 4:
+            out.append(f)
+            continue
+        c = len(v)
+        v.append(tuple(np.mean([v[i] for i in f], axis=0)))
+        m = [mid(f[i], f[(i + 1) % 4]) for i in range(4)]
+        for i in range(4):
+            out.append([f[i], m[i], c, m[i - 1]])
+    return np.asarray(v, float), out
+
+
+def _stages(report, label, n, res, total):
+    st, d = res.stage_times, res.diagnostics
+    report.add(f"{label} ({n} v): discretization", st["discretization"], "s",
+               "Pinocchio Table 1 mean (33k v, 1.73 GHz)", PAPER_DISCRETIZATION_S, better="lower",
+               note=f"{d['octree_leaves']} leaves, {d['exact_distance_evaluations']} exact distances, "
+                    f"{d['spheres']} spheres" + (f", simplified to {d['simplified']['triangles']} tris"
+                                                 if "simplified" in d else ""))
+    report.add(f"{label} ({n} v): embedding (discrete)", st["embedding"], "s",
+               "Pinocchio Table 1 mean", PAPER_EMBEDDING_S, better="lower",
+               note=f"{d['search_expansions']} A* expansions")
+    report.add(f"{label} ({n} v): refinement", st["refinement"], "s", better="lower")
+    report.add(f"{label} ({n} v): total embed_skeleton", total, "s", "Pinocchio Table 1 mean disc.+emb.",
+               PAPER_DISCRETIZATION_S + PAPER_EMBEDDING_S, better="lower")
+
+
 def run(report) -> None:
-    from kinect_mocap.rig.pipeline import embed_skeleton
+    from kinect_mocap.rig.pipeline import discretize, embed_discretized
     data = shared_data()
     for label, rel, up, fw in CHARACTERS:
         path = data / rel
@@ -103,20 +144,10 @@ def run(report) -> None:
             continue
         v, f = load_obj(path)
         t0 = time.perf_counter()
-        res = embed_skeleton(v, f, up_axis=up, forward=fw)
+        disc = discretize(v, f, up_axis=up, forward=fw)
+        res = embed_discretized(disc)
         total = time.perf_counter() - t0
-        st = res.stage_times
-        n = len(v)
-        # the paper's times scale roughly linearly with vertices: compare per 33k-vertex character
-        report.add(f"{label} ({n} v): discretization", st["discretization"], "s",
-                   "Pinocchio Table 1 mean (33k v, 1.73 GHz)", PAPER_DISCRETIZATION_S, better="lower",
-                   note=f"{res.diagnostics['octree_leaves']} leaves, {res.diagnostics['spheres']} spheres")
-        report.add(f"{label} ({n} v): embedding (discrete)", st["embedding"], "s",
-                   "Pinocchio Table 1 mean", PAPER_EMBEDDING_S, better="lower",
-                   note=f"{res.diagnostics['search_expansions']} A* expansions")
-        report.add(f"{label} ({n} v): refinement", st["refinement"], "s", better="lower")
-        report.add(f"{label} ({n} v): total embed_skeleton", total, "s", "Pinocchio Table 1 mean disc.+emb.",
-                   PAPER_DISCRETIZATION_S + PAPER_EMBEDDING_S, better="lower")
+        _stages(report, label, len(v), res, total)
         problems = check_biped(res, up="XYZ".index(up), left=0)
         report.add(f"{label}: plausible biped (hands/feet sides, spine order)", 0.0 if problems else 1.0, "",
                    better="higher", note="; ".join(problems) or "ok")
@@ -127,32 +158,50 @@ def run(report) -> None:
             report.add("MakeHuman joint error, mean", float(err.mean()), "% height", better="lower")
             report.add("MakeHuman joint error, max", float(err.max()), "% height", better="lower",
                        note="worst: " + _worst(err))
-    _weights(report, data)
+            disc_err = np.linalg.norm(res.diagnostics["discrete_joints"][:15] - gt, axis=1) / height * 100
+            report.add("MakeHuman joint error before refinement, mean", float(disc_err.mean()), "% height",
+                       better="lower")
+        _weights(report, label, disc, up)
+    # the paper's mean character has 33k vertices: the MakeHuman body subdivided once (53k) is timed too
+    path = data / CHARACTERS[1][1]
+    if path.exists():
+        v, f = subdivide_quads(*load_obj(path))
+        from kinect_mocap.rig.pipeline import embed_skeleton
+        t0 = time.perf_counter()
+        res = embed_skeleton(v, f, up_axis="Y", forward="+Z")
+        _stages(report, "MakeHuman subdivided", len(v), res, time.perf_counter() - t0)
 
 
 def _worst(err):
     from kinect_mocap.core import joints as J
     k = int(np.argmax(err))
-    return J.JOINTS[k]
+    return f"{J.JOINTS[k]} {err[k]:.1f}%"
 
 
-def _weights(report, data: Path) -> None:
-    """The weights measured: ablation (one weight at zero) on the two characters."""
-    from kinect_mocap.rig.embed import DEFAULT_WEIGHTS
-    from kinect_mocap.rig.pipeline import embed_skeleton
-    for label, rel, up, fw in CHARACTERS:
-        path = data / rel
-        if not path.exists():
-            continue
-        v, f = load_obj(path)
-        ok = []
-        for term in DEFAULT_WEIGHTS:
-            res = embed_skeleton(v, f, up_axis=up, forward=fw, weights={term: 0.0}, refine=False)
-            if not check_biped(res, up="XYZ".index(up), left=0):
-                ok.append(term)
-        broken = [t for t in DEFAULT_WEIGHTS if t not in ok]
-        report.add(f"{label}: terms whose zero weight breaks the embedding", float(len(broken)), "",
-                   better="higher", note=", ".join(broken) or "none")
+def _weights(report, label, disc, up) -> None:
+    """The weights measured on one discretization: (1) the margin by which the chosen embedding beats
+    the same embedding with left and right swapped (and which terms pay for the swap), (2) the
+    ablation: does the embedding stay a plausible biped with each weight set to zero."""
+    from kinect_mocap.rig.embed import DEFAULT_WEIGHTS, embedding_penalty
+    from kinect_mocap.rig.pipeline import embed_discretized
+    from kinect_mocap.rig.skeleton import SKELETON
+    base = embed_discretized(disc, refine=False)
+    verts = np.asarray(base.diagnostics["reduced_vertices"])
+    swapped = verts[SKELETON.reduced.mirror]
+    chosen = embedding_penalty(disc.graph, SKELETON, disc.height, disc.ground, verts)
+    swap = embedding_penalty(disc.graph, SKELETON, disc.height, disc.ground, swapped)
+    margin = sum(swap.values()) - sum(chosen.values())
+    payers = ", ".join(f"{k} +{swap[k] - chosen[k]:.2f}" for k in DEFAULT_WEIGHTS if swap[k] - chosen[k] > 1e-6)
+    report.add(f"{label}: penalty margin over the left/right swap", margin, "", better="higher",
+               note=f"chosen {sum(chosen.values()):.3f}; the swap pays {payers or 'nothing'}")
+    broken = []
+    for term in DEFAULT_WEIGHTS:
+        res = embed_discretized(disc, weights={term: 0.0}, refine=False)
+        if check_biped(res, up="XYZ".index(up), left=0) or \
+                not np.array_equal(res.diagnostics["reduced_vertices"], verts):
+            broken.append(term)
+    report.add(f"{label}: weights whose removal changes the embedding", float(len(broken)), "",
+               better="higher", note=", ".join(broken) or "none (the others suffice here)")
 
 
 if __name__ == "__main__":

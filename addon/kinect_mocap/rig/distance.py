@@ -120,6 +120,15 @@ class TriangleBVH:
     def __init__(self, tri_points: np.ndarray, leaf: int = 4):
         self.a, self.b, self.c = (tri_points[:, k].copy() for k in range(3))
         self.tmin, self.tmax = tri_points.min(1), tri_points.max(1)
+        pad = 1e-6 * max(1.0, float(np.abs(tri_points).max()))
+        nrm = np.cross(self.b - self.a, self.c - self.a)
+        length = np.linalg.norm(nrm, axis=1)
+        # a degenerate triangle gets a zero normal: its plane bound is 0, never wrong
+        self.normal32 = np.where(length[:, None] > 1e-18, nrm / np.maximum(length, 1e-300)[:, None],
+                                 0).astype(np.float32)
+        self.a32 = self.a.astype(np.float32)
+        self.tcentre = ((self.tmin + self.tmax) / 2).astype(np.float32)
+        self.thalf = ((self.tmax - self.tmin) / 2 + pad).astype(np.float32)
         cent = tri_points.mean(1)
         lo, hi = cent.min(0), cent.max(0)
         q = ((cent - lo) / np.maximum(hi - lo, 1e-12) * 1023).astype(np.int64)
@@ -136,22 +145,42 @@ class TriangleBVH:
         while len(self.levels[0][0]) > 1:
             mn, mx = self.levels[0]
             self.levels.insert(0, (np.minimum(mn[0::2], mn[1::2]), np.maximum(mx[0::2], mx[1::2])))
+        pad_box = 1e-6 * max(1.0, float(np.abs(tri_points).max()))
+        self.levels32 = [(((mn + mx) / 2).astype(np.float32), ((mx - mn) / 2 + pad_box).astype(np.float32))
+                         for mn, mx in self.levels]
         self.tri_of_leaf_seed = np.empty(len(tri_points), np.int64)
         self.tri_of_leaf_seed[order] = np.repeat(np.arange(n_leaves), leaf)
         self.centroid_tree = cKDTree(cent)
+
+    def _exact(self, qq, tt, points):
+        cp = closest_points_on_triangles(points[qq], self.a[tt], self.b[tt], self.c[tt])
+        return ((points[qq] - cp) ** 2).sum(1)
 
     def _leaf_distances(self, q_idx, leaf_idx, points, best=None):
         tris = self.leaf_tris[leaf_idx]                       # (P, leaf)
         qq = np.repeat(q_idx, tris.shape[1])
         tt = tris.ravel()
-        if best is not None:  # a triangle's own box is a cheap lower bound: skip the exact test when beaten
-            p = points[qq]
-            gap = np.maximum(self.tmin[tt] - p, 0) + np.maximum(p - self.tmax[tt], 0)
-            keep = (gap ** 2).sum(1) <= best[qq]
-            qq, tt = qq[keep], tt[keep]
-        cp = closest_points_on_triangles(points[qq], self.a[tt], self.b[tt], self.c[tt])
-        d2 = ((points[qq] - cp) ** 2).sum(1)
-        return qq, tt, d2
+        if best is None:
+            return qq, tt, self._exact(qq, tt, points)
+        # cheap lower bounds first (the triangle's box and its plane), then the exact distance in two
+        # rounds: each point's most promising triangle, which tightens its bound, then what survives it
+        p = points[qq].astype(np.float32)
+        gap = np.maximum(np.abs(p - self.tcentre[tt]) - self.thalf[tt], 0)
+        lb = np.einsum("ij,ij->i", gap, gap)
+        plane = np.einsum("ij,ij->i", p - self.a32[tt], self.normal32[tt])
+        lb = np.maximum(lb, plane * plane) * (1 - 1e-4)
+        keep = lb <= best[qq] * (1 + 1e-5) + 1e-10
+        qq, tt, lb = qq[keep], tt[keep], lb[keep]
+        lowest = np.full(len(points), np.inf, np.float32)
+        np.minimum.at(lowest, qq, lb)
+        first = lb <= lowest[qq]
+        d_first = self._exact(qq[first], tt[first], points)
+        best = best.copy()
+        np.minimum.at(best, qq[first], d_first)
+        rest = ~first & (lb <= best[qq] * (1 + 1e-5) + 1e-10)
+        d_rest = self._exact(qq[rest], tt[rest], points)
+        return (np.concatenate([qq[first], qq[rest]]), np.concatenate([tt[first], tt[rest]]),
+                np.concatenate([d_first, d_rest]))
 
     def nearest(self, points: np.ndarray, chunk: int = 20000):
         """(unsigned distance, nearest triangle index) for each point."""
@@ -171,15 +200,20 @@ class TriangleBVH:
         best_tri = np.full(n, -1, np.int64)
         hit = d2 <= best[qq]
         best_tri[qq[hit]] = tt[hit]
+        # the walk only prunes, so single precision boxes (grown by a margin) are safe and halve the
+        # memory traffic; box centre/half-size form: gap = max(|p - c| - h, 0)
+        p32 = pts.astype(np.float32)
+        bound = (best * (1 + 1e-5) + 1e-10).astype(np.float32)
         q_idx = np.arange(n)
         node = np.zeros(n, np.int64)
-        for depth, (mn, mx) in enumerate(self.levels):
-            gap = np.maximum(mn[node] - pts[q_idx], 0) + np.maximum(pts[q_idx] - mx[node], 0)
-            keep = (gap ** 2).sum(1) <= best[q_idx]
+        for depth, (centre, half) in enumerate(self.levels32):
+            gap = np.maximum(np.abs(p32[q_idx] - centre[node]) - half[node], 0)
+            keep = np.einsum("ij,ij->i", gap, gap) <= bound[q_idx]
             q_idx, node = q_idx[keep], node[keep]
-            if depth + 1 < len(self.levels):
+            if depth + 1 < len(self.levels32):
                 q_idx = np.repeat(q_idx, 2)
-                node = (np.repeat(node, 2) * 2) + np.tile([0, 1], len(node))
+                node = np.repeat(node * 2, 2)
+                node[1::2] += 1
         qq, tt, d2 = self._leaf_distances(q_idx, node, pts, best)
         np.minimum.at(best, qq, d2)
         hit = d2 <= best[qq]
@@ -442,7 +476,7 @@ class _ValueCache:
 
 
 def build_distance_field(vertices, faces, tau: float = 0.003, max_depth: int = 8, min_depth: int = 3,
-                         surface_depth: int = 5, refine_outside: bool = False, check_centres: bool = True,
+                         surface_depth: int = 5, refine_outside: bool = False, check_centres: bool = False,
                          normalization: Normalization | None = None) -> DistanceField:
     """Octree signed distance field of a triangle mesh, in the unit cube the mesh is scaled into.
 

@@ -312,14 +312,29 @@ def discrete_embedding(graph: SphereGraph, sk: EmbeddingSkeleton, height: float,
         for t in take:
             if np.isfinite(f[t]):
                 heapq.heappush(heap, (float(f[t]), next(counter), float(g + cost[t]), verts + (int(cand[t]),)))
-    if best is None:
-        raise EmbeddingError(f"the embedding search found no complete embedding in {max_expansions} "
-                             "expansions")
+    exhausted = best is None
+    if exhausted:
+        if not heap:
+            raise EmbeddingError("the embedding search found no complete embedding (no candidate vertices)")
+        # out of budget: finish the most promising partial embedding greedily (a valid embedding, no
+        # longer proven optimal; reported in stats)
+        _, _, g, verts = heap[0]
+        while len(verts) < R:
+            r = len(verts)
+            cand = prob.candidates[r]
+            va = np.full(R, -1, np.int64)
+            va[:r] = verts
+            cost, _ = prob.step_cost(r, va, list(range(r)), cand)
+            f = cost + prob.heuristic_after(r, va, cand)
+            t = int(np.argmin(f))
+            g, verts = g + float(cost[t]), verts + (int(cand[t]),)
+        best = (g, verts)
     verts = np.array(best[1], np.int64)
     terms = evaluate_terms(prob, verts)
     joints = restore_joints(graph, sk, verts)
     return DiscreteEmbedding(verts, joints, float(best[0]), terms, expansions,
-                             stats={"graph_vertices": prob.N, "candidates": [len(c) for c in prob.candidates]})
+                             stats={"graph_vertices": prob.N, "candidates": [len(c) for c in prob.candidates],
+                                    "search_exhausted": exhausted})
 
 
 class EmbeddingCancelled(EmbeddingError):

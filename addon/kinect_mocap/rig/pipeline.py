@@ -106,38 +106,52 @@ def simplify_by_clustering(vertices: np.ndarray, tris: np.ndarray, max_faces: in
     return rep, faces, cell
 
 
-def embed_skeleton(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", tau: float = 0.003,
-                   max_depth: int = 8, max_faces: int = 60000, weights: dict | None = None,
-                   refine: bool = True, progress=None, cancel=None) -> EmbeddedSkeleton:
-    """Embed the capture skeleton into a closed (or nearly closed) character mesh.
+@dataclass
+class Discretization:
+    """Everything the embedding needs from the mesh: reusable for several embeddings (the bench's
+    weight ablation embeds one discretization many times)."""
+    field: DistanceField
+    graph: SphereGraph               # canonical frame (unit-cube scale, X left, Y back, Z up)
+    rotation: np.ndarray             # canonical = unit @ rotation.T
+    unit_mesh: np.ndarray            # the (simplified) mesh's vertices, canonical frame
+    height: float
+    ground: float
+    seconds: float
+    diagnostics: dict
 
-    ``faces`` may be triangles, an (F,k) polygon array or a list of polygons. ``progress(fraction,
-    message)`` is called between steps; ``cancel()`` returning True stops with :class:`RigCancelled`.
-    Raises :class:`RigError` naming the step that failed.
-    """
-    def report(frac, msg):
-        if progress is not None:
-            progress(float(frac), msg)
-        if cancel is not None and cancel():
-            raise RigCancelled(f"rigging cancelled during {msg}")
 
-    times = {}
-    diag = {}
-    R = canonical_rotation(up_axis, forward)
+def _check_input(vertices, faces):
     try:
         verts = np.asarray(vertices, float)
         if verts.ndim != 2 or verts.shape[1] != 3 or len(verts) < 4:
             raise ValueError(f"vertices: expected an (N>=4, 3) array, got shape {verts.shape}")
+        if not np.all(np.isfinite(verts)):
+            bad = int(np.flatnonzero(~np.isfinite(verts).all(1))[0])
+            raise ValueError(f"vertices: vertex {bad} has a NaN or infinite coordinate")
         tris = triangulate(faces)
         if len(tris) < 4:
             raise ValueError(f"faces: a closed character needs at least 4 triangles, got {len(tris)}")
         if tris.min() < 0 or tris.max() >= len(verts):
             raise ValueError(f"faces: vertex index out of range [0, {len(verts)}) "
                              f"(min {tris.min()}, max {tris.max()})")
-    except ValueError as exc:
+    except (ValueError, TypeError) as exc:
         raise RigError(f"bad mesh input: {exc}") from None
-    diag["input_vertices"], diag["input_triangles"] = len(verts), len(tris)
+    return verts, tris
 
+
+def discretize(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", tau: float = 0.003,
+               max_depth: int = 8, max_faces: int = 60000, progress=None, cancel=None) -> Discretization:
+    """Unit cube, octree distance field, medial surface, sphere packing and graph (Pinocchio sec. 3)."""
+    def report(frac, msg):
+        if progress is not None:
+            progress(float(frac), msg)
+        if cancel is not None and cancel():
+            raise RigCancelled(f"rigging cancelled during {msg}")
+
+    diag = {}
+    R = canonical_rotation(up_axis, forward)
+    verts, tris = _check_input(vertices, faces)
+    diag["input_vertices"], diag["input_triangles"] = len(verts), len(tris)
     t0 = time.perf_counter()
     report(0.0, "discretization: distance field")
     work_v, work_f = verts, tris
@@ -162,28 +176,41 @@ def embed_skeleton(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", 
     report(0.4, "discretization: sphere graph")
     graph = build_graph(df, packing.centers, packing.radii)
     graph = _largest_component(graph, df, R, diag)
-    times["discretization"] = time.perf_counter() - t0
     diag.update(medial_points=len(mp), spheres=len(packing.radii), graph_vertices=len(graph.centers),
                 graph_edges=len(graph.edges))
-
     # canonical frame: rotate the unit-cube coordinates; distances are unchanged
     canon_graph = SphereGraph(graph.centers @ R.T, graph.radii, graph.adjacency, graph.distances,
                               graph.predecessors)
     unit_mesh = df.normalization.to_unit(work_v) @ R.T
     ground = float(unit_mesh[:, 2].min())
     height = float(unit_mesh[:, 2].max() - ground)
+    return Discretization(df, canon_graph, R, unit_mesh, height, ground, time.perf_counter() - t0, diag)
 
+
+def embed_discretized(disc: Discretization, *, weights: dict | None = None, refine: bool = True,
+                      progress=None, cancel=None) -> EmbeddedSkeleton:
+    """Discrete embedding (A*) and refinement on a discretization (Pinocchio sec. 4)."""
+    def report(frac, msg):
+        if progress is not None:
+            progress(float(frac), msg)
+        if cancel is not None and cancel():
+            raise RigCancelled(f"rigging cancelled during {msg}")
+
+    times = {"discretization": disc.seconds}
+    diag = dict(disc.diagnostics)
+    df, R = disc.field, disc.rotation
     t1 = time.perf_counter()
     report(0.5, "embedding: discrete search")
     try:
-        emb: DiscreteEmbedding = discrete_embedding(canon_graph, SKELETON, height, ground, weights=weights,
-                                                    cancel=cancel)
+        emb: DiscreteEmbedding = discrete_embedding(disc.graph, SKELETON, disc.height, disc.ground,
+                                                    weights=weights, cancel=cancel)
     except EmbeddingCancelled as exc:
         raise RigCancelled(str(exc)) from None
     except EmbeddingError as exc:
         raise RigError(f"embedding: {exc}") from None
     times["embedding"] = time.perf_counter() - t1
-    diag.update(penalty=emb.penalty, penalty_terms=emb.terms, search_expansions=emb.expansions)
+    diag.update(penalty=emb.penalty, penalty_terms=emb.terms, search_expansions=emb.expansions,
+                search_exhausted=emb.stats["search_exhausted"], reduced_vertices=emb.vertices)
 
     t2 = time.perf_counter()
     joints = emb.joints
@@ -197,9 +224,25 @@ def embed_skeleton(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", 
 
     mesh_joints = df.normalization.from_unit(joints @ R)
     diag["discrete_joints"] = df.normalization.from_unit(emb.joints @ R)
-    diag["facing_check"] = _facing_check(unit_mesh, joints, height, ground)
+    diag["facing_check"] = _facing_check(disc.unit_mesh, joints, disc.height, disc.ground)
     report(1.0, "done")
     return _result(mesh_joints, times, diag, df)
+
+
+def embed_skeleton(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", tau: float = 0.003,
+                   max_depth: int = 8, max_faces: int = 60000, weights: dict | None = None,
+                   refine: bool = True, progress=None, cancel=None) -> EmbeddedSkeleton:
+    """Embed the capture skeleton into a closed (or nearly closed) character mesh.
+
+    ``faces`` may be triangles, an (F,k) polygon array or a list of polygons. Meshes over ``max_faces``
+    triangles are discretized from a vertex-clustered copy (memory stays bounded); the joints are
+    returned in the input's coordinates either way. ``progress(fraction, message)`` is called between
+    steps; ``cancel()`` returning True stops with :class:`RigCancelled`. Raises :class:`RigError`
+    naming the step that failed.
+    """
+    disc = discretize(vertices, faces, up_axis=up_axis, forward=forward, tau=tau, max_depth=max_depth,
+                      max_faces=max_faces, progress=progress, cancel=cancel)
+    return embed_discretized(disc, weights=weights, refine=refine, progress=progress, cancel=cancel)
 
 
 def _largest_component(graph: SphereGraph, df: DistanceField, R: np.ndarray, diag: dict) -> SphereGraph:

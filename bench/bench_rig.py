@@ -39,10 +39,11 @@ def _best(fn, repeats=REPEATS):
 
 
 def _truth_armature(bpy, gt, obj):
-    import sys
-    sys.path.insert(0, str(REPO / "tests"))
-    from test_rig_blender import build_truth_armature
-    return build_truth_armature(bpy, gt, np.array(obj.matrix_world))
+    from kinect_mocap.blender import rig_io
+    m = np.array(obj.matrix_world)
+    return rig_io.armature_from_segments(
+        "GroundTruth", gt.bone_names, gt.heads @ m[:3, :3].T + m[:3, 3], gt.tails @ m[:3, :3].T + m[:3, 3],
+        gt.parents, gt.deforming())
 
 
 def _scene_with_truth(bpy, gt):

@@ -355,26 +355,11 @@ def test_makehuman_ours_closer_to_truth_than_blender(blender):
 def build_truth_armature(bpy, gt, matrix_world):
     """The ground-truth skeleton as an armature in the imported mesh's world space; bones without
     ground-truth weight (Root) do not deform, so both methods weight the same bones."""
-    data = bpy.data.armatures.new("GroundTruth")
-    arm = bpy.data.objects.new("GroundTruth", data)
-    bpy.context.scene.collection.objects.link(arm)
-    bpy.context.view_layer.objects.active = arm
+    from kinect_mocap.blender import rig_io
     m = np.asarray(matrix_world)
-    heads = gt.heads @ m[:3, :3].T + m[:3, 3]
-    tails = gt.tails @ m[:3, :3].T + m[:3, 3]
-    bpy.ops.object.mode_set(mode='EDIT')
-    edit = {}
-    for i, name in enumerate(gt.bone_names):
-        eb = data.edit_bones.new(name)
-        eb.head, eb.tail = heads[i], tails[i]
-        edit[name] = eb
-    for name, parent in zip(gt.bone_names, gt.parents):
-        if parent:
-            edit[name].parent = edit[parent]
-    bpy.ops.object.mode_set(mode='OBJECT')
-    for name, deforms in zip(gt.bone_names, gt.deforming()):
-        data.bones[name].use_deform = bool(deforms)
-    return arm
+    return rig_io.armature_from_segments(
+        "GroundTruth", gt.bone_names, gt.heads @ m[:3, :3].T + m[:3, 3], gt.tails @ m[:3, :3].T + m[:3, 3],
+        gt.parents, gt.deforming())
 
 
 @pytest.mark.slow

@@ -128,6 +128,35 @@ def bind(mesh_obj, arm_obj) -> None:
     mod.use_bone_envelopes = False
 
 
+def armature_from_segments(name, bone_names, heads, tails, parents=None, deform=None):
+    """A new armature object at the world origin with one bone per (head, tail) in world space;
+    ``parents`` names each bone's parent ('' or None for a root), ``deform`` flags the deforming
+    ones (all by default). For ground-truth skeletons and tests: no rolls are imposed."""
+    context = bpy.context
+    data = bpy.data.armatures.new(name)
+    arm = bpy.data.objects.new(name, data)
+    context.scene.collection.objects.link(arm)
+    previous = context.view_layer.objects.active
+    context.view_layer.objects.active = arm
+    bpy.ops.object.mode_set(mode='EDIT')
+    try:
+        edit = {}
+        for bone, h, t in zip(bone_names, np.asarray(heads, float), np.asarray(tails, float)):
+            eb = data.edit_bones.new(bone)
+            eb.head, eb.tail = h, t
+            edit[bone] = eb
+        for bone, parent in zip(bone_names, parents or [None] * len(bone_names)):
+            if parent:
+                edit[bone].parent = edit[parent]
+    finally:
+        bpy.ops.object.mode_set(mode='OBJECT')
+        if previous is not None:
+            context.view_layer.objects.active = previous
+    for bone, flag in zip(bone_names, deform if deform is not None else [True] * len(bone_names)):
+        data.bones[bone].use_deform = bool(flag)
+    return arm
+
+
 def armature_of(mesh_obj):
     """The armature already driving the mesh (modifier first, then parent), or None."""
     for m in mesh_obj.modifiers:

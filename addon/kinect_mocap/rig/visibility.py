@@ -69,17 +69,13 @@ class SegmentTester:
             inv = np.where(good, 1.0 / np.where(good, denom, 1.0), 0.0)
             self._bary = (d00 * inv, d01 * inv, d11 * inv, good)
 
-    def _cells_of(self, points):
-        c = np.floor((points - self.origin) / self.cell).astype(np.int64)
-        c = np.clip(c, 0, self.dims - 1)
-        return (c[..., 0] * self.dims[1] + c[..., 1]) * self.dims[2] + c[..., 2]
-
     def _build_buckets(self, pad):
         f = self.faces
         n_cells = int(np.prod(self.dims))
         if len(f) == 0:
             self.bucket_start = np.zeros(n_cells + 1, np.int64)
             self.bucket_tris = np.zeros(0, np.int64)
+            self.mean_bucket = 1.0
             return
         tri = self.vertices[f]
         lo = np.floor((tri.min(1) - pad - self.origin) / self.cell).astype(np.int64)
@@ -107,9 +103,10 @@ class SegmentTester:
         cell_id = (c[:, 0] * self.dims[1] + c[:, 1]) * self.dims[2] + c[:, 2]
         order = np.argsort(cell_id, kind="stable")
         self.bucket_tris = tri_id[order]
-        self.bucket_start = np.concatenate(
-            [[0], np.cumsum(np.bincount(cell_id, minlength=n_cells))]).astype(
-                np.int32 if len(cell_id) < 2**31 else np.int64)
+        counts = np.bincount(cell_id, minlength=n_cells)
+        self.mean_bucket = max(1.0, len(cell_id) / max(1, np.count_nonzero(counts)))
+        self.bucket_start = np.concatenate([[0], np.cumsum(counts)]).astype(
+            np.int32 if len(cell_id) < 2**31 else np.int64)
 
     def blocked(self, starts, ends, start_vertex=None, allowed_crossings: int = 0) -> np.ndarray:
         """(N,) bool: the segment ``starts[i] -> ends[i]`` crosses a triangle not incident to
@@ -125,19 +122,17 @@ class SegmentTester:
         if n == 0 or len(self.faces) == 0:
             return out
         span = np.abs(np.floor((ends - self.origin) / self.cell) - np.floor((starts - self.origin) / self.cell))
-        n_samples = span.sum(1).astype(np.int64) + 1   # cells a segment crosses
-        # chunk so the candidate pairs stay bounded: estimate pairs by samples x mean bucket size
-        mean_bucket = max(1.0, len(self.bucket_tris) / max(1, np.count_nonzero(np.diff(self.bucket_start))))
-        budget = max(1, int(MAX_PAIRS_PER_CHUNK / (mean_bucket * 2)))
-        cum = np.cumsum(n_samples)
+        n_cells = span.sum(1).astype(np.int64) + 1     # cells a segment crosses
+        # chunk so the candidate pairs stay bounded: cells walked x mean bucket size
+        budget = max(1, int(MAX_PAIRS_PER_CHUNK / (self.mean_bucket * 2)))
+        cum = np.cumsum(n_cells)
         first = 0
         while first < n:
             base = cum[first - 1] if first else 0
             last = int(np.searchsorted(cum, base + budget, side="right"))
             last = max(last, first + 1)
             sl = slice(first, min(last, n))
-            out[sl] = self._crossings_chunk(starts[sl], ends[sl], start_vertex[sl],
-                                            n_samples[sl]) > allowed_crossings
+            out[sl] = self._crossings_chunk(starts[sl], ends[sl], start_vertex[sl]) > allowed_crossings
             first = sl.stop
         return out
 
@@ -196,7 +191,7 @@ class SegmentTester:
         cell = np.concatenate(cells) if cells else np.zeros(0, np.int64)
         return seg, cell
 
-    def _crossings_chunk(self, starts, ends, start_vertex, n_samples):
+    def _crossings_chunk(self, starts, ends, start_vertex):
         m = len(starts)
         seg, cells = self._walk(starts, ends)
         counts = self.bucket_start[cells + 1] - self.bucket_start[cells]

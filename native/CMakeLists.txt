@@ -36,7 +36,8 @@ target_compile_options(kinect-mocap-helper PRIVATE ${KM_WARNINGS})
 # NiTE2 is never linked: it is dlopen()ed from the path given with --nite.
 target_link_libraries(kinect-mocap-helper PRIVATE openni2 Threads::Threads ${CMAKE_DL_LIBS})
 
-# The NiTE2 test double and two broken variants of it for the helper's failure paths.
+# The NiTE2 test double, broken variants of it for the helper's failure paths, and one with NiTE
+# 2.3's struct layout.
 option(KM_BUILD_TEST_DOUBLE "build libFakeNiTE2.so, the NiTE2 test double" ON)
 if(KM_BUILD_TEST_DOUBLE)
   function(km_fake_nite name)
@@ -49,6 +50,8 @@ if(KM_BUILD_TEST_DOUBLE)
   km_fake_nite(FakeNiTE2)
   km_fake_nite(FakeNiTE2_WrongVersion FAKE_NITE_VERSION_MAJOR=2 FAKE_NITE_VERSION_MINOR=9)
   km_fake_nite(FakeNiTE2_NoStartTracking FAKE_NITE_OMIT_START_TRACKING)
+  km_fake_nite(FakeNiTE2_Layout23 FAKE_NITE_LAYOUT_23)
+  km_fake_nite(FakeNiTE2_Layout23Claims22 FAKE_NITE_LAYOUT_23 FAKE_NITE_VERSION_MINOR=2)
 endif()
 
 install(TARGETS kinect-mocap-helper RUNTIME DESTINATION bin)

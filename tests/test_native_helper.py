@@ -213,17 +213,19 @@ def run_to_end(helper, *args, record=None):
 # ----------------------------------------------------------------------------------------------
 # The stream
 
-def test_streams_every_frame_with_the_test_doubles_skeletons(helper, fake_nite, short_oni, tmp_path):
+@pytest.mark.parametrize("library, version", [("libFakeNiTE2.so", "2.2.0.10"),
+                                              ("libFakeNiTE2_Layout23.so", "2.3.0.10")])
+def test_streams_every_frame_with_the_test_doubles_skeletons(helper, build, short_oni, tmp_path, library, version):
     oni, frames = short_oni
     take_path = tmp_path / "captured.kmt"
-    client, code, err = run_to_end(helper, "--oni", oni, "--nite", fake_nite, "--preview-every", 4,
+    client, code, err = run_to_end(helper, "--oni", oni, "--nite", build / library, "--preview-every", 4,
                                    "--preview-width", 40, record=take_path)
     assert code == 0, err
     assert client.state == "ended", client.message
     assert "NiTE2 TEST DOUBLE" in err and "end of the recording: 13 depth frames, 13 skeleton frames" in err
     h = client.header
     assert h.source == f"oni:{oni.resolve()}" and h.mirrored is False and h.nominal_fps == 30.0
-    assert h.extra["tracker"] == "NiTE 2.2.0.10" and "test double" in h.extra["tracker_test_double"]
+    assert h.extra["tracker"] == f"NiTE {version}" and "test double" in h.extra["tracker_test_double"]
     assert (h.extra["depth_width"], h.extra["depth_height"]) == (80, 60)
     assert h.extra["depth_hfov_rad"] == pytest.approx(1.0226, abs=1e-6)
 
@@ -388,6 +390,17 @@ def test_nite_library_of_the_wrong_abi(helper, build, short_oni, tmp_path, libra
     code, err = _fail(helper, "--oni", short_oni[0], "--port", 0, "--nite", lib)
     assert code == hp.EXIT_NITE_ABI == 5
     assert "NiTE2 ABI mismatch" in err and says in err
+
+
+def test_a_library_whose_layout_is_not_its_versions(helper, build, short_oni):
+    """NiTE 2.3's layout (668-byte users) claiming to be 2.2: read with 2.2's stride, the second user
+    (who appears in frame 4) is garbage. The helper stops at that frame instead of streaming it."""
+    run = Run(helper, "--oni", short_oni[0], "--nite", build / "libFakeNiTE2_Layout23Claims22.so")
+    client = StreamClient("127.0.0.1", run.port, buffer_frames=100)
+    code, err = run.finish()
+    assert code == hp.EXIT_NITE_ABI, err
+    assert "NiTE2 ABI mismatch: user 2 of 2 has id 0" in err and "is not NiTE 2.2.0.10's" in err
+    assert client.join(10) and client.state == "disconnected" and client.frames_received == 3
 
 
 @pytest.mark.parametrize("damage", ["random bytes", "cut in its header", "missing"])

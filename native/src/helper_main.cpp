@@ -202,7 +202,6 @@ Ending run_tracking(km::OpenNISource& src, km::NiteApi& nite, nite2::NiteUserTra
     std::string err;
     if (!src.start_color(err)) return {km::kExitRuntime, err, false};
     int64_t waiting_since = now_ms();
-    bool layout_checked = false;
     std::vector<nite2::NiteUserId> new_users;
     while (!g_stop.load()) {
         nite2::NiteUserTrackerFrame* frame = nullptr;
@@ -225,27 +224,13 @@ Ending run_tracking(km::OpenNISource& src, km::NiteApi& nite, nite2::NiteUserTra
             ++st.depth_frames;
             new_users.clear();
             const proto::SkeletonFrame out = km::to_protocol_frame(*frame, nite.user_stride, new_users);
-            if (!layout_checked) {
-                // Joint types must read 0..14 in order: a cheap proof that the struct layout is right.
-                for (const proto::UserSkeleton& u : out.users) {
-                    if (u.state != proto::kSkeletonTracked) continue;
-                    const uint8_t* base = reinterpret_cast<const uint8_t*>(frame->pUser);
-                    for (int i = 0; i < frame->userCount; ++i) {
-                        nite2::NiteUserData ud;
-                        std::memcpy(&ud, base + static_cast<size_t>(i) * nite.user_stride, sizeof ud);
-                        if (ud.id != u.user_id) continue;
-                        for (int j = 0; j < nite2::kJointCount; ++j) {
-                            if (ud.skeleton.joints[j].jointType != j) {
-                                nite.user_tracker_frame_release(tracker, frame);
-                                return {km::kExitNiteAbi, "NiTE2 ABI mismatch: joint " + std::to_string(j) +
-                                        " of a tracked user reads as joint type " +
-                                        std::to_string(ud.skeleton.joints[j].jointType) + " (struct layout of NiTE " +
-                                        nite.version_string() + " is not what this helper expects)", false};
-                            }
-                        }
-                    }
-                    layout_checked = true;
-                }
+            // Checked on every frame (a few compares per user): a library whose layout is not its
+            // version's would otherwise stream garbage that looks like data.
+            const std::string wrong = km::check_layout(*frame, nite.user_stride);
+            if (!wrong.empty()) {
+                nite.user_tracker_frame_release(tracker, frame);
+                return {km::kExitNiteAbi, "NiTE2 ABI mismatch: " + wrong + " (the struct layout of " + nite.path +
+                                              " is not NiTE " + nite.version_string() + "'s)", false};
             }
             st.send(proto::encode_frame(out));
             ++st.skeleton_frames;

@@ -50,4 +50,25 @@ protocol::SkeletonFrame to_protocol_frame(const nite2::NiteUserTrackerFrame& fra
     return out;
 }
 
+std::string check_layout(const nite2::NiteUserTrackerFrame& frame, size_t user_stride) {
+    if (frame.userCount < 0 || frame.userCount > 64 || (frame.userCount > 0 && frame.pUser == nullptr))
+        return "user count " + std::to_string(frame.userCount);
+    const uint8_t* base = reinterpret_cast<const uint8_t*>(frame.pUser);
+    const int known_flags = nite2::NITE_USER_STATE_VISIBLE | nite2::NITE_USER_STATE_NEW | nite2::NITE_USER_STATE_LOST;
+    for (int i = 0; i < frame.userCount; ++i) {
+        nite2::NiteUserData u;
+        std::memcpy(&u, base + static_cast<size_t>(i) * user_stride, sizeof u);
+        const std::string who = "user " + std::to_string(i + 1) + " of " + std::to_string(frame.userCount);
+        if (u.id <= 0) return who + " has id " + std::to_string(u.id);
+        if (u.state & ~known_flags) return who + " has user state " + std::to_string(u.state);
+        if (u.skeleton.state < 0 || u.skeleton.state > 7) return who + " has skeleton state " + std::to_string(u.skeleton.state);
+        if (u.skeleton.state != nite2::NITE_SKELETON_TRACKED) continue;
+        for (int j = 0; j < nite2::kJointCount; ++j)
+            if (u.skeleton.joints[j].jointType != j)
+                return who + ": joint " + std::to_string(j) + " reads as joint type " +
+                       std::to_string(u.skeleton.joints[j].jointType);
+    }
+    return std::string();
+}
+
 }  // namespace kinect_mocap

@@ -22,6 +22,9 @@
 // Build variants (compile definitions), for the helper's failure paths:
 //   FAKE_NITE_VERSION_MAJOR / _MINOR   the version niteGetVersion reports (default 2.2)
 //   FAKE_NITE_OMIT_START_TRACKING      do not export niteStartSkeletonTracking (a broken library)
+//   FAKE_NITE_LAYOUT_23                NiTE 2.3's layout: NiteSkeleton 608 bytes (an int after its
+//                                      state), NiteUserData 668; reports version 2.3 (unless
+//                                      FAKE_NITE_VERSION_MINOR says otherwise: a library that lies)
 #include <OniCAPI.h>
 
 #include <unistd.h>
@@ -34,6 +37,9 @@
 
 #include "nite2_abi.h"
 
+#if defined(FAKE_NITE_LAYOUT_23) && !defined(FAKE_NITE_VERSION_MINOR)
+#define FAKE_NITE_VERSION_MINOR 3
+#endif
 #ifndef FAKE_NITE_VERSION_MAJOR
 #define FAKE_NITE_VERSION_MAJOR 2
 #endif
@@ -45,6 +51,41 @@ using namespace nite2;
 
 namespace {
 
+static_assert(sizeof(NiteSkeletonJoint) == 40 && sizeof(NiteSkeleton) == 604 && sizeof(NiteUserData) == 664 &&
+                  sizeof(NiteUserTrackerFrame) == 88,
+              "the double must export exactly NiTE 2.2's layouts (offsets: static_asserts in nite2_abi.h)");
+
+#ifdef FAKE_NITE_LAYOUT_23
+struct NiteSkeleton23 {
+    NiteSkeletonJoint joints[kJointCount];
+    int state;
+    int internalState;
+};
+struct NiteUserData23 {
+    NiteUserId id;
+    NiteBoundingBox boundingBox;
+    NitePoint3f centerOfMass;
+    int state;
+    NiteSkeleton23 skeleton;
+    NitePoseData poses[2];
+};
+static_assert(sizeof(NiteSkeleton23) == 608 && sizeof(NiteUserData23) == kUserDataSize23, "NiTE 2.3 layout");
+typedef NiteUserData23 ExportedUserData;
+#else
+typedef NiteUserData ExportedUserData;
+#endif
+
+// The 2.2 struct as filled, in the exported layout (2.3: the extra int after the skeleton state).
+void export_user(const NiteUserData& u, ExportedUserData& out) {
+#ifdef FAKE_NITE_LAYOUT_23
+    std::memcpy(&out, &u, offsetof(NiteUserData, poses));
+    out.skeleton.internalState = 0x5a5a5a5a;  // garbage to whoever reads it as poses[0].type
+    std::memcpy(out.poses, u.poses, sizeof u.poses);
+#else
+    out = u;
+#endif
+}
+
 struct FakeTracker {
     OniStreamHandle depth = nullptr;
     float smoothing = 0.0f;
@@ -54,7 +95,7 @@ struct FakeTracker {
     long long hang_at_frame = 0;
     bool hang_at_eof = false;
     NiteUserTrackerFrame frame{};
-    NiteUserData users[2];
+    ExportedUserData users[2];
     std::vector<NiteUserId> user_map;
     OniFrame* depth_frame = nullptr;
 };
@@ -203,10 +244,12 @@ __attribute__((visibility("default"))) NiteStatus niteReadUserTrackerFrame(NiteU
     for (int user = 1; user <= 2; ++user) {
         const int flags = user_flags(user, n);
         if (flags < 0) continue;
-        fill_user(t->users[count++], static_cast<NiteUserId>(user), flags, skeleton_state(*t, user, n), *f);
+        NiteUserData u;
+        fill_user(u, static_cast<NiteUserId>(user), flags, skeleton_state(*t, user, n), *f);
+        export_user(u, t->users[count++]);
     }
     fr.userCount = count;
-    fr.pUser = t->users;
+    fr.pUser = reinterpret_cast<NiteUserData*>(t->users);  // NiTE's pointer type; the stride is the version's
     t->user_map.assign(static_cast<size_t>(f->width) * static_cast<size_t>(f->height), 0);
     fr.userMap.pixels = t->user_map.data();
     fr.userMap.width = f->width;

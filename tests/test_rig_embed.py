@@ -12,7 +12,8 @@ from kinect_mocap.core import joints as J
 from kinect_mocap.rig.distance import Normalization, ParityInside, build_distance_field
 from kinect_mocap.rig.graph import build_graph, components
 from kinect_mocap.rig.medial import medial_points
-from kinect_mocap.rig.pipeline import RigCancelled, RigError, canonical_rotation, embed_skeleton
+from kinect_mocap.rig.pipeline import (RigCancelled, RigError, canonical_rotation, embed_skeleton,
+                                       simplify_by_clustering)
 from kinect_mocap.rig.skeleton import SKELETON
 from kinect_mocap.rig.spheres import pack_spheres
 
@@ -369,6 +370,27 @@ def test_failures_are_clear_and_cancellable(figure):
         embed_skeleton(both_v, both_f, tau=0.01, max_depth=5, progress=lambda x, m: calls.append(m),
                        cancel=lambda: len(calls) >= 2)
     assert calls[0].startswith("discretization")
+
+
+def test_simplified_copy_stays_on_the_surface():
+    v, f = icosphere(5)                                   # 20480 triangles
+    sv, sf, cell = simplify_by_clustering(v, f, max_faces=3000)
+    assert len(sf) <= 1.2 * 3000 and len(sf) > 500
+    assert sf.max() < len(sv)
+    assert np.all(np.abs(np.linalg.norm(sv, axis=1) - 1) < cell)     # no vertex leaves the surface
+    assert np.all((sf[:, 0] != sf[:, 1]) & (sf[:, 1] != sf[:, 2]) & (sf[:, 0] != sf[:, 2]))
+
+
+def test_figure_with_holes_through_a_simplified_copy_still_rigs(figure):
+    v, f = figure
+    rng = np.random.default_rng(7)
+    holed = np.delete(f, rng.choice(len(f), 25, replace=False), axis=0)   # 25 quads missing
+    res = embed_skeleton(v, holed, max_depth=7, max_faces=6000)
+    assert res.diagnostics["simplified"]["triangles"] <= 1.2 * 6000
+    p = res.joint_positions
+    assert p[J.L_HAND, 0] > 0.45 and p[J.R_HAND, 0] < -0.45
+    assert p[J.L_FOOT, 2] < 0.25 and p[J.R_FOOT, 2] < 0.25
+    assert p[J.HEAD, 2] > p[J.NECK, 2] > p[J.TORSO, 2] > res.pelvis[2]
 
 
 # ------------------------------------------------------------------------------------------ real characters

@@ -9,8 +9,8 @@ is the character's height there and the rest skeleton is scaled to it.
 
 The weights. Pinocchio learned its gamma by max-margin over ~400 embeddings (values only in a tech
 report); ours are set by reasoning about what one unit of each term means, every term being normalised
-so that 1 is "clearly wrong" (a reversed left/right, a chain at half its length, a tip one edge short of
-the end, ...):
+so that 1 is "clearly wrong" (a reversed left/right, a chain of zero length, a tip one edge short of
+the end, a foot 5% of the height off the ground, ...):
   * the terms that decide topology, which limb is which, get the largest weights: chains sharing
     vertices (two chains down the same limb) 3, zero-length chains 3, left/right/up order of joints 2;
   * the shape terms that only choose among plausible embeddings of the right limbs get 1: bone
@@ -41,7 +41,10 @@ DEFAULT_WEIGHTS = {
 }
 # a bone pointing within this cone of its rest direction is not penalised: T- and A-poses both fit
 ORIENT_TOLERANCE_DEG = 40.0
-# chains shorter than this fraction of their rest length count as "short"
+# chains shorter than this fraction of their rest length (scaled to the character's height) count as
+# "short", linearly: the rest proportions are the prior on where the branching joints go. Without it
+# nothing stops the pelvis from sliding up into the belly (the legs just get longer); at 0.9 a spine
+# embedded at 70% of its rest length costs 0.22, a cartoon's short legs a little more
 SHORT_FRACTION = 0.9
 # for "orientation between joints" only rest separations above this fraction of the height count, and
 # the embedding must keep at least this fraction of each in the same direction

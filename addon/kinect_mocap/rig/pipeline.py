@@ -140,7 +140,7 @@ def _check_input(vertices, faces):
 
 
 def discretize(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", tau: float = 0.003,
-               max_depth: int = 8, max_faces: int = 60000, progress=None, cancel=None) -> Discretization:
+               max_depth: int = 8, max_faces: int = 40000, progress=None, cancel=None) -> Discretization:
     """Unit cube, octree distance field, medial surface, sphere packing and graph (Pinocchio sec. 3)."""
     def report(frac, msg):
         if progress is not None:
@@ -230,7 +230,7 @@ def embed_discretized(disc: Discretization, *, weights: dict | None = None, refi
 
 
 def embed_skeleton(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", tau: float = 0.003,
-                   max_depth: int = 8, max_faces: int = 60000, weights: dict | None = None,
+                   max_depth: int = 8, max_faces: int = 40000, weights: dict | None = None,
                    refine: bool = True, progress=None, cancel=None) -> EmbeddedSkeleton:
     """Embed the capture skeleton into a closed (or nearly closed) character mesh.
 

@@ -16,7 +16,6 @@ $(STAMP): requirements.txt constraints.txt pyproject.toml
 	@$(MAKE) --no-print-directory debian
 	@command -v $(PYTHON) >/dev/null || { echo "setup: $(PYTHON) not found (bpy 5.0.1 needs CPython 3.11)"; exit 1; }
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -c constraints.txt -r requirements.txt
 	$(PY) -m pip install -q -c constraints.txt --no-deps -e .
 	$(PY) -c "import bpy, numpy, scipy; assert numpy.__version__.startswith('1.'), numpy.__version__"

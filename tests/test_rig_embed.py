@@ -440,8 +440,8 @@ def test_makehuman_joints_against_ground_truth():
     res = embed_skeleton(v, f, up_axis="Y", forward="+Z")
     height = v[:, 1].max() - v[:, 1].min()
     err = np.linalg.norm(res.joint_positions - gt, axis=1) / height
-    assert err.mean() < 0.06, err
-    assert err.max() < 0.12, err
+    assert err.mean() < 0.04, err    # measured 2.5% (Pinocchio's own knees/elbows slide along limbs)
+    assert err.max() < 0.08, err     # measured 4.3%
     # left is left: every left joint nearer its own ground truth than the mirrored one
     for j in range(J.JOINT_COUNT):
         m = J.MIRROR_JOINT[j]

@@ -29,6 +29,7 @@ import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.distance import cdist
 
 from .graph import SphereGraph
 from .skeleton import EmbeddingSkeleton
@@ -82,6 +83,7 @@ class _Problem:
         self.N = len(graph.centers)
         self.c = graph.centers
         self.D = graph.distances
+        self.euclid = cdist(self.c, self.c)
         self.rest = red.rest * height
         self.length = red.chain_length * height
         self.children = [np.flatnonzero(red.parent == r) for r in range(self.R)]
@@ -146,9 +148,10 @@ class _Problem:
         terms["zero_length"] = (L < 1e-12).astype(float)
         rest_vec = self.rest[r] - self.rest[self.red.parent[r]]
         rest_dir = rest_vec / np.linalg.norm(rest_vec)
-        vec = self.c[None, :, :] - self.c[:, None, :]
-        norm = np.linalg.norm(vec, axis=2)
-        cos = np.where(norm > 0, (vec @ rest_dir) / np.maximum(norm, 1e-12), -1.0)
+        # (parent, child) matrices without an (N,N,3) temporary
+        along = self.c @ rest_dir
+        norm = self.euclid
+        cos = np.where(norm > 0, (along[None, :] - along[:, None]) / np.maximum(norm, 1e-12), -1.0)
         terms["orient_bone"] = np.clip(self.cos_tol - cos, 0, None) / (1 + self.cos_tol)
         if self.red.degree[r] == 1:
             terms["extreme"] = self.not_extreme.astype(float)

@@ -114,16 +114,18 @@ def depth_frames(n, w=80, h=60):
 # ----------------------------------------------------------------------------------------------
 # The test double's skeleton (native/test_double/fake_nite2.cpp), from the same pixels.
 
-def expected_users(depth, frame_index, started):
+def expected_users(depth, frame_index, started, n=None):
     """{user_id: (state, positions, confidence, orientations, orientation confidence)} for the
-    frame with this index; ``started`` maps user id -> frame at which the helper started tracking."""
+    frame with this index, the n-th the double read (default: n = frame_index, as in a recording);
+    ``started`` maps user id -> the n at which the helper started tracking it."""
     h, w = depth.shape
+    n = frame_index if n is None else n
     out = {}
     for uid in (1, 2):
-        if uid == 2 and not 4 <= frame_index <= 7:    # appears in 4, LOST in 8 (the helper drops it)
+        if uid == 2 and not 4 <= n <= 7:    # appears in the 4th frame, LOST in the 8th (the helper drops it)
             continue
         s = started[uid]
-        state = 0 if frame_index <= s else (1 if frame_index == s + 1 else 2)
+        state = 0 if n <= s else (1 if n == s + 1 else 2)
         j = np.arange(15)
         px, py = (5 * j + 3 * uid) % w, (4 * j + uid) % h
         z = depth[py, px].astype(np.float32)
@@ -454,6 +456,56 @@ def test_port_in_use(helper, short_oni):
 def test_usage_errors(helper, args, says):
     code, err = _fail(helper, *args)
     assert code == hp.EXIT_USAGE == 2 and says in err
+
+
+# ----------------------------------------------------------------------------------------------
+# A live device: OpenNI2's own Dummy driver (libDummyDevice, URI "Dummy": listed nowhere, opens on
+# request), 320x240 depth and RGB888 colour streams drawn by a formula of the frame id.
+
+def dummy_depth(frame_id, w=320, h=240):
+    """The Dummy driver's depth frame `frame_id` (OzDepthStream::Mainloop, before its first bounce):
+    a disc around (id-1, id-1) at 1000 + 3 (x - y) mm, and the top row at 2000 mm."""
+    d = np.zeros((h, w), np.uint16)
+    c = frame_id - 1
+    for y in range(max(c - 10, 0), min(c + 10, h)):
+        for x in range(max(c - 10, 0), min(c + 10, w)):
+            if (x - c) ** 2 + (y - c) ** 2 < 70:
+                d[y, x] = 1000 + (x - y) * 3
+    d[0, :] = 2000
+    return d
+
+
+def test_live_device_depth_and_colour_previews(helper, tmp_path):
+    take_path = tmp_path / "dummy.kmt"
+    client, code, err = run_to_end(helper, "--device", "Dummy", "--max-frames", 12, "--preview-every", 3,
+                                   "--mirror", "on", record=take_path)
+    assert code == 0, err
+    assert client.state == "ended" and client.header.source == "openni2:Dummy"
+    assert "the depth stream refused --mirror on" in err and client.header.mirrored is False
+    take = T.read_take(take_path, load_images=True)
+    depth = [im for im in take.images if im.kind == "depth"]
+    color = [im for im in take.images if im.kind == "color"]
+    assert len(depth) == 4 and color, (len(depth), len(color))
+    for im in depth:
+        assert im.timestamp_us % 33000 == 0
+        np.testing.assert_array_equal(im.pixels, expected_preview(dummy_depth(im.timestamp_us // 33000), 160))
+    for im in color:
+        assert im.pixels.shape == (120, 160, 3) and im.pixels.any()
+
+
+def test_live_device_with_the_test_double(helper, fake_nite):
+    client, code, err = run_to_end(helper, "--device", "Dummy", "--nite", fake_nite, "--max-frames", 8)
+    assert code == 0, err
+    frames = client.drain()
+    assert len(frames) == 8 and client.state == "ended"
+    for n, f in enumerate(frames, start=1):   # the double's own depth stream on the live device
+        want = expected_users(dummy_depth(f.frame_index), f.frame_index, {1: 1, 2: 4}, n=n)
+        assert sorted(u.user_id for u in f.users) == sorted(want)
+        for u in f.users:
+            state, pos, conf, quat, oconf = want[u.user_id]
+            assert u.state == state
+            np.testing.assert_array_equal(u.positions_mm, pos)
+            np.testing.assert_array_equal(u.confidence, conf)
 
 
 # ----------------------------------------------------------------------------------------------

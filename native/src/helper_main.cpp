@@ -171,7 +171,7 @@ Ending run_preview_only(km::OpenNISource& src, Streamer& st) {
         }
         if (rc != ONI_STATUS_OK) {
             if (src.is_file() && (src.at_eof() || now_ms() - waiting_since > 1500)) {
-                if (st.depth_frames == 0) return {km::kExitBadOni, "bad .oni: no playable depth frame in " + src.source_name(), true};
+                if (st.depth_frames == 0) return {km::kExitBadOni, "bad .oni: no playable depth frame in " + src.source_name(), false};
                 return {km::kExitOk, "end of the recording", true};
             }
             if (!src.is_file() && now_ms() - waiting_since > static_cast<int64_t>(st.opt.stall_seconds * 1000))
@@ -212,7 +212,7 @@ Ending run_tracking(km::OpenNISource& src, km::NiteApi& nite, nite2::NiteUserTra
         }
         if (rc != nite2::NITE_STATUS_OK || frame == nullptr) {
             if (src.is_file() && (src.at_eof() || now_ms() - waiting_since > 1500)) {
-                if (st.depth_frames == 0) return {km::kExitBadOni, "bad .oni: NiTE2 got no depth frame from " + src.source_name(), true};
+                if (st.depth_frames == 0) return {km::kExitBadOni, "bad .oni: NiTE2 got no depth frame from " + src.source_name(), false};
                 return {km::kExitOk, "end of the recording", true};
             }
             if (now_ms() - waiting_since > static_cast<int64_t>(st.opt.stall_seconds * 1000))
@@ -296,8 +296,8 @@ int list_devices() {
                     proto::detail::json_string(list[i].name).c_str(), list[i].usbVendorId, list[i].usbProductId);
     }
     oniReleaseDeviceList(list);
-    oniShutdown();
-    return count > 0 ? km::kExitOk : km::kExitNoDevice;
+    std::fflush(stdout);
+    _exit(count > 0 ? km::kExitOk : km::kExitNoDevice);  // no oniShutdown: see OpenNISource::close
 }
 
 }  // namespace
@@ -406,12 +406,12 @@ int main(int argc, char** argv) {
             say("%s", end.why + ": " + std::to_string(st.depth_frames) + " depth frames, " +
                           std::to_string(st.skeleton_frames.load()) + " skeleton frames sent");
     }
-    // Blender has everything by now; a driver that hangs while shutting down costs only this process.
+    // Blender has everything by now; a driver that hangs while stopping costs only this process.
+    // NiTE2's tracker is not shut down: that would destroy its streams, the step drivers crash in
+    // (see OpenNISource::close); the process exit ends it.
     g_tearing_down_code.store(end.code);
     {
         DriverCall in_driver;
-        if (tracker != nullptr && nite.shutdown_user_tracker != nullptr) nite.shutdown_user_tracker(tracker);
-        if (nite.library != nullptr) nite.shutdown();
         src.close();
     }
     done.store(true);

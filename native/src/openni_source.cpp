@@ -56,32 +56,32 @@ int OpenNISource::open(const Options& opt, std::string& error) {
         uri = uri_.c_str();
     }
 
-    if (!is_file_) {
+    if (!is_file_ && uri != nullptr && oniDeviceOpen(uri, &device_) != ONI_STATUS_OK) {
+        // Some drivers (OpenNI2's Dummy) open a URI they never list; only a failed open is "no device".
+        device_ = nullptr;
+        const std::string why = extended_error();
         OniDeviceInfo* list = nullptr;
         int count = 0;
         oniGetDeviceList(&list, &count);
         std::string known;
         for (int i = 0; i < count; ++i) known += std::string(i ? ", " : "") + list[i].uri + " (" + list[i].name + ")";
         oniReleaseDeviceList(list);
+        error = "no OpenNI2 device at '" + uri_ + "'" + why +
+                (count ? "; devices found: " + known : std::string("; OpenNI2 finds no device at all (is the sensor "
+                         "plugged in, and its driver installed? Kinect v1 needs libFreenectDriver.so in OpenNI2's "
+                         "Drivers folder)"));
+        return kExitNoDevice;
+    }
+    if (!is_file_ && uri == nullptr) {
+        OniDeviceInfo* list = nullptr;
+        int count = 0;
+        oniGetDeviceList(&list, &count);
+        oniReleaseDeviceList(list);
         if (count == 0) {
             error = "no OpenNI2 device found (is the sensor plugged in, and its driver installed? Kinect v1 needs "
                     "libFreenectDriver.so in OpenNI2's Drivers folder)";
             return kExitNoDevice;
         }
-        if (uri != nullptr && oniDeviceOpen(uri, &device_) != ONI_STATUS_OK) {
-            error = "no OpenNI2 device at '" + uri_ + "'" + extended_error() + "; devices found: " + known;
-            device_ = nullptr;
-            return kExitNoDevice;
-        }
-    }
-    if (device_ == nullptr && oniDeviceOpen(uri, &device_) != ONI_STATUS_OK) {
-        device_ = nullptr;
-        if (is_file_) {
-            error = "bad .oni: OpenNI2 cannot open " + uri_ + " as a recording" + extended_error();
-            return kExitBadOni;
-        }
-        error = std::string("cannot open the first OpenNI2 device") + extended_error();
-        return kExitNoDevice;
     }
     OniDeviceInfo info{};
     oniDeviceGetInfo(device_, &info);
@@ -178,27 +178,18 @@ bool OpenNISource::start_color(std::string& error) {
 }
 
 void OpenNISource::close() {
-    if (color_ != nullptr) {
-        oniStreamStop(color_);
-        oniStreamDestroy(color_);
-        color_ = nullptr;
-    }
-    if (depth_ != nullptr) {
-        oniStreamStop(depth_);
-        oniStreamDestroy(depth_);
-        depth_ = nullptr;
-    }
+    // Stop, but destroy nothing: tearing OpenNI2 objects down is where drivers crash (OpenNI2's Dummy
+    // driver frees a stream its own thread still reads; Debian's 2.2.0.33 segfaults in oniShutdown
+    // now and then after a recording). The helper exits right after this, as it would when killed,
+    // and the process exit releases the device; stopping the streams is what the sensor needs.
+    if (color_ != nullptr) oniStreamStop(color_);
+    if (depth_ != nullptr) oniStreamStop(depth_);
+    color_ = depth_ = nullptr;
     if (callbacks_ != nullptr) {
         oniUnregisterDeviceCallbacks(callbacks_);
         callbacks_ = nullptr;
     }
-    if (device_ != nullptr) {
-        oniDeviceClose(device_);
-        device_ = nullptr;
-    }
-    // No oniShutdown(): Debian's 2.2.0.33 segfaults in it now and then after a recording was
-    // closed (measured from Python, about 1 run in 8), which would turn a clean end into a crash
-    // report. The helper exits right after this; the process exit releases the rest.
+    device_ = nullptr;
     initialized_ = false;
 }
 

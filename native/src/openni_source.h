@@ -40,6 +40,7 @@ public:
     // Set by OpenNI2's device-state callback when a recording played to its end.
     bool at_eof() const { return eof_.load(); }
 
+    // Stop the streams before the process exits (see the .cpp for why nothing is destroyed).
     void close();
 
 private:

@@ -83,6 +83,15 @@ int OpenNISource::open(const Options& opt, std::string& error) {
             return kExitNoDevice;
         }
     }
+    if (device_ == nullptr && oniDeviceOpen(uri, &device_) != ONI_STATUS_OK) {
+        device_ = nullptr;
+        if (is_file_) {
+            error = "bad .oni: OpenNI2 cannot open " + uri_ + " as a recording" + extended_error();
+            return kExitBadOni;
+        }
+        error = std::string("cannot open the first OpenNI2 device") + extended_error();
+        return kExitNoDevice;
+    }
     OniDeviceInfo info{};
     oniDeviceGetInfo(device_, &info);
     if (!is_file_) {

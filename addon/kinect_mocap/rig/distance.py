@@ -459,9 +459,11 @@ class _ValueCache:
         shape = ijk.shape[:-1]
         keys = self.key(ijk).ravel()
         uniq, inv = np.unique(keys, return_inverse=True)
-        pos = np.minimum(np.searchsorted(self.keys, uniq), max(len(self.keys) - 1, 0))
-        known = (len(self.keys) > 0) & (self.keys[pos] == uniq) if len(self.keys) else np.zeros(len(uniq), bool)
-        new = uniq[~known]
+        if len(self.keys):
+            pos = np.minimum(np.searchsorted(self.keys, uniq), len(self.keys) - 1)
+            new = uniq[self.keys[pos] != uniq]
+        else:
+            new = uniq
         if len(new):
             r = self.res + 1
             pts = np.stack([new % r, (new // r) % r, new // (r * r)], axis=1) / self.res
@@ -485,6 +487,10 @@ def build_distance_field(vertices, faces, tau: float = 0.003, max_depth: int = 8
     cells the surface may cross down to ``surface_depth`` (so a limb thinner than a coarse cell cannot
     hide between the samples). Cells wholly outside the mesh are not refined unless ``refine_outside``:
     nothing downstream reads the field's shape away from the character, only its sign.
+    ``check_centres`` also tests the 8 children's centres of interior cells (a ridge between lattice
+    points is otherwise invisible); it costs ~20% more exact distances and the medial step's exact
+    re-check already recovers what it would find, so it is off by default.
+    Exact distances are evaluated once per lattice point (cached), each by the BVH.
     """
     vertices = np.asarray(vertices, float)
     if vertices.ndim != 2 or vertices.shape[1] != 3 or not len(vertices):

@@ -323,6 +323,8 @@ int main(int argc, char** argv) {
     sigaction(SIGINT, &sa, nullptr);
     std::signal(SIGPIPE, SIG_IGN);
 
+    if (opt.host != "127.0.0.1" && opt.host != "localhost" && opt.host != "::1")
+        say("warning: listening on %s, beyond loopback: anyone who can reach it can read the stream", opt.host);
     km::StreamServer server;
     if (!server.listen_on(opt.host, opt.port, error)) {
         return fail(km::kExitPortInUse, error + " (another helper or program is using that port: pick another --port)");

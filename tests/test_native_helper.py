@@ -481,6 +481,7 @@ def test_live_device_depth_and_colour_previews(helper, tmp_path):
                                    "--mirror", "on", record=take_path)
     assert code == 0, err
     assert client.state == "ended" and client.header.source == "openni2:Dummy"
+    assert client.header.extra["depth_hfov_rad"] is None        # the Dummy driver has no field of view
     assert "the depth stream refused --mirror on" in err and client.header.mirrored is False
     take = T.read_take(take_path, load_images=True)
     depth = [im for im in take.images if im.kind == "depth"]

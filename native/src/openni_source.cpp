@@ -131,10 +131,11 @@ int OpenNISource::open(const Options& opt, std::string& error) {
                 std::to_string(depth_mode_.pixelFormat) + " (expected DEPTH_1_MM 100 or DEPTH_100_UM 101)";
         return is_file_ ? kExitBadOni : kExitNoDevice;
     }
-    size = sizeof hfov_;
-    oniStreamGetProperty(depth_, ONI_STREAM_PROPERTY_HORIZONTAL_FOV, &hfov_, &size);
-    size = sizeof vfov_;
-    oniStreamGetProperty(depth_, ONI_STREAM_PROPERTY_VERTICAL_FOV, &vfov_, &size);
+    float fov = 0.0f;
+    size = sizeof fov;
+    if (oniStreamGetProperty(depth_, ONI_STREAM_PROPERTY_HORIZONTAL_FOV, &fov, &size) == ONI_STATUS_OK) hfov_ = fov;
+    size = sizeof fov;
+    if (oniStreamGetProperty(depth_, ONI_STREAM_PROPERTY_VERTICAL_FOV, &fov, &size) == ONI_STATUS_OK) vfov_ = fov;
 
     if (!is_file_ && oniDeviceGetSensorInfo(device_, ONI_SENSOR_COLOR) != nullptr) {
         if (oniDeviceCreateStream(device_, ONI_SENSOR_COLOR, &color_) != ONI_STATUS_OK) {

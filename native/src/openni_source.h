@@ -6,6 +6,7 @@
 #include <OniCAPI.h>
 
 #include <atomic>
+#include <limits>
 #include <string>
 
 namespace kinect_mocap {
@@ -57,7 +58,7 @@ private:
     std::string uri_;
     OniVideoMode depth_mode_{};
     bool mirrored_ = false;
-    float hfov_ = 0.0f, vfov_ = 0.0f;
+    float hfov_ = std::numeric_limits<float>::quiet_NaN(), vfov_ = std::numeric_limits<float>::quiet_NaN();  // NaN: unknown
     std::atomic<bool> eof_{false};
 };
 

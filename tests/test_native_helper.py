@@ -3,12 +3,12 @@
 The helper and the NiTE2 test double (libFakeNiTE2.so, NOT NiTE2: it derives a deterministic
 skeleton from each depth frame) are built with cmake into a temporary directory. The recordings are
 small uncompressed depth .oni files written here (``write_depth_oni``) and played by Debian's own
-OpenNI2 file driver; the helper streams to ``kinect_mocap.capture.client.StreamClient``. The
-expected skeletons are computed from the same depth pixels with the double's formula.
+OpenNI2 file driver; live-device paths (depth + colour) run on OpenNI2's own Dummy driver. The
+helper streams to ``kinect_mocap.capture.client.StreamClient``; the expected skeletons and previews
+are computed from the same depth pixels with the double's and the downsampler's formulas.
 """
 from __future__ import annotations
 
-import math
 import os
 import select
 import shutil
@@ -16,7 +16,6 @@ import signal
 import socket
 import struct
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -415,7 +414,7 @@ def test_unopenable_oni(helper, short_oni, tmp_path, damage):
         bad.write_bytes(good[:300])
     code, err = _fail(helper, "--oni", bad, "--port", 0)
     assert code == hp.EXIT_BAD_ONI == 6
-    assert f"bad .oni: " in err and str(bad) in err
+    assert "bad .oni: " in err and str(bad) in err
 
 
 def test_oni_without_playable_frames(helper, short_oni, tmp_path):

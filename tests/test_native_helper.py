@@ -512,10 +512,10 @@ def test_live_device_with_the_test_double(helper, fake_nite):
 # helper_process: launching, watching and stopping the helper from Python
 
 def test_helper_process_streams_and_stops(helper, fake_nite, long_oni):
-    with hp.HelperProcess(helper=helper, oni=long_oni, nite=fake_nite, preview_every=0, speed=1) as proc:
+    with hp.HelperProcess(helper=helper, oni=long_oni, nite=fake_nite, preview_every=0, speed=1,
+                          no_data_seconds=10) as proc:
         assert proc.state == hp.RUNNING and proc.port
-        client = StreamClient("127.0.0.1", proc.port)
-        proc.watch(lambda: client.bytes_received, no_data_seconds=10)
+        client = proc.connect(buffer_frames=1000)
         assert client.wait_for_frames(5, timeout=15)
         assert proc.stop() == 0
         assert client.join(10) and client.state == "ended"

@@ -178,6 +178,16 @@ class HelperProcess:
         t.start()
         self._threads.append(t)
 
+    def connect(self, **client_options):
+        """A ``StreamClient`` on the helper's port, with the no-data watchdog on its byte count:
+        the usual way to use a started helper. ``client_options`` go to ``StreamClient``."""
+        from .client import StreamClient
+        if self.port is None:
+            raise HelperError("start() the helper before connecting to it")
+        client = StreamClient(self.host, self.port, **client_options)
+        self.watch(lambda: client.bytes_received)
+        return client
+
     def stop(self, timeout: float = 3.0) -> int | None:
         """SIGTERM (the helper sends its end record and exits 0), then SIGKILL after ``timeout``.
         Returns the exit code; safe to call many times."""

@@ -64,36 +64,55 @@ def _oni_int(node, name, value):
     return _oni_general(node, name, struct.pack("<Q", value), rtype=_REC_INT)
 
 
-def write_depth_oni(path, frames, fps=30, hfov=1.0226, vfov=0.7966, mirrored=False):
-    """frames: (n, h, w) depth in mm -> an .oni OpenNI2 plays with frame ids 1..n, 1/fps s apart."""
-    frames = np.ascontiguousarray(frames, "<u2")
-    n, h, w = frames.shape
-    node, dt = 1, int(round(1e6 / fps))
-    out = bytearray(struct.pack("<4sBBHIQI", b"NI10", 1, 0, 1, 0, 2**64 - 1, node))
-    out += _oni_record(_REC_NODE_ADDED, node, _oni_string("Depth") + struct.pack("<III", 2, 0x454E4F4E, n)
-                       + struct.pack("<QQQ", 0, dt * (n - 1), 0))       # node type depth, codec "NONE"
+def _oni_node(node, name, node_type, pixel_format, oni_format, frames, fps, hfov, vfov, mirrored):
+    n, h, w = frames.shape[:3]
+    bpp = frames.dtype.itemsize * (frames.shape[3] if frames.ndim == 4 else 1)
+    dt = int(round(1e6 / fps))
+    out = _oni_record(_REC_NODE_ADDED, node, _oni_string(name) + struct.pack("<III", node_type, 0x454E4F4E, n)
+                      + struct.pack("<QQQ", 0, dt * (n - 1), 0))          # codec "NONE": uncompressed
     out += _oni_general(node, "oniOriginalDevice", b"kinect_mocap test recording".ljust(256, b"\0"))
-    out += _oni_int(node, "oniRequiredFrameSize", w * h * 2)
+    out += _oni_int(node, "oniRequiredFrameSize", w * h * bpp)
     out += _oni_int(node, "xnIsGenerating", 1)
-    out += _oni_int(node, "xnDeviceMaxDepth", 10000)
+    if node_type == 2:
+        out += _oni_int(node, "xnDeviceMaxDepth", 10000)
     out += _oni_int(node, "xnSupportedMapOutputModesCount", 1)
     out += _oni_general(node, "xnSupportedMapOutputModes", struct.pack("<III", w, h, fps))
     out += _oni_general(node, "xnMapOutputMode", struct.pack("<III", w, h, fps))
-    out += _oni_general(node, "xnSupportedPixelFormats", struct.pack("<I", 1 << 3))   # grayscale 16
-    out += _oni_int(node, "xnPixelFormat", 4)
-    out += _oni_int(node, "oniPixelFormat", 100)                                        # DEPTH_1_MM
+    out += _oni_general(node, "xnSupportedPixelFormats", struct.pack("<I", 1 << (pixel_format - 1)))
+    out += _oni_int(node, "xnPixelFormat", pixel_format)
+    out += _oni_int(node, "oniPixelFormat", oni_format)
     out += _oni_general(node, "xnFOV", struct.pack("<dd", hfov, vfov))
     out += _oni_int(node, "Cropping", 1)
     out += _oni_general(node, "xnCropping", struct.pack("<IHHHH", 0, 0, 0, w, h))
     out += _oni_int(node, "Mirror", 1)
     out += _oni_int(node, "xnMirror", int(mirrored))
-    out += _oni_record(_REC_STATE_READY, node)
-    out += _oni_record(_REC_DATA_BEGIN, node, struct.pack("<IQ", n, dt * (n - 1)))
-    last = 0
+    return out
+
+
+def write_depth_oni(path, frames, fps=30, hfov=1.0226, vfov=0.7966, mirrored=False, color=None):
+    """frames: (n, h, w) depth in mm -> an .oni OpenNI2 plays with frame ids 1..n, 1/fps s apart.
+    ``color``: optional (n, h, w, 3) RGB8 frames, recorded as a second (image) node, each frame's
+    record after its depth record, as OpenNI2's recorder interleaves them."""
+    frames = np.ascontiguousarray(frames, "<u2")
+    n = frames.shape[0]
+    dt = int(round(1e6 / fps))
+    nodes = [(1, frames)]
+    out = bytearray(struct.pack("<4sBBHIQI", b"NI10", 1, 0, 1, 0, 2**64 - 1, 2 if color is not None else 1))
+    out += _oni_node(1, "Depth", 2, 4, 100, frames, fps, hfov, vfov, mirrored)     # grayscale 16, DEPTH_1_MM
+    if color is not None:
+        color = np.ascontiguousarray(color, np.uint8)
+        nodes.append((2, color))
+        out += _oni_node(2, "Image", 3, 1, 200, color, fps, hfov, vfov, mirrored)  # RGB24, RGB888
+    for node, _ in nodes:
+        out += _oni_record(_REC_STATE_READY, node)
+        out += _oni_record(_REC_DATA_BEGIN, node, struct.pack("<IQ", n, dt * (n - 1)))
+    last = {node: 0 for node, _ in nodes}
     for i in range(n):
-        pos = len(out)
-        out += _oni_record(_REC_NEW_DATA, node, struct.pack("<QI", dt * i, i + 1), frames[i].tobytes(), undo=last)
-        last = pos
+        for node, data in nodes:
+            pos = len(out)
+            out += _oni_record(_REC_NEW_DATA, node, struct.pack("<QI", dt * i, i + 1), data[i].tobytes(),
+                               undo=last[node])
+            last[node] = pos
     out += _oni_record(_REC_END, 0)
     Path(path).write_bytes(bytes(out))
     return Path(path)
@@ -455,6 +474,26 @@ def test_port_in_use(helper, short_oni):
 def test_usage_errors(helper, args, says):
     code, err = _fail(helper, *args)
     assert code == hp.EXIT_USAGE == 2 and says in err
+
+
+def test_a_depth_and_colour_recording_plays_its_depth_frames(helper, fake_nite, tmp_path):
+    """Real recordings hold colour too; the helper plays depth only (manual playback with both
+    streams hangs) and must still get every depth frame past the colour records."""
+    from kinect_mocap.capture import openni
+    frames = depth_frames(9, 40, 30)
+    color = np.stack([np.full((30, 40, 3), 10 * i, np.uint8) for i in range(9)])
+    oni = write_depth_oni(tmp_path / "depth+colour.oni", frames, color=color)
+    info = openni.oni_info(oni)
+    assert [s.sensor for s in info.streams] == ["depth", "color"]
+    assert info.stream("color").mode == openni.VideoMode("RGB888", 40, 30, 30) and info.stream("color").frames == 9
+    client, code, err = run_to_end(helper, "--oni", oni, "--nite", fake_nite)
+    assert code == 0, err
+    assert "also holds colour; playing depth only" in err
+    got = client.drain()
+    assert [f.frame_index for f in got] == list(range(1, 10))
+    for f in got:
+        np.testing.assert_array_equal(f.user(1).positions_mm,
+                                      expected_users(frames[f.frame_index - 1], f.frame_index, {1: 1, 2: 4})[1][1])
 
 
 # ----------------------------------------------------------------------------------------------

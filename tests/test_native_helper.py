@@ -16,6 +16,7 @@ import signal
 import socket
 import struct
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -582,6 +583,36 @@ def test_helper_process_watchdog_kills_a_silent_helper(helper, fake_nite, long_o
     assert proc.state == hp.KILLED and proc.returncode == -signal.SIGKILL
     assert "no data from the capture helper for 1 s" in proc.message
     assert client.join(10) and client.state == "disconnected", client.message
+
+
+def test_the_helper_stops_when_its_launcher_dies(helper, short_oni, tmp_path):
+    """A launcher that exits without stopping the helper (Blender crashing): --parent-pid, which
+    HelperProcess passes, makes the helper stop by itself instead of holding the sensor."""
+    log = tmp_path / "helper.err"
+    launcher = subprocess.run([sys.executable, "-c", (
+        "import os, subprocess, sys\n"
+        f"p = subprocess.Popen([{str(helper)!r}, '--oni', {str(short_oni[0])!r}, '--port', '0',"
+        " '--parent-pid', str(os.getpid())], stdout=subprocess.DEVNULL,"
+        f" stderr=open({str(log)!r}, 'w'), start_new_session=True)\n"
+        "print(p.pid)\n")], capture_output=True, text=True, timeout=30)
+    pid = int(launcher.stdout)
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and "stopped before a client connected" not in log.read_text():
+        time.sleep(0.05)
+    text = log.read_text()
+    assert "parent process" in text and "exited: stopping" in text and "stopped before a client connected" in text
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and not _exited(pid):
+        time.sleep(0.05)
+    assert _exited(pid)
+
+
+def _exited(pid):
+    """Gone, or a zombie nobody has reaped yet (PID 1 of a container may never reap it)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return True
 
 
 def test_find_helper_names_every_place_it_looked(tmp_path, monkeypatch):

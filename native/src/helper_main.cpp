@@ -8,9 +8,12 @@
 #include <OniCAPI.h>
 #include <OpenNI.h>
 
+#include <signal.h>
+#include <sys/types.h>
 #include <unistd.h>
 
 #include <atomic>
+#include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <csignal>
@@ -328,6 +331,25 @@ int main(int argc, char** argv) {
     km::StreamServer server;
     if (!server.listen_on(opt.host, opt.port, error)) {
         return fail(km::kExitPortInUse, error + " (another helper or program is using that port: pick another --port)");
+    }
+
+    // The launcher (Blender) may die without a word; the helper must not then hold the sensor, or
+    // wait for a client forever. Polled, not PR_SET_PDEATHSIG: that fires when the launching
+    // *thread* ends, which in Blender may be any worker thread.
+    if (opt.parent_pid > 0) {
+        // Our own parent: its death re-parents us at once (a zombie still answers kill(pid, 0)).
+        const bool is_parent = ::getppid() == opt.parent_pid;
+        std::thread([pid = opt.parent_pid, is_parent] {
+            while (!g_stop.load()) {
+                if (is_parent ? ::getppid() != pid : (::kill(pid, 0) != 0 && errno == ESRCH)) {
+                    std::fprintf(stderr, "kinect-mocap-helper: parent process %d exited: stopping\n", pid);
+                    std::fflush(stderr);
+                    g_stop.store(true);
+                    return;
+                }
+                std::this_thread::sleep_for(std::chrono::milliseconds(200));
+            }
+        }).detach();
     }
 
     km::NiteApi nite;

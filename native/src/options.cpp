@@ -9,7 +9,7 @@ namespace kinect_mocap {
 const char* usage_text() {
     return "usage: kinect-mocap-helper (--device URI | --oni PATH) --port N [--nite PATH_TO_libNiTE2.so]\n"
            "         [--host 127.0.0.1] [--preview-every K] [--preview-width W] [--mirror on|off]\n"
-           "         [--max-frames N] [--smoothing F] [--stall-timeout S] [--speed S]\n"
+           "         [--max-frames N] [--smoothing F] [--stall-timeout S] [--speed S] [--parent-pid PID]\n"
            "       kinect-mocap-helper --list-devices\n"
            "\n"
            "Streams NiTE2 skeletons (15 joints per user, floor plane) and downsampled depth/colour previews\n"
@@ -28,6 +28,7 @@ const char* usage_text() {
            "  --stall-timeout S  exit (code 8) when the driver or NiTE2 blocks for S seconds (default 10)\n"
            "  --speed S          --oni only: 0 (default) as fast as the client reads, S > 0 paced at S times\n"
            "                     the recorded rate; every frame is delivered either way\n"
+           "  --parent-pid PID   stop cleanly when process PID exits (the launcher died: never hold the sensor)\n"
            "Exit codes: 0 clean end, 2 usage, 3 no device, 4 NiTE2 not found, 5 NiTE2 wrong ABI,\n"
            "            6 bad .oni, 7 port in use, 8 runtime failure.\n";
 }
@@ -123,6 +124,12 @@ bool parse_options(int argc, char** argv, Options& opt, std::string& error, bool
                 return false;
             }
             opt.stall_seconds = d;
+        } else if (a == "--parent-pid") {
+            if (!to_long(v, 1, 1LL << 30, n)) {
+                error = std::string("--parent-pid: expected a process id, got '") + v + "'";
+                return false;
+            }
+            opt.parent_pid = static_cast<int>(n);
         } else if (a == "--speed") {
             if (!to_double(v, 0.0, 100.0, d)) {
                 error = std::string("--speed: expected a number 0..100, got '") + v + "'";

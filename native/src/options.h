@@ -19,6 +19,7 @@ struct Options {
     float smoothing = 0.0f;   // NiTE skeleton smoothing 0 (none) .. 1 (frozen); the add-on filters itself
     double stall_seconds = 10.0;
     double speed = 0.0;       // --oni only: 0 as fast as the client reads, S > 0 paced at S x recorded time
+    int parent_pid = 0;       // stop cleanly when this process is gone (the launcher died)
     bool list_devices = false;
 };
 

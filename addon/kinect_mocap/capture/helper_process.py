@@ -87,8 +87,10 @@ def helper_command(helper: Path, *, device: str | None = None, oni: str | os.Pat
                    nite: str | os.PathLike | None = None, port: int = 0, host: str = "127.0.0.1",
                    preview_every: int | None = None, preview_width: int | None = None, mirror: bool | None = None,
                    max_frames: int | None = None, smoothing: float | None = None,
-                   stall_timeout: float | None = None, speed: float | None = None) -> list[str]:
-    """The argv that runs ``helper`` with these settings (exactly one of ``device`` / ``oni``)."""
+                   stall_timeout: float | None = None, speed: float | None = None,
+                   parent_pid: int | None = None) -> list[str]:
+    """The argv that runs ``helper`` with these settings (exactly one of ``device`` / ``oni``).
+    ``parent_pid``: the helper stops when that process is gone (``HelperProcess`` passes its own)."""
     if (device is None) == (oni is None):
         raise ValueError("give exactly one of device= (an OpenNI2 URI or 'any') or oni= (a recording path)")
     cmd = [str(helper)]
@@ -98,7 +100,7 @@ def helper_command(helper: Path, *, device: str | None = None, oni: str | os.Pat
     cmd += ["--port", str(int(port)), "--host", host]
     for flag, value in (("--preview-every", preview_every), ("--preview-width", preview_width),
                         ("--max-frames", max_frames), ("--smoothing", smoothing),
-                        ("--stall-timeout", stall_timeout), ("--speed", speed)):
+                        ("--stall-timeout", stall_timeout), ("--speed", speed), ("--parent-pid", parent_pid)):
         if value is not None:
             cmd += [flag, str(value)]
     if mirror is not None:
@@ -115,6 +117,8 @@ class HelperProcess:
     def __init__(self, *, helper: str | os.PathLike | None = None, startup_timeout: float = 20.0,
                  no_data_seconds: float = 5.0, **settings):
         self.helper = find_helper(helper)
+        # If Blender dies, the helper stops by itself instead of holding the sensor.
+        settings.setdefault("parent_pid", os.getpid())
         self.command = helper_command(self.helper, **settings)
         self.host = settings.get("host", "127.0.0.1")
         self.port: int | None = None

@@ -117,6 +117,8 @@ class TriangleBVH:
     a complete binary tree over the leaves. Queries walk it level by level for all points at once, pruning
     boxes farther than the best distance found so far (seeded by the nearest centroid's leaf)."""
 
+    max_pairs = 100_000  # (point, node) pairs alive at once: bounds the memory of a query (~50 MB)
+
     def __init__(self, tri_points: np.ndarray, leaf: int = 4):
         self.a, self.b, self.c = (tri_points[:, k].copy() for k in range(3))
         self.tmin, self.tmax = tri_points.min(1), tri_points.max(1)
@@ -152,9 +154,13 @@ class TriangleBVH:
         self.tri_of_leaf_seed[order] = np.repeat(np.arange(n_leaves), leaf)
         self.centroid_tree = cKDTree(cent)
 
-    def _exact(self, qq, tt, points):
-        cp = closest_points_on_triangles(points[qq], self.a[tt], self.b[tt], self.c[tt])
-        return ((points[qq] - cp) ** 2).sum(1)
+    def _exact(self, qq, tt, points, block: int = 65536):
+        out = np.empty(len(qq))
+        for s in range(0, len(qq), block):  # the closest-point code keeps ~15 temporaries per pair
+            q, t = qq[s:s + block], tt[s:s + block]
+            cp = closest_points_on_triangles(points[q], self.a[t], self.b[t], self.c[t])
+            out[s:s + block] = ((points[q] - cp) ** 2).sum(1)
+        return out
 
     def _leaf_distances(self, q_idx, leaf_idx, points, best=None):
         tris = self.leaf_tris[leaf_idx]                       # (P, leaf)
@@ -182,7 +188,7 @@ class TriangleBVH:
         return (np.concatenate([qq[first], qq[rest]]), np.concatenate([tt[first], tt[rest]]),
                 np.concatenate([d_first, d_rest]))
 
-    def nearest(self, points: np.ndarray, chunk: int = 20000):
+    def nearest(self, points: np.ndarray, chunk: int = 4096):
         """(unsigned distance, nearest triangle index) for each point."""
         points = np.asarray(points, float)
         dist = np.empty(len(points))
@@ -210,6 +216,13 @@ class TriangleBVH:
             gap = np.maximum(np.abs(p32[q_idx] - centre[node]) - half[node], 0)
             keep = np.einsum("ij,ij->i", gap, gap) <= bound[q_idx]
             q_idx, node = q_idx[keep], node[keep]
+            if len(q_idx) > self.max_pairs and n > 1:
+                # points far from the surface keep most of the tree alive: halve the batch rather than
+                # let the pair arrays grow without bound
+                h = n // 2
+                d_a, t_a = self._nearest(pts[:h])
+                d_b, t_b = self._nearest(pts[h:])
+                return np.concatenate([d_a, d_b]), np.concatenate([t_a, t_b])
             if depth + 1 < len(self.levels32):
                 q_idx = np.repeat(q_idx, 2)
                 node = np.repeat(node * 2, 2)
@@ -265,7 +278,7 @@ class ParityInside:
         starts = np.searchsorted(key, np.arange(g * g + 1))
         return starts, tri_id
 
-    def votes(self, points: np.ndarray, chunk: int = 200000) -> np.ndarray:
+    def votes(self, points: np.ndarray, chunk: int = 32768) -> np.ndarray:
         """Number of the 6 half-rays from each point that cross the surface an odd number of times."""
         points = np.asarray(points, float)
         out = np.zeros(len(points), np.int64)

@@ -56,6 +56,13 @@ int fail(int code, const std::string& message) {
     return code;
 }
 
+// Once OpenNI2 is initialised every exit is an _exit: its static teardown can crash (see main).
+[[noreturn]] void die(int code, const std::string& message) {
+    fail(code, message);
+    std::fflush(stdout);
+    _exit(code);
+}
+
 int64_t now_ms() {
     return std::chrono::duration_cast<std::chrono::milliseconds>(std::chrono::steady_clock::now().time_since_epoch())
         .count();
@@ -369,7 +376,7 @@ int main(int argc, char** argv) {
     km::OpenNISource src;
     {
         const int rc = src.open(opt, error);
-        if (rc != km::kExitOk) return fail(rc, error);
+        if (rc != km::kExitOk) die(rc, error);
     }
 
     nite2::NiteUserTrackerHandle tracker = nullptr;
@@ -379,7 +386,7 @@ int main(int argc, char** argv) {
     {
         OniDeviceHandle inside;
         std::memcpy(&inside, reinterpret_cast<const char*>(&device_object) + 8, sizeof inside);
-        if (inside != src.device()) return fail(km::kExitRuntime, "openni::Device does not hold its handle at offset 8");
+        if (inside != src.device()) die(km::kExitRuntime, "openni::Device does not hold its handle at offset 8");
     }
     if (nite.library != nullptr) {
         // NiTE2 looks for its NiTE2/ data folder in the working directory: run from the library's folder if it has one.
@@ -387,9 +394,9 @@ int main(int argc, char** argv) {
                                                             ? 0 : opt.nite_path.find_last_of('/'));
         if (!dir.empty() && access((dir + "/NiTE2").c_str(), F_OK) == 0 && chdir(dir.c_str()) == 0)
             say("working directory %s (NiTE2 data folder)", dir);
-        if (nite.initialize() != nite2::NITE_STATUS_OK) return fail(km::kExitRuntime, "niteInitialize failed");
+        if (nite.initialize() != nite2::NITE_STATUS_OK) die(km::kExitRuntime, "niteInitialize failed");
         if (nite.init_user_tracker_by_device(&device_object, &tracker) != nite2::NITE_STATUS_OK || tracker == nullptr)
-            return fail(km::kExitRuntime, "NiTE2 could not create a user tracker on " + src.source_name() +
+            die(km::kExitRuntime, "NiTE2 could not create a user tracker on " + src.source_name() +
                                               " (a NiTE2 licence/data folder problem, or a depth mode NiTE2 does not accept)");
         nite.set_skeleton_smoothing(tracker, opt.smoothing);
     }

@@ -54,5 +54,9 @@ bench: setup
 validate: setup
 	$(PY) -m kinect_mocap.validation --out out/validate
 
+native: setup
+	cmake -S native -B native/build -DCMAKE_BUILD_TYPE=Release
+	cmake --build native/build -j2
+
 clean:
-	rm -rf out dist build
+	rm -rf out dist build native/build

@@ -151,10 +151,14 @@ def test_pelvis_tilt_is_locked_and_the_torso_takes_it():
     _, world, _ = forward_kinematics(fit, motion.local_quats, motion.root_location, return_world=True)
     up = world[:, BI["PELVIS"]] @ [0, 0, 1.0]
     np.testing.assert_allclose(up, np.tile([0, 0, 1.0], (50, 1)), atol=1e-9)
-    # The chest still points where it was measured: the unlimited TORSO absorbs the pelvis's tilt.
-    chest = pos[:, J.NECK] - pos[:, J.TORSO]
+    # The unlimited TORSO absorbs the pelvis's tilt: the chest is aimed from where the locked pelvis
+    # put the TORSO joint to the measured NECK, so the NECK (and all above it) is where it was seen
+    # in spite of the lock (aimed along the measured TORSO -> NECK instead, it was off by the tilt).
+    solved = forward_kinematics(fit, motion.local_quats, motion.root_location)
+    chest = pos[:, J.NECK] - solved[:, J.TORSO]
     chest /= np.linalg.norm(chest, axis=-1, keepdims=True)
     np.testing.assert_allclose(world[:, BI["TORSO"]] @ [0, 0, 1.0], chest, atol=1e-6)
+    assert np.linalg.norm(solved[:, J.TORSO] - pos[:, J.TORSO], axis=-1).max() > 0.05   # the lock bit
 
 
 def test_calibration_measures_the_table_from_the_subjects_neutral():

@@ -79,7 +79,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import joints as J
-from .rotations import euler_to_matrix, matrix_to_euler
+from .rotations import axis_angle_to_matrix, euler_to_matrix, matrix_to_euler
 
 # As printed in the thesis (degrees, left side). None = null.
 THESIS_TABLE: dict[str, tuple[tuple, tuple]] = {
@@ -100,6 +100,17 @@ BONE_TO_TABLE: dict[str, str] = {
 
 FREE = "free"
 LOCKED = "locked"
+
+# Rows whose bone's twist (the rotation about the bone itself) is the noisiest thing the solver
+# measures: it comes from the elbow's / knee's hinge plane, which noise spins when the limb is nearly
+# straight. In the XYZ decomposition the twist leaks into all three angles, so a noisy twist alone
+# can put a well-measured direction outside the box, and clamping the angles then moves the elbow
+# or knee (measured on 19 noisy mocap clips: the humerus and femur clamps fired on 3-10x more frames
+# than on the clean truth and cost 10 mm of mean joint error). For these rows the clamp first
+# changes the twist by the least angle that brings the angles inside (one degree left outside
+# weighs as much as 1 / TWIST_COST degrees of twist), and only then clamps what is still outside.
+TWIST_FIRST_ROWS = frozenset({"humerus", "femur"})
+TWIST_COST = 0.25
 
 _BODY = np.column_stack([J.LEFT, J.UP, J.FORWARD])          # x left, y up, z forward
 _HUMERUS_L = np.column_stack([J.UP, J.RIGHT, J.FORWARD])
@@ -187,7 +198,7 @@ class Limits:
             plan = self._plans[key] = self._plan(key)
         if plan is None:
             return q
-        limited, rows, order, a, a_t, lo, hi, everyone = plan
+        limited, rows, order, a, a_t, lo, hi, everyone, twist = plan
         sub = q if everyone else q[:, limited]
         e = a_t @ sub @ a
         ang = matrix_to_euler(e, order)
@@ -197,11 +208,23 @@ class Limits:
             count = np.asarray(count, bool)
             out_of_range &= (count if everyone else count[:, limited])[..., None]
         self.violations[rows] += out_of_range.sum(axis=0)
+        retwisted = False
+        if twist is not None:
+            outside = np.any(np.abs(clamped - ang) > 1e-12, axis=-1)
+            if outside.any():
+                retwisted = True
+                e = e.copy()
+                e[outside] = self._twist_into_range(e, outside, twist, order, lo, hi)
+                sub = a @ e @ a_t
+                ang = matrix_to_euler(e, order)
+                clamped = np.clip(ang, lo, hi)
         # Locked angles come out of the decomposition as ~1e-17, not 0: not worth recomposing.
         changed = np.any(np.abs(clamped - ang) > 1e-12, axis=-1)
-        if not changed.any():
+        if not changed.any() and not retwisted:
             return q
-        fixed = np.where(changed[..., None, None], a @ euler_to_matrix(clamped, order) @ a_t, sub)
+        fixed = sub
+        if changed.any():
+            fixed = np.where(changed[..., None, None], a @ euler_to_matrix(clamped, order) @ a_t, sub)
         if everyone:
             return fixed
         out = q.copy()
@@ -219,8 +242,42 @@ class Limits:
         a = np.stack([lim.frame for lim in lims])                 # (K', 3, 3)
         lo, hi = (np.stack(x) for x in zip(*(lim.bounds() for lim in lims)))
         rows = np.array([bones[k] for k in limited])
+        twist = None
+        if any(lim.table_row in TWIST_FIRST_ROWS for lim in lims):
+            # Per bone, the rest direction in its ASF frame (zero for bones without the search).
+            twist = np.stack([lim.frame.T @ np.asarray(J.BONES[bones[k]].rest_direction, float)
+                              if lim.table_row in TWIST_FIRST_ROWS else np.zeros(3)
+                              for k, lim in zip(limited, lims)])
         return (np.array(limited), rows, order, a, np.swapaxes(a, -1, -2).copy(), lo, hi,
-                len(limited) == len(bones))
+                len(limited) == len(bones), twist)
+
+    @staticmethod
+    def _twist_into_range(e, rows, axes, order, lo, hi) -> np.ndarray:
+        """For the ``rows`` (N, K) of ASF-frame rotations ``e`` (N, K, 3, 3) that are outside the
+        box: the same bone direction with the twist about the bone changed by the least angle that
+        brings the Euler angles inside, traded against what is left outside (see
+        ``TWIST_FIRST_ROWS``). Rows whose bone has no twist axis come back unchanged."""
+        n_idx, k_idx = np.nonzero(rows)
+        sel = e[n_idx, k_idx]                          # (M, 3, 3)
+        ax = axes[k_idx]                               # (M, 3)
+        has = np.abs(ax).sum(-1) > 0
+        lo_m, hi_m = lo[k_idx], hi[k_idx]
+
+        def cost(psi):                                 # psi (M, C) radians -> (M, C)
+            t = axis_angle_to_matrix(np.broadcast_to(ax[:, None], psi.shape + (3,)), psi)
+            ang = matrix_to_euler(sel[:, None] @ t, order)
+            excess = (np.maximum(lo_m[:, None] - ang, 0) + np.maximum(ang - hi_m[:, None], 0)).sum(-1)
+            return excess + TWIST_COST * np.abs(psi), t
+
+        coarse = np.radians(np.arange(-180.0, 180.0, 15.0))
+        c, _ = cost(np.broadcast_to(coarse, (len(sel), len(coarse))))
+        best = coarse[np.argmin(c, axis=1)]
+        fine = best[:, None] + np.radians(np.arange(-7.5, 7.6, 1.5))[None]
+        fine = np.concatenate([fine, np.zeros((len(sel), 1))], axis=1)   # keep "no change" a candidate
+        c, t = cost(fine)
+        pick = np.argmin(c, axis=1)
+        out = sel @ t[np.arange(len(sel)), pick]
+        return np.where(has[:, None, None], out, sel)
 
     def hinge_range(self, bone: int, axis: np.ndarray) -> tuple[float, float, float] | None:
         """For a one-DOF bone (rx only, ry and rz locked) whose rotation is about the armature-space

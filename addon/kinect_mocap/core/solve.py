@@ -67,6 +67,14 @@ BEND_FULL_DEG = 32.0
 _ROOT, _AIM_HINT, _AIM_MIN, _AIM_EULER, _AIM_HINGE, _HINGE, _LEAF = range(7)
 # The pelvis point (the hips' mid-point, PELVIS's head) is appended to the 15 joints at this index.
 _PELVIS16 = J.JOINT_COUNT
+# Every bone but the root is aimed from its solved (forward-kinematics) head, the parent's pose
+# applied to the rest offset, not from its measured head joint. From the measured head each joint's
+# error is the sum of every segment's sideways noise above it (a random walk down the chain: a hand
+# carried the noise of the pelvis, TORSO, NECK, shoulder and elbow); from the solved head a joint
+# keeps only its own sideways noise and the along-the-bone part of its parent's error. It also lets
+# the chest reach the measured NECK when the root's tilt is locked (Table 1's hip row): aimed from
+# the measured TORSO, the chest's lean was added to a TORSO held above the hips, so everything above
+# it was off by the pelvis's tilt (measured on 19 noisy mocap clips, no filter: 53.7 -> 39.6 mm).
 
 
 @dataclass
@@ -141,6 +149,13 @@ class _Group:
     key: tuple = ()          # the bones as a tuple (the limits' cache key)
     hinge_ranges: list | None = None   # hinge groups: (sign, lo, hi) per bone, see Limits.hinge_range
     twists: bool = True      # some bone of the group takes its twist from a reference
+    offsets: np.ndarray | None = None   # (K, 3) rest head offset from the parent's head (armature space)
+    fk_head: np.ndarray | None = None   # (K,) bool: aimed from the solved (FK) head, not the measured one
+    head: np.ndarray | None = None      # (K,) head point index into the 16 points
+    tail: np.ndarray | None = None
+    length: np.ndarray | None = None    # (K,) fitted bone length
+    hint: tuple = ()         # (positions in group, ref a, ref b) of the hint bones
+    limb: tuple = ()         # (positions in group, far joint, sign) of the limb bones
 
 
 def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> list[_Group]:
@@ -159,17 +174,34 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> li
                           and (rules[b].kind == _HINGE) == hinge and (rules[b].kind == _ROOT) == root])
         rest = fit.rest_frames[bones]
         euler = np.array([k for k, b in enumerate(bones) if rules[b].kind == _AIM_EULER], int)
-        ef = np.stack([frames_from.joints[bones[k]].frame for k in euler]) if len(euler) else np.zeros((0, 3, 3))
+        # The clavicles' ASF frames do not depend on which limits apply.
+        table = frames_from.joints if all(int(bones[k]) in frames_from.joints for k in euler) \
+            else thesis_limits().joints
+        ef = np.stack([table[bones[k]].frame for k in euler]) if len(euler) else np.zeros((0, 3, 3))
         es = np.array([np.sign(ef[i][:, 0] @ J.BONES[bones[k]].rest_direction) for i, k in enumerate(euler)])
         ranges = None
         if hinge:
             ranges = [frames_from.hinge_range(int(b), fit.rest_frames[b][:, 0]) for b in bones]
             ranges = None if any(r is None for r in ranges) else ranges
-        groups.append(_Group(hinge, bones, np.array([p if p >= 0 else nb for p in np.asarray(fit.parents)[bones]]),
+        parents = np.asarray(fit.parents)[bones]
+        offsets = np.array([fit.rest_heads[b] - fit.rest_heads[p] if p >= 0 else np.zeros(3)
+                            for b, p in zip(bones, parents)])
+        hint = [k for k, b in enumerate(bones) if rules[b].kind in (_ROOT, _AIM_HINT)]
+        limb = [k for k, b in enumerate(bones) if rules[b].kind == _AIM_HINGE]
+        groups.append(_Group(hinge, bones, np.array([p if p >= 0 else nb for p in parents]),
                              rest, np.swapaxes(rest, -1, -2),
                              np.array([rules[b].kind == _ROOT for b in bones]), euler, ef, es,
                              tuple(int(b) for b in bones), ranges,
-                             any(rules[b].kind in (_ROOT, _AIM_HINT, _AIM_HINGE) for b in bones)))
+                             any(rules[b].kind in (_ROOT, _AIM_HINT, _AIM_HINGE) for b in bones),
+                             offsets,
+                             np.array([rules[b].kind != _ROOT for b in bones]),
+                             np.array([rules[b].head for b in bones]),
+                             np.array([rules[b].tail for b in bones]),
+                             np.asarray(fit.lengths)[bones],
+                             (np.array(hint, int), np.array([rules[bones[k]].ref[0] for k in hint], int),
+                              np.array([rules[bones[k]].ref[1] for k in hint], int)),
+                             (np.array(limb, int), np.array([rules[bones[k]].child for k in limb], int),
+                              np.array([rules[bones[k]].sign for k in limb]))))
     return groups
 
 
@@ -238,12 +270,6 @@ class PoseSolver:
         self._leaves = (np.array(leaves), np.array([fit.parents[b] for b in leaves]))
         self._head = np.array([r.head for r in rules])
         self._tail = np.array([r.tail for r in rules])
-        hint = [b for b, r in enumerate(rules) if r.kind in (_ROOT, _AIM_HINT)]
-        limb = [b for b, r in enumerate(rules) if r.kind == _AIM_HINGE]
-        self._hint = (np.array(hint), np.array([rules[b].ref[0] for b in hint]),
-                      np.array([rules[b].ref[1] for b in hint]))
-        self._limb = (np.array(limb), np.array([rules[b].child for b in limb]),
-                      np.array([rules[b].sign for b in limb]))
         self._needs_twist = np.array([r.kind in (_ROOT, _AIM_HINT, _AIM_HINGE) for r in rules])
         self._state = _State.rest(fit)
         self._frames = fit.rest_frames
@@ -295,40 +321,26 @@ class PoseSolver:
         p16 = np.concatenate([p, pelvis[:, None]], axis=1)
         v16 = np.concatenate([v, pelvis_ok[:, None]], axis=1)
 
-        # Everything that does not depend on the parents, for all bones at once.
-        y, n = normalize(p16[:, self._tail] - p16[:, self._head])
-        ok_dir = v16[:, self._head] & v16[:, self._tail] & (n > MIN_SEGMENT_M)
-        x_ref = np.zeros((f, nb, 3))
-        w_ref = np.zeros((f, nb))
-        tw_ok = ~np.broadcast_to(self._needs_twist, (f, nb))
-        hb, ha, hz = self._hint
-        h = p16[:, ha] - p16[:, hz]
-        hn = np.sqrt(dot(h, h))
-        yh = y[:, hb]
-        hp, hpn = normalize(h - yh * dot(h, yh)[..., None])
-        x_ref[:, hb] = hp
-        w_ref[:, hb] = 1.0
-        tw_ok[:, hb] = v16[:, ha] & v16[:, hz] & (hn > MIN_SEGMENT_M) & (hpn > 0.3 * hn)
-        lb, lc, ls = self._limb
-        yl = y[:, lb]
-        d2, n2 = normalize(p16[:, lc] - p16[:, self._tail[lb]])
-        cr = cross(yl, d2)
-        sin_b = np.sqrt(dot(cr, cr))
-        bend = np.degrees(np.arctan2(sin_b, dot(yl, d2)))
-        x_ref[:, lb] = normalize(cr * ls[:, None])[0]
-        w_ref[:, lb] = _smoothstep(bend, BEND_FREE_DEG, BEND_FULL_DEG)
-        tw_ok[:, lb] = v16[:, lc] & v16[:, self._tail[lb]] & (n2 > MIN_SEGMENT_M)
-
+        pel = _ffill(pelvis_ok[:, None], pelvis[:, None], st.pelvis[None])[:, 0]
+        # Coincident measured joints are a tracking failure, whatever the solved head says.
+        seg = p16[:, self._tail] - p16[:, self._head]
+        seg_ok = v16[:, self._head] & v16[:, self._tail] & (dot(seg, seg) > MIN_SEGMENT_M ** 2)
         world = np.empty((f, nb + 1, 3, 3))
         world[:, nb] = np.eye(3)
+        heads = np.empty((f, nb + 1, 3))
+        heads[:, nb] = pel     # the root's "parent head": its head is the (held) pelvis point
         local = np.empty((f, nb, 3, 3))
         solved = np.zeros((f, nb), bool)
         for g in self._groups:
             bones = g.bones
             dp = world[:, g.parents]
             carried = dp @ g.rest
-            yg = y[:, bones]
-            ok = ok_dir[:, bones]
+            head = heads[:, g.parents] + (dp @ g.offsets[..., None])[..., 0]
+            measured = ~g.fk_head & v16[:, g.head]
+            head = np.where(measured[..., None], p16[:, g.head], head)
+            heads[:, bones] = head
+            yg, n = normalize(p16[:, g.tail] - head)
+            ok = seg_ok[:, bones] & (n > MIN_SEGMENT_M)
             if g.hinge:
                 a = dot(yg, carried[..., 1])
                 c = dot(yg, carried[..., 2])
@@ -338,8 +350,33 @@ class PoseSolver:
                     theta = self.limits.clamp_hinge(bones, theta, g.hinge_ranges, ok)
                 q = g.rest @ rot_x(theta) @ g.rest_t
             else:
-                q, ok = self._aim(g, dp, carried, yg, ok, x_ref[:, bones], w_ref[:, bones],
-                                  tw_ok[:, bones], st)
+                k = len(bones)
+                x_ref = np.zeros((f, k, 3))
+                w_ref = np.zeros((f, k))
+                tw_ok = ~np.broadcast_to(self._needs_twist[bones], (f, k)).copy()
+                hk, ha, hz = g.hint
+                if len(hk):
+                    h = p16[:, ha] - p16[:, hz]
+                    hn = np.sqrt(dot(h, h))
+                    yh = yg[:, hk]
+                    hp, hpn = normalize(h - yh * dot(h, yh)[..., None])
+                    x_ref[:, hk] = hp
+                    w_ref[:, hk] = 1.0
+                    tw_ok[:, hk] = v16[:, ha] & v16[:, hz] & (hn > MIN_SEGMENT_M) & (hpn > 0.3 * hn)
+                lk, lc, ls = g.limb
+                if len(lk):
+                    yl = yg[:, lk]
+                    # The far segment from the solved tail, so the hinge plane holds the solved
+                    # shoulder and elbow and the measured hand.
+                    tail = head[:, lk] + yl * g.length[lk, None]
+                    d2, n2 = normalize(p16[:, lc] - tail)
+                    cr = cross(yl, d2)
+                    sin_b = np.sqrt(dot(cr, cr))
+                    bend = np.degrees(np.arctan2(sin_b, dot(yl, d2)))
+                    x_ref[:, lk] = normalize(cr * ls[:, None])[0]
+                    w_ref[:, lk] = _smoothstep(bend, BEND_FREE_DEG, BEND_FULL_DEG)
+                    tw_ok[:, lk] = v16[:, lc] & v16[:, g.tail[lk]] & (n2 > MIN_SEGMENT_M)
+                q, ok = self._aim(g, dp, carried, yg, ok, x_ref, w_ref, tw_ok, st)
             if self.limits is not None and not (g.hinge and g.hinge_ranges is not None):
                 q = self.limits.clamp_bones(g.key, q, ok)
             q = _ffill(ok, q, st.local[bones])
@@ -352,7 +389,6 @@ class PoseSolver:
         world[:, leaves] = world[:, leaf_parents]
         solved[:, leaves] = solved[:, leaf_parents]
 
-        pel = _ffill(pelvis_ok[:, None], pelvis[:, None], st.pelvis[None])[:, 0]
         st.pelvis = pel[-1].copy()
         basis = self._frames_t[None] @ local @ self._frames[None]
         quats = make_sign_continuous(matrix_to_quat(basis), st.quat)

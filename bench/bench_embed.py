@@ -170,6 +170,24 @@ def run(report) -> None:
         t0 = time.perf_counter()
         res = embed_skeleton(v, f, up_axis="Y", forward="+Z")
         _stages(report, "MakeHuman subdivided", len(v), res, time.perf_counter() - t0)
+        # and twice (214k vertices): the large-mesh path, its memory measured by tracemalloc (numpy's
+        # allocations are traced)
+        import tracemalloc
+        v2, f2 = subdivide_quads(v, f)
+        tracemalloc.start()
+        t0 = time.perf_counter()
+        res = embed_skeleton(v2, f2, up_axis="Y", forward="+Z")
+        total = time.perf_counter() - t0
+        peak = tracemalloc.get_traced_memory()[1] / 2 ** 20
+        tracemalloc.stop()
+        _stages(report, "MakeHuman subdivided twice", len(v2), res, total)
+        report.add(f"MakeHuman subdivided twice ({len(v2)} v): peak memory of embed_skeleton", peak, "MiB",
+                   better="lower", note=f"discretized from {res.diagnostics['simplified']['triangles']} "
+                                        "clustered triangles")
+        gt, _ = makehuman_ground_truth(data)
+        err = joint_errors(res, gt, float(v[:, 1].max() - v[:, 1].min()))
+        report.add("MakeHuman subdivided twice: joint error, mean", float(err.mean()), "% height",
+                   better="lower")
 
 
 def _worst(err):

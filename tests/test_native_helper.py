@@ -663,3 +663,39 @@ def test_list_devices_in_process():
     from kinect_mocap.capture import openni
     devices = openni.list_devices()
     assert isinstance(devices, list) and all(isinstance(d, openni.DeviceInfo) for d in devices)
+
+
+def test_capture_panel_launches_the_helper_and_records_every_frame(blender, helper, fake_nite, short_oni,
+                                                                   tmp_path, monkeypatch):
+    """The N-panel's 'Capture helper' source, headless: the Capture tick launches the native helper on
+    an .oni (real OpenNI2 playback, the NiTE2 TEST DOUBLE for tracking), records every frame it streams
+    to a take, and the helper exits cleanly when the recording ends."""
+    import time
+
+    import kinect_mocap
+    from kinect_mocap.blender.ops_capture import CaptureSession
+    oni, frames = short_oni
+    monkeypatch.setenv("KINECT_MOCAP_HELPER", str(helper))
+    kinect_mocap.register()
+    try:
+        settings = blender.context.scene.kinect_mocap
+        settings.source, settings.device, settings.nite_path = 'HELPER', str(oni), str(fake_nite)
+        settings.record_dir = str(tmp_path / "takes")
+        session = CaptureSession(blender.context)
+        assert session.helper is not None and session.helper.running
+        deadline = time.monotonic() + 60
+        while session.step(blender.context):
+            assert time.monotonic() < deadline, "the helper's stream never ended"
+            time.sleep(0.01)
+        status = session.stop()
+        assert session.helper.returncode == 0, session.helper.stderr_tail()
+        recorded = T.read_take(session.record)
+        assert recorded.complete and len(recorded.frames) == len(frames) == session.frames
+        assert "Recorded 13 frames" in status
+
+        # A NiTE2 path that does not exist is refused before anything is launched.
+        settings.nite_path = str(tmp_path / "missing" / "libNiTE2.so")
+        with pytest.raises(ValueError, match="NiTE2 library not found"):
+            CaptureSession(blender.context)
+    finally:
+        kinect_mocap.unregister()

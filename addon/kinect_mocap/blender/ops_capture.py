@@ -59,6 +59,19 @@ def user_arrays(frame, user_id):
         np.asarray(user.confidence, float), user.user_id, floor
 
 
+def start_helper(settings):
+    """Launch the native capture helper for the panel's device (or .oni) and NiTE2 path."""
+    from ..capture.helper_process import HelperProcess
+    device = settings.device.strip() or "any"
+    source = {"oni": bpy.path.abspath(device)} if device.lower().endswith(".oni") else {"device": device}
+    nite = bpy.path.abspath(settings.nite_path) if settings.nite_path else None
+    if nite is not None and not Path(nite).is_file():
+        raise ValueError(f"NiTE2 library not found: {nite} (set 'NiTE2 library' to your libNiTE2.so)")
+    helper = HelperProcess(nite=nite, port=0, mirror=settings.mirrored if 'device' in source else None, **source)
+    helper.start()
+    return helper
+
+
 class _OneFrame:
     """A one-frame motion for ``pipeline.retarget_motion`` on the live path."""
 
@@ -76,8 +89,20 @@ class CaptureSession:
         self.scene = context.scene
         self.record = record_path(s)
         self.live = pipeline.LivePipeline(filter_name=s.live_filter, limits=s.use_limits, mirrored=s.mirrored)
-        host = "127.0.0.1" if s.source == 'HELPER' else s.host
-        self.client = client or StreamClient(host, s.port, recorder=self.record)
+        self.helper = None
+        if client is None and s.source == 'HELPER':
+            # The sensor is driven by the native helper in its own process: a driver crash or hang
+            # ends that process, never Blender.
+            self.helper = start_helper(s)
+            try:
+                client = self.helper.connect(recorder=self.record)
+            except Exception:
+                self.helper.stop()
+                raise
+            host, port = self.helper.host, self.helper.port
+        else:
+            host, port = s.host, s.port
+        self.client = client or StreamClient(host, port, recorder=self.record)
         self.user = None if s.user_id < 0 else s.user_id
         self.applier = None
         self.target_rest = None
@@ -85,7 +110,7 @@ class CaptureSession:
         self.poses_applied = 0
         self._last_preview = 0.0
         s.frames_received = 0
-        s.status = f"Connecting to {host}:{s.port}"
+        s.status = f"Connecting to {host}:{port}"
 
     @property
     def settings(self):
@@ -161,14 +186,23 @@ class CaptureSession:
             if image is not None:
                 viewer.set_preview(context, s.background, image.pixels)
         if stopped:
-            s.status = self.client.message
+            s.status = self._stream_message()
         return not stopped
+
+    def _stream_message(self) -> str:
+        """The client's word, plus the helper's reason when the helper is what ended the stream."""
+        message = self.client.message
+        if self.helper is not None and not self.helper.running and self.helper.returncode not in (0, None):
+            message = f"{message}; {self.helper.message}"
+        return message
 
     def stop(self) -> str:
         """Close the stream (and with it the take); the panel's Take now points at the recording."""
         s = self.settings
-        message = self.client.message
+        message = self._stream_message()
         self.client.close()
+        if self.helper is not None:
+            self.helper.stop()
         s.is_capturing = False
         if self.record.exists() and self.record.stat().st_size > 0:
             s.take_path = str(self.record)
@@ -194,7 +228,7 @@ class KINECT_MOCAP_OT_capture(bpy.types.Operator):
             return {'CANCELLED'}
         try:
             session = CaptureSession(context)
-        except (pipeline.PipelineInputError, OSError, ValueError) as exc:
+        except (pipeline.PipelineInputError, OSError, ValueError, RuntimeError) as exc:  # RuntimeError: HelperError
             self.report({'ERROR'}, f"Capture could not start: {exc}")
             return {'CANCELLED'}
         _running["session"] = session

@@ -22,7 +22,10 @@ class KINECT_MOCAP_PT_main(_Base, bpy.types.Panel):
         layout.use_property_decorate = False
         col = layout.column()
         col.prop(s, "source")
-        if s.source == 'NETWORK':
+        if s.source == 'HELPER':
+            col.prop(s, "device")
+            col.prop(s, "nite_path")
+        elif s.source == 'NETWORK':
             col.prop(s, "host")
             col.prop(s, "port")
         elif s.source == 'FILE':

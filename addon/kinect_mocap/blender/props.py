@@ -1,5 +1,7 @@
 """Scene settings of the Kinect Mocap panel (``scene.kinect_mocap``)."""
 
+import os
+
 import bpy
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
                        StringProperty)
@@ -48,6 +50,13 @@ class KinectMocapSettings(bpy.types.PropertyGroup):
                ('NETWORK', "Host:port", "Stream from a helper or a take replay at host:port"),
                ('FILE', "Take / skeleton file", "A recorded take or an importable skeleton file")),
         default='HELPER')
+    device: StringProperty(name="Device", default="any",
+                           description="OpenNI2 device URI ('any' for the first sensor, 'Dummy' for OpenNI2's "
+                                       "test device) or the path of an .oni recording")
+    nite_path: StringProperty(name="NiTE2 library", subtype='FILE_PATH',
+                              default=os.environ.get("KINECT_MOCAP_NITE2", ""),
+                              description="Path of libNiTE2.so (NiTE2 is not bundled: it is proprietary). "
+                                          "Empty: depth previews only, no skeleton")
     host: StringProperty(name="Host", default="127.0.0.1", description="Host of the skeleton stream")
     port: IntProperty(name="Port", default=7878, min=1, max=65535, description="TCP port of the stream")
     take_path: StringProperty(name="Take", subtype='FILE_PATH',

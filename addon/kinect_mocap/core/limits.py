@@ -203,25 +203,23 @@ class Limits:
         e = a_t @ sub @ a
         ang = matrix_to_euler(e, order)
         clamped = np.clip(ang, lo, hi)
-        out_of_range = np.abs(clamped - ang) > self.tolerance
+        excess = np.abs(clamped - ang)
+        out_of_range = excess > self.tolerance
         if count is not None:
             count = np.asarray(count, bool)
             out_of_range &= (count if everyone else count[:, limited])[..., None]
         self.violations[rows] += out_of_range.sum(axis=0)
-        retwisted = False
-        if twist is not None:
-            outside = np.any(np.abs(clamped - ang) > 1e-12, axis=-1)
-            if outside.any():
-                retwisted = True
-                e = e.copy()
-                e[outside] = self._twist_into_range(e, outside, twist, order, lo, hi)
-                sub = a @ e @ a_t
-                ang = matrix_to_euler(e, order)
-                clamped = np.clip(ang, lo, hi)
         # Locked angles come out of the decomposition as ~1e-17, not 0: not worth recomposing.
-        changed = np.any(np.abs(clamped - ang) > 1e-12, axis=-1)
-        if not changed.any() and not retwisted:
+        changed = np.any(excess > 1e-12, axis=-1)
+        if not changed.any():
             return q
+        if twist is not None:
+            e = e.copy()
+            e[changed] = self._twist_into_range(e, changed, twist, order, lo, hi)
+            sub = a @ e @ a_t
+            ang = matrix_to_euler(e, order)
+            clamped = np.clip(ang, lo, hi)
+            changed = np.any(np.abs(clamped - ang) > 1e-12, axis=-1)
         fixed = sub
         if changed.any():
             fixed = np.where(changed[..., None, None], a @ euler_to_matrix(clamped, order) @ a_t, sub)

@@ -150,7 +150,6 @@ class _Group:
     hinge_ranges: list | None = None   # hinge groups: (sign, lo, hi) per bone, see Limits.hinge_range
     twists: bool = True      # some bone of the group takes its twist from a reference
     offsets: np.ndarray | None = None   # (K, 3) rest head offset from the parent's head (armature space)
-    fk_head: np.ndarray | None = None   # (K,) bool: aimed from the solved (FK) head, not the measured one
     head: np.ndarray | None = None      # (K,) head point index into the 16 points
     tail: np.ndarray | None = None
     length: np.ndarray | None = None    # (K,) fitted bone length
@@ -194,7 +193,6 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> li
                              tuple(int(b) for b in bones), ranges,
                              any(rules[b].kind in (_ROOT, _AIM_HINT, _AIM_HINGE) for b in bones),
                              offsets,
-                             np.array([rules[b].kind != _ROOT for b in bones]),
                              np.array([rules[b].head for b in bones]),
                              np.array([rules[b].tail for b in bones]),
                              np.asarray(fit.lengths)[bones],
@@ -327,17 +325,17 @@ class PoseSolver:
         seg_ok = v16[:, self._head] & v16[:, self._tail] & (dot(seg, seg) > MIN_SEGMENT_M ** 2)
         world = np.empty((f, nb + 1, 3, 3))
         world[:, nb] = np.eye(3)
-        heads = np.empty((f, nb + 1, 3))
-        heads[:, nb] = pel     # the root's "parent head": its head is the (held) pelvis point
+        heads = np.empty((f, nb, 3))
         local = np.empty((f, nb, 3, 3))
         solved = np.zeros((f, nb), bool)
         for g in self._groups:
             bones = g.bones
             dp = world[:, g.parents]
             carried = dp @ g.rest
-            head = heads[:, g.parents] + (dp @ g.offsets[..., None])[..., 0]
-            measured = ~g.fk_head & v16[:, g.head]
-            head = np.where(measured[..., None], p16[:, g.head], head)
+            if g.is_root.all():
+                head = pel[:, None]
+            else:
+                head = heads[:, g.parents] + (dp @ g.offsets[..., None])[..., 0]
             heads[:, bones] = head
             yg, n = normalize(p16[:, g.tail] - head)
             ok = seg_ok[:, bones] & (n > MIN_SEGMENT_M)
@@ -349,11 +347,13 @@ class PoseSolver:
                 if self.limits is not None and g.hinge_ranges is not None:
                     theta = self.limits.clamp_hinge(bones, theta, g.hinge_ranges, ok)
                 q = g.rest @ rot_x(theta) @ g.rest_t
+            elif not g.twists:
+                q, ok = self._aim(g, dp, carried, yg, ok, None, None, None, st)
             else:
                 k = len(bones)
                 x_ref = np.zeros((f, k, 3))
                 w_ref = np.zeros((f, k))
-                tw_ok = ~np.broadcast_to(self._needs_twist[bones], (f, k)).copy()
+                tw_ok = np.repeat(~self._needs_twist[bones][None], f, axis=0)
                 hk, ha, hz = g.hint
                 if len(hk):
                     h = p16[:, ha] - p16[:, hz]

@@ -368,6 +368,9 @@ def test_sigterm_ends_a_hung_tracker_with_an_end_record(helper, fake_nite, short
     run = Run(helper, "--oni", short_oni[0], "--nite", fake_nite, env={"FAKE_NITE2_HANG_AT_FRAME": "3"})
     client = StreamClient("127.0.0.1", run.port, buffer_frames=100)
     assert client.wait_for_frames(2, timeout=15)
+    # Frame 2 arrived; give the helper time to enter the hung read of frame 3 (its own stall watchdog
+    # waits 10 s), so the signal lands while the driver is blocked, not just before.
+    time.sleep(1.0)
     run.proc.send_signal(signal.SIGTERM)
     code, err = run.finish()
     assert code == 0 and "stopped while the driver was blocked" in err, err

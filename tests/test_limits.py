@@ -124,6 +124,38 @@ def test_solver_output_respects_the_limits_and_counts_violations():
     assert "TORSO" not in rep
 
 
+def test_a_twist_outside_the_box_is_turned_back_before_the_direction_is_moved():
+    """The upper arm's twist comes from the elbow's plane, the noisiest thing measured; in XYZ it
+    leaks into all three angles, so a bad twist alone can put a well-measured direction outside
+    the box. The clamp then turns the twist back and leaves the direction where it was."""
+    lim = thesis_limits()
+    b = BI["LEFT_SHOULDER"]
+    jl = lim.joints[b]
+    rest_dir = np.asarray(J.BONES[b].rest_direction, float)
+    rng = np.random.default_rng(8)
+    n = 200
+    inside = jl.frame @ euler_to_matrix(np.radians(rng.uniform([-80, -60, -80], [50, 60, 80], (n, 3)))) @ jl.frame.T
+    twist = axis_angle_to_matrix(np.tile(rest_dir, (n, 1)),
+                                 np.radians(rng.uniform(100, 130, n) * rng.choice([-1, 1], n)))
+    q = inside @ twist                     # same direction as ``inside``, twisted far past the range
+    out = lim.clamp(b, q)
+    lo, hi = jl.bounds()
+    ang = lim.angles(b, out)
+    assert (ang >= lo - 1e-9).all() and (ang <= hi + 1e-9).all()
+    moved = np.linalg.norm(np.einsum("nij,j->ni", out, rest_dir) - np.einsum("nij,j->ni", q, rest_dir), axis=-1)
+    moved = np.degrees(2 * np.arcsin(np.minimum(moved / 2, 1)))
+    # The twist is searched on a 1.5-degree grid, so a few tenths of a degree may be left to the
+    # clamp; where turning the twist all the way costs more than moving the direction a little
+    # (one degree of direction weighs four of twist), the direction moves, but only a little.
+    assert (moved < 0.5).mean() > 0.95, (moved < 0.5).mean()
+    assert moved.max() < 15
+    assert lim.violations[b].sum() > 0     # still counted: the measurement was outside the table
+    # A direction no twist can bring inside (the arm far behind the back) is still clamped.
+    behind = jl.frame @ euler_to_matrix(np.radians([[150.0, 0.0, 0.0]])) @ jl.frame.T
+    got = lim.angles(b, lim.clamp(b, behind))
+    assert (got >= lo - 1e-9).all() and (got <= hi + 1e-9).all()
+
+
 def test_knee_clamp_keeps_the_hinge():
     fit = make_fit()
     bends = np.array([30.0, 109.0, 125.0, 160.0])
@@ -159,6 +191,28 @@ def test_pelvis_tilt_is_locked_and_the_torso_takes_it():
     chest /= np.linalg.norm(chest, axis=-1, keepdims=True)
     np.testing.assert_allclose(world[:, BI["TORSO"]] @ [0, 0, 1.0], chest, atol=1e-6)
     assert np.linalg.norm(solved[:, J.TORSO] - pos[:, J.TORSO], axis=-1).max() > 0.05   # the lock bit
+
+
+def test_the_root_tilt_can_be_unlocked():
+    """``lock_root_tilt=False``: the hip row keeps only its yaw range, so a bowing, tilted pelvis is
+    recovered exactly; the table as printed holds the TORSO joint above the hips."""
+    fit = make_fit()
+    rng = np.random.default_rng(9)
+    n = 60
+    q = np.tile(np.eye(3), (n, J.BONE_COUNT, 1, 1))
+    jl = LIM.joints[BI["PELVIS"]]
+    tilt = np.c_[rng.uniform(-40, 40, n), rng.uniform(-80, 80, n), rng.uniform(-20, 20, n)]
+    q[:, 0] = jl.frame @ euler_to_matrix(np.radians(tilt), "YXZ") @ jl.frame.T
+    pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
+    valid = np.ones((n, 15), bool)
+    free = PoseSolver(fit, limits=thesis_limits(lock_root_tilt=False), calibrate=False).solve_track(pos, valid)
+    err = np.linalg.norm(forward_kinematics(fit, free.local_quats, free.root_location) - pos, axis=-1)
+    assert err.max() < 1e-6 and "PELVIS" not in free.limit_violations
+    lim = thesis_limits(lock_root_tilt=False).joints[BI["PELVIS"]]
+    assert lim.ranges[0] == FREE and lim.ranges[2] == FREE and lim.ranges[1] == LIM.joints[BI["PELVIS"]].ranges[1]
+    locked = PoseSolver(fit, calibrate=False).solve_track(pos, valid)
+    err = np.linalg.norm(forward_kinematics(fit, locked.local_quats, locked.root_location) - pos, axis=-1)
+    assert err[:, J.TORSO].mean() > 0.03
 
 
 def test_calibration_measures_the_table_from_the_subjects_neutral():

@@ -242,6 +242,42 @@ def test_random_garbage_never_produces_nan():
         _assert_finite(PoseSolver(fit, limits=limits).solve_track(pos, valid))
 
 
+def test_noise_is_not_amplified_down_the_chains():
+    """Each bone is aimed from its solved head, so a joint keeps its own sideways noise and not the
+    sum of every segment's above it (aimed from the measured heads, the hands had 1.5x the noise)."""
+    rng = np.random.default_rng(11)
+    fit = make_fit()
+    _, _, pos = posed(fit, rng, 400, within_limits=False)
+    noisy = pos + rng.normal(scale=0.015, size=pos.shape)
+    motion = PoseSolver(fit, limits=False, calibrate=False).solve_track(noisy, np.ones(pos.shape[:2], bool))
+    err = np.linalg.norm(forward_kinematics(fit, motion.local_quats, motion.root_location) - pos, axis=-1)
+    raw = np.linalg.norm(noisy - pos, axis=-1).mean()
+    for chain_end in (J.L_HAND, J.R_HAND, J.L_FOOT, J.R_FOOT, J.HEAD):
+        assert err[:, chain_end].mean() < 1.15 * raw, (J.JOINTS[chain_end], err[:, chain_end].mean(), raw)
+
+
+@pytest.mark.parametrize("limits", [True, False])
+def test_a_glitched_neck_does_not_carry_the_arms_with_it(limits):
+    """A 300 mm NECK glitch: the chest swings at it, but the arms are aimed from the solved
+    shoulders at the measured elbows and hands, so the hands move far less than the glitch (aimed
+    from the measured joints, every joint above the chest moved with the NECK, 130-340 mm)."""
+    rng = np.random.default_rng(7)
+    fit = make_fit()
+    _, _, pos = posed(fit, rng, 40)
+    valid = np.ones(pos.shape[:2], bool)
+    clean = PoseSolver(fit, limits=limits, calibrate=False).solve_track(pos, valid)
+    base = forward_kinematics(fit, clean.local_quats, clean.root_location)
+    for glitch in ([0.3, 0, 0], [0, -0.3, 0], [0, 0, 0.3], [0.2, 0.2, 0.1]):
+        bad = pos.copy()
+        bad[20:23, J.NECK] += glitch
+        m = PoseSolver(fit, limits=limits, calibrate=False).solve_track(bad, valid)
+        moved = np.linalg.norm(forward_kinematics(fit, m.local_quats, m.root_location) - base, axis=-1)
+        assert moved[20:23, [J.L_HAND, J.R_HAND]].max() < 0.7 * np.linalg.norm(glitch), glitch
+        legs = [J.TORSO, J.L_HIP, J.R_HIP, J.L_KNEE, J.R_KNEE, J.L_FOOT, J.R_FOOT]
+        assert moved[:, legs].max() < 1e-9                     # below the chest nothing moves
+        assert moved[np.r_[0:20, 23:40]].max() < 1e-6          # and the other frames are untouched
+
+
 def test_quaternions_are_sign_continuous():
     fit = make_fit()
     n = 200

@@ -67,6 +67,21 @@ the subject's neutral, which ``solve.calibrate_limits`` measures from the take (
 solve; the median angle, moved just enough for the box to hold 96 % of the frames): clavicle
 ry/rz, the root's rx/rz, the femur's rx on frames standing on that leg. ``PoseSolver(..., calibrate=False)`` applies the table from the T-pose's zero.
 
+The root's locked tilt. The hip row's null rx and rz lock the root's (PELVIS's) tilt: the pelvis
+bone (the hips' mid-point to TORSO) only yaws, as the table is printed and as ``thesis_limits()``
+applies it by default. A performer's pelvis does tilt (a bow, a kick), so on clean mocap the lock
+costs accuracy: the TORSO joint stays above the hips. The solver keeps the chest aimed from there
+to the measured NECK, so only the TORSO joint, the hips and the chest's direction pay. Measured
+(19 mocap clips, the validation's Kinect noise and seeds; mean joint error after the solver):
+
+    root tilt                      clean truth   noisy, no filter   noisy, skeletal_zero_phase
+    locked (default, the table)    7.2 mm        39.6 mm            26.3 mm
+    free (lock_root_tilt=False)    3.6 mm        40.3 mm            25.2 mm
+
+Locked, the noisy pelvis direction (a 0.2 m bone between two noisy points) cannot shake the
+hips and legs; free, the clean and filtered takes are closer. The default stays the thesis's; the
+choice is ``thesis_limits(lock_root_tilt=False)`` passed as ``PoseSolver(fit, limits=...)``.
+
 Clamp = decompose, clamp each angle (locked -> its neutral, 0 by default), recompose. Clamping one angle can change the
 bone's direction; the solver therefore clamps top-down and re-solves each child relative to its
 parent's clamped rotation, and hinge children (elbow, knee) re-measure their angle about the
@@ -338,11 +353,15 @@ class Limits:
                 if any(jl.neutral)}
 
 
-def thesis_limits(use_ry: bool = True) -> Limits:
-    """Table 1 mapped onto our bones, left as printed, right mirrored."""
+def thesis_limits(use_ry: bool = True, lock_root_tilt: bool = True) -> Limits:
+    """Table 1 mapped onto our bones, left as printed, right mirrored. ``lock_root_tilt=False``
+    keeps only the hip row's yaw range on the root and lets the pelvis tilt (see the module
+    docstring, "The root's locked tilt")."""
     out: dict[int, JointLimit] = {}
     for left_name, row in BONE_TO_TABLE.items():
         ranges = _ranges_from_table(row, use_ry)
+        if row == "hip" and not lock_root_tilt:
+            ranges = [FREE, ranges[1], FREE]
         order = "YXZ" if row == "hip" else "XYZ"
         frame = _LEFT_FRAMES[row]
         out[J.BONE_INDEX[left_name]] = JointLimit(left_name, row, frame, order, tuple(ranges))

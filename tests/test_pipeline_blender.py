@@ -403,6 +403,42 @@ def test_retargeted_character_points_its_bones_like_the_performer(blender, proce
         assert np.allclose(pelvis, heads[f, 0] * 1.15, atol=1e-4)
 
 
+def test_retarget_keeps_a_characters_own_spine_and_leaf_bones(blender, processed):
+    """A character whose rest spine leans (as an embedded rig's does) keeps its lean: the trunk takes the
+    performer's change from rest, not the performer's absolute direction (which would tip the whole
+    character back); leaf bones keep the character's own rest relation to their parent; limbs still
+    point exactly like the performer's."""
+    from kinect_mocap.core import joints, pipeline
+    from kinect_mocap.core.rotations import axis_angle_to_matrix
+    from kinect_mocap.core.solve import forward_kinematics
+    fit, motion = processed.fit, processed.motion
+    target = _a_pose_target(fit)
+    lean = axis_angle_to_matrix(joints.LEFT, np.radians(15.0))     # spine and head tipped forward
+    for name in ("TORSO", "NECK", "HEAD"):
+        target.rest_frames[joints.BONE_INDEX[name]] = lean @ target.rest_frames[joints.BONE_INDEX[name]]
+    foot = joints.BONE_INDEX["LEFT_FOOT"]
+    target.rest_frames[foot] = axis_angle_to_matrix(joints.LEFT, np.radians(-30.0)) @ target.rest_frames[foot]
+    moved = pipeline.retarget_motion(fit, motion, target.rest_heads, target.rest_frames)
+    assert np.isfinite(moved.local_quats).all()
+    _, delta, _ = forward_kinematics(fit, motion.local_quats, motion.root_location, return_world=True)
+    _, posed, _ = forward_kinematics(target, moved.local_quats, moved.root_location, return_world=True)
+    posed = posed @ np.asarray(target.rest_frames)[None]               # the character's posed bone frames
+    captured = delta @ np.asarray(fit.rest_frames)[None]
+    for b, bone in enumerate(joints.BONES):
+        if bone.name in ("PELVIS", "TORSO", "NECK"):
+            want = delta[:, b] @ target.rest_frames[b]
+        elif bone.tail == joints.LEAF:
+            p = joints.BONE_INDEX[bone.parent]
+            want = posed[:, p] @ target.rest_frames[p].T @ target.rest_frames[b]
+        else:
+            want = captured[:, b]
+        assert np.allclose(posed[:, b], want, atol=1e-6), bone.name
+    # The leaning neck stays leaning by its rest angle relative to the performer's neck.
+    neck = joints.BONE_INDEX["NECK"]
+    cos = np.einsum("fi,fi->f", posed[:, neck, :, 1], captured[:, neck, :, 1])
+    assert np.allclose(np.degrees(np.arccos(np.clip(cos, -1, 1))), 15.0, atol=1e-3)
+
+
 def test_demo_bakes_the_bundled_take_and_renders_the_skeleton(blender, tmp_path, capsys):
     """`python -m kinect_mocap.demo` minus the character: every output written and named, and the
     rendered frame really shows the (orange) skeleton."""

@@ -294,6 +294,10 @@ class RetargetedMotion:
     scale: float               # target pelvis height / performer pelvis height
 
 
+_TRUNK_BONES = tuple(joints.BONE_INDEX[n] for n in ("PELVIS", "TORSO", "NECK"))
+_LEAF_BONES = frozenset(i for i, b in enumerate(joints.BONES) if b.tail == joints.LEAF)
+
+
 def retarget_motion(fit, motion, target_rest_heads, target_rest_frames) -> RetargetedMotion:
     """The solved motion for another armature with the same bone tree but its own rest pose (a
     character rigged in an A-pose, say): every bone takes the captured bone's armature-space
@@ -301,22 +305,35 @@ def retarget_motion(fit, motion, target_rest_heads, target_rest_frames) -> Retar
     the root travels scaled by the ratio of pelvis heights, so feet stay on the floor.
 
     Blender poses a bone as G_b = G_parent R_parent^T R_b L_b (R rest frames, L the pose-bone
-    rotation), so the target's L_b = R'_b^T R'_parent G_parent^T G_b with G the captured rotations.
+    rotation), so the target's L_b = R'_b^T R'_parent G'_parent^T G'_b.
+
+    Which G' each bone takes depends on what its rest pose means. Limbs and clavicles take the
+    captured orientation (G'_b = G_b): an A-pose arm must end up where the performer's arm is, not
+    45 degrees below it. The trunk (PELVIS, TORSO, NECK) takes the captured *change* from the rest
+    pose (G'_b = D_b R'_b): both rest poses mean "standing upright", and a character's own spine
+    curvature and head carriage are part of its design, which matching directions would straighten
+    (the character leaned back by however far its embedded spine tilted). Leaf bones (HEAD, hands,
+    feet) have no measured tail: they keep the character's own rest relation to their parent.
     """
     from .rotations import matrix_to_quat, make_sign_continuous
     from .solve import forward_kinematics
 
     _, delta, heads = forward_kinematics(fit, motion.local_quats, motion.root_location, return_world=True)
-    captured = delta @ np.asarray(fit.rest_frames)[None]          # (F, B, 3, 3): G_b
     target_frames = np.asarray(target_rest_frames, float)
     target_heads = np.asarray(target_rest_heads, float)
-    local = np.empty_like(captured)
+    posed = delta @ np.asarray(fit.rest_frames)[None]             # (F, B, 3, 3): G_b, the captured frames
+    for b in _TRUNK_BONES:
+        posed[:, b] = delta[:, b] @ target_frames[b]
+    local = np.empty_like(posed)
     for b, parent in enumerate(fit.parents):
-        if parent < 0:
-            local[:, b] = target_frames[b].T @ captured[:, b]
+        if b in _LEAF_BONES:
+            local[:, b] = np.eye(3)
+            posed[:, b] = posed[:, parent] @ target_frames[parent].T @ target_frames[b]
+        elif parent < 0:
+            local[:, b] = target_frames[b].T @ posed[:, b]
         else:
             to_parent = target_frames[b].T @ target_frames[parent]
-            local[:, b] = to_parent @ np.swapaxes(captured[:, parent], -1, -2) @ captured[:, b]
+            local[:, b] = to_parent @ np.swapaxes(posed[:, parent], -1, -2) @ posed[:, b]
     quats = make_sign_continuous(matrix_to_quat(local))
     root = joints.BONE_INDEX[joints.ROOT_BONE]
     performer_height = float(fit.rest_heads[root][2])

@@ -35,7 +35,13 @@ def classes() -> list:
 
 
 def register() -> None:
+    # Registering twice (a script reload, an add-on re-enabled without a restart) starts over
+    # instead of failing half-way with some classes in and some out.
+    if _registered:
+        unregister()
     for cls in classes():
+        if getattr(cls, "is_registered", False):
+            bpy.utils.unregister_class(cls)
         bpy.utils.register_class(cls)
         _registered.append(cls)
     props.register_properties()

@@ -258,9 +258,10 @@ def test_noise_is_not_amplified_down_the_chains():
 
 @pytest.mark.parametrize("limits", [True, False])
 def test_a_glitched_neck_does_not_carry_the_arms_with_it(limits):
-    """A 300 mm NECK glitch: the chest swings at it, but the arms are aimed from the solved
-    shoulders at the measured elbows and hands, so the hands move far less than the glitch (aimed
-    from the measured joints, every joint above the chest moved with the NECK, 130-340 mm)."""
+    """A 300 mm NECK glitch: far from the shoulders' mid-point, so the chest is aimed at that
+    instead, and the arms are aimed from the solved shoulders at the measured elbows and hands:
+    the arms barely move (before, every joint above the chest moved with the NECK, 130-340 mm; with
+    the chest still swinging at the NECK, the hands moved 60-200 mm)."""
     rng = np.random.default_rng(7)
     fit = make_fit()
     _, _, pos = posed(fit, rng, 40)
@@ -272,7 +273,8 @@ def test_a_glitched_neck_does_not_carry_the_arms_with_it(limits):
         bad[20:23, J.NECK] += glitch
         m = PoseSolver(fit, limits=limits, calibrate=False).solve_track(bad, valid)
         moved = np.linalg.norm(forward_kinematics(fit, m.local_quats, m.root_location) - base, axis=-1)
-        assert moved[20:23, [J.L_HAND, J.R_HAND]].max() < 0.7 * np.linalg.norm(glitch), glitch
+        arms = [J.L_SHOULDER, J.R_SHOULDER, J.L_ELBOW, J.R_ELBOW, J.L_HAND, J.R_HAND]
+        assert moved[20:23, arms].max() < 0.1 * np.linalg.norm(glitch), glitch
         legs = [J.TORSO, J.L_HIP, J.R_HIP, J.L_KNEE, J.R_KNEE, J.L_FOOT, J.R_FOOT]
         assert moved[:, legs].max() < 1e-9                     # below the chest nothing moves
         assert moved[np.r_[0:20, 23:40]].max() < 1e-6          # and the other frames are untouched

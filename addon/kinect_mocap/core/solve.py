@@ -60,6 +60,12 @@ MIN_SEGMENT_M = 0.01
 # forearm that is 7-13 degrees of twist at a 32-degree bend. A wider band steadies raw Kinect
 # limbs but projects more small bends onto a carried hinge (measured: raw MSRC-12/kinectron limb
 # steps > 45 degrees 22 -> 15 going from 10..25 to 12..32; clean BVH re-FK 2.3 -> 2.7 mm).
+# The chest aims at the measured NECK while it is within NECK_TRUST_M of the shoulders' mid-point,
+# at that mid-point beyond NECK_DISTRUST_M (a glitch), smoothly in between. NiTE's NECK is a few
+# centimetres above the mid-point (a 30-degree clavicle droop on a 17 cm clavicle is 8.5 cm); the
+# validation's Kinect noise puts 99.9 % of the distances under 0.15 m.
+NECK_TRUST_M = 0.15
+NECK_DISTRUST_M = 0.30
 BEND_FREE_DEG = 12.0
 BEND_FULL_DEG = 32.0
 
@@ -155,6 +161,7 @@ class _Group:
     length: np.ndarray | None = None    # (K,) fitted bone length
     hint: tuple = ()         # (positions in group, ref a, ref b) of the hint bones
     limb: tuple = ()         # (positions in group, far joint, sign) of the limb bones
+    chest: int = -1          # position of the TORSO bone in the group (its aim is made robust)
 
 
 def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> list[_Group]:
@@ -199,7 +206,8 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> li
                              (np.array(hint, int), np.array([rules[bones[k]].ref[0] for k in hint], int),
                               np.array([rules[bones[k]].ref[1] for k in hint], int)),
                              (np.array(limb, int), np.array([rules[bones[k]].child for k in limb], int),
-                              np.array([rules[bones[k]].sign for k in limb]))))
+                              np.array([rules[bones[k]].sign for k in limb])),
+                             chest=next((k for k, b in enumerate(bones) if b == J.BONE_INDEX["TORSO"]), -1)))
     return groups
 
 
@@ -273,6 +281,19 @@ class PoseSolver:
         self._frames = fit.rest_frames
         self._frames_t = np.swapaxes(fit.rest_frames, -1, -2)
 
+    def _neck_target(self, p16, v16):
+        """Where the chest aims: the measured NECK, unless it is far from the shoulders' mid-point
+        (a glitch: NiTE's NECK sits between the shoulders, a few centimetres above), then drawn
+        toward that mid-point, so one glitched joint cannot swing the chest and everything on it."""
+        neck = p16[:, J.NECK]
+        both = v16[:, J.L_SHOULDER] & v16[:, J.R_SHOULDER]
+        if not both.any():
+            return neck
+        mid = 0.5 * (p16[:, J.L_SHOULDER] + p16[:, J.R_SHOULDER])
+        r = np.sqrt(dot(neck - mid, neck - mid))
+        w = np.where(both, 1.0 - _smoothstep(r, NECK_TRUST_M, NECK_DISTRUST_M), 1.0)
+        return w[:, None] * neck + (1 - w[:, None]) * mid
+
     def reset(self) -> None:
         """Forget the held pose (a new performer or a new take)."""
         self._state = _State.rest(self.fit)
@@ -337,7 +358,11 @@ class PoseSolver:
             else:
                 head = heads[:, g.parents] + (dp @ g.offsets[..., None])[..., 0]
             heads[:, bones] = head
-            yg, n = normalize(p16[:, g.tail] - head)
+            target = p16[:, g.tail]
+            if g.chest >= 0:
+                target = target.copy()
+                target[:, g.chest] = self._neck_target(p16, v16)
+            yg, n = normalize(target - head)
             ok = seg_ok[:, bones] & (n > MIN_SEGMENT_M)
             if g.hinge:
                 a = dot(yg, carried[..., 1])

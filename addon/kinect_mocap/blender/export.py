@@ -6,11 +6,12 @@ Each writer targets a temporary file in the destination's folder (same file syst
 from __future__ import annotations
 
 import contextlib
-import os
 from pathlib import Path
 
 import addon_utils
 import bpy
+
+from ..core.atomic import atomic_path
 
 
 class ExportError(RuntimeError):
@@ -23,27 +24,16 @@ def _enable(module: str) -> None:
         raise ExportError(f"Blender's {module} add-on could not be enabled")
 
 
-def _temp_path(path: Path) -> Path:
-    # Keep the extension last: exporters append one when the name lacks it.
-    return path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-
-
 @contextlib.contextmanager
 def atomic_target(path):
     """Yields a temporary path next to ``path``; on success moves it into place, on error deletes it."""
     path = Path(path).resolve()
     if not path.parent.is_dir():
         raise ExportError(f"{path}: folder {path.parent} does not exist")
-    tmp = _temp_path(path)
-    try:
+    with atomic_path(path) as tmp:
         yield tmp
         if not tmp.is_file() or tmp.stat().st_size == 0:
             raise ExportError(f"{path}: the writer produced no data")
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        raise
 
 
 @contextlib.contextmanager
@@ -150,25 +140,17 @@ def export_all(arm_obj, outputs: dict, extra_objects=(), progress=None) -> dict:
             raise ExportError(f"{path}: unknown output kind {kind!r}")
         if not path.parent.is_dir():
             raise ExportError(f"{path}: folder {path.parent} does not exist")
-    temps: dict[str, Path] = {}
-    try:
+    # Every writer fills its own temporary; they are renamed into place only once all succeeded
+    # (the stack unwinds them together: an error deletes every temporary).
+    with contextlib.ExitStack() as stack:
         for i, (kind, path) in enumerate(targets.items()):
-            tmp = temps[kind] = _temp_path(path)
+            tmp = stack.enter_context(atomic_target(path))
             if kind == "bvh":
                 _write_bvh(arm_obj, tmp, path)
             elif kind == "fbx":
                 _write_fbx(arm_obj, tmp, path, extra_objects)
             else:
                 _write_blend(tmp, path)
-            if not tmp.is_file() or tmp.stat().st_size == 0:
-                raise ExportError(f"{path}: the writer produced no data")
             if progress is not None:
                 progress((i + 1) / len(targets))
-        for kind, path in targets.items():
-            os.replace(temps[kind], path)
-    except BaseException:
-        for tmp in temps.values():
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
-        raise
     return targets

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from ..cli import UserError
+from ..core.atomic import atomic_open, atomic_path
 
 HELP = "auto-rig a character (OBJ, glTF/GLB, FBX, .blend) and save it as a .blend"
 
@@ -121,14 +122,8 @@ def _character_meshes(bpy) -> list:
 
 
 def _save_atomically(bpy, out: Path) -> None:
-    tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp.blend")
-    try:
-        with _quiet_stdout():
-            bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=False)
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_path(out) as tmp, _quiet_stdout():
+        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=False)
 
 
 def run(args) -> int:
@@ -183,9 +178,8 @@ def run(args) -> int:
     _save_atomically(bpy, out)
     figures["total_seconds"] = time.perf_counter() - t0
     if report_path is not None:
-        tmp = report_path.with_name(report_path.name + ".tmp")
-        tmp.write_text(json.dumps(figures, indent=1, default=float))
-        os.replace(tmp, report_path)
+        with atomic_open(report_path, "w") as fh:
+            fh.write(json.dumps(figures, indent=1, default=float))
     progress(1.0, f"done in {figures['total_seconds']:.1f} s")
     print(f"blend: {out}")
     if report_path is not None:

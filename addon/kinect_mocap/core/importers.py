@@ -31,13 +31,12 @@ import csv
 import io
 import json
 import math
-import os
 import re
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_open
 from .joints import JOINT_COUNT, JOINT_INDEX, JOINTS
 from .take import (MAGIC, SKELETON_NONE, SKELETON_TRACKED, SkeletonFrame, Take, TakeFormatError,
                    TakeHeader, UserSkeleton, read_take, utc_now)
@@ -340,23 +339,6 @@ def _csv_frames_checked(path, reader) -> list[SkeletonFrame]:
     return frames
 
 
-def _atomic_write_text(path, text: str) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 def _csv_rows(frame_no: int, t: float, uid: int, pos: np.ndarray, conf: np.ndarray, out: list) -> None:
     for j in range(JOINT_COUNT):
         x, y, z = pos[j]
@@ -388,7 +370,8 @@ def save_skeleton_csv(take_or_track, path) -> Path:
                               u.confidence, out)
     else:
         raise TypeError(f"save_skeleton_csv needs a Take or a JointTrack, got {type(take_or_track).__name__}")
-    _atomic_write_text(path, "".join(out))
+    with atomic_open(path, "w", encoding="utf-8", newline="") as fh:
+        fh.write("".join(out))
     return Path(path)
 
 

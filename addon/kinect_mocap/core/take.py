@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import struct
-import tempfile
 import threading
 import zlib
 from dataclasses import dataclass, field
@@ -20,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_open
 from .joints import JOINT_COUNT
 from .track import JointTrack
 
@@ -758,34 +758,15 @@ def write_take(path, take_or_frames, header: TakeHeader | None = None) -> Path:
         header = TakeHeader(header.version, header.source, header.mirrored, header.nominal_fps, utc_now(),
                             dict(header.extra))
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(encode_header(header))
-            for is_frame, i in stream_order(frames, images):
-                if is_frame:
-                    fh.write(encode_frame(frames[i]))
-                else:
-                    im = images[i]
-                    fh.write(encode_image(im.kind, im.width, im.height, im.timestamp_us, im.pixels))
-            fh.write(encode_end(len(frames)))
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    try:
-        dfd = os.open(path.parent or ".", os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass   # directories cannot be fsynced on every platform; the rename itself is atomic
+    with atomic_open(path, "wb") as fh:
+        fh.write(encode_header(header))
+        for is_frame, i in stream_order(frames, images):
+            if is_frame:
+                fh.write(encode_frame(frames[i]))
+            else:
+                im = images[i]
+                fh.write(encode_image(im.kind, im.width, im.height, im.timestamp_us, im.pixels))
+        fh.write(encode_end(len(frames)))
     return path
 
 

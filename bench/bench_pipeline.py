@@ -6,7 +6,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 
 from . import best_time
 
@@ -85,12 +84,7 @@ def _noisy_track(frames: int | None = None):
 
 
 def bench_offline(report, bpy) -> None:
-    try:
-        from kinect_mocap.core.pipeline import process_track
-        from kinect_mocap.core import filters, solve, skeleton_fit  # noqa: F401
-    except ImportError as exc:
-        report.skip("offline filter + solve", f"pipeline modules missing ({exc})")
-        return None
+    from kinect_mocap.core.pipeline import process_track
     track = _noisy_track()
     out = {}
     names = [n for n in (getattr(filters, "DEFAULT_BAKE_FILTER", None), getattr(filters, "DEFAULT_LIVE_FILTER", None))

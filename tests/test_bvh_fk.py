@@ -2,7 +2,6 @@
 and the parser's handling of small hand-written files (good and bad)."""
 from __future__ import annotations
 
-import math
 import warnings
 
 import numpy as np

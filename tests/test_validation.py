@@ -10,7 +10,7 @@ import pytest
 from kinect_mocap.core.joints import BONES, JOINT_COUNT, JOINT_INDEX
 from kinect_mocap.core.track import JointTrack
 from kinect_mocap.validation import metrics
-from kinect_mocap.validation.align import align_to, apply_rigid, rigid_align
+from kinect_mocap.validation.align import apply_rigid, rigid_align
 from kinect_mocap.validation.noise import KinectNoise, apply_noise, depth_scale
 
 J = JOINT_INDEX

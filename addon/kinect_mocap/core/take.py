@@ -494,7 +494,7 @@ def _read_buffer(buf: bytes, name: str, strict: bool, load_images: bool) -> Take
     mv = memoryview(buf)   # zero-copy payload slices; each user's arrays are copied out of it
     frames, images = [], []
     complete = False
-    decode_frame, decode_image = _decode_frame, _decode_image
+    decode_frame = _decode_frame
     frame_version = RECORD_VERSIONS[REC_FRAME]
     for offset, rtype, version, a, b in records[1:]:
         complete = False

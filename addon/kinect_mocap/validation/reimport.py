@@ -25,10 +25,6 @@ def available() -> tuple[bool, str]:
         _bpy()
     except ImportError as exc:
         return False, f"bpy not importable ({exc})"
-    try:
-        from ..blender import bake, export  # noqa: F401
-    except ImportError as exc:
-        return False, f"kinect_mocap.blender not available ({exc})"
     return True, ""
 
 

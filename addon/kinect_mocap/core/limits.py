@@ -126,6 +126,8 @@ LOCKED = "locked"
 # weighs as much as 1 / TWIST_COST degrees of twist), and only then clamps what is still outside.
 TWIST_FIRST_ROWS = frozenset({"humerus", "femur"})
 TWIST_COST = 0.25
+_COARSE = np.radians(np.arange(-180.0, 180.0, 15.0))
+_FINE = np.radians(np.arange(-7.5, 7.6, 1.5))
 
 _BODY = np.column_stack([J.LEFT, J.UP, J.FORWARD])          # x left, y up, z forward
 _HUMERUS_L = np.column_stack([J.UP, J.RIGHT, J.FORWARD])
@@ -257,40 +259,45 @@ class Limits:
         rows = np.array([bones[k] for k in limited])
         twist = None
         if any(lim.table_row in TWIST_FIRST_ROWS for lim in lims):
-            # Per bone, the rest direction in its ASF frame (zero for bones without the search).
-            twist = np.stack([lim.frame.T @ np.asarray(J.BONES[bones[k]].rest_direction, float)
-                              if lim.table_row in TWIST_FIRST_ROWS else np.zeros(3)
-                              for k, lim in zip(limited, lims)])
+            # Per bone, twists about its rest direction in its ASF frame (the identity for bones
+            # without the search), at the search's angles.
+            has = np.array([lim.table_row in TWIST_FIRST_ROWS for lim in lims])
+            axes = np.stack([lim.frame.T @ np.asarray(J.BONES[bones[k]].rest_direction, float)
+                             for k, lim in zip(limited, lims)])[:, None]
+            coarse = axis_angle_to_matrix(np.broadcast_to(axes, (len(lims), len(_COARSE), 3)),
+                                          np.broadcast_to(_COARSE, (len(lims), len(_COARSE))))
+            fine = axis_angle_to_matrix(np.broadcast_to(axes, (len(lims), len(_FINE), 3)),
+                                        np.broadcast_to(_FINE, (len(lims), len(_FINE))))
+            twist = (has, coarse, fine)
         return (np.array(limited), rows, order, a, np.swapaxes(a, -1, -2).copy(), lo, hi,
                 len(limited) == len(bones), twist)
 
     @staticmethod
-    def _twist_into_range(e, rows, axes, order, lo, hi) -> np.ndarray:
+    def _twist_into_range(e, rows, twist, order, lo, hi) -> np.ndarray:
         """For the ``rows`` (N, K) of ASF-frame rotations ``e`` (N, K, 3, 3) that are outside the
         box: the same bone direction with the twist about the bone changed by the least angle that
         brings the Euler angles inside, traded against what is left outside (see
-        ``TWIST_FIRST_ROWS``). Rows whose bone has no twist axis come back unchanged."""
+        ``TWIST_FIRST_ROWS``): a 15-degree search, then 1.5 degrees around the best. Rows whose
+        bone has no twist axis come back unchanged."""
+        has, coarse_t, fine_t = twist
         n_idx, k_idx = np.nonzero(rows)
         sel = e[n_idx, k_idx]                          # (M, 3, 3)
-        ax = axes[k_idx]                               # (M, 3)
-        has = np.abs(ax).sum(-1) > 0
-        lo_m, hi_m = lo[k_idx], hi[k_idx]
+        lo_m, hi_m = lo[k_idx][:, None], hi[k_idx][:, None]
+        m = np.arange(len(sel))
 
-        def cost(psi):                                 # psi (M, C) radians -> (M, C)
-            t = axis_angle_to_matrix(np.broadcast_to(ax[:, None], psi.shape + (3,)), psi)
-            ang = matrix_to_euler(sel[:, None] @ t, order)
-            excess = (np.maximum(lo_m[:, None] - ang, 0) + np.maximum(ang - hi_m[:, None], 0)).sum(-1)
-            return excess + TWIST_COST * np.abs(psi), t
+        def cost(cand, psi):                           # cand (M, C, 3, 3), psi (C,) radians
+            ang = matrix_to_euler(cand, order)
+            excess = (np.maximum(lo_m - ang, 0) + np.maximum(ang - hi_m, 0)).sum(-1)
+            return excess + TWIST_COST * np.abs(psi)
 
-        coarse = np.radians(np.arange(-180.0, 180.0, 15.0))
-        c, _ = cost(np.broadcast_to(coarse, (len(sel), len(coarse))))
-        best = coarse[np.argmin(c, axis=1)]
-        fine = best[:, None] + np.radians(np.arange(-7.5, 7.6, 1.5))[None]
-        fine = np.concatenate([fine, np.zeros((len(sel), 1))], axis=1)   # keep "no change" a candidate
-        c, t = cost(fine)
-        pick = np.argmin(c, axis=1)
-        out = sel @ t[np.arange(len(sel)), pick]
-        return np.where(has[:, None, None], out, sel)
+        # Twists about one axis commute, so a fine step is the coarse one times a fixed small one.
+        cand = sel[:, None] @ coarse_t[k_idx]
+        best = np.argmin(cost(cand, _COARSE), axis=1)
+        cand = cand[m, best][:, None] @ fine_t[k_idx]
+        pick = np.argmin(cost(cand, _COARSE[best][:, None] + _FINE[None]), axis=1)
+        out = cand[m, pick]
+        # (No change is the coarse candidate 0: the pick is never worse than leaving the twist.)
+        return np.where(has[k_idx][:, None, None], out, sel)
 
     def hinge_range(self, bone: int, axis: np.ndarray) -> tuple[float, float, float] | None:
         """For a one-DOF bone (rx only, ry and rz locked) whose rotation is about the armature-space

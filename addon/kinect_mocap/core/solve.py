@@ -290,8 +290,11 @@ class PoseSolver:
         if not both.any():
             return neck
         mid = 0.5 * (p16[:, J.L_SHOULDER] + p16[:, J.R_SHOULDER])
-        r = np.sqrt(dot(neck - mid, neck - mid))
-        w = np.where(both, 1.0 - _smoothstep(r, NECK_TRUST_M, NECK_DISTRUST_M), 1.0)
+        d = neck - mid
+        r2 = (d * d).sum(-1)
+        if not (both & (r2 > NECK_TRUST_M ** 2)).any():
+            return neck
+        w = np.where(both, 1.0 - _smoothstep(np.sqrt(r2), NECK_TRUST_M, NECK_DISTRUST_M), 1.0)
         return w[:, None] * neck + (1 - w[:, None]) * mid
 
     def reset(self) -> None:

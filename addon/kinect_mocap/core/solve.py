@@ -68,6 +68,7 @@ NECK_TRUST_M = 0.15
 NECK_DISTRUST_M = 0.30
 BEND_FREE_DEG = 12.0
 BEND_FULL_DEG = 32.0
+_BEND_FREE, _BEND_FULL = np.radians(BEND_FREE_DEG), np.radians(BEND_FULL_DEG)
 
 # How each bone is solved (see the module docstring).
 _ROOT, _AIM_HINT, _AIM_MIN, _AIM_EULER, _AIM_HINGE, _HINGE, _LEAF = range(7)
@@ -162,6 +163,7 @@ class _Group:
     hint: tuple = ()         # (positions in group, ref a, ref b) of the hint bones
     limb: tuple = ()         # (positions in group, far joint, sign) of the limb bones
     chest: int = -1          # position of the TORSO bone in the group (its aim is made robust)
+    has_children: bool = True  # some bone of the group is the parent of a solved bone
 
 
 def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> list[_Group]:
@@ -207,7 +209,9 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> li
                               np.array([rules[bones[k]].ref[1] for k in hint], int)),
                              (np.array(limb, int), np.array([rules[bones[k]].child for k in limb], int),
                               np.array([rules[bones[k]].sign for k in limb])),
-                             chest=next((k for k, b in enumerate(bones) if b == J.BONE_INDEX["TORSO"]), -1)))
+                             chest=next((k for k, b in enumerate(bones) if b == J.BONE_INDEX["TORSO"]), -1),
+                             has_children=any(fit.parents[c] in set(bones.tolist()) and rules[c].kind != _LEAF
+                                              for c in range(nb))))
     return groups
 
 
@@ -360,7 +364,8 @@ class PoseSolver:
                 head = pel[:, None]
             else:
                 head = heads[:, g.parents] + (dp @ g.offsets[..., None])[..., 0]
-            heads[:, bones] = head
+            if g.has_children:
+                heads[:, bones] = head
             target = p16[:, g.tail]
             if g.chest >= 0:
                 target = target.copy()
@@ -400,9 +405,8 @@ class PoseSolver:
                     d2, n2 = normalize(p16[:, lc] - tail)
                     cr = cross(yl, d2)
                     sin_b = np.sqrt(dot(cr, cr))
-                    bend = np.degrees(np.arctan2(sin_b, dot(yl, d2)))
-                    x_ref[:, lk] = normalize(cr * ls[:, None])[0]
-                    w_ref[:, lk] = _smoothstep(bend, BEND_FREE_DEG, BEND_FULL_DEG)
+                    x_ref[:, lk] = cr * (ls / np.maximum(sin_b, 1e-12))[..., None]
+                    w_ref[:, lk] = _smoothstep(np.arctan2(sin_b, dot(yl, d2)), _BEND_FREE, _BEND_FULL)
                     tw_ok[:, lk] = v16[:, lc] & v16[:, g.tail[lk]] & (n2 > MIN_SEGMENT_M)
                 q, ok = self._aim(g, dp, carried, yg, ok, x_ref, w_ref, tw_ok, st)
             if self.limits is not None and not (g.hinge and g.hinge_ranges is not None):

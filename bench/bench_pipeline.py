@@ -84,12 +84,11 @@ def _noisy_track(frames: int | None = None):
 
 
 def bench_offline(report, bpy) -> None:
+    from kinect_mocap.core.filters import DEFAULT_BAKE_FILTER, DEFAULT_LIVE_FILTER
     from kinect_mocap.core.pipeline import process_track
     track = _noisy_track()
     out = {}
-    names = [n for n in (getattr(filters, "DEFAULT_BAKE_FILTER", None), getattr(filters, "DEFAULT_LIVE_FILTER", None))
-             if n] or ["none"]
-    for name in dict.fromkeys(names):
+    for name in dict.fromkeys((DEFAULT_BAKE_FILTER, DEFAULT_LIVE_FILTER)):
         result = {}
 
         def once():

@@ -387,3 +387,64 @@ def test_bake_filter_removes_a_five_frame_glitch_without_delay():
     assert err[68:77, hand].max() < 40.0
     live, _ = run_live(DEFAULT_LIVE_FILTER, track)
     assert np.linalg.norm(live - track.meta["truth"], axis=-1)[68:77, hand].max() > err[68:77, hand].max()
+
+
+# -- glitch rejection at the noise of near and far performers -------------------------------------
+
+def _depth_noise_track(noise_mm: float, frames: int = 240, seed: int = 20) -> JointTrack:
+    """moving_skeleton with Kinect-like noise per axis (depth axis 1.5x): white plus AR(1) 0.8."""
+    track = moving_skeleton(frames, seed=seed, noise_mm=0.0)
+    rng = np.random.default_rng(seed)
+    ar = np.zeros(track.positions_mm.shape)
+    for i in range(1, frames):
+        ar[i] = 0.8 * ar[i - 1] + 0.6 * rng.normal(0.0, 1.0, ar[i].shape)
+    gain = np.array([1.0, 1.0, 1.5])
+    track.positions_mm = track.meta["truth"] + noise_mm * gain * (rng.normal(0.0, 1.0, ar.shape) + 0.8 * ar)
+    return track
+
+
+@pytest.mark.parametrize("noise_mm", [12.0, 21.0], ids=["2.5m", "4m"])
+def test_default_filter_rejects_150_to_400_mm_glitches_near_and_far(noise_mm):
+    """Single-frame jumps of 150-400 mm on limbs and trunk, at the noise of a performer 2.5 m away
+    and the 1.75x larger noise at 4 m: the gate is scaled by the noise actually seen, robustly, so
+    the larger noise far away does not let glitches through (a gate in RMS innovations there let
+    jumps of up to 350 mm pass)."""
+    track = _depth_noise_track(noise_mm)
+    rng = np.random.default_rng(21)
+    joints = [JOINT_INDEX[n] for n in ("RIGHT_HAND", "LEFT_ELBOW", "LEFT_KNEE", "NECK", "RIGHT_FOOT")]
+    glitches = []
+    for k, frame in enumerate(range(40, 230, 10)):
+        j = joints[k % len(joints)]
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        size = 150.0 + 250.0 * (k % 6) / 5.0
+        track.positions_mm[frame, j] += size * direction
+        glitches.append((frame, j, size))
+    out, held = run_live(DEFAULT_LIVE_FILTER, track)
+    err = np.linalg.norm(out - track.meta["truth"], axis=-1)
+    # Far away a 150 mm jump is only ~4 noise sigmas: it may pass, and then costs what it is.
+    smallest_sure = 150.0 if noise_mm < 15.0 else 200.0
+    assert all(held[f, j] for f, j, size in glitches if size >= smallest_sure)
+    assert max(err[f, j] for f, j, _ in glitches) < 130.0
+
+
+def test_default_filter_follows_a_real_fast_arm_swing_at_far_noise():
+    """The right forearm swings 120 degrees in 0.3 s (smooth start and stop, the hand at ~3 m/s)
+    with the noise of a performer 4 m away: followed, not held back as a glitch."""
+    track = _depth_noise_track(21.0, frames=150, seed=22)
+    elbow, hand = JOINT_INDEX["RIGHT_ELBOW"], JOINT_INDEX["RIGHT_HAND"]
+    s = np.clip((track.time_s - 2.0) / 0.3, 0.0, 1.0)
+    angle = np.radians(120.0) * (3 * s ** 2 - 2 * s ** 3)
+    truth = track.meta["truth"]
+    forearm = truth[:, hand] - truth[:, elbow]
+    swung = np.stack([forearm[:, 0] * np.cos(angle) - forearm[:, 1] * np.sin(angle),
+                      forearm[:, 0] * np.sin(angle) + forearm[:, 1] * np.cos(angle), forearm[:, 2]], axis=1)
+    noise = track.positions_mm[:, hand] - truth[:, hand]
+    truth[:, hand] = truth[:, elbow] + swung
+    track.positions_mm[:, hand] = truth[:, hand] + noise
+    out, held = run_live(DEFAULT_LIVE_FILTER, track)
+    swing = (track.time_s >= 2.0) & (track.time_s <= 2.5)
+    assert held[swing, hand].sum() <= 1
+    err = np.linalg.norm(out - truth, axis=-1)[:, hand]
+    assert err[swing].max() < 120.0
+    assert err[track.time_s > 2.5].max() < 80.0

@@ -2,8 +2,12 @@
 
 * **Joints move with bounded acceleration.** Each joint coordinate has a constant-velocity Kalman
   predictor (white-acceleration process noise, larger for the limbs' ends than for the trunk) on the
-  frame's actual time step. A measurement farther from its prediction than the gate (a multiple of
-  the joint's running RMS innovation, at least ``min_jump_mm``) is *held back*: not used.
+  frame's actual time step. A measurement farther from its prediction than the gate is *held
+  back*: not used. The gate is ``gate_sigma`` robust scales (summed over the axes, each axis its
+  own scale: the depth axis is noisier) and at least ``min_jump_mm``; each joint's scale is a running
+  mean absolute innovation per axis, fed only with accepted innovations clipped at 3 scales. An RMS
+  scale grows with every glitch that slips through and with the larger noise of a far performer
+  until 150-400 mm glitches fit inside the gate; the robust scale follows the noise, not the jumps.
 * **A jump the next frames do not confirm is a glitch.** A held-back jump is taken as a real move
   once it persists: on its ``confirm_frames + 1``-th frame if it kept the joint's bone lengths on
   every frame held, otherwise after ``max_reject_frames`` frames or ``max_hold_s`` seconds. Taking
@@ -47,7 +51,10 @@ MOBILITY[[HEAD, NECK, L_SHOULDER, R_SHOULDER]] = 1.5
 
 _MIN_LENGTH_SAMPLES = 8      # a bone's length is not used as evidence before this many samples
 _LENGTH_REFRESH = 8          # frames between refreshes of the running medians
-_INNOVATION_MEMORY = 0.05    # weight of a new accepted innovation in the running mean square
+_INNOVATION_MEMORY = 0.05    # weight of a new accepted innovation in the running scale
+_SCALE_CLIP = 3.0            # an innovation feeds the scale clipped at this many scales
+_ABS_TO_SIGMA = 1.2533       # sqrt(pi / 2): mean absolute deviation -> sigma, Gaussian
+_MIN_SCALE_MM = 0.5          # noise-free input must not make the gate infinitely tight
 _ONES3 = np.ones(3)
 _NOMINAL_RATE_HZ = 30.0      # NiTE's frame rate: the gate widens for longer steps than this
 _COAST_FADE = 0.5            # a held-back joint's velocity is halved every frame it is held
@@ -60,7 +67,7 @@ class SkeletalFilter(JointFilter):
     causal = True
 
     def __init__(self, accel_mm_s2: float = 6000.0, noise_mm: float = 15.0, depth_factor: float = 1.5,
-                 gate_sigma: float = 3.5, min_jump_mm: float = 110.0, bone_tolerance: float = 3.0,
+                 gate_sigma: float = 4.5, min_jump_mm: float = 110.0, bone_tolerance: float = 3.0,
                  bone_floor_mm: float = 25.0, confirm_frames: int = 1, max_reject_frames: int = 6,
                  gap_reset_s: float = 0.15, max_hold_s: float = 0.25, bone_window: int = 64,
                  mincutoff: float = 3.0, beta: float = 0.01) -> None:
@@ -109,9 +116,11 @@ class SkeletalFilter(JointFilter):
         self._live = np.zeros(n, bool)
         self._warming = np.zeros(n, np.int64)        # frames left with the start-up gate
         self._steady = None          # (step, confidence, k0, k1) once the covariance has converged
-        # Running mean square of each joint's accepted innovations (mm^2): the gate's scale. It is
-        # not fed while a jump is held back, so a glitch cannot widen the gate that catches it.
-        self._innov2 = np.full(n, float(self.noise_var.sum()))
+        # Robust running scale of each joint's accepted innovations, per axis (mm, ~ one sigma):
+        # the gate's unit. Fed only with accepted innovations, each clipped to a few scales, so a
+        # glitch that slips through (or the larger noise far from the camera) cannot widen the
+        # gate beyond the noise it has actually seen; a real speed-up still raises it within frames.
+        self._scale = np.tile(np.sqrt(self.noise_var), (n, 1))
         # The jump being held back: frames so far, when it began, its latest sample, bones broken.
         self._held_frames = np.zeros(n, np.int64)
         self._held_t = np.zeros(n)
@@ -198,24 +207,29 @@ class SkeletalFilter(JointFilter):
         # Frames further apart than the sensor's 30 Hz leave room for proportionally bigger moves.
         # So do the first frames after a joint (re)starts, its velocity still unknown.
         stretch = np.maximum(1.0, dt * track * _NOMINAL_RATE_HZ) * np.where(self._warming > 0, _WARM_GATE, 1.0)
-        gate = np.maximum(self.min_jump, self.gate_sigma * np.sqrt(self._innov2)) * stretch / trust
-        gate2 = gate * gate
+        widen = stretch / trust
+        limit2 = (self.gate_sigma * widen) ** 2          # in robust scales, summed over the axes
+        radius2 = (self.min_jump * widen) ** 2           # and never a jump smaller than this, mm
+        inv_scale = 1.0 / self._scale
+
+        def outside(diff):
+            u = diff * inv_scale
+            return (((u * u) @ _ONES3) > limit2) & (((diff * diff) @ _ONES3) > radius2)
+
         innov = z - x_pred
-        jump2 = (innov * innov) @ _ONES3
-        suspect = track & (jump2 > gate2)
+        suspect = track & outside(innov)
 
         alt_live = self._alt_frames > 0
         any_alt = alt_live.any()
         if any_alt:
             alt_pred = self._alt_x + self._alt_v * d
             # Back onto the track a taken jump left: that jump was a glitch; resume the old track.
-            back = suspect & alt_live & ((((z - alt_pred) ** 2) @ _ONES3) <= gate2)
+            back = suspect & alt_live & ~outside(z - alt_pred)
             if back.any():
                 b3 = back[:, None]
                 x_pred = np.where(b3, alt_pred, x_pred)
                 v_old = np.where(b3, self._alt_v, v_old)
                 innov = z - x_pred
-                jump2 = (innov * innov) @ _ONES3
                 suspect = suspect & ~back
             self._alt_frames = np.where(back | ~alt_live, 0, self._alt_frames - 1)
 
@@ -258,7 +272,7 @@ class SkeletalFilter(JointFilter):
             # any frame of it counts against it, unless the samples jumped again since (a glitch
             # ending, the joint back where it belongs): then only this frame's bones count.
             continues = suspect & (self._held_frames > 0)
-            moved = continues & ((((z - self._held_last) ** 2) @ _ONES3) > gate2)
+            moved = continues & outside(z - self._held_last)
             held_frames = np.where(continues, self._held_frames, 0)
             broke = suspect & self._breaks_bones(z, seen)
             broke_bones = np.where(continues & ~moved, self._held_broke_bones | broke, broke)
@@ -320,8 +334,12 @@ class SkeletalFilter(JointFilter):
         self._x, self._v = x_new, v_new
         self._p00, self._p01, self._p11 = p00_new, p01_new, p11_new
 
-        innov2 = self._innov2 + _INNOVATION_MEMORY * (jump2 - self._innov2)
-        self._innov2 = innov2 if accept.all() else np.where(accept, innov2, self._innov2)
+        # Mean absolute innovation x sqrt(pi/2) is sigma for Gaussian noise; clipping each sample
+        # at _SCALE_CLIP scales bounds how fast anything but sustained larger innovations moves it.
+        scale = self._scale
+        sample = np.minimum(np.abs(innov), _SCALE_CLIP * scale) * _ABS_TO_SIGMA
+        scale = np.maximum(scale + _INNOVATION_MEMORY * (sample - scale), _MIN_SCALE_MM)
+        self._scale = scale if accept.all() else np.where(accept[:, None], scale, self._scale)
         live = track | fresh
         np.copyto(self._t, t, where=live)
         self.held_back = reject

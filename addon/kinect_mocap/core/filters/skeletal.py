@@ -57,6 +57,7 @@ _ABS_TO_SIGMA = 1.2533       # sqrt(pi / 2): mean absolute deviation -> sigma, G
 _MIN_SCALE_MM = 0.5          # noise-free input must not make the gate infinitely tight
 _ONES3 = np.ones(3)
 _NOMINAL_RATE_HZ = 30.0      # NiTE's frame rate: the gate widens for longer steps than this
+_FIRM_STRAIN = 0.5           # bones this far into their tolerance keep a jump held a frame longer
 _COAST_FADE = 0.5            # a held-back joint's velocity is halved every frame it is held
 _WARM_FRAMES, _WARM_GATE = 2, 3.0   # a (re)started joint's gate is 3x wider for 2 frames
 _MAX_SPEED_MM_S = 8000.0     # a jump taken starts at most this fast (a punching hand's peak)
@@ -70,7 +71,7 @@ class SkeletalFilter(JointFilter):
                  gate_sigma: float = 4.5, min_jump_mm: float = 110.0, bone_tolerance: float = 3.0,
                  bone_floor_mm: float = 25.0, confirm_frames: int = 1, max_reject_frames: int = 6,
                  gap_reset_s: float = 0.15, max_hold_s: float = 0.25, bone_window: int = 64,
-                 mincutoff: float = 3.0, beta: float = 0.01) -> None:
+                 mincutoff: float = 3.0, beta: float = 0.01, bone_gate_sigma: float = 3.0) -> None:
         if not (noise_mm > 0 and depth_factor > 0 and accel_mm_s2 > 0 and gate_sigma > 0
                 and min_jump_mm >= 0 and bone_tolerance > 0 and bone_floor_mm >= 0 and gap_reset_s > 0
                 and max_hold_s > 0):
@@ -85,6 +86,7 @@ class SkeletalFilter(JointFilter):
         # Spectral density of the white-acceleration model, per joint and axis (mm^2 / s^3).
         self.q = ((float(accel_mm_s2) * MOBILITY) ** 2 / 30.0)[:, None] * np.ones(3)
         self.gate_sigma, self.min_jump = float(gate_sigma), float(min_jump_mm)
+        self._bone_gate2 = (float(bone_gate_sigma) / self.gate_sigma) ** 2
         self.bone_tolerance, self.bone_floor = float(bone_tolerance), float(bone_floor_mm)
         self.confirm_frames, self.max_reject = int(confirm_frames), int(max_reject_frames)
         self.gap_reset_s = float(gap_reset_s)
@@ -127,6 +129,7 @@ class SkeletalFilter(JointFilter):
         self._held_last = np.zeros((n, 3))
         self._held_last_t = np.zeros(n)
         self._held_broke_bones = np.zeros(n, bool)
+        self._held_loose = np.zeros(n, bool)
         # The track left behind by the last jump taken, kept alive for max_reject_frames frames.
         self._alt_x = np.zeros((n, 3))
         self._alt_v = np.zeros((n, 3))
@@ -174,6 +177,17 @@ class SkeletalFilter(JointFilter):
         self._length_tolerance = np.where(
             known, np.maximum(self.bone_tolerance * 1.4826 * mad, self.bone_floor), np.inf)
 
+    def _bone_strain(self, z: np.ndarray, seen: np.ndarray) -> np.ndarray:
+        """(15,) the largest |length - fitted length| / tolerance over the joint's segments measured
+        end to end this frame (0 where none is known): above 1 a bone is broken."""
+        diff = self._signed_ends @ z
+        length = np.sqrt((diff * diff) @ _ONES3)
+        both = (self._ends @ seen) > 1.5
+        with np.errstate(invalid="ignore"):
+            strain = np.abs(length - self._length_median) / self._length_tolerance
+        strain = np.where(both & np.isfinite(strain), strain, 0.0)
+        return (self._ends.T * strain).max(axis=1)
+
     def _breaks_bones(self, z: np.ndarray, seen: np.ndarray) -> np.ndarray:
         """(15,) bool: a segment of the joint, measured end to end this frame, is off its fitted
         length (the fit and its tolerance are of measured pairs too, so the noise matches).
@@ -217,7 +231,15 @@ class SkeletalFilter(JointFilter):
             return (((u * u) @ _ONES3) > limit2) & (((diff * diff) @ _ONES3) > radius2)
 
         innov = z - x_pred
-        suspect = track & outside(innov)
+        u = innov * inv_scale
+        dist2 = (u * u) @ _ONES3
+        big = track & (((innov * innov) @ _ONES3) > radius2)
+        suspect = big & (dist2 > limit2)
+        # A jump inside the gate but beyond the bone gate that breaks the joint's bones is doubted
+        # too: far from the camera a glitch can hide in the noise, not from the bone lengths.
+        borderline = big & ~suspect & (dist2 > limit2 * self._bone_gate2)
+        if borderline.any():
+            suspect |= borderline & self._breaks_bones(z, seen)
 
         alt_live = self._alt_frames > 0
         any_alt = alt_live.any()
@@ -274,11 +296,19 @@ class SkeletalFilter(JointFilter):
             continues = suspect & (self._held_frames > 0)
             moved = continues & outside(z - self._held_last)
             held_frames = np.where(continues, self._held_frames, 0)
-            broke = suspect & self._breaks_bones(z, seen)
+            strain = self._bone_strain(z, seen)
+            broke = suspect & (strain > 1.0)
             broke_bones = np.where(continues & ~moved, self._held_broke_bones | broke, broke)
+            # Taken on its second frame only if every frame kept the bones well inside their
+            # tolerance; a jump that strained them is given one frame more to show it is a glitch.
+            # Not when a neighbour jumped with it: the whole body moving strains nothing real.
+            alone = (self._adjacency @ suspect) < 0.5
+            loose = suspect & alone & (strain > _FIRM_STRAIN)
+            loose_bones = np.where(continues & ~moved, self._held_loose | loose, loose)
             lasted = held_frames + 1
             held_for = np.where(held_frames > 0, t - self._held_t, 0.0)
-            confirmed = suspect & (((lasted > self.confirm_frames) & ~broke_bones)
+            needed = self.confirm_frames + loose_bones
+            confirmed = suspect & (((lasted > needed) & ~broke_bones)
                                    | (lasted > self.max_reject) | (held_for > self.max_hold_s))
             reject = suspect & ~confirmed
         else:
@@ -303,6 +333,7 @@ class SkeletalFilter(JointFilter):
             self._held_last_t = np.where(reject, t, self._held_last_t)
             self._held_frames = np.where(reject, lasted, 0)
             self._held_broke_bones = broke_bones & reject
+            self._held_loose = loose_bones & reject
             cleaned = np.where(r3, x_new, z)
         else:
             self._held_frames[:] = 0

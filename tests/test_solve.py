@@ -220,6 +220,36 @@ def test_degenerate_inputs_hold_the_last_good_pose():
     assert not motion.solved[7, BI["PELVIS"]] and not motion.solved[7, BI["TORSO"]]
 
 
+def test_an_elbow_or_knee_not_seen_yet_is_solved_through_by_ik():
+    """A take that starts with an elbow and a knee missing: until they are first seen, two-bone IK
+    from the solved shoulder / hip to the seen hand / foot stands in for them, so the hand and foot
+    are where they were measured (holding the rest pose held a T-pose arm); once seen, a missing
+    joint holds its bones again (see test_degenerate_inputs_hold_the_last_good_pose)."""
+    rng = np.random.default_rng(12)
+    fit = make_fit()
+    _, _, pos = posed(fit, rng, 30)
+    valid = np.ones(pos.shape[:2], bool)
+    valid[:6, J.L_ELBOW] = False
+    valid[:4, J.R_KNEE] = False
+    valid[12, J.L_ELBOW] = False
+    motion = PoseSolver(fit, limits=False, calibrate=False).solve_track(pos, valid)
+    got = forward_kinematics(fit, motion.local_quats, motion.root_location)
+    np.testing.assert_allclose(got[:6, J.L_HAND], pos[:6, J.L_HAND], atol=1e-6)
+    np.testing.assert_allclose(got[:4, J.R_FOOT], pos[:4, J.R_FOOT], atol=1e-6)
+    assert motion.solved[:6, BI["LEFT_SHOULDER"]].all() and motion.solved[:6, BI["LEFT_ELBOW"]].all()
+    # The stand-in elbow bends downward from the shoulder-hand line, as hanging elbows do.
+    chord = pos[:6, J.L_HAND] - pos[:6, J.L_SHOULDER]
+    off = got[:6, J.L_ELBOW] - pos[:6, J.L_SHOULDER]
+    off -= chord * (np.sum(off * chord, -1) / np.sum(chord * chord, -1))[:, None]
+    _, world, _ = forward_kinematics(fit, motion.local_quats, motion.root_location, return_world=True)
+    assert (np.einsum("fij,j,fi->f", world[:6, BI["TORSO"]], J.DOWN, off) > 0).all()
+    assert not motion.solved[12, BI["LEFT_SHOULDER"]]      # seen before: held, not guessed
+    np.testing.assert_allclose(got[6:12], forward_kinematics(
+        fit, *(lambda m: (m.local_quats, m.root_location))(
+            PoseSolver(fit, limits=False, calibrate=False).solve_track(pos, np.ones_like(valid))))[6:12],
+        atol=1e-9)
+
+
 def test_nothing_ever_seen_gives_the_rest_pose():
     fit = make_fit()
     pos = np.full((4, 15, 3), np.nan)

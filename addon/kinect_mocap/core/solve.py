@@ -246,13 +246,15 @@ class _State:
     anchor: np.ndarray    # (B,) twist of the last fully bent frame (limbs)
     pelvis: np.ndarray    # (3,) last pelvis head, armature space
     quat: np.ndarray      # (B, 4) last output, for sign continuity
+    seen: np.ndarray = None   # (15,) bool: the joint has been valid in some frame so far
 
     @classmethod
     def rest(cls, fit: SkeletonFit) -> "_State":
         b = len(fit.bone_names)
         q = np.zeros((b, 4))
         q[:, 0] = 1
-        return cls(np.tile(np.eye(3), (b, 1, 1)), np.zeros(b), np.zeros(b), fit.rest_heads[0].copy(), q)
+        return cls(np.tile(np.eye(3), (b, 1, 1)), np.zeros(b), np.zeros(b), fit.rest_heads[0].copy(), q,
+                   np.zeros(J.JOINT_COUNT, bool))
 
 
 class PoseSolver:
@@ -278,12 +280,50 @@ class PoseSolver:
         self._groups = _groups(fit, rules, self.limits or thesis_limits())
         leaves = [b for b, r in enumerate(rules) if r.kind == _LEAF]
         self._leaves = (np.array(leaves), np.array([fit.parents[b] for b in leaves]))
+        # Per limb bone (upper arm, thigh): its child (forearm, shin), and the solved bone and the
+        # rest direction its middle joint's IK pole comes from (see _ik_middle).
+        self._middle_child = np.zeros(len(rules), int)
+        self._pole_bone = np.zeros(len(rules), int)
+        self._pole_dir = np.zeros((len(rules), 3))
+        for b, r in enumerate(rules):
+            if r.kind == _AIM_HINGE:
+                arm = J.BONES[b].name.endswith("_SHOULDER")
+                self._middle_child[b] = next(c for c in range(len(rules)) if fit.parents[c] == b)
+                self._pole_bone[b] = J.BONE_INDEX["TORSO" if arm else "PELVIS"]
+                self._pole_dir[b] = J.DOWN if arm else J.FORWARD
         self._head = np.array([r.head for r in rules])
         self._tail = np.array([r.tail for r in rules])
         self._needs_twist = np.array([r.kind in (_ROOT, _AIM_HINT, _AIM_HINGE) for r in rules])
         self._state = _State.rest(fit)
         self._frames = fit.rest_frames
         self._frames_t = np.swapaxes(fit.rest_frames, -1, -2)
+
+    def _segments_ok(self, p16, v16):
+        """(F, B): both ends of the bone are seen and apart (coincident joints are a tracking
+        failure, whatever the solved head says; a missing head holds the bone)."""
+        seg = p16[:, self._tail] - p16[:, self._head]
+        return v16[:, self._tail] & v16[:, self._head] & (dot(seg, seg) > MIN_SEGMENT_M ** 2)
+
+    def _ik_middle(self, g: _Group, p16, v16, fill, root, world, dp) -> None:
+        """Put the unseen middle joints (elbow, knee) of the group's limbs where two-bone IK from
+        the solved shoulder / hip to the seen hand / foot puts them, in place, for the ``fill``
+        (F, L) frames: the bend in the plane of the limb and a pole, backward for the elbows (they
+        flex forward) and forward for the knees (of the chest and the pelvis bones, which are solved)."""
+        lk, far, _ = g.limb
+        bones = g.bones[lk]
+        l1 = g.length[lk]
+        l2 = np.asarray(self.fit.lengths)[self._middle_child[bones]]
+        to_far, d = normalize(p16[:, far] - root)
+        d = np.clip(d, np.abs(l1 - l2) + 1e-6, l1 + l2 - 1e-6)
+        cos_a = np.clip((l1 ** 2 + d ** 2 - l2 ** 2) / (2 * l1 * d), -1.0, 1.0)
+        trunk = world[:, self._pole_bone[bones]]                      # (F, L, 3, 3)
+        pole = (trunk @ self._pole_dir[bones][..., None])[..., 0]
+        side, sn = normalize(pole - to_far * dot(pole, to_far)[..., None])
+        middle = root + l1[None, :, None] * (to_far * cos_a[..., None] + side * np.sqrt(1 - cos_a ** 2)[..., None])
+        ok = fill & (sn > 1e-6)
+        mid = g.tail[lk]
+        p16[:, mid] = np.where(ok[..., None], middle, p16[:, mid])
+        v16[:, mid] |= ok
 
     def _neck_target(self, p16, v16):
         """Where the chest aims: the measured NECK, unless it is far from the shoulders' mid-point
@@ -349,8 +389,11 @@ class PoseSolver:
 
         pel = _ffill(pelvis_ok[:, None], pelvis[:, None], st.pelvis[None])[:, 0]
         # Coincident measured joints are a tracking failure, whatever the solved head says.
-        seg = p16[:, self._tail] - p16[:, self._head]
-        seg_ok = v16[:, self._head] & v16[:, self._tail] & (dot(seg, seg) > MIN_SEGMENT_M ** 2)
+        seg_ok = self._segments_ok(p16, v16)
+        # Elbows / knees not seen yet in the take: until they are, the limb is solved through them
+        # by two-bone IK to the hand / foot (holding the rest pose would hold a T-pose arm).
+        unseen = ~(st.seen[None] | np.logical_or.accumulate(v, axis=0))
+        st.seen = st.seen | v.any(axis=0)
         world = np.empty((f, nb + 1, 3, 3))
         world[:, nb] = np.eye(3)
         heads = np.empty((f, nb, 3))
@@ -366,6 +409,12 @@ class PoseSolver:
                 head = heads[:, g.parents] + (dp @ g.offsets[..., None])[..., 0]
             if g.has_children:
                 heads[:, bones] = head
+            lk = g.limb[0]
+            if len(lk):
+                fill = unseen[:, g.tail[lk]] & v16[:, g.limb[1]]
+                if fill.any():
+                    self._ik_middle(g, p16, v16, fill, head[:, lk], world, dp[:, lk])
+                    seg_ok = self._segments_ok(p16, v16)
             target = p16[:, g.tail]
             if g.chest >= 0:
                 target = target.copy()

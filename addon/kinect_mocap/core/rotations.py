@@ -61,10 +61,13 @@ def matrix_to_quat(m) -> np.ndarray:
     m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
     a, b, c = m21 - m12, m02 - m20, m10 - m01
     d, e, f = m01 + m10, m02 + m20, m12 + m21
-    k = np.stack([1 + m00 + m11 + m22, a, b, c,
-                  a, 1 + m00 - m11 - m22, d, e,
-                  b, d, 1 - m00 + m11 - m22, f,
-                  c, e, f, 1 - m00 - m11 + m22], -1).reshape(m.shape[:-2] + (4, 4))
+    k = np.empty(m.shape[:-2] + (16,))
+    for i, v in enumerate((1 + m00 + m11 + m22, a, b, c,
+                           a, 1 + m00 - m11 - m22, d, e,
+                           b, d, 1 - m00 + m11 - m22, f,
+                           c, e, f, 1 - m00 - m11 + m22)):
+        k[..., i] = v
+    k = k.reshape(m.shape[:-2] + (4, 4))
     best = np.argmax(np.diagonal(k, axis1=-2, axis2=-1), axis=-1)
     q = np.take_along_axis(k, best[..., None, None], axis=-1)[..., 0]
     q = q / np.sqrt((q * q).sum(-1, keepdims=True))
@@ -168,7 +171,11 @@ def euler_to_matrix(angles, order: str = "XYZ") -> np.ndarray:
              -cx * sy, sx, cx * cy]
     else:
         raise ValueError(f"euler order {order!r}: expected one of {_ORDERS}")
-    return np.stack(m, -1).reshape(a.shape[:-1] + (3, 3))
+    # Filled in place: np.stack of nine small arrays costs twice as much on the live one-frame path.
+    out = np.empty(a.shape[:-1] + (9,))
+    for i, v in enumerate(m):
+        out[..., i] = v
+    return out.reshape(a.shape[:-1] + (3, 3))
 
 
 def matrix_to_euler(m, order: str = "XYZ") -> np.ndarray:
@@ -195,7 +202,9 @@ def matrix_to_euler(m, order: str = "XYZ") -> np.ndarray:
             rz = np.where(lock, 0.0, rz)
     else:
         raise ValueError(f"euler order {order!r}: expected one of {_ORDERS}")
-    return np.stack([rx, ry, rz], -1)
+    out = np.empty(np.shape(rx) + (3,))
+    out[..., 0], out[..., 1], out[..., 2] = rx, ry, rz
+    return out
 
 
 def make_sign_continuous(q, previous=None) -> np.ndarray:

@@ -392,8 +392,12 @@ class PoseSolver:
         seg_ok = self._segments_ok(p16, v16)
         # Elbows / knees not seen yet in the take: until they are, the limb is solved through them
         # by two-bone IK to the hand / foot (holding the rest pose would hold a T-pose arm).
-        unseen = ~(st.seen[None] | np.logical_or.accumulate(v, axis=0))
-        st.seen = st.seen | v.any(axis=0)
+        unseen = None
+        if not st.seen.all():
+            unseen = ~(st.seen[None] | np.logical_or.accumulate(v, axis=0))
+            st.seen = st.seen | v.any(axis=0)
+            if not unseen.any():
+                unseen = None
         world = np.empty((f, nb + 1, 3, 3))
         world[:, nb] = np.eye(3)
         heads = np.empty((f, nb, 3))
@@ -410,7 +414,7 @@ class PoseSolver:
             if g.has_children:
                 heads[:, bones] = head
             lk = g.limb[0]
-            if len(lk):
+            if unseen is not None and len(lk):
                 fill = unseen[:, g.tail[lk]] & v16[:, g.limb[1]]
                 if fill.any():
                     self._ik_middle(g, p16, v16, fill, head[:, lk], world, dp[:, lk])
@@ -504,7 +508,8 @@ class PoseSolver:
             x = rotate_about(xm, y, phi)
         else:
             x = xm   # minimal twist (and the clavicles, solved in closed form below)
-        m = np.stack([x, y, cross(x, y)], axis=-1)
+        m = np.empty(x.shape + (3,))
+        m[..., 0], m[..., 1], m[..., 2] = x, y, cross(x, y)
         q = np.swapaxes(dp, -1, -2) @ m @ g.rest_t
         if len(g.euler):
             # Clavicles: rx (the twist about the clavicle) is null in the table, so the aim is

@@ -1,10 +1,14 @@
 """Angular kinematics: joint positions -> local bone rotations + root translation, and back (FK).
 
 Per bone, the thesis's method (§2.2): the rotation taking the bone's anatomical rest vector to the
-measured vector. A direction leaves the twist about the bone free; we fix it so it never flips:
+measured vector. The measured vector starts at the bone's *solved* head (the parent's pose applied
+to the rest offset), not at its measured head joint, and ends at the measured tail joint, so the
+noise of every joint above does not add up down the chain (see ``FK_HEAD_AIMING``). A direction
+leaves the twist about the bone free; we fix it so it never flips:
 
 * PELVIS: aimed at TORSO, twist from the hips line (L_HIP - R_HIP is the bone's X).
-* TORSO (chest): aimed at NECK, twist from the shoulders line.
+* TORSO (chest): aimed at NECK, twist from the shoulders line; a NECK far from the shoulders'
+  mid-point (a glitch) is replaced by that mid-point, smoothly (``NECK_TRUST_M``).
 * NECK: aimed at HEAD, minimal twist relative to TORSO (the swing alone, as the thesis computes it).
 * clavicles: aimed at the shoulder, no twist about the clavicle in its ASF frame (the table's rx is
   null), i.e. ry and rz of ``limits.py`` solved in closed form.
@@ -28,6 +32,9 @@ about its parent's clamped axis. ``solve_track`` first measures the subject's ne
 Missing, NaN, coincident or degenerate joints make a bone unsolved for that frame; it then holds its
 last good parent-relative rotation (the rest pose before the first good one), so the output is never
 NaN. A twist whose reference is missing (hand lost, elbow still seen) holds the last twist angle.
+An elbow or knee that has not been seen yet in the take (the start of a take, before a filter or
+the tracker delivers it) is stood in for by two-bone IK from the solved shoulder / hip to the seen
+hand / foot, so the limb is not held in the T-pose.
 
 Output conventions (what Blender's pose bones take):
 ``local_quats[f, b]`` (w, x, y, z) is ``pose_bone.rotation_quaternion``: with D_b the bone's
@@ -74,7 +81,7 @@ _BEND_FREE, _BEND_FULL = np.radians(BEND_FREE_DEG), np.radians(BEND_FULL_DEG)
 _ROOT, _AIM_HINT, _AIM_MIN, _AIM_EULER, _AIM_HINGE, _HINGE, _LEAF = range(7)
 # The pelvis point (the hips' mid-point, PELVIS's head) is appended to the 15 joints at this index.
 _PELVIS16 = J.JOINT_COUNT
-# Every bone but the root is aimed from its solved (forward-kinematics) head, the parent's pose
+# FK_HEAD_AIMING. Every bone but the root is aimed from its solved (forward-kinematics) head, the parent's pose
 # applied to the rest offset, not from its measured head joint. From the measured head each joint's
 # error is the sum of every segment's sideways noise above it (a random walk down the chain: a hand
 # carried the noise of the pelvis, TORSO, NECK, shoulder and elbow); from the solved head a joint

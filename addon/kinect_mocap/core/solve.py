@@ -25,8 +25,9 @@ leaves the twist about the bone free; we fix it so it never flips:
 
 DOF limits (``limits.py``) are clamps applied top-down: each bone's parent-relative rotation is
 clamped in its ASF frame and the children are solved relative to the clamped parent, so an
-unlimited child (TORSO) still points where it was measured and a hinge re-measures its angle
-about its parent's clamped axis. ``solve_track`` first measures the subject's neutral
+unlimited child (TORSO) still reaches its measured tail (NECK) from where the clamped parent put
+its head, and a hinge re-measures its angle about its parent's clamped axis. The humerus and femur
+clamps turn the twist back before they move the direction (``limits.TWIST_FIRST_ROWS``). ``solve_track`` first measures the subject's neutral
 (:func:`calibrate_limits`) unless ``calibrate=False``.
 
 Missing, NaN, coincident or degenerate joints make a bone unsolved for that frame; it then holds its

@@ -219,13 +219,14 @@ class Limits:
         sub = q if everyone else q[:, limited]
         e = a_t @ sub @ a
         ang = matrix_to_euler(e, order)
-        clamped = np.clip(ang, lo, hi)
+        clamped = np.minimum(np.maximum(ang, lo), hi)
         excess = np.abs(clamped - ang)
         out_of_range = excess > self.tolerance
         if count is not None:
             count = np.asarray(count, bool)
             out_of_range &= (count if everyone else count[:, limited])[..., None]
-        self.violations[rows] += out_of_range.sum(axis=0)
+        if out_of_range.any():
+            self.violations[rows] += out_of_range.sum(axis=0)
         # Locked angles come out of the decomposition as ~1e-17, not 0: not worth recomposing.
         changed = np.any(excess > 1e-12, axis=-1)
         if not changed.any():
@@ -235,7 +236,7 @@ class Limits:
             e[changed] = self._twist_into_range(e, changed, twist, order, lo, hi)
             sub = a @ e @ a_t
             ang = matrix_to_euler(e, order)
-            clamped = np.clip(ang, lo, hi)
+            clamped = np.minimum(np.maximum(ang, lo), hi)
             changed = np.any(np.abs(clamped - ang) > 1e-12, axis=-1)
         fixed = sub
         if changed.any():
@@ -317,7 +318,7 @@ class Limits:
         """Clamp hinge angles ``theta`` (N, K) with ``ranges`` from :meth:`hinge_range`."""
         lo = np.array([r[1] for r in ranges])
         hi = np.array([r[2] for r in ranges])
-        out = np.clip(theta, lo, hi)
+        out = np.minimum(np.maximum(theta, lo), hi)
         self.violations[np.asarray(bones), 0] += ((np.abs(out - theta) > self.tolerance) & count).sum(axis=0)
         return out
 

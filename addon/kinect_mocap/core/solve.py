@@ -172,6 +172,7 @@ class _Group:
     limb: tuple = ()         # (positions in group, far joint, sign) of the limb bones
     chest: int = -1          # position of the TORSO bone in the group (its aim is made robust)
     has_children: bool = True  # some bone of the group is the parent of a solved bone
+    euler_frames_t: np.ndarray | None = None   # (E, 3, 3) their transposes
 
 
 def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> list[_Group]:
@@ -218,13 +219,14 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> li
                              (np.array(limb, int), np.array([rules[bones[k]].child for k in limb], int),
                               np.array([rules[bones[k]].sign for k in limb])),
                              chest=next((k for k, b in enumerate(bones) if b == J.BONE_INDEX["TORSO"]), -1),
+                             euler_frames_t=np.swapaxes(ef, -1, -2).copy(),
                              has_children=any(fit.parents[c] in set(bones.tolist()) and rules[c].kind != _LEAF
                                               for c in range(nb))))
     return groups
 
 
 def _smoothstep(x, lo, hi):
-    t = np.clip((x - lo) / (hi - lo), 0.0, 1.0)
+    t = np.minimum(np.maximum((x - lo) / (hi - lo), 0.0), 1.0)   # (np.clip costs twice this)
     return t * t * (3 - 2 * t)
 
 
@@ -524,10 +526,10 @@ class PoseSolver:
             # solved directly for (0, ry, rz) in the ASF frame: closed form, no twist to choose.
             e = g.euler
             a = g.euler_frames
-            d = np.einsum("kji,fkj->fki", a, np.einsum("fkji,fkj->fki", dp[:, e], y[:, e]))
+            d = (g.euler_frames_t @ (np.swapaxes(dp[:, e], -1, -2) @ y[:, e][..., None]))[..., 0]
             d = d * g.euler_sign[:, None]
             ok[:, e] &= np.hypot(d[..., 0], d[..., 1]) > 0.2   # pointing straight ahead: no answer
-            ry = np.arcsin(np.clip(-d[..., 2], -1, 1))
+            ry = np.arcsin(np.minimum(np.maximum(-d[..., 2], -1.0), 1.0))
             rz = np.arctan2(d[..., 1], d[..., 0])
             rot = euler_to_matrix(np.stack([np.zeros_like(ry), ry, rz], -1), "XYZ")
             q[:, e] = a @ rot @ np.swapaxes(a, -1, -2)

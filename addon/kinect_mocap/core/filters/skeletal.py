@@ -3,22 +3,29 @@
 * **Joints move with bounded acceleration.** Each joint coordinate has a constant-velocity Kalman
   predictor (white-acceleration process noise, larger for the limbs' ends than for the trunk) on the
   frame's actual time step. A measurement farther from its prediction than the gate is *held
-  back*: not used. The gate is ``gate_sigma`` robust scales (summed over the axes, each axis its
-  own scale: the depth axis is noisier) and at least ``min_jump_mm``; each joint's scale is a running
-  mean absolute innovation per axis, fed only with accepted innovations clipped at 3 scales. An RMS
-  scale grows with every glitch that slips through and with the larger noise of a far performer
+  back*: not used. The gate is ``gate_sigma`` robust scales (the depth axis counted at 1 /
+  ``depth_factor``) and at least ``min_jump_mm``. Each joint's scale is a running mean of its
+  normalised innovation's length, fed only with accepted innovations each clipped at 3 scales: an
+  RMS scale grows with every glitch that slips through and with the larger noise of a far performer
   until 150-400 mm glitches fit inside the gate; the robust scale follows the noise, not the jumps.
+  A jump past ``bone_gate_sigma`` scales (and ``min_jump_mm``) but inside the gate is held back too
+  when it breaks a bone: far away a glitch can hide in the noise, not from the bone lengths.
 * **A jump the next frames do not confirm is a glitch.** A held-back jump is taken as a real move
-  once it persists: on its ``confirm_frames + 1``-th frame if it kept the joint's bone lengths on
-  every frame held, otherwise after ``max_reject_frames`` frames or ``max_hold_s`` seconds. Taking
+  once it persists: on its ``confirm_frames + 1``-th frame if it kept the joint's bones well inside
+  their tolerance (within half of it) on every frame held, one frame later if it kept them within
+  it (or if a neighbour jumped with it: the whole body moving), otherwise after
+  ``max_reject_frames`` frames or ``max_hold_s`` seconds. Taking
   it restarts the joint at the new place (velocity from the held samples) and keeps the track it
   left alive for a few frames: when the measurement comes back to that track, the jump was a glitch
   after all and the joint resumes it. The gate widens in proportion for frame steps longer than
   NiTE's 1/30 s (recordings with irregular steps), and a joint unseen for ``gap_reset_s`` restarts
   where it reappears instead of being extrapolated across the gap.
-* **Bone lengths are constant.** Every bone's length (and its spread) is a running median of the
-  accepted measurements. A held-back joint is carried along by its accepted neighbours (the mean
-  of their motion this frame); with none, it coasts on a velocity halved every frame held.
+* **Bone lengths are constant, and a body is left-right symmetric.** Every bone's length (and its
+  spread) is a running median of the accepted measurements; a limb or trunk segment measured unlike
+  its mirror image in the same frame (beyond both ends' noise, ``bone_floor_mm`` and 5 % of its
+  length) counts as broken too, which needs no history: it also holds in the first frames. A
+  held-back joint is carried along by its accepted neighbours (the mean of their motion this
+  frame); with none, it coasts on a velocity halved every frame held.
 * **NiTE's confidence.** An inferred joint (confidence below 1) is trusted less: its measurement
   noise and gate are divided by the confidence.
 * The cleaned measurements (accepted ones as measured, held-back ones replaced by the carried
@@ -32,7 +39,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..joints import (BONES, HEAD, JOINT_COUNT, L_ELBOW, L_FOOT, L_HAND, L_HIP, L_KNEE, L_SHOULDER,
-                      NECK, R_ELBOW, R_FOOT, R_HAND, R_HIP, R_KNEE, R_SHOULDER, TORSO)
+                      MIRROR_JOINT, NECK, R_ELBOW, R_FOOT, R_HAND, R_HIP, R_KNEE, R_SHOULDER, TORSO)
 from .base import HoldLast, JointFilter, check_frame, measured_mask
 from .one_euro import OneEuroFilter
 
@@ -42,6 +49,20 @@ LENGTH_PAIRS: np.ndarray = np.array(
     [(b.head, b.tail) for b in BONES if b.head >= 0 and b.tail >= 0]
     + [(L_SHOULDER, R_SHOULDER), (L_HIP, R_HIP), (TORSO, L_HIP), (TORSO, R_HIP),
        (TORSO, L_SHOULDER), (TORSO, R_SHOULDER)], dtype=np.int64)
+
+def _mirror_pairs() -> np.ndarray:
+    """(k, 2) indices into LENGTH_PAIRS of each segment and its left-right mirror image."""
+    index = {frozenset(map(int, p)): i for i, p in enumerate(LENGTH_PAIRS)}
+    out = []
+    for i, (a, b) in enumerate(LENGTH_PAIRS):
+        j = index.get(frozenset((MIRROR_JOINT[a], MIRROR_JOINT[b])))
+        if j is not None and j != i:
+            out.append((i, j))
+    return np.array(out, dtype=np.int64)
+
+
+MIRROR_PAIRS: np.ndarray = _mirror_pairs()
+_SYMMETRY_SLACK = 0.05        # a body's left and right segments may differ by this share of length
 
 # How freely each joint accelerates, relative to the trunk: hands and feet most.
 MOBILITY = np.ones(JOINT_COUNT)
@@ -53,8 +74,8 @@ _MIN_LENGTH_SAMPLES = 8      # a bone's length is not used as evidence before th
 _LENGTH_REFRESH = 8          # frames between refreshes of the running medians
 _INNOVATION_MEMORY = 0.05    # weight of a new accepted innovation in the running scale
 _SCALE_CLIP = 3.0            # an innovation feeds the scale clipped at this many scales
-_ABS_TO_SIGMA = 1.2533       # sqrt(pi / 2): mean absolute deviation -> sigma, Gaussian
-_MIN_SCALE_MM = 0.5          # noise-free input must not make the gate infinitely tight
+_NORM_TO_SIGMA = 1.5958      # mean length of a 3-D standard normal vector: sqrt(8 / pi)
+_MIN_SCALE2 = 0.25           # mm^2 added to every squared scale
 _ONES3 = np.ones(3)
 _NOMINAL_RATE_HZ = 30.0      # NiTE's frame rate: the gate widens for longer steps than this
 _FIRM_STRAIN = 0.5           # bones this far into their tolerance keep a jump held a frame longer
@@ -77,12 +98,19 @@ class SkeletalFilter(JointFilter):
                 and max_hold_s > 0):
             raise ValueError("skeletal: accel_mm_s2, noise_mm, depth_factor, gate_sigma, bone_tolerance and "
                              "gap_reset_s and max_hold_s must be > 0; min_jump_mm and bone_floor_mm >= 0")
+        if not 0 < bone_gate_sigma <= gate_sigma:
+            raise ValueError(f"skeletal: need 0 < bone_gate_sigma <= gate_sigma, got {bone_gate_sigma}, {gate_sigma}")
         if not 0 <= int(confirm_frames) <= int(max_reject_frames):
             raise ValueError(f"skeletal: need 0 <= confirm_frames <= max_reject_frames, got "
                              f"{confirm_frames}, {max_reject_frames}")
         if int(bone_window) < _MIN_LENGTH_SAMPLES:
             raise ValueError(f"skeletal: bone_window must be at least {_MIN_LENGTH_SAMPLES} frames")
         self.noise_var = (float(noise_mm) * np.array([1.0, 1.0, float(depth_factor)])) ** 2
+        self.noise_mm = float(noise_mm)
+        # Squared innovations -> (squared jump, squared jump with the depth axis scaled to the others).
+        axis_gain2 = np.array([1.0, 1.0, float(depth_factor) ** 2])
+        self._jump_weights = np.stack([_ONES3, 1.0 / axis_gain2], axis=1)
+        self._mean_axis_gain2 = float(axis_gain2.mean())
         # Spectral density of the white-acceleration model, per joint and axis (mm^2 / s^3).
         self.q = ((float(accel_mm_s2) * MOBILITY) ** 2 / 30.0)[:, None] * np.ones(3)
         self.gate_sigma, self.min_jump = float(gate_sigma), float(min_jump_mm)
@@ -122,7 +150,7 @@ class SkeletalFilter(JointFilter):
         # the gate's unit. Fed only with accepted innovations, each clipped to a few scales, so a
         # glitch that slips through (or the larger noise far from the camera) cannot widen the
         # gate beyond the noise it has actually seen; a real speed-up still raises it within frames.
-        self._scale = np.tile(np.sqrt(self.noise_var), (n, 1))
+        self._scale = np.full(n, float(self.noise_mm))
         # The jump being held back: frames so far, when it began, its latest sample, bones broken.
         self._held_frames = np.zeros(n, np.int64)
         self._held_t = np.zeros(n)
@@ -186,6 +214,15 @@ class SkeletalFilter(JointFilter):
         with np.errstate(invalid="ignore"):
             strain = np.abs(length - self._length_median) / self._length_tolerance
         strain = np.where(both & np.isfinite(strain), strain, 0.0)
+        # A body is left-right symmetric: a segment unlike its mirror image, both measured now,
+        # is strained too. This needs no history, so it also holds in the first frames.
+        i, j = MIRROR_PAIRS[:, 0], MIRROR_PAIRS[:, 1]
+        ends2 = self._scale * self._scale * self._mean_axis_gain2
+        spread2 = self._ends @ ends2                      # per segment: both ends' noise
+        tol = self.bone_tolerance * np.sqrt(spread2[i] + spread2[j]) + self.bone_floor \
+            + _SYMMETRY_SLACK * np.maximum(length[i], length[j])
+        sym = np.where(both[i] & both[j], np.abs(length[i] - length[j]) / tol, 0.0)
+        strain[i] = np.maximum(strain[i], sym)            # each segment has one mirror at most
         return (self._ends.T * strain).max(axis=1)
 
     def _breaks_bones(self, z: np.ndarray, seen: np.ndarray) -> np.ndarray:
@@ -224,16 +261,17 @@ class SkeletalFilter(JointFilter):
         widen = stretch / trust
         limit2 = (self.gate_sigma * widen) ** 2          # in robust scales, summed over the axes
         radius2 = (self.min_jump * widen) ** 2           # and never a jump smaller than this, mm
-        inv_scale = 1.0 / self._scale
+        scale2 = self._scale * self._scale + _MIN_SCALE2    # noise-free input: no zero scale
+        weights = self._jump_weights
 
         def outside(diff):
-            u = diff * inv_scale
-            return (((u * u) @ _ONES3) > limit2) & (((diff * diff) @ _ONES3) > radius2)
+            both = (diff * diff) @ weights
+            return (both[:, 1] > limit2 * scale2) & (both[:, 0] > radius2)
 
         innov = z - x_pred
-        u = innov * inv_scale
-        dist2 = (u * u) @ _ONES3
-        big = track & (((innov * innov) @ _ONES3) > radius2)
+        both = (innov * innov) @ weights
+        dist2 = both[:, 1] / scale2
+        big = track & (both[:, 0] > radius2)
         suspect = big & (dist2 > limit2)
         # A jump inside the gate but beyond the bone gate that breaks the joint's bones is doubted
         # too: far from the camera a glitch can hide in the noise, not from the bone lengths.
@@ -252,6 +290,7 @@ class SkeletalFilter(JointFilter):
                 x_pred = np.where(b3, alt_pred, x_pred)
                 v_old = np.where(b3, self._alt_v, v_old)
                 innov = z - x_pred
+                both = (innov * innov) @ weights
                 suspect = suspect & ~back
             self._alt_frames = np.where(back | ~alt_live, 0, self._alt_frames - 1)
 
@@ -367,10 +406,14 @@ class SkeletalFilter(JointFilter):
 
         # Mean absolute innovation x sqrt(pi/2) is sigma for Gaussian noise; clipping each sample
         # at _SCALE_CLIP scales bounds how fast anything but sustained larger innovations moves it.
-        scale = self._scale
-        sample = np.minimum(np.abs(innov), _SCALE_CLIP * scale) * _ABS_TO_SIGMA
-        scale = np.maximum(scale + _INNOVATION_MEMORY * (sample - scale), _MIN_SCALE_MM)
-        self._scale = scale if accept.all() else np.where(accept[:, None], scale, self._scale)
+        # Each joint's scale: sigma per axis (the depth axis divided by depth_factor) from the
+        # running mean of the normalised innovation's length (E|x| = 1.596 sigma for 3-D Gaussian
+        # noise), each sample clipped at _SCALE_CLIP scales: only sustained larger innovations
+        # (noise or motion) move it, no single jump.
+        sample = np.sqrt(both[:, 1])
+        np.minimum(sample, self._scale * (_SCALE_CLIP * _NORM_TO_SIGMA), out=sample)
+        scale = self._scale * (1.0 - _INNOVATION_MEMORY) + sample * (_INNOVATION_MEMORY / _NORM_TO_SIGMA)
+        self._scale = scale if accept.all() else np.where(accept, scale, self._scale)
         live = track | fresh
         np.copyto(self._t, t, where=live)
         self.held_back = reject

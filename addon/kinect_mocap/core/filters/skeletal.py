@@ -385,7 +385,7 @@ class SkeletalFilter(JointFilter):
         if fresh.any():
             c3, f3 = confirmed[:, None], fresh[:, None]
             # The jump's own speed: its last two samples, within what a human joint can do.
-            step = np.where(confirmed & (self._held_frames > 0), t - self._held_last_t, 0.0)
+            step = np.where(confirmed & (held_frames > 0), t - self._held_last_t, 0.0) if any_suspect else np.zeros(JOINT_COUNT)
             moving = (step > 0)[:, None]
             v_jump = np.where(moving, (z - self._held_last) / np.where(step > 0, step, 1.0)[:, None], 0.0)
             speed = np.sqrt((v_jump * v_jump) @ _ONES3)[:, None]

@@ -448,3 +448,16 @@ def test_default_filter_follows_a_real_fast_arm_swing_at_far_noise():
     err = np.linalg.norm(out - truth, axis=-1)[:, hand]
     assert err[swing].max() < 120.0
     assert err[track.time_s > 2.5].max() < 80.0
+
+
+def test_default_filter_leaves_a_track_that_began_on_a_glitch_at_once():
+    """Tracking starts with the left hand 250 mm off for 5 frames: no history says which is right,
+    but the left forearm then differs from the right one; the true samples mend it and are taken on
+    their first frame, not held back as a jump."""
+    track = moving_skeleton(60, seed=15)
+    hand = JOINT_INDEX["LEFT_HAND"]
+    track.positions_mm[:5, hand] += (0.0, 250.0, 0.0)
+    out, held = run_live(DEFAULT_LIVE_FILTER, track)
+    assert not held[5:, hand].any()
+    err = np.linalg.norm(out - track.meta["truth"], axis=-1)
+    assert err[8:, hand].max() < 40.0

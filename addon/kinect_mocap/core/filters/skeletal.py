@@ -349,6 +349,12 @@ class SkeletalFilter(JointFilter):
             needed = self.confirm_frames + loose_bones
             confirmed = suspect & (((lasted > needed) & ~broke_bones)
                                    | (lasted > self.max_reject) | (held_for > self.max_hold_s))
+            # The jump mends bones that the joint's own track breaks (a track that began on a
+            # glitch): the track was wrong, not the sample. Taken at once.
+            mends = suspect & ~confirmed & (strain <= _FIRM_STRAIN)
+            if mends.any():
+                on_track = self._bone_strain(np.where(suspect[:, None], x_pred, z), seen)
+                confirmed |= mends & (on_track > 1.0)
             reject = suspect & ~confirmed
         else:
             confirmed = reject = suspect

@@ -14,7 +14,8 @@
   once it persists: on its ``confirm_frames + 1``-th frame if it kept the joint's bones well inside
   their tolerance (within half of it) on every frame held, one frame later if it kept them within
   it (or if a neighbour jumped with it: the whole body moving), otherwise after
-  ``max_reject_frames`` frames or ``max_hold_s`` seconds. Taking
+  ``max_reject_frames`` frames or ``max_hold_s`` seconds; at once if it mends bones that the
+  joint's own track breaks (a track begun on a glitch: the track was wrong, not the sample). Taking
   it restarts the joint at the new place (velocity from the held samples) and keeps the track it
   left alive for a few frames: when the measurement comes back to that track, the jump was a glitch
   after all and the joint resumes it. The gate widens in proportion for frame steps longer than
@@ -79,6 +80,7 @@ _MIN_SCALE2 = 0.25           # mm^2 added to every squared scale
 _ONES3 = np.ones(3)
 _NOMINAL_RATE_HZ = 30.0      # NiTE's frame rate: the gate widens for longer steps than this
 _FIRM_STRAIN = 0.5           # bones this far into their tolerance keep a jump held a frame longer
+_STEADY_CHANGE = 1e-7        # relative covariance change below which the gains are reused
 _COAST_FADE = 0.5            # a held-back joint's velocity is halved every frame it is held
 _WARM_FRAMES, _WARM_GATE = 2, 3.0   # a (re)started joint's gate is 3x wider for 2 frames
 _MAX_SPEED_MM_S = 8000.0     # a jump taken starts at most this fast (a punching hand's peak)
@@ -270,14 +272,16 @@ class SkeletalFilter(JointFilter):
 
         innov = z - x_pred
         both = (innov * innov) @ weights
-        dist2 = both[:, 1] / scale2
-        big = track & (both[:, 0] > radius2)
-        suspect = big & (dist2 > limit2)
-        # A jump inside the gate but beyond the bone gate that breaks the joint's bones is doubted
-        # too: far from the camera a glitch can hide in the noise, not from the bone lengths.
-        borderline = big & ~suspect & (dist2 > limit2 * self._bone_gate2)
-        if borderline.any():
-            suspect |= borderline & self._breaks_bones(z, seen)
+        suspect = track & (both[:, 0] > radius2)         # most frames: no jump that big at all
+        if suspect.any():
+            dist2 = both[:, 1] / scale2
+            big = suspect
+            suspect = big & (dist2 > limit2)
+            # A jump inside the gate but past the bone gate that breaks the joint's bones is
+            # doubted too: far from the camera a glitch can hide in the noise, not from the bones.
+            borderline = big & ~suspect & (dist2 > limit2 * self._bone_gate2)
+            if borderline.any():
+                suspect |= borderline & self._breaks_bones(z, seen)
 
         alt_live = self._alt_frames > 0
         any_alt = alt_live.any()
@@ -318,7 +322,7 @@ class SkeletalFilter(JointFilter):
             if every:
                 change = np.abs(p00_new - self._p00).max() / p00_new.max() \
                     + np.abs(p11_new - self._p11).max() / p11_new.max()
-                self._steady = (step, c.copy(), k0, k1) if change <= 1e-10 else None
+                self._steady = (step, c.copy(), k0, k1) if change <= _STEADY_CHANGE else None
             else:
                 self._steady = None
                 np.copyto(x_new, x_old, where=~a3)

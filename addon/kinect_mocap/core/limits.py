@@ -75,8 +75,8 @@ to the measured NECK, so only the TORSO joint, the hips and the chest's directio
 (19 mocap clips, the validation's Kinect noise and seeds; mean joint error after the solver):
 
     root tilt                      clean truth   noisy, no filter   noisy, skeletal_zero_phase
-    locked (default, the table)    7.2 mm        39.6 mm            26.3 mm
-    free (lock_root_tilt=False)    3.6 mm        40.3 mm            25.2 mm
+    locked (default, the table)    7.2 mm        39.4 mm            26.2 mm
+    free (lock_root_tilt=False)    3.6 mm        40.0 mm            25.1 mm
 
 Locked, the noisy pelvis direction (a 0.2 m bone between two noisy points) cannot shake the
 hips and legs; free, the clean and filtered takes are closer. The default stays the thesis's; the

@@ -455,3 +455,19 @@ def test_demo_bakes_the_bundled_take_and_renders_the_skeleton(blender, tmp_path,
     rgb = px.reshape(h, w, 4)[..., :3]
     orange = (rgb[..., 0] > 0.35) & (rgb[..., 0] > 1.6 * rgb[..., 2])
     assert orange.mean() > 0.005, "the skeleton is not in the picture"
+
+
+def test_a_bake_does_not_open_with_rest_pose_limbs(truth_and_noisy):
+    """Arms not tracked for the first frames of a take take their first measured pose, not the T-pose."""
+    from kinect_mocap.core import joints, pipeline
+    _, noisy = truth_and_noisy
+    late = noisy.with_positions(noisy.positions_mm.copy(), noisy.confidence.copy())
+    arm = [joints.L_ELBOW, joints.L_HAND]
+    late.positions_mm[:12, arm] = np.nan
+    late.confidence[:12, arm] = 0.0
+    processed = pipeline.process_track(late, "none")
+    b = joints.BONE_INDEX["LEFT_SHOULDER"]
+    first = int(np.argmax(processed.motion.solved[:, b]))
+    assert first >= 12
+    q = processed.motion.local_quats[:, b]
+    assert np.allclose(q[:first], q[first]) and not np.allclose(q[0], [1, 0, 0, 0], atol=1e-3)

@@ -140,10 +140,24 @@ def process_track(track: JointTrack, filter_name: str | None = None, limits: boo
 
     _note(progress, "solve", 0.0)
     solver = PoseSolver(fit, limits=limits)
-    motion = solver.solve_track(on_floor, valid)
+    motion = hold_first_pose(solver.solve_track(on_floor, valid))
     _note(progress, "solve", 1.0)
     return ProcessedTake(fit=fit, motion=motion, floor_matrix=floor, track_filtered=filtered,
                          filter_name=name)
+
+
+def hold_first_pose(motion):
+    """Offline only: a bone not yet measured at the start of a take takes its first measured pose
+    instead of the rest (T-) pose the live solver must hold, so a baked take does not open with a
+    flash of T-pose arms. In place; returns ``motion``."""
+    solved = np.asarray(motion.solved, bool)
+    first = np.where(solved.any(axis=0), solved.argmax(axis=0), 0)
+    for b in np.flatnonzero(first > 0):
+        motion.local_quats[:first[b], b] = motion.local_quats[first[b], b]
+    root = joints.BONE_INDEX[joints.ROOT_BONE]
+    if first[root] > 0:
+        motion.root_location[:first[root]] = motion.root_location[first[root]]
+    return motion
 
 
 def sniff_take(path: Path) -> bool:

@@ -365,9 +365,8 @@ class SkeletalFilter(JointFilter):
 
         if reject.any():
             r3 = reject[:, None]
-            np.copyto(p00_new, p00, where=r3)
-            np.copyto(p01_new, p01, where=r3)
-            np.copyto(p11_new, p11, where=r3)
+            # Its covariance stays where it was: it is carried, not extrapolated, and a joint
+            # back at its steady covariance lets the frames after the hold reuse the gains.
             # A held-back joint is carried along by its accepted neighbours, else coasts on its
             # velocity, which fades: a guess must not run away while the measurements are doubted.
             w = self._adjacency * accept[None, :]

@@ -441,6 +441,19 @@ class KINECT_MOCAP_OT_auto_rig(_RigOperator, bpy.types.Operator):
                               f"{w.matrix.shape[0]} vertices, {sum(result.timings.values()):.2f} s")
 
 
+def _mesh_armature_bones(context, no_armature: str):
+    """The active mesh, the armature it deforms with, and that armature's deform bones (names,
+    heads, tails): what Replace Weights and Compare both start from."""
+    obj = _active_mesh(context)
+    arm = target_armature(obj, context)
+    if arm is None:
+        raise RigError(f"mesh {obj.name!r} {no_armature}")
+    try:
+        return obj, arm, rig_io.deform_bones(arm)
+    except ValueError as exc:
+        raise RigError(str(exc)) from exc
+
+
 class KINECT_MOCAP_OT_replace_weights(_RigOperator, bpy.types.Operator):
     """Replace the mesh's weights by heat-equilibrium skinning on its armature (bones, names and
     rest pose kept)"""
@@ -454,14 +467,8 @@ class KINECT_MOCAP_OT_replace_weights(_RigOperator, bpy.types.Operator):
         return obj is not None and context.mode == 'OBJECT' and target_armature(obj, context) is not None
 
     def prepare(self, context):
-        obj = _active_mesh(context)
-        arm = target_armature(obj, context)
-        if arm is None:
-            raise RigError(f"mesh {obj.name!r} has no armature: auto-rig it or select an armature")
-        try:
-            names, heads, tails = rig_io.deform_bones(arm)
-        except ValueError as exc:
-            raise RigError(str(exc)) from exc
+        obj, arm, (names, heads, tails) = _mesh_armature_bones(
+            context, "has no armature: auto-rig it or select an armature")
         meshes = [read_mesh(obj)]
         settings = self.settings()
         arm_name = arm.name
@@ -495,11 +502,7 @@ class KINECT_MOCAP_OT_compare_weights(_RigOperator, bpy.types.Operator):
         return obj is not None and context.mode == 'OBJECT' and target_armature(obj, context) is not None
 
     def prepare(self, context):
-        obj = _active_mesh(context)
-        arm = target_armature(obj, context)
-        if arm is None:
-            raise RigError(f"mesh {obj.name!r} has no armature to compare on")
-        names, heads, tails = rig_io.deform_bones(arm)
+        obj, arm, (names, heads, tails) = _mesh_armature_bones(context, "has no armature to compare on")
         meshes = [read_mesh(obj)]
         settings = self.settings()
         obj_name, arm_name = obj.name, arm.name

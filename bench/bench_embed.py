@@ -18,20 +18,6 @@ PAPER_MEAN_VERTICES = 33224
 PAPER_DISCRETIZATION_S = 24.3
 PAPER_EMBEDDING_S = 5.2
 
-# ground truth for the 15 capture joints from MakeHuman's game_engine rig (bone heads). HEAD is the skull
-# base (the head bone's pivot), HAND the wrist, FOOT the ankle, TORSO the spine's mid-point between the
-# hip-joint centres and the neck base: the pivots the capture bones rotate about.
-GT_HEADS = {
-    "HEAD": "head", "NECK": "neck_01",
-    "LEFT_SHOULDER": "upperarm_l", "RIGHT_SHOULDER": "upperarm_r",
-    "LEFT_ELBOW": "lowerarm_l", "RIGHT_ELBOW": "lowerarm_r",
-    "LEFT_HAND": "hand_l", "RIGHT_HAND": "hand_r",
-    "LEFT_HIP": "thigh_l", "RIGHT_HIP": "thigh_r",
-    "LEFT_KNEE": "calf_l", "RIGHT_KNEE": "calf_r",
-    "LEFT_FOOT": "foot_l", "RIGHT_FOOT": "foot_r",
-}
-
-
 def shared_data() -> Path:
     env = os.environ.get("KINECT_MOCAP_SHARED_DATA")
     return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -55,13 +41,9 @@ def load_obj(path):
 
 def makehuman_ground_truth(data: Path) -> tuple[np.ndarray, float]:
     """(15,3) ground-truth joints in OBJ coordinates, and the body height."""
-    from kinect_mocap.core import joints as J
+    from kinect_mocap.rig.accuracy import capture_joints_from_heads
     bones = json.loads((data / "meshes/makehuman_mpfb2/derived/gt_bones_game_engine.json").read_text())
-    gt = np.zeros((J.JOINT_COUNT, 3))
-    for name, bone in GT_HEADS.items():
-        gt[J.JOINT_INDEX[name]] = bones[bone]["head"]
-    hips = 0.5 * (np.array(bones["thigh_l"]["head"]) + np.array(bones["thigh_r"]["head"]))
-    gt[J.TORSO] = 0.5 * (hips + np.array(bones["neck_01"]["head"]))
+    gt = capture_joints_from_heads(lambda bone: bones[bone]["head"])
     return gt, None
 
 

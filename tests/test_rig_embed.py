@@ -431,12 +431,8 @@ def test_makehuman_joints_against_ground_truth():
     v, f = _load_obj(shared_path("meshes", "makehuman_mpfb2", "derived", "base_body_only.obj"))
     bones = json.loads(shared_path("meshes", "makehuman_mpfb2", "derived",
                                    "gt_bones_game_engine.json").read_text())
-    from bench.bench_embed import GT_HEADS
-    gt = np.zeros((J.JOINT_COUNT, 3))
-    for name, bone in GT_HEADS.items():
-        gt[J.JOINT_INDEX[name]] = bones[bone]["head"]
-    hips = 0.5 * (np.array(bones["thigh_l"]["head"]) + np.array(bones["thigh_r"]["head"]))
-    gt[J.TORSO] = 0.5 * (hips + np.array(bones["neck_01"]["head"]))
+    from kinect_mocap.rig.accuracy import capture_joints_from_heads
+    gt = capture_joints_from_heads(lambda bone: bones[bone]["head"])
     res = embed_skeleton(v, f, up_axis="Y", forward="+Z")
     height = v[:, 1].max() - v[:, 1].min()
     err = np.linalg.norm(res.joint_positions - gt, axis=1) / height

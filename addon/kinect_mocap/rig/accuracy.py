@@ -115,38 +115,35 @@ def weight_errors(predicted, truth, threshold: float = INFLUENCE) -> dict:
     }
 
 
-# Where each NiTE joint sits on the MakeHuman game_engine skeleton. NiTE's joints are joint
-# centres (HEAD is the centre of the head, HAND the palm, TORSO the mid-spine), so each is the
-# matching bone point of the artist rig.
-def _mid(a, b):
-    return ("mid", a, b)
-
-
+# Where each capture joint sits on the MakeHuman game_engine skeleton: the PIVOT its capture bone
+# rotates about, which is what the embedding places and what skinning needs (HEAD the skull base,
+# HAND the wrist, FOOT the ankle; TORSO half-way between the hip-joint centre and the neck base,
+# where the capture spine bends). One definition for every figure (bench_rig, bench_embed, tests).
 GAME_ENGINE_JOINTS = {
-    "HEAD": _mid(("head", "head"), ("head", "tail")),
-    "NECK": ("neck_01", "head"),
-    "LEFT_SHOULDER": ("upperarm_l", "head"), "RIGHT_SHOULDER": ("upperarm_r", "head"),
-    "LEFT_ELBOW": ("lowerarm_l", "head"), "RIGHT_ELBOW": ("lowerarm_r", "head"),
-    "LEFT_HAND": _mid(("hand_l", "head"), ("hand_l", "tail")),
-    "RIGHT_HAND": _mid(("hand_r", "head"), ("hand_r", "tail")),
-    "TORSO": ("spine_02", "head"),
-    "LEFT_HIP": ("thigh_l", "head"), "RIGHT_HIP": ("thigh_r", "head"),
-    "LEFT_KNEE": ("calf_l", "head"), "RIGHT_KNEE": ("calf_r", "head"),
-    "LEFT_FOOT": ("foot_l", "head"), "RIGHT_FOOT": ("foot_r", "head"),
+    "HEAD": "head", "NECK": "neck_01",
+    "LEFT_SHOULDER": "upperarm_l", "RIGHT_SHOULDER": "upperarm_r",
+    "LEFT_ELBOW": "lowerarm_l", "RIGHT_ELBOW": "lowerarm_r",
+    "LEFT_HAND": "hand_l", "RIGHT_HAND": "hand_r",
+    "LEFT_HIP": "thigh_l", "RIGHT_HIP": "thigh_r",
+    "LEFT_KNEE": "calf_l", "RIGHT_KNEE": "calf_r",
+    "LEFT_FOOT": "foot_l", "RIGHT_FOOT": "foot_r",
 }
+
+
+def capture_joints_from_heads(bone_head) -> np.ndarray:
+    """(15,3) capture joints from ``bone_head(name) -> (3,)``, the game_engine rig's bone heads."""
+    out = np.zeros((joints.JOINT_COUNT, 3))
+    for name, bone in GAME_ENGINE_JOINTS.items():
+        out[joints.JOINT_INDEX[name]] = bone_head(bone)
+    hips = 0.5 * (np.asarray(bone_head("thigh_l"), float) + np.asarray(bone_head("thigh_r"), float))
+    out[joints.TORSO] = 0.5 * (hips + np.asarray(bone_head("neck_01"), float))
+    return out
 
 
 def capture_joints_from_truth(gt: GroundTruth) -> np.ndarray:
     """(15,3) ground-truth positions of the capture joints, in ``joints.JOINTS`` order."""
     index = {b: i for i, b in enumerate(gt.bone_names)}
-
-    def point(spec):
-        if spec[0] == "mid":
-            return 0.5 * (point(spec[1]) + point(spec[2]))
-        bone, end = spec
-        return (gt.heads if end == "head" else gt.tails)[index[bone]]
-
-    return np.array([point(GAME_ENGINE_JOINTS[name]) for name in joints.JOINTS])
+    return capture_joints_from_heads(lambda bone: gt.heads[index[bone]])
 
 
 def joint_errors(predicted, truth, height: float) -> dict:

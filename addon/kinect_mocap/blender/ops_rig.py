@@ -454,17 +454,21 @@ def _mesh_armature_bones(context, no_armature: str):
         raise RigError(str(exc)) from exc
 
 
-class KINECT_MOCAP_OT_replace_weights(_RigOperator, bpy.types.Operator):
-    """Replace the mesh's weights by heat-equilibrium skinning on its armature (bones, names and
-    rest pose kept)"""
-    bl_idname = "kinect_mocap.replace_weights"
-    bl_label = "Replace Weights"
-    bl_options = {'REGISTER', 'UNDO'}
+class _OnRiggedMesh(_RigOperator):
+    """Operators that start from the active mesh and the armature deforming it."""
 
     @classmethod
     def poll(cls, context):
         obj = _active_mesh(context)
         return obj is not None and context.mode == 'OBJECT' and target_armature(obj, context) is not None
+
+
+class KINECT_MOCAP_OT_replace_weights(_OnRiggedMesh, bpy.types.Operator):
+    """Replace the mesh's weights by heat-equilibrium skinning on its armature (bones, names and
+    rest pose kept)"""
+    bl_idname = "kinect_mocap.replace_weights"
+    bl_label = "Replace Weights"
+    bl_options = {'REGISTER', 'UNDO'}
 
     def prepare(self, context):
         obj, arm, (names, heads, tails) = _mesh_armature_bones(
@@ -489,17 +493,12 @@ class KINECT_MOCAP_OT_replace_weights(_RigOperator, bpy.types.Operator):
         self.report({'INFO'}, f"weights replaced on {len(w.names)} bones in {w.stats['seconds']:.2f} s")
 
 
-class KINECT_MOCAP_OT_compare_weights(_RigOperator, bpy.types.Operator):
+class KINECT_MOCAP_OT_compare_weights(_OnRiggedMesh, bpy.types.Operator):
     """Compute Blender's Automatic Weights on a copy and show where they differ from ours
     (colour attribute and 'weight difference' vertex group)"""
     bl_idname = "kinect_mocap.compare_weights"
     bl_label = "Compare with Blender"
     bl_options = {'REGISTER', 'UNDO'}
-
-    @classmethod
-    def poll(cls, context):
-        obj = _active_mesh(context)
-        return obj is not None and context.mode == 'OBJECT' and target_armature(obj, context) is not None
 
     def prepare(self, context):
         obj, arm, (names, heads, tails) = _mesh_armature_bones(context, "has no armature to compare on")

@@ -29,3 +29,60 @@ def blender():
     bpy = pytest.importorskip("bpy")
     bpy.ops.wm.read_factory_settings(use_empty=True)
     return bpy
+
+
+# ----------------------------------------------------------------------------------------------
+# The Blender-facing tests, run on every bpy line `make test` covers (`pytest -m blender`): every test
+# that uses the `blender` fixture, plus these modules, which drive Blender in subprocesses.
+BLENDER_FACING_MODULES = {"test_addon_package", "test_cli_bake", "test_rig_blender", "test_pipeline_blender"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        module = item.module.__name__.rsplit(".", 1)[-1] if item.module is not None else ""
+        if module in BLENDER_FACING_MODULES or "blender" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.blender)
+
+
+def _unregister_kinect_mocap(bpy) -> None:
+    """Unregister every class and property of the add-on a test left registered (tests that register
+    the rigging operators directly, a test that failed between register and unregister)."""
+    import sys
+    registration = sys.modules.get("kinect_mocap.blender.registration")
+    if registration is not None and registration._registered:
+        registration.unregister()
+    for name, module in list(sys.modules.items()):
+        if not name.startswith("kinect_mocap.") or module is None:
+            continue
+        for cls in reversed(list(getattr(module, "CLASSES", ()))):
+            if getattr(cls, "is_registered", False):
+                bpy.utils.unregister_class(cls)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    import sys
+    bpy = sys.modules.get("bpy")
+    if bpy is not None:
+        _unregister_kinect_mocap(bpy)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    """bpy-as-a-module workaround: Blender 4.2 segfaults and 4.5 deadlocks while the interpreter shuts
+    down once Python operator classes or property groups with Python callbacks were ever registered,
+    even after they are unregistered (5.0 exits cleanly). pytest has finished, printed its summary and
+    decided its exit status by now, so when bpy was imported in this process, leave with that status
+    (streams flushed) instead of going through the interpreter's teardown."""
+    import sys
+    if "bpy" not in sys.modules:
+        return
+    session = getattr(config, "_kinect_mocap_session", None)
+    status = int(getattr(session, "exitstatus", 0) if session is not None else 0)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionstart(session):
+    session.config._kinect_mocap_session = session

@@ -1,7 +1,7 @@
 """Bake a solved motion onto an armature as an action, F-curve points written in bulk.
 
-Blender 4.4+ (5.x) uses layered actions: action -> layer -> keyframe strip -> channelbag(slot) ->
-fcurves. 4.2 has ``action.fcurves``; both are handled, chosen by ``hasattr(action, 'layers')``.
+Blender 4.4+ uses layered actions: action -> layer -> keyframe strip -> channelbag(slot) -> fcurves;
+4.2/4.3 have ``action.fcurves``. ``compat`` tells them (and 4.4/4.5's F-curve groups) apart by feature.
 """
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import bpy
 import numpy as np
 
 from ..core import joints
+from . import compat
 
 _LINEAR = 1  # the enum index of 'LINEAR' in FCurve keyframe interpolation, for foreach_set
 
@@ -35,23 +36,14 @@ def _bone_path(name: str, prop: str) -> str:
 
 
 class _Channels:
-    """Creates F-curves on either action API."""
+    """Creates F-curves on whichever action API this Blender has (see compat)."""
 
     def __init__(self, action, obj):
         self.action = action
-        if hasattr(action, "layers"):
-            slot = action.slots.new(id_type='OBJECT', name=obj.name)
-            obj.animation_data.action_slot = slot
-            layer = action.layers.new("Kinect Mocap")
-            strip = layer.strips.new(type='KEYFRAME')
-            self.channelbag = strip.channelbag(slot, ensure=True)
-        else:
-            self.channelbag = None
+        self.channelbag = compat.new_channelbag(action, obj)
 
     def new(self, data_path: str, index: int, group: str):
-        if self.channelbag is not None:
-            return self.channelbag.fcurves.new(data_path, index=index, group_name=group)
-        return self.action.fcurves.new(data_path, index=index, action_group=group)
+        return compat.new_fcurve(self.action, self.channelbag, data_path, index, group)
 
 
 def _write_curve(fcurve, frames: np.ndarray, values: np.ndarray) -> None:
@@ -149,17 +141,8 @@ def bake_motion(arm_obj, motion, fps: float, frame_start: int = 1, action_name: 
 
 
 def action_fcurves(action, obj=None):
-    """The F-curves of an action on either API (the slot the object uses, else the first)."""
-    if not hasattr(action, "layers"):
-        return list(action.fcurves)
-    curves = []
-    slot = obj.animation_data.action_slot if obj is not None and obj.animation_data else None
-    for layer in action.layers:
-        for strip in layer.strips:
-            for bag in strip.channelbags:
-                if slot is None or bag.slot == slot:
-                    curves.extend(bag.fcurves)
-    return curves
+    """The F-curves of an action on either API (the slot the object uses, else every slot's)."""
+    return compat.action_fcurves(action, obj)
 
 
 def key_frames(time_s, fps: float, frame_start: int = 1) -> np.ndarray:

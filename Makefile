@@ -4,13 +4,20 @@ PYTHON ?= python3.11
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.setup-stamp
-BLENDER_EXT := $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
+# Blender's extension tool, from whichever bpy the venv holds (bpy/<major.minor>/...).
+BLENDER_EXT = $(firstword $(wildcard $(VENV)/lib/python3.11/site-packages/bpy/*/scripts/addons_core/bl_pkg/cli/blender_ext.py))
+# The other Blender lines `make test` covers, each in its own venv (requirements-<line>.txt, constraints-<line>.txt):
+# the Blender-facing tests (`pytest -m blender`) on 4.2 LTS and 4.5 LTS; the rest (pure layers) on numpy 2 without bpy.
+BPY_LINES := bpy42 bpy45
+EXTRA_VENVS := $(addprefix .venv-,$(BPY_LINES) numpy2)
+# Blender 5.3's extension code (bl_pkg of the bpy 5.3.1 wheel, Python 3.13), for its compatibility checks.
+BL_PKG_53 := .bl_pkg-5.3.1
 DEBIAN_PACKAGES := libopenni2-0 libopenni2-dev
 PYTEST_ARGS ?=
 
-.PHONY: setup test demo addon bench validate native clean debian
+.PHONY: setup test test-main test-lines demo addon wheels bench validate native clean debian
 
-setup: $(STAMP)
+setup: $(STAMP) $(addsuffix /.setup-stamp,$(EXTRA_VENVS)) $(BL_PKG_53)/.stamp
 
 $(STAMP): requirements.txt constraints.txt pyproject.toml
 	@$(MAKE) --no-print-directory debian
@@ -30,23 +37,51 @@ debian:
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends $$missing; \
 	fi
 
+# Extra venvs: pip's cache is not used (nothing kept outside the repo); everything lives in .venv-<line>/.
+.venv-%/.setup-stamp: requirements-%.txt constraints-%.txt pyproject.toml
+	@command -v $(PYTHON) >/dev/null || { echo "setup: $(PYTHON) not found"; exit 1; }
+	test -x .venv-$*/bin/python || $(PYTHON) -m venv .venv-$*
+	.venv-$*/bin/python -m pip install -q --no-cache-dir -c constraints-$*.txt -r requirements-$*.txt
+	.venv-$*/bin/python -m pip install -q --no-cache-dir --no-deps -e .
+	.venv-$*/bin/python tools/check_venv.py $*
+	touch $@
+
+$(BL_PKG_53)/.stamp: $(STAMP)
+	rm -rf $(BL_PKG_53) && mkdir -p $(BL_PKG_53)/download
+	$(PY) -m pip download -q --no-cache-dir --no-deps --only-binary=:all: --python-version 3.13 \
+	  --platform manylinux_2_28_x86_64 -d $(BL_PKG_53)/download bpy==5.3.1
+	$(PY) tools/check_venv.py extract-bl-pkg $(BL_PKG_53)/download/bpy-5.3.1-*.whl $(BL_PKG_53)
+	rm -rf $(BL_PKG_53)/download
+	touch $@
+
+# The whole suite on bpy 5.0.1, then the Blender-facing tests on 4.2 LTS and 4.5 LTS, then the pure layers on
+# numpy 2 (no bpy). Every run is attempted; the target fails if any failed.
 test: setup
+	@status=0; \
+	echo "== bpy 5.0.1: whole suite"; $(PY) -m pytest -q $(PYTEST_ARGS) || status=1; \
+	for line in $(BPY_LINES); do \
+	  echo "== $$line: Blender-facing tests"; .venv-$$line/bin/python -m pytest -q -m blender $(PYTEST_ARGS) || status=1; \
+	done; \
+	echo "== numpy 2, no bpy: everything else"; .venv-numpy2/bin/python -m pytest -q -m "not blender" $(PYTEST_ARGS) || status=1; \
+	exit $$status
+
+test-main: setup
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 demo: setup addon
 	$(PY) -m kinect_mocap.demo --out out
 
-SCIPY_WHEEL := addon/kinect_mocap/wheels/scipy-1.16.3-cp311-cp311-manylinux2014_x86_64.manylinux_2_17_x86_64.whl
+# The wheels the extension bundles: addon/extension_wheels.txt, one pin a line, for every platform and Python.
+wheels: setup
+	$(PY) tools/extension_wheels.py
 
-$(SCIPY_WHEEL):
-	$(PY) -m pip download -q --no-deps --only-binary=:all: --python-version 3.11 \
-	  --platform manylinux2014_x86_64 -d addon/kinect_mocap/wheels scipy==1.16.3
-
-addon: setup $(SCIPY_WHEEL)
+# One zip per platform (linux-x64, windows-x64, macos-arm64, macos-x64), each validated by Blender's own tool.
+addon: wheels
 	mkdir -p dist
 	rm -f dist/kinect_mocap-*.zip
-	$(PY) $(BLENDER_EXT) build --source-dir addon/kinect_mocap --output-dir dist
-	$(PY) $(BLENDER_EXT) validate dist/kinect_mocap-*.zip
+	$(PY) $(BLENDER_EXT) build --split-platforms --source-dir addon/kinect_mocap --output-dir dist
+	for z in dist/kinect_mocap-*.zip; do $(PY) $(BLENDER_EXT) validate "$$z" || exit 1; done
+	@ls -l dist/kinect_mocap-*.zip
 
 bench: setup
 	$(PY) -m bench --out out/bench
@@ -59,4 +94,4 @@ native: setup
 	cmake --build native/build -j2
 
 clean:
-	rm -rf out dist build native/build
+	rm -rf out dist build native/build $(EXTRA_VENVS) $(BL_PKG_53)

@@ -15,7 +15,7 @@ BL_PKG_53 := .bl_pkg-5.3.1
 DEBIAN_PACKAGES := libopenni2-0 libopenni2-dev
 PYTEST_ARGS ?=
 
-.PHONY: setup test test-main test-lines demo addon wheels bench validate native clean debian
+.PHONY: setup test test-main demo addon wheels bench validate native clean debian
 
 setup: $(STAMP) $(addsuffix /.setup-stamp,$(EXTRA_VENVS)) $(BL_PKG_53)/.stamp
 

@@ -38,10 +38,15 @@ BLENDER_FACING_MODULES = {"test_addon_package", "test_cli_bake", "test_rig_blend
 
 
 def pytest_collection_modifyitems(config, items):
+    import importlib.util
+    no_bpy = importlib.util.find_spec("bpy") is None
     for item in items:
         module = item.module.__name__.rsplit(".", 1)[-1] if item.module is not None else ""
         if module in BLENDER_FACING_MODULES or "blender" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.blender)
+            if no_bpy:  # the CLI and the extension tool run Blender in subprocesses: nothing to run them on
+                item.add_marker(pytest.mark.skip(
+                    reason="bpy (Blender as a Python module) is not installed in this environment"))
 
 
 def _unregister_kinect_mocap(bpy) -> None:
@@ -72,9 +77,10 @@ def pytest_unconfigure(config):
     down once Python operator classes or property groups with Python callbacks were ever registered,
     even after they are unregistered (5.0 exits cleanly). pytest has finished, printed its summary and
     decided its exit status by now, so when bpy was imported in this process, leave with that status
-    (streams flushed) instead of going through the interpreter's teardown."""
+    (streams flushed) instead of going through the interpreter's teardown.
+    KINECT_MOCAP_NO_EXIT_WORKAROUND=1 turns it off (to see whether a bpy line still needs it)."""
     import sys
-    if "bpy" not in sys.modules:
+    if "bpy" not in sys.modules or os.environ.get("KINECT_MOCAP_NO_EXIT_WORKAROUND"):
         return
     session = getattr(config, "_kinect_mocap_session", None)
     status = int(getattr(session, "exitstatus", 0) if session is not None else 0)

@@ -159,9 +159,12 @@ class BundledScipyOnly(importlib.abc.MetaPathFinder):
 sys.meta_path.insert(0, BundledScipyOnly())
 assert "scipy" not in sys.modules
 
-result = bpy.ops.extensions.package_install_files(filepath=package, repo='user_default', enable_on_install=True)
+# Install from Disk, through the checkout's compat (the extension API as this Blender has it).
+sys.path.insert(0, os.path.join(repo_root, 'addon'))
+from kinect_mocap.blender import compat as checkout_compat
+result = checkout_compat.install_extension_files(package)
 assert result == {'FINISHED'}, result
-module = sys.modules.get('bl_ext.user_default.kinect_mocap')
+module = sys.modules.get(checkout_compat.extension_module_name())
 assert module is not None, 'extension module not imported'
 # The installed copy, not the editable checkout, is the one running.
 assert 'extensions' in module.__file__, module.__file__
@@ -180,7 +183,7 @@ assert bpy.ops.kinect_mocap.build_armature() == {'FINISHED'}
 assert bpy.ops.kinect_mocap.bake() == {'FINISHED'}
 arm = settings.armature
 action = arm.animation_data.action
-compat = sys.modules['bl_ext.user_default.kinect_mocap.blender.compat']
+compat = sys.modules[checkout_compat.extension_module_name() + '.blender.compat']
 curves = compat.action_fcurves(action, arm)
 bones = {pb.name for pb in arm.pose.bones}
 assert len(curves) >= 4 * len(bones), (len(curves), len(bones))
@@ -210,7 +213,7 @@ if len(sys.argv) > 3 and sys.argv[3] == 'rig':
     print('RIGGED', len(obj.vertex_groups), 'groups, scipy', scipy.__version__, 'from', scipy.__file__, flush=True)
 
 # Leave with the script's status: bpy-as-a-module may crash at interpreter exit (see tests/conftest.py).
-bpy.ops.preferences.addon_disable(module='bl_ext.user_default.kinect_mocap')
+bpy.ops.preferences.addon_disable(module=checkout_compat.extension_module_name())
 sys.stdout.flush()
 os._exit(0)
 """

@@ -68,7 +68,7 @@ def _wheel_matches(wheel: Path, pin: str, python: str, tags: list[str]) -> bool:
 
 
 def _download(pin: str, python: str, tags: list[str]) -> None:
-    cmd = [sys.executable, "-m", "pip", "download", "-q", "--no-deps", "--only-binary=:all:",
+    cmd = [sys.executable, "-m", "pip", "download", "-q", "--no-cache-dir", "--no-deps", "--only-binary=:all:",
            "--implementation", "cp", "--python-version", python, "-d", str(WHEELS), pin]
     for tag in tags:
         cmd += ["--platform", tag]

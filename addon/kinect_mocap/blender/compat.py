@@ -23,11 +23,6 @@ ADDON_ID = "kinect_mocap"
 USER_REPO = "user_default"
 
 
-def has_layered_actions() -> bool:
-    """Actions made of layers, strips, channelbags and slots (Blender 4.4+)."""
-    return "layers" in bpy.types.Action.bl_rna.properties
-
-
 def is_layered(action) -> bool:
     """``action`` is read through layers/channelbags (a 4.4+ action; every action on 5.0+)."""
     return hasattr(action, "layers")

@@ -178,10 +178,14 @@ def build_and_bake(processed, name: str = "KinectMocap", fps: float | None = Non
     """
     from .armature import build_armature
 
+    from ..core import timing
+
     rate = float(fps) if fps else processed.fps
     arm_obj = build_armature(processed.fit, name=name, collection=collection)
-    frames = key_frames(processed.time_s, rate, frame_start)
-    action = bake_motion(arm_obj, processed.motion, rate, frame_start=frame_start,
-                         action_name=f"{name}_{processed.filter_name}", frame_numbers=frames,
-                         progress=progress)
+    # The one frame rule (core/timing.py): resampled onto whole scene frames at the scene rate.
+    plan = timing.plan_frames(processed.time_s, rate)
+    motion = timing.resample_motion(processed.motion, processed.time_s, plan)
+    action = bake_motion(arm_obj, motion, rate, frame_start=frame_start,
+                         action_name=f"{name}_{processed.filter_name}", progress=progress)
+    action["kinect_mocap_frames"] = plan.describe()
     return arm_obj, action

@@ -164,7 +164,9 @@ class StreamClient:
                     pass
             if self._own_recorder_path is not None and self._recorder is not None:
                 try:
-                    self._recorder.close()
+                    # A stream that stopped without its end record is recorded as cut off, with why.
+                    cut = final[1] if final[0] in (DISCONNECTED, ERROR) else None
+                    self._recorder.close(interrupted=cut)
                 except OSError as exc:
                     self.recorder_error = f"{self._recorder.path}: {exc}"
             self._set(*final)

@@ -140,7 +140,7 @@ def _numeric_table(path, columns: int, what: str) -> tuple[np.ndarray, np.ndarra
         try:
             values = np.array(tokens, dtype=np.float64)
         except ValueError:
-            bad = next(i for i, t in enumerate(tokens) if not _NUMBER.match(t))
+            bad = next((i for i, t in enumerate(tokens) if not _NUMBER.match(t)), 0)
             raise ImportFormatError(path, f"expected a number, got {tokens[bad]!r}", number, f"{bad + 1}") from None
         if not np.isfinite(values).all():
             bad = int(np.argmin(np.isfinite(values)))
@@ -189,7 +189,7 @@ def load_skeleton_csv(path) -> Take:
     except StopIteration:
         raise ImportFormatError(path, f"empty file: expected the header {CSV_HEADER!r}", 1) from None
     if tuple(c.strip() for c in first) != CSV_FIELDS:
-        raise ImportFormatError(path, f"expected the header {CSV_HEADER!r}, got {','.join(first)!r}", 1)
+        raise ImportFormatError(path, _csv_header_problem(first), 1)
     frames = _csv_frames_fast(text)
     if frames is None:   # something is off: the row-by-row reader finds and names it
         frames = _csv_frames_checked(path, reader)
@@ -198,6 +198,25 @@ def load_skeleton_csv(path) -> Take:
     times = np.array([f.timestamp_us for f in frames], float) * 1e-6
     fps = 1.0 / float(np.median(np.diff(times))) if len(times) > 1 else KINECT_FPS
     return Take(_header(path, "skeleton_csv", fps), frames)
+
+
+def _csv_header_problem(fields) -> str:
+    got = [c.strip() for c in fields]
+    missing = [f for f in CSV_FIELDS if f not in got]
+    extra = [f for f in got if f not in CSV_FIELDS]
+    parts = []
+    if missing:
+        parts.append(f"missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
+    if extra:
+        parts.append(f"unknown column{'s' if len(extra) > 1 else ''} {', '.join(repr(e) for e in extra)}")
+    if not parts:
+        parts.append("columns out of order")
+    return f"skeleton CSV header: {'; '.join(parts)} (expected the header {CSV_HEADER!r})"
+
+
+def _looks_like_csv_header(line: str) -> bool:
+    names = [c.strip() for c in line.split(",")]
+    return len(names) >= 2 and sum(n in CSV_FIELDS for n in names) >= 3
 
 
 def _csv_frames_fast(text: str) -> list[SkeletonFrame] | None:
@@ -390,7 +409,11 @@ def load_msrc12(path) -> Take:
         raise ImportFormatError(path, "every row is all zeros: no skeleton in the recording")
     first = int(np.argmax(present))
     joints, present = joints[first:], present[first:]
-    ts = table[first:, 0].astype(np.int64)
+    raw_ts = table[first:, 0]
+    if (np.abs(raw_ts) > 2.0 ** 53).any():
+        k = int(np.argmax(np.abs(raw_ts) > 2.0 ** 53))
+        raise ImportFormatError(path, f"expected a time in µs below 2^53, got {raw_ts[k]:g}", int(lines[first + k]), "1")
+    ts = raw_ts.astype(np.int64)
     if (np.diff(ts) <= 0).any():
         k = int(np.argmax(np.diff(ts) <= 0)) + 1
         raise ImportFormatError(path, f"expected increasing timestamps, got {ts[k]} after {ts[k - 1]}",
@@ -457,9 +480,10 @@ def load_utkinect(path) -> Take:
     path = Path(path)
     table, lines = _numeric_table(path, 1 + 20 * 3, "UTKinect: frame index, then 20 joints x (x, y, z)")
     index = table[:, 0]
-    if (index != np.round(index)).any() or (index < 0).any():
-        k = int(np.argmax((index != np.round(index)) | (index < 0)))
-        raise ImportFormatError(path, f"expected a frame index (integer >= 0), got {index[k]:g}", int(lines[k]), "1")
+    wrong = (index != np.round(index)) | (index < 0) | (index > 2.0 ** 53)
+    if wrong.any():
+        k = int(np.argmax(wrong))
+        raise ImportFormatError(path, f"expected a frame index (integer 0..2^53), got {index[k]:g}", int(lines[k]), "1")
     joints = table[:, 1:].reshape(-1, 20, 3)
     present = (joints != 0).any(axis=(1, 2))
     if not present.any():
@@ -554,6 +578,10 @@ def load_kinect_v2_json(path) -> Take:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ImportFormatError(path, f"expected JSON: {exc.msg}", exc.lineno, f"column {exc.colno}") from None
+    except RecursionError:
+        raise ImportFormatError(path, "expected JSON a recording would hold: it is nested too deeply") from None
+    except ValueError as exc:   # e.g. an integer literal with more digits than Python converts
+        raise ImportFormatError(path, f"expected JSON: {exc}") from None
     bodies = _v2_bodies(path, doc)
     frames: list[SkeletonFrame] = []
     last_ts = None
@@ -578,7 +606,10 @@ def load_kinect_v2_json(path) -> Take:
                                                   f"got {v!r}", field=name)
                 values[j, c] = v
         start = body.get("record_startime", 0)
-        start = start if isinstance(start, (int, float)) else 0
+        start = start if isinstance(start, (int, float)) and not isinstance(start, bool) else 0
+        if not (math.isfinite(start) and abs(start) < 1e15 and abs(ts_ms) < 1e15):
+            raise ImportFormatError(path, f"element {k}: expected a time in ms below 1e15, got "
+                                          f"{start!r} + {ts_ms!r}", field="record_timestamp")
         ts_us = int(round((start + ts_ms) * 1000))
         sel = values[V2_TO_NITE]
         pos = sdk_to_nite_mm(sel[:, :3]).astype(np.float32)
@@ -587,7 +618,11 @@ def load_kinect_v2_json(path) -> Take:
         ok = norm > 0.5
         q[ok] /= norm[ok, None]
         q[~ok] = np.nan
-        uid = int(body.get("bodyIndex", 0)) + 1
+        body_index = body.get("bodyIndex", 0)
+        if not isinstance(body_index, int) or isinstance(body_index, bool) or not 0 <= body_index < 32767:
+            raise ImportFormatError(path, f"element {k}: expected a body index 0..32766, got {body_index!r}",
+                                    field="bodyIndex")
+        uid = body_index + 1
         user = UserSkeleton(uid, SKELETON_TRACKED, pos, np.ones(JOINT_COUNT, np.float32), q.astype(np.float32),
                             ok.astype(np.float32))
         if last_ts == ts_us and frames and frames[-1].user(uid) is None:
@@ -621,6 +656,10 @@ def load_any(path) -> Take:
         raise ImportFormatError(path, f"cannot read: {exc.strerror or exc}") from None
     if head.startswith(MAGIC):
         return read_take(path)
+    if not head.strip(b" \t\r\n\x00"):
+        size = path.stat().st_size
+        raise ImportFormatError(path, "empty file (0 bytes)" if size == 0 else
+                                f"empty file ({size} bytes of blank space): expected {SUPPORTED}")
     text = head.decode("utf-8", errors="replace").lstrip("\ufeff")
     stripped = text.lstrip()
     if stripped.startswith("[") or stripped.startswith("{") or path.suffix.lower() == ".json":
@@ -636,8 +675,12 @@ def load_any(path) -> Take:
             return load_msrc12(path)
         if len(tokens) == 61:
             return load_utkinect(path)
-    if path.suffix.lower() == ".csv" and "," in first and first.count(",") == len(CSV_FIELDS) - 1:
+    if (path.suffix.lower() == ".csv" and "," in first and first.count(",") == len(CSV_FIELDS) - 1) \
+            or _looks_like_csv_header(first):
         return load_skeleton_csv(path)   # reports exactly what is wrong with the header
+    if tokens and all(_NUMBER.match(t) for t in tokens):
+        raise ImportFormatError(path, f"unknown skeleton format: a line of {len(tokens)} numbers, expected 81 "
+                                      f"(MSRC-12) or 61 (UTKinect)", 1)
     raise ImportFormatError(path, f"unknown skeleton format: expected {SUPPORTED}", 1)
 
 

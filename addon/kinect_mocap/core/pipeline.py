@@ -38,15 +38,9 @@ class ProcessedTake:
 
     @property
     def fps(self) -> float:
-        """The take's frame rate: its nominal rate when the timestamps agree with it within 5 %
-        (millisecond timestamps make a 30 Hz stream's median step read as 30.3 Hz), else measured."""
-        measured = self.track_filtered.frame_rate
-        nominal = self.track_filtered.meta.get("nominal_fps")
-        try:
-            nominal = float(nominal)
-        except (TypeError, ValueError):
-            return measured
-        return nominal if nominal > 0 and abs(nominal - measured) <= 0.05 * measured else measured
+        """The take's frame rate (``timing.take_rate``: nominal when the timestamps agree with it)."""
+        from .timing import take_rate
+        return take_rate(self.track_filtered.time_s, self.track_filtered.meta.get("nominal_fps"))
 
     @property
     def time_s(self) -> np.ndarray:
@@ -190,6 +184,8 @@ def load_input(path, user_id: int | None = None) -> JointTrack:
                                  f"(undecodable byte at offset {exc.start})") from exc
     try:
         track = loaded.to_track(user_id=user_id) if hasattr(loaded, "to_track") else loaded
+        from .timing import check_times
+        check_times(track.time_s, track.frame_index)   # gaps, backwards, repeats: before any allocation
     except (KeyError, ValueError) as exc:
         raise PipelineInputError(f"{p}: {exc}") from exc
     if len(track) == 0:

@@ -28,9 +28,13 @@ TAKE_SUFFIX = ".kmt"
 
 RECORD_MAGIC = b"KM"
 REC_HEADER, REC_FRAME, REC_IMAGE, REC_END = 1, 2, 3, 4
+# Written instead of the end record when the stream being recorded was cut off (the source went
+# away without its end record): UTF-8 JSON {"frames": n, "reason": "..."}. A reader that predates
+# it skips it as an unknown type and, with no end record, reads the take as not cleanly closed.
+REC_INTERRUPTED = 5
 # Payload layout version each record type is written with; a reader rejects any other version of a
 # type it knows (it would misread it) and skips, framing checked, types it does not know.
-RECORD_VERSIONS = {REC_HEADER: 1, REC_FRAME: 1, REC_IMAGE: 1, REC_END: 1}
+RECORD_VERSIONS = {REC_HEADER: 1, REC_FRAME: 1, REC_IMAGE: 1, REC_END: 1, REC_INTERRUPTED: 1}
 # What a take file starts with: the record magic and the header record's type.
 MAGIC = RECORD_MAGIC + bytes([REC_HEADER])
 # Bigger than any sane record (a full-resolution 1920x1080 RGB frame is 6.2 MB): a length beyond
@@ -128,6 +132,13 @@ class EndRecord:
     frame_count: int
 
 
+@dataclass
+class InterruptedRecord:
+    """Written by a recorder whose source stream stopped without an end record, saying why."""
+    frame_count: int
+    reason: str
+
+
 def utc_now() -> str:
     return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
@@ -218,6 +229,11 @@ def encode_end(frame_count: int) -> bytes:
     return _record(REC_END, _END.pack(int(frame_count)))
 
 
+def encode_interrupted(frame_count: int, reason: str) -> bytes:
+    raw = json.dumps({"frames": int(frame_count), "reason": str(reason)}, separators=(",", ":")).encode("utf-8")
+    return _record(REC_INTERRUPTED, raw + b" " * (_pad4(len(raw)) - len(raw)))
+
+
 # ----------------------------------------------------------------------------------------------
 # Decoding
 
@@ -301,7 +317,17 @@ def _decode_end(payload, name, offset: int) -> EndRecord:
     return EndRecord(_END.unpack_from(payload, 0)[0])
 
 
-_DECODERS = {REC_HEADER: _decode_header, REC_FRAME: _decode_frame, REC_IMAGE: _decode_image, REC_END: _decode_end}
+def _decode_interrupted(payload, name, offset: int) -> InterruptedRecord:
+    try:
+        doc = json.loads(bytes(payload).decode("utf-8"))
+        return InterruptedRecord(int(doc["frames"]), str(doc["reason"]))
+    except (UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+        raise TakeFormatError(name, offset, f'interrupted record: expected UTF-8 JSON {{"frames": n, '
+                                            f'"reason": "..."}} ({exc})') from None
+
+
+_DECODERS = {REC_HEADER: _decode_header, REC_FRAME: _decode_frame, REC_IMAGE: _decode_image, REC_END: _decode_end,
+             REC_INTERRUPTED: _decode_interrupted}
 
 
 def _decode(rtype: int, version: int, payload, name, offset: int):
@@ -396,6 +422,27 @@ class Take:
     truncated_at: int | None = None        # byte offset where a torn tail was ignored, or None
     images: list[ImageRecord] = field(default_factory=list)
     complete: bool = False                 # the writer closed cleanly (an end record is last)
+    interrupted: str | None = None         # why the recorded stream was cut off (its recorder said so)
+    file_size: int = 0                     # bytes in the file read
+
+    def missing(self) -> str | None:
+        """One sentence on what this take lacks (cut-off stream, torn tail, no end record), or None."""
+        n = len(self.frames)
+        secs = (self.frames[-1].timestamp_us - self.frames[0].timestamp_us) * 1e-6 if n > 1 else 0.0
+        have = f"{n} complete frames ({secs:.2f} s)"
+        if self.interrupted is not None:
+            return f"recording was cut off: {self.interrupted}; {have} were recorded"
+        if not self.file_size:      # not read from a take file (an imported format)
+            return None
+        if self.truncated_at is not None:
+            lost = max(0, self.file_size - self.truncated_at)
+            per = (self.truncated_at / n) if n else 0
+            about = f", about {max(1, round(lost / per))} frames" if per and lost > per else ""
+            return (f"take is truncated at byte {self.truncated_at} of {self.file_size} ({lost} bytes{about} "
+                    f"unreadable) and has no end record: {have} read, the rest of the recording is missing")
+        if not self.complete:
+            return f"take has no end record (its writer did not close it): {have} read, the end may be missing"
+        return None
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -432,7 +479,8 @@ class Take:
         orient = None
         floor_p = np.full((n, 3), np.nan)
         floor_n = np.full((n, 3), np.nan)
-        ts = np.fromiter((f.timestamp_us for f in self.frames), np.int64, n)
+        # float64: exact to 2^53 us (285 years); a wild uint64 from a damaged file must not overflow.
+        ts = np.fromiter((f.timestamp_us for f in self.frames), np.float64, n)
         index = np.fromiter((f.frame_index for f in self.frames), np.int64, n)
         seen = False
         for i, f in enumerate(self.frames):
@@ -466,7 +514,8 @@ class Take:
                           orientations=orient, floor_point_mm=floor_p if has_floor else None,
                           floor_normal=floor_n if has_floor else None, mirrored=h.mirrored, user_id=uid,
                           source=h.source, meta={"nominal_fps": h.nominal_fps, "created_utc": h.created_utc,
-                                                 "take_version": h.version, "extra": dict(h.extra)})
+                                                 "take_version": h.version, "extra": dict(h.extra),
+                                                 "missing": self.missing()})
 
 
 def read_take(path, strict: bool = False, load_images: bool = False) -> Take:
@@ -485,7 +534,7 @@ def _read_buffer(buf: bytes, name: str, strict: bool, load_images: bool) -> Take
     if not records:
         # Nothing whole yet: the writer died inside its header record.
         return Take(TakeHeader(source="", created_utc="", extra={"header_missing": True}), [],
-                    scan.truncated_at if scan.truncated_at is not None else 0)
+                    scan.truncated_at if scan.truncated_at is not None else 0, file_size=len(buf))
     offset, rtype, version, a, b = records[0]
     if rtype != REC_HEADER:
         raise TakeFormatError(name, offset, f"expected the take header record (type {REC_HEADER}) first, "
@@ -494,6 +543,7 @@ def _read_buffer(buf: bytes, name: str, strict: bool, load_images: bool) -> Take
     mv = memoryview(buf)   # zero-copy payload slices; each user's arrays are copied out of it
     frames, images = [], []
     complete = False
+    interrupted = None
     decode_frame = _decode_frame
     frame_version = RECORD_VERSIONS[REC_FRAME]
     for offset, rtype, version, a, b in records[1:]:
@@ -510,7 +560,10 @@ def _read_buffer(buf: bytes, name: str, strict: bool, load_images: bool) -> Take
                 images.append(rec)
             elif isinstance(rec, EndRecord):
                 complete = True
-    return Take(header, frames, scan.truncated_at, images, complete and scan.truncated_at is None)
+            elif isinstance(rec, InterruptedRecord):
+                interrupted = rec.reason
+    return Take(header, frames, scan.truncated_at, images, complete and scan.truncated_at is None,
+                interrupted=interrupted, file_size=len(buf))
 
 
 class StreamDecoder:
@@ -643,7 +696,7 @@ class TakeWriter:
         scan = _scan(buf, str(p), strict=False)
         records = scan.records
         keep = records[-1][4] if records else 0
-        if records and records[-1][1] == REC_END:
+        if records and records[-1][1] in (REC_END, REC_INTERRUPTED):
             keep = records[-1][0]
         frames = sum(1 for r in records if r[1] == REC_FRAME)
         existing = None
@@ -701,13 +754,16 @@ class TakeWriter:
                 os.fsync(self._fd)
                 self._since_sync = 0
 
-    def close(self) -> None:
+    def close(self, interrupted: str | None = None) -> None:
+        """Finish the take: an end record, or, when the recorded stream was cut off, an
+        interrupted record saying why (``interrupted``), so the take never reads as complete."""
         with self._lock:
             if self.closed:
                 return
             self.closed = True
             try:
-                self._write(encode_end(self.frames_written))
+                self._write(encode_end(self.frames_written) if interrupted is None
+                            else encode_interrupted(self.frames_written, interrupted))
                 os.fsync(self._fd)
             finally:
                 os.close(self._fd)

@@ -86,12 +86,11 @@ def test_exported_bvh_reimports_to_the_truth(blender, processed, truth_and_noisy
     from kinect_mocap.validation.metrics import bone_direction_error_deg, mean_position_error_mm
     truth, _ = truth_and_noisy
     arm, _ = bake.build_and_bake(processed)
-    path = export.export_bvh(arm, tmp_path / "walk.bvh")
+    path = export.export_bvh(arm, tmp_path / "walk.bvh", unit="m")   # Y up: Blender's importer defaults
     n = len(processed.motion.local_quats)
 
     blender.ops.wm.read_factory_settings(use_empty=True)
-    result = blender.ops.import_anim.bvh(filepath=str(path), axis_forward='Y', axis_up='Z',
-                                         update_scene_fps=True, update_scene_duration=True)
+    result = blender.ops.import_anim.bvh(filepath=str(path), update_scene_fps=True, update_scene_duration=True)
     assert result == {'FINISHED'}
     imported = blender.context.object
     names = [b.name for b in imported.data.bones]

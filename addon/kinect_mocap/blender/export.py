@@ -1,21 +1,63 @@
-"""Write BVH, FBX and .blend files with Blender's own writers, atomically.
+"""Write BVH, FBX and .blend files with Blender's own writers, atomically, in the conventions the
+tools that read them expect.
+
+- **BVH**: Y up, the performer facing +Z (MotionBuilder, Maya, Unity, the CMU files), centimetres
+  by default (``unit='m'`` for metres). Blender's BVH writer works in armature space and always
+  writes Z up, so it is run on a temporary copy of the armature whose rest pose is turned Y up
+  (and moved, see origin): the pose-bone channels mean the same in the turned copy, so the motion
+  written is the baked motion, exactly, in the new axes.
+- **FBX**: one take holding the baked action, keyed from time 0 (the first scene frame), at the
+  scene's rate. Axis and unit presets (``FBX_PRESETS``): ``blender`` (Blender's defaults),
+  ``unity`` and ``unreal``; see each preset's comment.
+- **Origin**: both put the performer on the floor at the origin on the first frame (the pelvis's
+  floor point); ``keep_capture_space=True`` keeps the capture space instead (the performer where
+  the camera saw them), for takes that must line up with each other.
 
 Each writer targets a temporary file in the destination's folder (same file system, so the final
 ``os.replace`` is atomic); a failure removes the temporary and leaves any previous file intact.
+Errors are one line naming the destination, never the temporary, and carry none of the writer's
+console output (it is captured while it runs).
 """
 from __future__ import annotations
 
 import contextlib
+import os
+import re
+import sys
+import tempfile
 from pathlib import Path
 
 import addon_utils
 import bpy
+from mathutils import Matrix
 
-from ..core.atomic import atomic_path
+from ..core import joints
+from ..core.atomic import OutputError, atomic_path, check_writable, describe_os_error
+
+BVH_UNITS = {"cm": 100.0, "m": 1.0}
+
+# Options of Blender's FBX exporter per target. Every preset writes one take from time 0, no leaf
+# bones, bones along +Y (Blender's own convention, which every importer below reads back).
+FBX_PRESETS = {
+    # Blender's defaults: -Z forward, Y up, the scene's unit scale (1 Blender unit = 1 m -> the
+    # FBX's unit factor 100, cm); a Blender import at its defaults gives back the scene exactly.
+    "blender": dict(axis_forward='-Z', axis_up='Y', apply_unit_scale=True, apply_scale_options='FBX_SCALE_NONE',
+                    bake_space_transform=False),
+    # Unity: Y up, -Z forward as Unity's importer expects, the scale applied to the whole file
+    # (FBX_SCALE_ALL, unit factor 1: Unity's "Convert Units" reads 1 unit = 1 m) and the axis
+    # change baked into the data (bake_space_transform), so the root has no -90 degree X rotation.
+    "unity": dict(axis_forward='-Z', axis_up='Y', apply_unit_scale=True, apply_scale_options='FBX_SCALE_ALL',
+                  bake_space_transform=True),
+    # Unreal: Z up, -Y forward (Unreal's own Z-up axes: the performer faces -Y as in Blender, so no
+    # axis change at all) and centimetres (FBX_SCALE_NONE with Blender's metre scene gives the unit
+    # factor 100 Unreal's importer reads as cm).
+    "unreal": dict(axis_forward='-Y', axis_up='Z', apply_unit_scale=True, apply_scale_options='FBX_SCALE_NONE',
+                   bake_space_transform=False),
+}
 
 
 class ExportError(RuntimeError):
-    """An export failed; the message names the file and the cause."""
+    """An export failed; the message is one line naming the file and the cause."""
 
 
 def _enable(module: str) -> None:
@@ -24,17 +66,110 @@ def _enable(module: str) -> None:
         raise ExportError(f"Blender's {module} add-on could not be enabled")
 
 
+# ----------------------------------------------------------------------------------------------
+# Console capture and one-line errors
+
+@contextlib.contextmanager
+def captured_console():
+    """Blender's writers print from Python and from C, to file descriptors 1 and 2 (progress lines,
+    and on failure a traceback): both go to a temporary file while they run. Yields a callable
+    returning what was captured."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    log = tempfile.TemporaryFile(mode="w+b")
+    saved = [os.dup(1), os.dup(2)]
+    captured = {"text": ""}
+    try:
+        os.dup2(log.fileno(), 1)
+        os.dup2(log.fileno(), 2)
+        with contextlib.redirect_stdout(sys.stderr):
+            yield lambda: captured["text"]
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in saved:
+            os.close(fd)
+        with contextlib.suppress(OSError):
+            log.seek(0)
+            captured["text"] = log.read(1 << 20).decode("utf-8", "replace")
+        log.close()
+
+
+_ERRNO = re.compile(r"\[Errno (\d+)\] ([^:'\n]+)")
+
+
+def one_line(text: str, tmp=None, path=None, limit: int = 240) -> str:
+    """The cause in a writer's error text (a Python traceback, Blender's report): its last
+    meaningful line, the temporary's name replaced by the destination's, printable, short."""
+    text = str(text)
+    if tmp is not None and path is not None:
+        text = text.replace(str(tmp), str(path)).replace(Path(tmp).name, Path(path).name)
+    m = None
+    for m in _ERRNO.finditer(text):
+        pass
+    if m is not None:
+        return os.strerror(int(m.group(1))).lower() if int(m.group(1)) else m.group(2).strip().lower()
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    lines = [ln for ln in lines if not ln.startswith(("File \"", "Traceback", "^", "~"))] or lines or [""]
+    line = lines[-1]
+    for prefix in ("Error: ", "RuntimeError: ", "Python: "):
+        while line.startswith(prefix):
+            line = line[len(prefix):]
+    line = "".join(ch if ch.isprintable() else "?" for ch in line)
+    return line if len(line) <= limit else line[:limit - 3] + "..."
+
+
+def _run_writer(what: str, path, tmp, call):
+    """Run one of Blender's writers with its console captured; errors become ExportError (one
+    line naming ``path``), an interrupt stays KeyboardInterrupt."""
+    with captured_console() as console:
+        try:
+            result = call()
+        except KeyboardInterrupt:
+            raise
+        except RuntimeError as exc:
+            failure = str(exc)
+        except OSError as exc:
+            failure = f"[Errno {exc.errno}] {exc.strerror}" if exc.errno else str(exc)
+        else:
+            failure = None
+    if failure is not None:
+        if "KeyboardInterrupt" in failure:
+            raise KeyboardInterrupt
+        raise ExportError(f"{path}: {what} failed: {one_line(failure + chr(10) + console(), tmp, path)}")
+    if 'FINISHED' not in result:
+        raise ExportError(f"{path}: {what} failed: {one_line(console(), tmp, path) or sorted(result)}")
+    return result
+
+
 @contextlib.contextmanager
 def atomic_target(path):
     """Yields a temporary path next to ``path``; on success moves it into place, on error deletes it."""
     path = Path(path).resolve()
     if not path.parent.is_dir():
         raise ExportError(f"{path}: folder {path.parent} does not exist")
-    with atomic_path(path) as tmp:
-        yield tmp
-        if not tmp.is_file() or tmp.stat().st_size == 0:
-            raise ExportError(f"{path}: the writer produced no data")
+    try:
+        with atomic_path(path) as tmp:
+            yield tmp
+            if not tmp.is_file() or tmp.stat().st_size == 0:
+                raise ExportError(f"{path}: the writer produced no data")
+    except OutputError as exc:
+        raise ExportError(str(exc)) from None
 
+
+def check_outputs(paths) -> None:
+    """Every output writable, before any work: ``ExportError`` naming the first that is not."""
+    for p in paths:
+        try:
+            check_writable(Path(p).resolve())
+        except OutputError as exc:
+            raise ExportError(str(exc)) from None
+
+
+# ----------------------------------------------------------------------------------------------
+# Placement
 
 @contextlib.contextmanager
 def _selected_only(obj):
@@ -51,73 +186,172 @@ def _selected_only(obj):
     try:
         yield
     finally:
-        obj.select_set(False)
+        if obj.name in view_layer.objects:
+            obj.select_set(False)
         for o in previous_selection:
             if o.name in view_layer.objects:
                 o.select_set(True)
         view_layer.objects.active = previous_active
 
 
-def _check_finished(result, path) -> None:
-    if 'FINISHED' not in result:
-        raise ExportError(f"{path}: Blender's exporter returned {sorted(result)}")
-
-
-def _write_bvh(arm_obj, tmp: Path, path, frame_start=None, frame_end=None) -> None:
-    if arm_obj is None or arm_obj.type != 'ARMATURE':
-        raise ExportError(f"{path}: BVH export needs an armature object")
-    _enable("io_anim_bvh")
+def _frame_range(frame_start=None, frame_end=None) -> tuple[int, int]:
     scene = bpy.context.scene
-    start = scene.frame_start if frame_start is None else frame_start
-    end = scene.frame_end if frame_end is None else frame_end
-    with _selected_only(arm_obj):
-        try:
-            result = bpy.ops.export_anim.bvh(
-                filepath=str(tmp), check_existing=False, frame_start=start, frame_end=end,
-                rotate_mode='NATIVE', root_transform_only=True)
-        except RuntimeError as exc:
-            raise ExportError(f"{path}: BVH export failed: {exc}") from exc
-    _check_finished(result, path)
+    return (scene.frame_start if frame_start is None else int(frame_start),
+            scene.frame_end if frame_end is None else int(frame_end))
 
 
-def _write_fbx(arm_obj, tmp: Path, path, extra_objects=()) -> None:
+def origin_shift(arm_obj, frame: int) -> Matrix:
+    """World translation putting the pelvis's floor point at ``frame`` on the world origin (the
+    floor stays at z = 0)."""
+    scene = bpy.context.scene
+    current = scene.frame_current
+    scene.frame_set(frame)
+    root = arm_obj.pose.bones.get(joints.ROOT_BONE) or (arm_obj.pose.bones[0] if arm_obj.pose.bones else None)
+    head = arm_obj.matrix_world @ root.head if root is not None else arm_obj.matrix_world.translation
+    scene.frame_set(current)
+    return Matrix.Translation((-head.x, -head.y, 0.0))
+
+
+def _bvh_axes() -> Matrix:
+    """Blender world (Z up, -Y forward) -> BVH (Y up, +Z toward the viewer): the inverse of what
+    Blender's BVH importer applies at its defaults (forward -Z, up Y)."""
+    from bpy_extras.io_utils import axis_conversion
+    return axis_conversion(from_forward='Y', from_up='Z', to_forward='-Z', to_up='Y').to_4x4()
+
+
+@contextlib.contextmanager
+def _turned_copy(arm_obj, matrix: Matrix):
+    """A temporary copy of ``arm_obj`` (same action, same pose channels) whose armature-space
+    rest pose is ``matrix @ matrix_world`` of the original's; removed afterwards."""
+    data = arm_obj.data.copy()
+    copy = arm_obj.copy()
+    copy.data = data
+    bpy.context.scene.collection.objects.link(copy)
+    try:
+        data.transform(matrix @ arm_obj.matrix_world)
+        copy.matrix_world = Matrix.Identity(4)
+        if arm_obj.animation_data is not None:
+            if copy.animation_data is None:
+                copy.animation_data_create()
+            copy.animation_data.action = arm_obj.animation_data.action
+            if hasattr(arm_obj.animation_data, "action_slot") and arm_obj.animation_data.action_slot is not None:
+                copy.animation_data.action_slot = arm_obj.animation_data.action_slot
+        for pb in arm_obj.pose.bones:
+            copy.pose.bones[pb.name].rotation_mode = pb.rotation_mode
+        yield copy
+    finally:
+        bpy.data.objects.remove(copy, do_unlink=True)
+        bpy.data.armatures.remove(data, do_unlink=True)
+
+
+@contextlib.contextmanager
+def _moved(objects, matrix: Matrix):
+    """``matrix @ matrix_world`` on each of ``objects`` (parents only: children follow) for the
+    duration."""
+    objects = [o for o in objects if o is not None]
+    tops = [o for o in objects if o.parent not in objects]
+    saved = [(o, o.matrix_world.copy()) for o in tops]
+    try:
+        for o, m in saved:
+            o.matrix_world = matrix @ m
+        bpy.context.view_layer.update()
+        yield
+    finally:
+        for o, m in saved:
+            o.matrix_world = m
+        bpy.context.view_layer.update()
+
+
+@contextlib.contextmanager
+def _single_take(arm_obj):
+    """The armature's action as the only unmuted NLA strip, so Blender's FBX writer exports it as
+    one take keyed from time 0 at its first frame. (Its "scene" take, used when neither all
+    actions nor NLA strips are exported, keys from frame 0: the first frame lands at 1/fps and
+    every importer reads the take one frame late.)"""
+    ad = arm_obj.animation_data
+    if ad is None or ad.action is None:
+        yield
+        return
+    action = ad.action
+    slot = getattr(ad, "action_slot", None)
+    muted = [(t, t.mute) for t in ad.nla_tracks]
+    for t, _ in muted:
+        t.mute = True
+    track = ad.nla_tracks.new()
+    try:
+        start = int(round(bpy.context.scene.frame_start))
+        strip = track.strips.new(action.name, start, action)
+        if slot is not None and hasattr(strip, "action_slot"):
+            strip.action_slot = slot
+        yield
+    finally:
+        ad.nla_tracks.remove(track)
+        for t, m in muted:
+            t.mute = m
+        if ad.action is None:
+            ad.action = action
+        if slot is not None and getattr(ad, "action_slot", None) != slot:
+            ad.action_slot = slot
+
+
+# ----------------------------------------------------------------------------------------------
+# Writers
+
+def _check_armature(arm_obj, path, what: str) -> None:
     if arm_obj is None or arm_obj.type != 'ARMATURE':
-        raise ExportError(f"{path}: FBX export needs an armature object")
+        raise ExportError(f"{path}: {what} export needs an armature object")
+
+
+def _write_bvh(arm_obj, tmp: Path, path, frame_start=None, frame_end=None, unit: str = "cm",
+               keep_capture_space: bool = False) -> None:
+    _check_armature(arm_obj, path, "BVH")
+    if unit not in BVH_UNITS:
+        raise ExportError(f"{path}: BVH unit must be one of {', '.join(BVH_UNITS)}, got {unit!r}")
+    _enable("io_anim_bvh")
+    start, end = _frame_range(frame_start, frame_end)
+    shift = Matrix.Identity(4) if keep_capture_space else origin_shift(arm_obj, start)
+    with _turned_copy(arm_obj, _bvh_axes() @ shift) as copy, _selected_only(copy):
+        _run_writer("BVH export", path, tmp, lambda: bpy.ops.export_anim.bvh(
+            filepath=str(tmp), check_existing=False, frame_start=start, frame_end=end,
+            global_scale=BVH_UNITS[unit], rotate_mode='NATIVE', root_transform_only=True))
+
+
+def _write_fbx(arm_obj, tmp: Path, path, extra_objects=(), preset: str = "blender",
+               keep_capture_space: bool = False) -> None:
+    _check_armature(arm_obj, path, "FBX")
+    if preset not in FBX_PRESETS:
+        raise ExportError(f"{path}: FBX preset must be one of {', '.join(FBX_PRESETS)}, got {preset!r}")
     _enable("io_scene_fbx")
-    with _selected_only(arm_obj):
+    start, _ = _frame_range()
+    shift = Matrix.Identity(4) if keep_capture_space else origin_shift(arm_obj, start)
+    with _selected_only(arm_obj), _moved([arm_obj, *extra_objects], shift), _single_take(arm_obj):
         for o in extra_objects:
             o.select_set(True)
-        try:
-            result = bpy.ops.export_scene.fbx(
-                filepath=str(tmp), check_existing=False, use_selection=True,
-                object_types={'ARMATURE', 'MESH'}, add_leaf_bones=False, bake_anim=True,
-                bake_anim_use_all_actions=False, bake_anim_use_nla_strips=False,
-                bake_anim_simplify_factor=0.0, primary_bone_axis='Y', secondary_bone_axis='X')
-        except RuntimeError as exc:
-            raise ExportError(f"{path}: FBX export failed: {exc}") from exc
-    _check_finished(result, path)
+        _run_writer("FBX export", path, tmp, lambda: bpy.ops.export_scene.fbx(
+            filepath=str(tmp), check_existing=False, use_selection=True,
+            object_types={'ARMATURE', 'MESH'}, add_leaf_bones=False, bake_anim=True,
+            bake_anim_use_all_actions=False, bake_anim_use_nla_strips=True,
+            bake_anim_force_startend_keying=True, bake_anim_simplify_factor=0.0,
+            primary_bone_axis='Y', secondary_bone_axis='X', **FBX_PRESETS[preset]))
 
 
 def _write_blend(tmp: Path, path) -> None:
-    try:
-        result = bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False,
-                                             compress=False)
-    except RuntimeError as exc:
-        raise ExportError(f"{path}: saving the .blend failed: {exc}") from exc
-    _check_finished(result, path)
+    _run_writer("saving the .blend", path, tmp, lambda: bpy.ops.wm.save_as_mainfile(
+        filepath=str(tmp), copy=True, check_existing=False, compress=False))
 
 
-def export_bvh(arm_obj, path, frame_start: int | None = None, frame_end: int | None = None) -> Path:
+def export_bvh(arm_obj, path, frame_start: int | None = None, frame_end: int | None = None,
+               unit: str = "cm", keep_capture_space: bool = False) -> Path:
     """BVH of the armature's animation over the scene range (or the given one); returns the path."""
     with atomic_target(path) as tmp:
-        _write_bvh(arm_obj, tmp, path, frame_start, frame_end)
+        _write_bvh(arm_obj, tmp, path, frame_start, frame_end, unit, keep_capture_space)
     return Path(path)
 
 
-def export_fbx(arm_obj, path, extra_objects=()) -> Path:
+def export_fbx(arm_obj, path, extra_objects=(), preset: str = "blender", keep_capture_space: bool = False) -> Path:
     """FBX of the armature (and e.g. a skinned mesh in ``extra_objects``) with its baked animation."""
     with atomic_target(path) as tmp:
-        _write_fbx(arm_obj, tmp, path, extra_objects)
+        _write_fbx(arm_obj, tmp, path, extra_objects, preset, keep_capture_space)
     return Path(path)
 
 
@@ -128,7 +362,8 @@ def save_blend(path) -> Path:
     return Path(path)
 
 
-def export_all(arm_obj, outputs: dict, extra_objects=(), progress=None) -> dict:
+def export_all(arm_obj, outputs: dict, extra_objects=(), progress=None, bvh_unit: str = "cm",
+               fbx_preset: str = "blender", keep_capture_space: bool = False) -> dict:
     """Write every requested output ({'bvh'|'fbx'|'blend': path}) as one all-or-nothing step.
 
     All files are written to temporaries first and moved into place only when every writer
@@ -138,17 +373,16 @@ def export_all(arm_obj, outputs: dict, extra_objects=(), progress=None) -> dict:
     for kind, path in targets.items():
         if kind not in ("bvh", "fbx", "blend"):
             raise ExportError(f"{path}: unknown output kind {kind!r}")
-        if not path.parent.is_dir():
-            raise ExportError(f"{path}: folder {path.parent} does not exist")
+    check_outputs(targets.values())
     # Every writer fills its own temporary; they are renamed into place only once all succeeded
     # (the stack unwinds them together: an error deletes every temporary).
     with contextlib.ExitStack() as stack:
         for i, (kind, path) in enumerate(targets.items()):
             tmp = stack.enter_context(atomic_target(path))
             if kind == "bvh":
-                _write_bvh(arm_obj, tmp, path)
+                _write_bvh(arm_obj, tmp, path, unit=bvh_unit, keep_capture_space=keep_capture_space)
             elif kind == "fbx":
-                _write_fbx(arm_obj, tmp, path, extra_objects)
+                _write_fbx(arm_obj, tmp, path, extra_objects, fbx_preset, keep_capture_space)
             else:
                 _write_blend(tmp, path)
             if progress is not None:

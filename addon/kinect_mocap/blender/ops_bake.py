@@ -3,7 +3,7 @@
 from pathlib import Path
 
 import bpy
-from bpy.props import EnumProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..core import pipeline
@@ -58,6 +58,20 @@ def processed_take(context, progress=None) -> pipeline.ProcessedTake:
     return _processed[key]
 
 
+def _fail(operator, context, exc) -> set:
+    """Report an error and show it as the status, so the panel never shows a stale success."""
+    message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    settings_of(context).status = f"Error: {message}"
+    operator.report({'ERROR'}, message)
+    return {'CANCELLED'}
+
+
+def frame_plan(context, time_s, rate):
+    """The scene frames the bake makes (core/timing.py's rule), at the panel's FPS or the take's."""
+    from ..core import timing
+    return timing.plan_frames(time_s, settings_of(context).fps or rate)
+
+
 def _target_armature(context):
     from .armature import is_capture_armature
     arm = settings_of(context).armature
@@ -73,17 +87,23 @@ class KINECT_MOCAP_OT_load_take(bpy.types.Operator, ImportHelper):
     filter_glob: StringProperty(default="*.kmt;*.csv;*.txt;*.json", options={'HIDDEN'})
 
     def execute(self, context):
+        from ..core import timing
         s = settings_of(context)
-        try:
-            track = pipeline.load_input(self.filepath, user_id=None if s.user_id < 0 else s.user_id)
-        except pipeline.PipelineInputError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        # The chosen file becomes the take even when it fails to load: Bake then reports its error
+        # rather than silently baking the take loaded before.
         s.take_path = self.filepath
         s.source = 'FILE'
+        try:
+            track = pipeline.load_input(self.filepath, user_id=None if s.user_id < 0 else s.user_id)
+            plan = frame_plan(context, track.time_s, timing.take_rate(track.time_s, track.meta.get("nominal_fps")))
+        except (pipeline.PipelineInputError, ValueError, OSError) as exc:
+            return _fail(self, context, exc)
         seen = int(track.valid.any(axis=1).sum())
-        s.status = (f"{Path(self.filepath).name}: {len(track)} frames at {track.frame_rate:.1f} Hz, "
-                    f"{seen} with a skeleton")
+        s.status = f"{Path(self.filepath).name}: {plan.describe()}, {seen} samples with a skeleton"
+        missing = track.meta.get("missing")
+        if missing:
+            s.status += f". Warning: {missing}"
+            self.report({'WARNING'}, missing)
         self.report({'INFO'}, s.status)
         return {'FINISHED'}
 
@@ -101,13 +121,13 @@ class KINECT_MOCAP_OT_build_armature(bpy.types.Operator):
             result = processed_take(context, progress)
             obj = build_armature(result.fit, name="KinectMocap")
         except (pipeline.PipelineInputError, ValueError, OSError) as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            return _fail(self, context, exc)
         finally:
             progress.end()
         settings_of(context).armature = obj
-        self.report({'INFO'}, f"Built {obj.name}: {len(obj.data.bones)} bones fitted to "
-                              f"{Path(settings_of(context).take_path).name}")
+        settings_of(context).status = (f"Built {obj.name}: {len(obj.data.bones)} bones fitted to "
+                                       f"{Path(settings_of(context).take_path).name}")
+        self.report({'INFO'}, settings_of(context).status)
         return {'FINISHED'}
 
 
@@ -119,7 +139,8 @@ class KINECT_MOCAP_OT_bake(bpy.types.Operator):
 
     def execute(self, context):
         from .armature import build_armature
-        from .bake import bake_motion, key_frames
+        from ..core import timing
+        from .bake import bake_motion
         s = settings_of(context)
         progress = _Progress(context)
         try:
@@ -134,18 +155,17 @@ class KINECT_MOCAP_OT_bake(bpy.types.Operator):
                 from .armature import rest_pose
                 heads, frames = rest_pose(obj)
                 motion = pipeline.retarget_motion(result.fit, result.motion, heads, frames)
-            fps = s.fps or result.fps
-            action = bake_motion(obj, motion, fps, frame_start=context.scene.frame_start,
-                                 frame_numbers=key_frames(result.time_s, fps, context.scene.frame_start),
+            plan = frame_plan(context, result.time_s, result.fps)
+            motion = timing.resample_motion(motion, result.time_s, plan)
+            action = bake_motion(obj, motion, plan.fps, frame_start=context.scene.frame_start,
                                  action_name=f"{Path(s.take_path).stem}_{result.filter_name}",
                                  progress=lambda f: progress("bake", f))
         except (pipeline.PipelineInputError, ValueError, OSError) as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            return _fail(self, context, exc)
         finally:
             progress.end()
         s.armature = obj
-        s.status = f"Baked {len(result.motion.local_quats)} frames into {action.name}"
+        s.status = f"Baked {plan.describe()} into {action.name}"
         self.report({'INFO'}, s.status)
         return {'FINISHED'}
 
@@ -160,6 +180,15 @@ class KINECT_MOCAP_OT_export(bpy.types.Operator, ExportHelper):
     format: EnumProperty(name="Format", items=(('BVH', "BVH", "Biovision hierarchy"),
                                                ('FBX', "FBX", "Autodesk FBX")), default='BVH')
     filter_glob: StringProperty(default="*.bvh;*.fbx", options={'HIDDEN'})
+    bvh_unit: EnumProperty(name="BVH Unit", items=(('cm', "Centimetres", "BVH lengths in cm (the usual BVH unit)"),
+                                                   ('m', "Metres", "BVH lengths in metres")), default='cm')
+    fbx_preset: EnumProperty(name="FBX Axes", items=(
+        ('blender', "Blender", "-Z forward, Y up, Blender's exporter defaults"),
+        ('unity', "Unity", "-Z forward, Y up, scale applied, axis change baked into the data"),
+        ('unreal', "Unreal", "-Y forward, Z up, centimetres")), default='blender')
+    keep_capture_space: BoolProperty(name="Keep Capture Space", default=False,
+                                     description="Keep the performer where the camera saw them (default: on "
+                                                 "the floor at the origin on the first frame)")
 
     def invoke(self, context, event):
         self.filename_ext = ".fbx" if self.format == 'FBX' else ".bvh"
@@ -173,19 +202,18 @@ class KINECT_MOCAP_OT_export(bpy.types.Operator, ExportHelper):
         from . import export
         obj = _target_armature(context)
         if obj is None:
-            self.report({'ERROR'}, "No capture armature: build or pick one in the panel first")
-            return {'CANCELLED'}
+            return _fail(self, context, "No capture armature: build or pick one in the panel first")
         path = Path(bpy.path.abspath(self.filepath))
         path = path.with_suffix(".fbx" if self.format == 'FBX' else ".bvh")
         try:
             if self.format == 'FBX':
-                export.export_fbx(obj, path)
+                export.export_fbx(obj, path, preset=self.fbx_preset, keep_capture_space=self.keep_capture_space)
             else:
-                export.export_bvh(obj, path)
+                export.export_bvh(obj, path, unit=self.bvh_unit, keep_capture_space=self.keep_capture_space)
         except export.ExportError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            return _fail(self, context, exc)
         settings_of(context).export_path = str(path)
+        settings_of(context).status = f"Wrote {path}"
         self.report({'INFO'}, f"Wrote {path}")
         return {'FINISHED'}
 

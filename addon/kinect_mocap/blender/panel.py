@@ -37,7 +37,7 @@ class KINECT_MOCAP_PT_main(_Base, bpy.types.Panel):
         col.prop(s, "user_id")
         col.prop(s, "mirrored")
         if s.status:
-            layout.label(text=s.status, icon='INFO')
+            layout.label(text=s.status, icon='ERROR' if s.status.startswith("Error") else 'INFO')
 
 
 class KINECT_MOCAP_PT_capture(_Base, bpy.types.Panel):

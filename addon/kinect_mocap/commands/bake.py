@@ -2,13 +2,12 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import sys
 import time
 from pathlib import Path
 
 from ..cli import UserError
+from ..core.atomic import OutputError, check_writable
 
 HELP = "bake a take or skeleton file onto a fitted armature and export BVH / FBX / .blend"
 
@@ -83,6 +82,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fps", type=float, default=None, metavar="N",
                         help="scene frame rate for the action and exports (default: the take's own rate)")
     parser.add_argument("--name", default="KinectMocap", help="armature object name (default KinectMocap)")
+    parser.add_argument("--bvh-unit", choices=("cm", "m"), default="cm",
+                        help="BVH length unit (default cm; the BVH is Y up, facing +Z)")
+    parser.add_argument("--fbx-preset", choices=("blender", "unity", "unreal"), default="blender",
+                        help="FBX axes and units: blender (-Z forward, Y up, Blender's defaults), unity "
+                             "(-Z forward, Y up, scale applied, axis change baked into the data), unreal "
+                             "(-Y forward, Z up, centimetres). Default blender")
+    parser.add_argument("--keep-capture-space", action="store_true",
+                        help="keep the performer where the camera saw them in the exports (default: on the "
+                             "floor at the origin on the first frame)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress display")
 
 
@@ -101,12 +109,35 @@ def _output_paths(args, input_path: Path) -> dict[str, Path]:
             raise UserError(f"--{kind} {value}: is a folder")
         if input_path.exists() and path == input_path.resolve():
             raise UserError(f"--{kind} {value}: would overwrite the input")
+        try:
+            check_writable(path)   # before any work: nothing is computed for an output that cannot be written
+        except OutputError as exc:
+            raise UserError(f"--{kind} {exc}") from None
         outputs[kind] = path
     return outputs
 
 
+def _interrupt_on_sigterm() -> None:
+    """SIGTERM ends the command like Ctrl-C: temporaries removed, one line, exit 130."""
+    import signal
+
+    def raise_interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        signal.signal(signal.SIGTERM, raise_interrupt)
+    except ValueError:   # not the main thread (called as a library): leave signals alone
+        pass
+
+
+def warn(message: str) -> None:
+    """A warning is shown even with -q: the user must hear that a take is incomplete."""
+    print(f"kinect-mocap bake: warning: {message}", file=sys.stderr, flush=True)
+
+
 def run(args) -> int:
-    from ..core import pipeline
+    from ..core import pipeline, timing
+    _interrupt_on_sigterm()
 
     input_path = Path(args.input).expanduser()
     outputs = _output_paths(args, input_path)
@@ -120,6 +151,9 @@ def run(args) -> int:
     except pipeline.PipelineInputError as exc:
         raise UserError(str(exc)) from None
     progress("load", 1.0)
+    missing = track.meta.get("missing")
+    if missing:
+        warn(f"{input_path}: {missing}")
     try:
         processed = pipeline.process_track(track, filter_name=args.filter, limits=not args.no_limits,
                                            progress=progress)
@@ -129,18 +163,26 @@ def run(args) -> int:
     import bpy
     from ..blender import bake, export
 
+    rate = args.fps or processed.fps
+    try:
+        plan = timing.plan_frames(processed.time_s, rate)
+    except timing.TimingError as exc:
+        raise UserError(f"{input_path}: {exc}") from None
     bpy.ops.wm.read_factory_settings(use_empty=True)
     progress("armature", 0.0)
-    arm_obj, _action = bake.build_and_bake(processed, name=args.name, fps=args.fps,
+    arm_obj, _action = bake.build_and_bake(processed, name=args.name, fps=rate,
                                            progress=lambda f: progress("bake", f))
     progress("export", 0.0)
     try:
-        # Blender's exporters print their own chatter; stdout is kept for the list of outputs.
-        with contextlib.redirect_stdout(sys.stderr if not args.quiet else io.StringIO()):
-            written = export.export_all(arm_obj, outputs, progress=lambda f: progress("export", f))
+        # Blender's exporters' chatter is captured by export; stdout is kept for the list of outputs.
+        written = export.export_all(arm_obj, outputs, progress=lambda f: progress("export", f),
+                                    bvh_unit=args.bvh_unit, fbx_preset=args.fbx_preset,
+                                    keep_capture_space=args.keep_capture_space)
     except export.ExportError as exc:
         raise UserError(str(exc)) from None
     progress.done()
+    if not args.quiet:
+        print(f"kinect-mocap bake: baked {plan.describe()}", file=sys.stderr)
     for kind, path in written.items():
         print(f"{kind}: {path}")
     return 0

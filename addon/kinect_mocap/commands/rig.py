@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from ..cli import UserError
-from ..core.atomic import atomic_open, atomic_path
+from ..core.atomic import OutputError, atomic_path, check_writable
 
 HELP = "auto-rig a character (OBJ, glTF/GLB, FBX, .blend) and save it as a .blend"
 
@@ -73,27 +73,25 @@ def _check_paths(args) -> tuple[Path, Path, Path | None]:
         report = Path(args.report).expanduser().resolve()
         if not report.parent.is_dir():
             raise UserError(f"--report {args.report}: folder {report.parent} does not exist")
+        if report == out:
+            raise UserError(f"--report {args.report}: is the --out file")
+    # Every output checked writable before any work, so nothing is written partially.
+    for flag, path in (("--out", out), ("--report", report)):
+        if path is not None:
+            try:
+                check_writable(path)
+            except OutputError as exc:
+                raise UserError(f"{flag} {exc}") from None
     return src, out, report
 
 
-@contextlib.contextmanager
-def _quiet_stdout():
-    """Blender's importers print from C straight to file descriptor 1; stdout stays for results."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        os.dup2(2, 1)
-        with contextlib.redirect_stdout(sys.stderr):
-            yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
-
-
 def _import(bpy, src: Path) -> None:
+    from ..blender.export import captured_console, one_line
     kind = IMPORTERS[src.suffix.lower()]
-    with _quiet_stdout():
+    failure = None
+    # Blender's importers print progress, tracebacks and on garbage input bytes of the file to
+    # both descriptors: captured, so a bad file gives one line.
+    with captured_console() as console:
         try:
             if kind == "blend":
                 bpy.ops.wm.open_mainfile(filepath=str(src))
@@ -107,8 +105,15 @@ def _import(bpy, src: Path) -> None:
                 import addon_utils
                 addon_utils.enable("io_scene_fbx", default_set=False)
                 bpy.ops.import_scene.fbx(filepath=str(src))
-        except RuntimeError as exc:
-            raise UserError(f"{src}: Blender could not import it: {str(exc).strip()}") from None
+        except KeyboardInterrupt:
+            raise
+        except (RuntimeError, OSError, ValueError) as exc:
+            failure = str(exc)
+    if failure is not None:
+        if "KeyboardInterrupt" in failure:
+            raise KeyboardInterrupt
+        raise UserError(f"{src}: Blender could not import it as {kind.upper()}: "
+                        f"{one_line(failure + chr(10) + console())}")
 
 
 def _character_meshes(bpy) -> list:
@@ -121,9 +126,21 @@ def _character_meshes(bpy) -> list:
             and not o.hide_get() and not o.hide_viewport]
 
 
-def _save_atomically(bpy, out: Path) -> None:
-    with atomic_path(out) as tmp, _quiet_stdout():
-        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=False)
+def _save_outputs(out: Path, report_path: Path | None, figures: dict) -> None:
+    """The .blend and the report as one step: both written to temporaries, renamed together."""
+    from ..blender import export
+    try:
+        with contextlib.ExitStack() as stack:
+            tmp = stack.enter_context(export.atomic_target(out))
+            export._write_blend(tmp, out)
+            if report_path is not None:
+                figures["total_seconds"] = time.perf_counter() - figures.pop("_t0")
+                report_tmp = stack.enter_context(atomic_path(report_path))
+                report_tmp.write_text(json.dumps(figures, indent=1, default=float))
+    except export.ExportError as exc:
+        raise UserError(str(exc)) from None
+    except OutputError as exc:
+        raise UserError(f"--report {exc}") from None
 
 
 def run(args) -> int:
@@ -175,12 +192,10 @@ def run(args) -> int:
         raise UserError(f"{src}: {exc}") from None
 
     progress(0.99, f"save: {out.name}")
-    _save_atomically(bpy, out)
-    figures["total_seconds"] = time.perf_counter() - t0
-    if report_path is not None:
-        with atomic_open(report_path, "w") as fh:
-            fh.write(json.dumps(figures, indent=1, default=float))
-    progress(1.0, f"done in {figures['total_seconds']:.1f} s")
+    figures["_t0"] = t0
+    _save_outputs(out, report_path, figures)
+    figures.pop("_t0", None)
+    progress(1.0, f"done in {time.perf_counter() - t0:.1f} s")
     print(f"blend: {out}")
     if report_path is not None:
         print(f"report: {report_path}")

@@ -108,9 +108,8 @@ class FramePlan:
 
     def describe(self) -> str:
         """The one wording for every place that prints the count."""
-        kept = "" if self.exact_samples == self.n_samples else f", {self.exact_samples} on whole frames"
         return (f"{self.n_frames} frames at {self.fps:g} fps ({self.n_samples} samples over "
-                f"{self.duration_s:.2f} s{kept})")
+                f"{self.duration_s:.2f} s)")
 
 
 def plan_frames(time_s, fps: float) -> FramePlan:

@@ -115,7 +115,7 @@ def _setup_render(scene, arm_obj, frame: int, character=None):
     return body
 
 
-def rig_character(context, processed, path: Path, key_frames):
+def rig_character(context, processed, path: Path, plan):
     """Import the character, auto-rig it (Pinocchio embedding + heat skinning, ``ops_rig``), and
     drive it with the take through ``pipeline.retarget_motion``. Returns (mesh, armature), or
     raises with the reason (the demo then renders the skeleton alone and says why)."""
@@ -123,7 +123,7 @@ def rig_character(context, processed, path: Path, key_frames):
 
     from .blender import bake, ops_rig
     from .blender.armature import rest_pose
-    from .core import pipeline
+    from .core import pipeline, timing
 
     before = set(bpy.data.objects)
     result = bpy.ops.wm.obj_import(filepath=str(path), forward_axis='NEGATIVE_Z', up_axis='Y')
@@ -140,8 +140,9 @@ def rig_character(context, processed, path: Path, key_frames):
     rig.name = "CharacterRig"
     heads, frames = rest_pose(rig)
     moved = pipeline.retarget_motion(processed.fit, processed.motion, heads, frames)
-    bake.bake_motion(rig, moved, bpy.context.scene.render.fps / bpy.context.scene.render.fps_base,
-                     frame_numbers=key_frames, action_name="Character_mocap", set_scene=False)
+    moved = timing.resample_motion(moved, processed.time_s, plan)   # the same frames as the skeleton's
+    bake.bake_motion(rig, moved, plan.fps, frame_start=bpy.context.scene.frame_start,
+                     action_name="Character_mocap", set_scene=False)
     rig.location.x += CHARACTER_OFFSET_M
     mesh.color = (0.55, 0.75, 0.95, 1.0)
     return mesh, rig
@@ -171,7 +172,9 @@ def main(argv=None) -> int:
     except pipeline.PipelineInputError as exc:
         print(f"demo: error: {exc}", file=sys.stderr)
         return 2
-    _stage(f"{len(track)} frames at {processed.fps:.1f} Hz, filter {processed.filter_name}")
+    from .core import timing
+    plan = timing.plan_frames(processed.time_s, processed.fps)
+    _stage(f"{plan.describe()}, filter {processed.filter_name}")
 
     import bpy
 
@@ -179,15 +182,14 @@ def main(argv=None) -> int:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     arm_obj, action = bake.build_and_bake(processed, name="KinectMocap")
-    _stage(f"baked {len(processed.motion.local_quats)} frames into action {action.name}")
+    _stage(f"baked {plan.describe()} into action {action.name}")
 
     frame = int(round(scene.frame_start + args.frame * (scene.frame_end - scene.frame_start)))
     character = None
     if not args.no_character:
         try:
-            frames = bake.key_frames(processed.time_s, processed.fps, scene.frame_start)
             with contextlib.redirect_stdout(sys.stderr):
-                character = rig_character(bpy.context, processed, Path(args.character), frames)
+                character = rig_character(bpy.context, processed, Path(args.character), plan)
             _stage(f"auto-rigged {Path(args.character).name} and drove it with the take")
         except Exception as exc:  # the skeleton demo stands on its own; say why the character is missing
             _stage(f"character skipped: {type(exc).__name__}: {exc}")

@@ -90,8 +90,13 @@ def set_scene_timing(scene, fps: float, frame_start: int, frame_end: int) -> Non
     if abs(fps - round(fps)) < 1e-3 * fps:
         fps = float(round(fps))  # 29.9997 Hz from rounded frame times is 30 Hz
     rounded = max(1, int(round(fps)))
+    base = rounded / fps if fps > 0 else 1.0
+    for k in (2, 4) if fps != rounded else ():   # 7.5 = 15 / 2 exactly, not 8 / 1.0666667 (7.4999996)
+        if abs(fps * k - round(fps * k)) < 1e-9:
+            rounded, base = int(round(fps * k)), float(k)
+            break
     scene.render.fps = rounded
-    scene.render.fps_base = rounded / fps if fps > 0 else 1.0
+    scene.render.fps_base = base
     scene.frame_start = frame_start
     scene.frame_end = max(frame_start, frame_end)
     scene.frame_set(frame_start)

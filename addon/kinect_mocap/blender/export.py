@@ -39,18 +39,19 @@ BVH_UNITS = {"cm": 100.0, "m": 1.0}
 # Options of Blender's FBX exporter per target. Every preset writes one take from time 0, no leaf
 # bones, bones along +Y (Blender's own convention, which every importer below reads back).
 FBX_PRESETS = {
-    # Blender's defaults: -Z forward, Y up, the scene's unit scale (1 Blender unit = 1 m -> the
-    # FBX's unit factor 100, cm); a Blender import at its defaults gives back the scene exactly.
+    # Blender's defaults: -Z forward, Y up; lengths in centimetres (the file's UnitScaleFactor 1,
+    # FBX's default unit). A Blender import at its defaults gives the scene back exactly.
     "blender": dict(axis_forward='-Z', axis_up='Y', apply_unit_scale=True, apply_scale_options='FBX_SCALE_NONE',
                     bake_space_transform=False),
-    # Unity: Y up, -Z forward as Unity's importer expects, the scale applied to the whole file
-    # (FBX_SCALE_ALL, unit factor 1: Unity's "Convert Units" reads 1 unit = 1 m) and the axis
-    # change baked into the data (bake_space_transform), so the root has no -90 degree X rotation.
+    # Unity: Y up, -Z forward as Unity's importer expects; the scale applied to the whole file
+    # (FBX_SCALE_ALL: UnitScaleFactor 100, one unit = 1 m, so Unity's "Convert Units" imports the
+    # armature at scale 1, not 0.01) and the axis change baked into the data (bake_space_transform),
+    # so the root carries no -90 degree X rotation.
     "unity": dict(axis_forward='-Z', axis_up='Y', apply_unit_scale=True, apply_scale_options='FBX_SCALE_ALL',
                   bake_space_transform=True),
-    # Unreal: Z up, -Y forward (Unreal's own Z-up axes: the performer faces -Y as in Blender, so no
-    # axis change at all) and centimetres (FBX_SCALE_NONE with Blender's metre scene gives the unit
-    # factor 100 Unreal's importer reads as cm).
+    # Unreal: Z up and -Y forward, Blender's own axes, which are Unreal's Z-up frame with the
+    # performer facing -Y (the file's UpAxis Z, FrontAxis Y), in centimetres (UnitScaleFactor 1),
+    # Unreal's unit: imported at scale 1 with no axis conversion.
     "unreal": dict(axis_forward='-Y', axis_up='Z', apply_unit_scale=True, apply_scale_options='FBX_SCALE_NONE',
                    bake_space_transform=False),
 }
@@ -314,6 +315,26 @@ def _write_bvh(arm_obj, tmp: Path, path, frame_start=None, frame_end=None, unit:
         _run_writer("BVH export", path, tmp, lambda: bpy.ops.export_anim.bvh(
             filepath=str(tmp), check_existing=False, frame_start=start, frame_end=end,
             global_scale=BVH_UNITS[unit], rotate_mode='NATIVE', root_transform_only=True))
+    _precise_frame_time(tmp)
+
+
+def _precise_frame_time(tmp: Path) -> None:
+    """Blender writes the frame time with 6 decimals (0.033333 s is 30.0003 fps: 36 ms of drift an
+    hour); the exact period of the scene rate is written instead."""
+    render = bpy.context.scene.render
+    period = render.fps_base / render.fps
+    with open(tmp, "r+b") as fh:
+        head = fh.read(1 << 16)
+        at = head.find(b"\nFrame Time:")
+        if at < 0:
+            return
+        end = head.find(b"\n", at + 1)
+        rest_at = end if end >= 0 else len(head)
+        fh.seek(rest_at)
+        rest = fh.read()
+        fh.seek(at)
+        fh.write(f"\nFrame Time: {period:.10f}".encode() + rest)
+        fh.truncate()
 
 
 def _write_fbx(arm_obj, tmp: Path, path, extra_objects=(), preset: str = "blender",

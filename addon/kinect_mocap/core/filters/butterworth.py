@@ -42,6 +42,22 @@ def sampling_step(t: np.ndarray) -> tuple[float, bool]:
     return base, bool(np.all(np.abs(dt - base) <= 0.5 * base))
 
 
+# The highest cut-off a take's own rate allows, as a share of its Nyquist frequency (half its
+# median sample rate): a 6 Hz cut-off on a 7.5 Hz take (Nyquist 3.75 Hz) becomes 3 Hz.
+NYQUIST_SHARE = 0.8
+
+
+def effective_cutoff(t: np.ndarray, cutoff_hz: float) -> float:
+    """``cutoff_hz`` lowered to NYQUIST_SHARE of the take's Nyquist frequency when above it. The
+    take's rate is its median sample rate, not the finer grid it may be filtered on: content above
+    half the rate the samples arrive at is not in the data."""
+    dt = np.diff(np.asarray(t, float))
+    dt = dt[dt > 0]
+    if not len(dt):
+        return float(cutoff_hz)
+    return float(min(cutoff_hz, NYQUIST_SHARE * 0.5 / float(np.median(dt))))
+
+
 def _filtfilt_span(b, a, span: np.ndarray) -> np.ndarray:
     from scipy.signal import filtfilt
 
@@ -60,6 +76,7 @@ def zero_phase_lowpass(t: np.ndarray, values: np.ndarray, seen: np.ndarray, cuto
 
     step, regular = sampling_step(t)
     nyquist = 0.5 / step
+    cutoff_hz = effective_cutoff(t, cutoff_hz)
     if cutoff_hz >= nyquist:          # nothing to remove below Nyquist: pass through
         out = fill_gaps(t, values, seen) if keep_bridged else np.full_like(values, np.nan)
         out[seen] = values[seen]

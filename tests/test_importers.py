@@ -314,3 +314,113 @@ def test_msrc12_zero_row_mid_recording_is_a_frame_without_a_user(tmp_path):
     track = take.to_track()
     assert np.isnan(track.positions_mm[k]).all() and (track.confidence[k] == 0).all()
     assert track.valid[k - 1].all() and track.valid[k + 1].all()
+
+
+# ----------------------------------------------------------------------------------------------
+# Issue 11: bad input is one clear line, bounded by what the data means
+
+from kinect_mocap.core import pipeline, timing  # noqa: E402
+
+
+def _utkinect_text(indices) -> str:
+    rng = np.random.default_rng(1)
+    rows = []
+    for k in indices:
+        joints = rng.normal(size=60) * 0.2 + 1.0
+        rows.append(" ".join([f"{k:.0f}"] + [f"{v:.5f}" for v in joints]))
+    return "\n".join(rows) + "\n"
+
+
+def test_a_huge_utkinect_frame_index_is_refused_without_allocating_for_it(tmp_path):
+    import tracemalloc
+    path = tmp_path / "joints_s01_e01.txt"
+    path.write_text(_utkinect_text([36, 40, 44, 48, 1e9]))
+    tracemalloc.start()
+    with pytest.raises(pipeline.PipelineInputError) as err:
+        pipeline.load_input(path)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    message = str(err.value)
+    assert str(path) in message and "frame 5" in message and "split the take" in message
+    assert peak < 50 << 20, f"{peak / 1e6:.0f} MB allocated for a 5-row file"
+    path.write_text(_utkinect_text([36, 40, 1e300]))
+    with pytest.raises(pipeline.PipelineInputError, match="2\\^53"):
+        pipeline.load_input(path)
+
+
+def _csv(rows_by_frame) -> str:
+    lines = [I.CSV_HEADER]
+    for frame, t in rows_by_frame:
+        for j, name in enumerate(JOINTS):
+            lines.append(f"{frame},{t},1,{name},{j * 10},{1000 + j},2500,1")
+    return "\n".join(lines) + "\n"
+
+
+def test_a_huge_timestamp_gap_is_refused_naming_the_frame(tmp_path):
+    path = tmp_path / "gap.csv"
+    path.write_text(_csv([(0, 0.0), (1, 0.033), (2, 86400.0), (3, 86400.033)]))
+    with pytest.raises(pipeline.PipelineInputError) as err:
+        pipeline.load_input(path)
+    assert "gap.csv" in str(err.value) and "frame 3" in str(err.value) and f"{timing.MAX_GAP_S:g} s" in str(err.value)
+    # A pause under the stated maximum is kept: frames are the duration's, bounded.
+    path.write_text(_csv([(0, 0.0), (1, 0.033), (2, 5.0)]))
+    track = pipeline.load_input(path)
+    assert timing.plan_frames(track.time_s, 30).n_frames == 151
+
+
+def test_timestamps_backwards_or_repeated_in_a_take_are_one_clear_error(tmp_path):
+    take = small_take()
+    take.frames[2].timestamp_us = take.frames[1].timestamp_us          # repeated
+    path = T.write_take(tmp_path / "repeat.kmt", take)
+    with pytest.raises(pipeline.PipelineInputError, match="repeat.kmt: frame 3 .*repeats"):
+        pipeline.load_input(path)
+    take.frames[2].timestamp_us = take.frames[0].timestamp_us - 1_000_000   # backwards
+    path = T.write_take(tmp_path / "back.kmt", take)
+    with pytest.raises(pipeline.PipelineInputError, match="back.kmt: frame 3 .*goes back"):
+        pipeline.load_input(path)
+    take.frames[2].timestamp_us = 2 ** 64 - 1                              # a wild uint64
+    path = T.write_take(tmp_path / "wild.kmt", take)
+    with pytest.raises(pipeline.PipelineInputError, match="wild.kmt: frame [34] "):
+        pipeline.load_input(path)
+
+
+def test_a_csv_missing_a_column_names_it_and_an_empty_file_is_called_empty(tmp_path):
+    path = tmp_path / "cols.csv"
+    text = _csv([(0, 0.0), (1, 0.033)]).splitlines()
+    text[0] = "frame,time_s,user,joint,x_mm,y_mm,confidence"
+    path.write_text("\n".join(text) + "\n")
+    with pytest.raises(I.ImportFormatError, match="cols.csv: line 1: skeleton CSV header: missing column z_mm"):
+        I.load_any(path)
+    path = tmp_path / "cols.txt"                       # the extension does not decide it
+    path.write_text("frame,time,user,joint,x_mm,y_mm,z_mm,confidence\n")
+    with pytest.raises(I.ImportFormatError, match="missing column time_s; unknown column 'time'"):
+        I.load_any(path)
+    empty = tmp_path / "empty.csv"
+    empty.write_bytes(b"")
+    with pytest.raises(pipeline.PipelineInputError, match="empty.csv: empty file \\(0 bytes\\)"):
+        pipeline.load_input(empty)
+    blank = tmp_path / "blank.json"
+    blank.write_text("\n  \n")
+    with pytest.raises(I.ImportFormatError, match="blank.json: empty file"):
+        I.load_any(blank)
+
+
+def test_frame_rule_one_count_for_every_consumer():
+    t = np.arange(286) / 30.0
+    t[100:] += 3 / 30.0                               # three dropped frames
+    plan = timing.plan_frames(t, timing.take_rate(t, 30.0))
+    assert (plan.n_frames, plan.fps, plan.n_samples) == (289, 30.0, 286)
+    assert plan.describe() == "289 frames at 30 fps (286 samples over 9.60 s)"
+    # UTKinect: samples every 2-6 sensor frames of a 30 Hz clock all land on whole frames.
+    steps = np.random.default_rng(0).choice([2, 4, 6], 559)
+    t = np.concatenate([[0], np.cumsum(steps)]) / 30.0
+    assert timing.measured_rate(t) == pytest.approx(7.5)
+    plan = timing.plan_frames(t, timing.take_rate(t, 30.0))
+    assert plan.fps == 30.0 and plan.exact_samples == 560
+    q = np.tile([1.0, 0, 0, 0], (560, 15, 1))
+    q[:, 0] = np.stack([np.cos(t / 4), np.sin(t / 4), 0 * t, 0 * t], 1)
+    out = timing.resample_quats(q, t, plan)
+    frames = np.round(t * 30).astype(int)
+    assert np.allclose(out[frames], q)                # every sample kept exactly
+    with pytest.raises(timing.TimingError, match="more than"):
+        timing.plan_frames(np.arange(0, 600.0, 5.0), 1000.0)   # 10 min at 1000 fps: 600001 frames

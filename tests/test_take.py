@@ -517,3 +517,66 @@ def test_any_single_damaged_byte_is_reported_or_cut_never_misread(tmp_path):
         streamed = [r for r in got if isinstance(r, T.SkeletonFrame)]
         assert_frames_equal(streamed, frames[:len(streamed)])
     assert outcomes["error"] > 0 and outcomes["prefix"] > 0    # flips in the last records are a torn tail
+
+
+# -- issue 11: a take says what it lacks
+
+def test_a_truncated_take_says_how_much_is_missing(tmp_path):
+    frames = make_frames(40)
+    path = T.write_take(tmp_path / "whole.kmt", frames, HEADER)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.kmt"
+    cut.write_bytes(data[: len(data) // 2 + 7])          # half the file, inside a record
+    take = T.read_take(cut)
+    note = take.missing()
+    assert 0 < len(take.frames) < 40 and not take.complete
+    assert f"{len(take.frames)} complete frames" in note and "no end record" in note and "truncated at byte" in note
+    damaged = bytearray(data)
+    damaged[len(data) // 2:] = b"\xff" * (len(data) - len(data) // 2)    # the second half unreadable
+    (tmp_path / "damaged.kmt").write_bytes(bytes(damaged))
+    note = T.read_take(tmp_path / "damaged.kmt").missing()
+    assert "about" in note and "frames" in note, note
+    assert T.read_take(path).missing() is None
+    cut_take = T.read_take(cut)
+    assert cut_take.to_track(user_id=1).meta["missing"] == cut_take.missing()   # carried to the pipeline
+
+
+def test_a_cut_off_stream_is_recorded_as_such_with_the_reason(tmp_path):
+    import socket
+    import threading
+    from kinect_mocap.capture.client import StreamClient
+
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+    port = listener.getsockname()[1]
+    frames = make_frames(6)
+
+    def serve():
+        conn, _ = listener.accept()
+        conn.sendall(T.encode_header(HEADER) + b"".join(T.encode_frame(f) for f in frames))
+        conn.close()                                       # no end record: the source went away
+
+    server = threading.Thread(target=serve, daemon=True)
+    server.start()
+    record = tmp_path / "live.kmt"
+    client = StreamClient("127.0.0.1", port, recorder=record)
+    try:
+        deadline = __import__("time").monotonic() + 10
+        while client.state not in ("disconnected", "error") and __import__("time").monotonic() < deadline:
+            __import__("time").sleep(0.02)
+    finally:
+        client.close()
+        listener.close()
+    take = T.read_take(record)
+    assert len(take.frames) == 6 and not take.complete
+    assert take.interrupted and "no end-of-stream record" in take.interrupted
+    assert "cut off" in take.missing()
+    # A reader that predates the record skips it (unknown type) and sees no end record either.
+    raw = record.read_bytes()
+    assert raw.count(T.encode_end(6)) == 0
+    # Appending after a cut-off continues the take (the interrupted record is removed like an end record).
+    with T.TakeWriter.append_to(record) as w:
+        w.append(frames[0].__class__(frames[-1].timestamp_us + 33_367, 99, []))
+    again = T.read_take(record)
+    assert again.complete and again.interrupted is None and len(again.frames) == 7

@@ -163,3 +163,136 @@ def test_bad_inputs_exit_2_naming_the_file_and_leave_no_output(track, tmp_path):
 def every_line_is_one(stderr: str) -> bool:
     """A UserError is one clear line, not a traceback."""
     return "Traceback" not in stderr
+
+
+# ----------------------------------------------------------------------------------------------
+# Issue 11: one clear line, exit 2, nothing partial, nothing hung; the same frame count everywhere
+
+import os  # noqa: E402
+import re  # noqa: E402
+import signal  # noqa: E402
+import time  # noqa: E402
+
+from fixtures_io import read_only_dir, small_disk  # noqa: E402,F401  (fixtures)
+
+DEMO_TAKE = REPO / "addon" / "kinect_mocap" / "data" / "demo_take.kmt"
+DEMO_OBJ = REPO / "addon" / "kinect_mocap" / "data" / "demo_character.obj"
+
+
+def error_lines(stderr: str) -> list[str]:
+    """stderr without progress lines: what the user is told."""
+    return [ln for ln in stderr.splitlines() if ln.strip() and not re.match(r"kinect-mocap \w+: +\S+ +\d+%", ln)
+            and not re.match(r"kinect-mocap rig: +\d+%", ln)]
+
+
+def assert_one_error_line(run, *needles):
+    lines = error_lines(run.stderr)
+    assert run.returncode == 2, run.stderr
+    assert len(lines) == 1, run.stderr
+    assert lines[0].startswith("kinect-mocap ") and ": error: " in lines[0], lines[0]
+    assert "Traceback" not in run.stderr and ".tmp-" not in run.stderr
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+
+
+def test_the_printed_frame_count_is_the_bvh_and_scene_count(tmp_path):
+    run = run_cli("bake", DEMO_TAKE, "--bvh", tmp_path / "d.bvh", "--blend", tmp_path / "d.blend")
+    assert run.returncode == 0, run.stderr
+    said = re.search(r"baked (\d+) frames at ([\d.]+) fps \((\d+) samples", run.stderr)
+    assert said, run.stderr
+    frames, _ = bvh_frames_and_joints(tmp_path / "d.bvh")
+    assert int(said.group(1)) == frames == 289 and said.group(2) == "30" and said.group(3) == "286"
+    text = (tmp_path / "d.bvh").read_text()
+    assert "OFFSET 0.000000" in text and "Frame Time: 0.0333333333" in text
+
+
+def test_read_only_output_folders_give_one_line_for_every_output(read_only_dir, tmp_path):
+    for flag, name in (("--bvh", "x.bvh"), ("--fbx", "x.fbx"), ("--blend", "x.blend")):
+        args = ["bake", DEMO_TAKE, "--bvh", read_only_dir / name if flag == "--bvh" else tmp_path / "ok.bvh"]
+        if flag != "--bvh":
+            args += [flag, read_only_dir / name]
+        run = run_cli(*args)
+        assert_one_error_line(run, flag, name)
+    run = run_cli("rig", DEMO_OBJ, "--out", read_only_dir / "rigged.blend")
+    assert_one_error_line(run, "--out", "rigged.blend")
+    assert not (tmp_path / "ok.bvh").exists()
+
+
+def test_rig_report_unwritable_is_refused_before_any_work(read_only_dir, tmp_path):
+    started = time.monotonic()
+    run = run_cli("rig", DEMO_OBJ, "--out", tmp_path / "rigged.blend", "--report", read_only_dir / "r.json")
+    assert_one_error_line(run, "--report", "r.json")
+    assert not (tmp_path / "rigged.blend").exists() and list(tmp_path.glob(".*tmp-*")) == []
+    assert time.monotonic() - started < 60        # refused up front, not after rigging
+
+
+def test_a_full_disk_is_one_line_and_leaves_nothing(small_disk, tmp_path):
+    keep = small_disk / "d.blend"
+    keep.write_bytes(b"previous")
+    run = run_cli("bake", DEMO_TAKE, "--bvh", tmp_path / "d.bvh", "--blend", keep)
+    assert_one_error_line(run, "d.blend", "no space left on device")
+    assert keep.read_bytes() == b"previous" and sorted(p.name for p in small_disk.iterdir()) == ["d.blend"]
+    assert not (tmp_path / "d.bvh").exists()      # all or nothing: the BVH is not left alone
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupting_an_export_is_one_line_and_leaves_no_temporary(tmp_path, sig):
+    if not CLI.exists():
+        pytest.skip(f"console script not installed at {CLI}")
+    proc = subprocess.Popen([str(CLI), "bake", DEMO_TAKE, "--bvh", tmp_path / "i.bvh", "--fbx", tmp_path / "i.fbx",
+                             "--blend", tmp_path / "i.blend"], stderr=subprocess.PIPE, stdout=subprocess.PIPE,
+                            text=True)
+    seen = []
+    for line in proc.stderr:
+        seen.append(line)
+        if "export" in line:
+            time.sleep(0.3)                        # inside Blender's writers
+            proc.send_signal(sig)
+            break
+    rest = proc.stderr.read()
+    proc.wait(timeout=120)
+    after = [ln for ln in error_lines(rest)]
+    assert proc.returncode == 130, (seen, rest)
+    assert after == ["kinect-mocap bake: interrupted"], rest
+    assert [p.name for p in tmp_path.iterdir()] == []
+
+
+@pytest.mark.parametrize("suffix,payload", [
+    (".obj", b"v 1 2\nf 1 2 3 4 5\nvt x y z\n\x00\xff\xfe" * 50),
+    (".fbx", b"Kaydara FBX Binary  \x00\x1a\x00\xe8\x1c\x00\x00" + bytes(range(256)) * 8),
+    (".fbx", bytes(range(256)) * 16),
+    (".blend", b"BLENDER-v300REND" + bytes(range(256)) * 8),
+    (".blend", b"\x1f\x8b" + bytes(range(256)) * 8),
+])
+def test_garbage_meshes_give_one_line_and_no_blender_output(tmp_path, suffix, payload):
+    bad = tmp_path / f"garbage{suffix}"
+    bad.write_bytes(payload)
+    run = run_cli("rig", bad, "--out", tmp_path / "out.blend", "-q")
+    assert_one_error_line(run, f"garbage{suffix}")
+    assert run.stdout == ""
+    assert all(ch.isprintable() for ch in run.stderr.strip())
+    assert not (tmp_path / "out.blend").exists()
+
+
+def test_a_truncated_take_bakes_and_says_how_much_is_missing(tmp_path):
+    data = DEMO_TAKE.read_bytes()
+    cut = tmp_path / "cut.kmt"
+    cut.write_bytes(data[: len(data) // 2 + 5])
+    run = run_cli("bake", cut, "--bvh", tmp_path / "c.bvh", "-q")
+    assert run.returncode == 0, run.stderr
+    warning = [ln for ln in run.stderr.splitlines() if "warning" in ln]
+    assert len(warning) == 1 and "cut.kmt" in warning[0] and "truncated at byte" in warning[0], run.stderr
+    assert "rest of the recording is missing" in warning[0]
+
+
+def test_a_huge_gap_is_refused_at_once(tmp_path):
+    rows = ["frame,time_s,user,joint,x_mm,y_mm,z_mm,confidence"]
+    from kinect_mocap.core.joints import JOINTS
+    for f, t in enumerate([0.0, 0.033, 0.066, 3 * 86400.0]):
+        rows += [f"{f},{t},1,{name},{j * 10},{1000 + j * 20},2500,1" for j, name in enumerate(JOINTS)]
+    gap = tmp_path / "gap.csv"
+    gap.write_text("\n".join(rows) + "\n")
+    started = time.monotonic()
+    run = run_cli("bake", gap, "--bvh", tmp_path / "g.bvh")
+    assert_one_error_line(run, "gap.csv", "frame 4", "split the take")
+    assert time.monotonic() - started < 60 and [p.name for p in tmp_path.iterdir()] == ["gap.csv"]

@@ -139,10 +139,26 @@ def _run_writer(what: str, path, tmp, call):
     if failure is not None:
         if "KeyboardInterrupt" in failure:
             raise KeyboardInterrupt
-        raise ExportError(f"{path}: {what} failed: {one_line(failure + chr(10) + console(), tmp, path)}")
+        cause = one_line(failure + chr(10) + console(), tmp, path)
+        full = _disk_full(path)
+        raise ExportError(f"{path}: {what} failed: {full or cause}")
     if 'FINISHED' not in result:
         raise ExportError(f"{path}: {what} failed: {one_line(console(), tmp, path) or sorted(result)}")
     return result
+
+
+# Blender's .blend writer reports a full disk as "No such file or directory" (the rename of its
+# own half-written file fails): after any failure the folder's free space is checked.
+_FULL_BELOW_BYTES = 16 << 20
+
+
+def _disk_full(path) -> str | None:
+    import shutil
+    try:
+        free = shutil.disk_usage(Path(path).parent).free
+    except OSError:
+        return None
+    return f"no space left on device ({free // 1024} KiB free)" if free < _FULL_BELOW_BYTES else None
 
 
 @contextlib.contextmanager

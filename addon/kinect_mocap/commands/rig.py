@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -86,34 +85,11 @@ def _check_paths(args) -> tuple[Path, Path, Path | None]:
 
 
 def _import(bpy, src: Path) -> None:
-    from ..blender.export import captured_console, one_line
-    kind = IMPORTERS[src.suffix.lower()]
-    failure = None
-    # Blender's importers print progress, tracebacks and on garbage input bytes of the file to
-    # both descriptors: captured, so a bad file gives one line.
-    with captured_console() as console:
-        try:
-            if kind == "blend":
-                bpy.ops.wm.open_mainfile(filepath=str(src))
-            elif kind == "obj":
-                bpy.ops.wm.obj_import(filepath=str(src))
-            elif kind == "gltf":
-                import addon_utils
-                addon_utils.enable("io_scene_gltf2", default_set=False)
-                bpy.ops.import_scene.gltf(filepath=str(src))
-            else:
-                import addon_utils
-                addon_utils.enable("io_scene_fbx", default_set=False)
-                bpy.ops.import_scene.fbx(filepath=str(src))
-        except KeyboardInterrupt:
-            raise
-        except (RuntimeError, OSError, ValueError) as exc:
-            failure = str(exc)
-    if failure is not None:
-        if "KeyboardInterrupt" in failure:
-            raise KeyboardInterrupt
-        raise UserError(f"{src}: Blender could not import it as {kind.upper()}: "
-                        f"{one_line(failure + chr(10) + console())}")
+    from ..blender.mesh_import import MeshImportError, import_file
+    try:
+        import_file(bpy, src)     # read first in a capped worker process: a crash there is one line here
+    except MeshImportError as exc:
+        raise UserError(str(exc)) from None
 
 
 def _character_meshes(bpy) -> list:

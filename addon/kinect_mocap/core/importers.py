@@ -74,6 +74,10 @@ V2_ORIENTATION_CONVENTION = "kinect_v2: per joint, Y axis along the bone from th
 
 KINECT_FPS = 30.0
 
+# A joint position means a point a depth camera saw: no sensor of this class sees 100 m away. A
+# coordinate beyond this is not a measurement (and would overflow the float32 a take stores).
+MAX_POSITION_MM = 100_000.0
+
 
 class ImportFormatError(ValueError):
     """A skeleton file is not what its format says: ``str()`` names the file, the line (or JSON
@@ -150,6 +154,17 @@ def _numeric_table(path, columns: int, what: str) -> tuple[np.ndarray, np.ndarra
     if not rows:
         raise ImportFormatError(path, f"no data: expected lines of {columns} numbers ({what})")
     return np.stack(rows), np.array(lines)
+
+
+def _check_metres(path, joints_m: np.ndarray, lines, first_field: int, per_joint: int) -> None:
+    """Kinect SDK coordinates (metres) within what a depth camera sees, else an error naming the
+    line and the column."""
+    far = np.abs(joints_m) > MAX_POSITION_MM / 1000.0
+    if far.any():
+        row, joint, axis = (int(v[0]) for v in np.nonzero(far))
+        raise ImportFormatError(path, f"expected a coordinate within +-{MAX_POSITION_MM / 1000:g} m, got "
+                                      f"{joints_m[row, joint, axis]:g}", int(lines[row]),
+                                f"{first_field + joint * per_joint + axis}")
 
 
 def _frames_from_arrays(ts_us, frame_index, positions_mm, confidence, present, user_id=1,
@@ -237,13 +252,16 @@ def _csv_frames_fast(text: str) -> list[SkeletonFrame] | None:
         xyz_text = [cells[k::8] for k in (4, 5, 6)]
         xyz = np.stack([np.fromiter(map(float, [c or "nan" for c in col]), np.float64, n) for col in xyz_text], 1)
         conf = np.fromiter(map(float, cells[7::8]), np.float64, n)
-    except ValueError:
+    except (ValueError, OverflowError):
         return None
     index = JOINT_INDEX.get
     joint = np.fromiter((index(name, -1) for name in cells[3::8]), np.int64, n)
     if ((joint < 0).any() or (frame < 0).any() or (user < -32768).any() or (user > 32767).any()
             or not np.isfinite(t).all() or not np.isfinite(conf).all() or (conf < 0).any() or (conf > 1).any()):
         return None
+    with np.errstate(invalid="ignore"):
+        if (np.abs(xyz) > MAX_POSITION_MM).any():
+            return None
     unseen = ~np.isfinite(xyz)
     if unseen.any():
         r, c = np.nonzero(unseen)
@@ -312,8 +330,8 @@ def _csv_frames_checked(path, reader) -> list[SkeletonFrame]:
             raise ImportFormatError(path, f"expected {len(CSV_FIELDS)} comma-separated fields ({CSV_HEADER}), "
                                           f"got {len(row)}", line)
         frame = number(row[0], line, "frame", int)
-        if frame < 0:
-            raise ImportFormatError(path, f"expected a frame number >= 0, got {frame}", line, "frame")
+        if not 0 <= frame <= 2 ** 53:
+            raise ImportFormatError(path, f"expected a frame number 0..2^53, got {frame}", line, "frame")
         t = number(row[1], line, "time_s")
         uid = number(row[2], line, "user", int)
         if not -32768 <= uid <= 32767:
@@ -324,6 +342,10 @@ def _csv_frames_checked(path, reader) -> list[SkeletonFrame]:
             raise ImportFormatError(path, f"expected one of the 15 joint names ({', '.join(JOINTS)}), got "
                                           f"{row[3]!r}", line, "joint")
         xyz = [number(row[4 + k], line, CSV_FIELDS[4 + k], allow_empty=True) for k in range(3)]
+        for k, v in enumerate(xyz):
+            if abs(v) > MAX_POSITION_MM:
+                raise ImportFormatError(path, f"expected a coordinate within +-{MAX_POSITION_MM:g} mm, got "
+                                              f"{row[4 + k].strip()!r}", line, CSV_FIELDS[4 + k])
         c = number(row[7], line, "confidence")
         if not 0.0 <= c <= 1.0:
             raise ImportFormatError(path, f"expected a confidence in [0, 1], got {row[7]!r}", line, "confidence")
@@ -404,6 +426,7 @@ def load_msrc12(path) -> Take:
     so they count the skipped rows too."""
     table, lines = _numeric_table(path, 1 + 20 * 4, "MSRC-12: time in µs, then 20 joints x (x, y, z, confidence)")
     joints = table[:, 1:].reshape(-1, 20, 4)
+    _check_metres(path, joints[..., :3], lines, 2, 4)
     present = (joints != 0).any(axis=(1, 2))
     if not present.any():
         raise ImportFormatError(path, "every row is all zeros: no skeleton in the recording")
@@ -485,6 +508,7 @@ def load_utkinect(path) -> Take:
         k = int(np.argmax(wrong))
         raise ImportFormatError(path, f"expected a frame index (integer 0..2^53), got {index[k]:g}", int(lines[k]), "1")
     joints = table[:, 1:].reshape(-1, 20, 3)
+    _check_metres(path, joints, lines, 2, 3)
     present = (joints != 0).any(axis=(1, 2))
     if not present.any():
         raise ImportFormatError(path, "every row is all zeros: no skeleton in the recording")
@@ -604,6 +628,9 @@ def load_kinect_v2_json(path) -> Take:
                 if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
                     raise ImportFormatError(path, f"element {k}, joint {j} ({V2_25[j]}): expected a number, "
                                                   f"got {v!r}", field=name)
+                if abs(v) > (MAX_POSITION_MM / 1000.0 if c < 3 else 1e3):
+                    raise ImportFormatError(path, f"element {k}, joint {j} ({V2_25[j]}): expected a value a "
+                                                  f"sensor reports, got {v!r}", field=name)
                 values[j, c] = v
         start = body.get("record_startime", 0)
         start = start if isinstance(start, (int, float)) and not isinstance(start, bool) else 0

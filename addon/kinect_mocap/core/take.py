@@ -479,10 +479,16 @@ class Take:
         orient = None
         floor_p = np.full((n, 3), np.nan)
         floor_n = np.full((n, 3), np.nan)
-        # float64: exact to 2^53 us (285 years); a wild uint64 from a damaged file must not overflow.
-        ts = np.fromiter((f.timestamp_us for f in self.frames), np.float64, n)
+        # Offsets from the first frame in Python integers (no overflow for any uint64 a damaged file
+        # holds), then float64: exact to 2^53 us (285 years) of take.
+        t0 = self.frames[0].timestamp_us if n else 0
+        rel_us = np.fromiter((float(f.timestamp_us - t0) for f in self.frames), np.float64, n)
         index = np.fromiter((f.frame_index for f in self.frames), np.int64, n)
         seen = False
+        # Damaged float bits (signalling NaNs) may trip the float32 -> float64 copy: such values
+        # are masked as not seen below, the copy itself must not warn.
+        errstate = np.errstate(invalid="ignore", over="ignore")
+        errstate.__enter__()
         for i, f in enumerate(self.frames):
             if f.floor_point_mm is not None and f.floor_normal is not None and f.floor_confidence > 0:
                 floor_p[i] = f.floor_point_mm
@@ -499,16 +505,19 @@ class Take:
                 orient[i] = u.orientations
                 if u.orientation_confidence is not None:
                     orient[i][np.asarray(u.orientation_confidence) <= 0] = np.nan
+        errstate.__exit__(None, None, None)
         if n and not seen:
             raise ValueError(f"{self.header.source or 'take'}: user {uid} is not tracked in any frame "
                              f"(users present: {self.user_ids()})")
-        missing = ~((conf > 0) & np.isfinite(pos).all(axis=-1))
+        # A position no depth camera can report (beyond 100 m) is not a measurement either.
+        with np.errstate(invalid="ignore"):
+            missing = ~((conf > 0) & np.isfinite(pos).all(axis=-1) & (np.abs(pos) <= 1e5).all(axis=-1))
         pos[missing] = np.nan
         conf[missing] = 0.0
         if orient is not None:
             orient[missing] = np.nan
         has_floor = np.isfinite(floor_p).all(axis=1).any()
-        time_s = (ts - ts[0]) * 1e-6 if n else np.zeros(0)
+        time_s = rel_us * 1e-6
         h = self.header
         return JointTrack(time_s=time_s, frame_index=index, positions_mm=pos, confidence=conf,
                           orientations=orient, floor_point_mm=floor_p if has_floor else None,

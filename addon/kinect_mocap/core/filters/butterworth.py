@@ -37,7 +37,8 @@ def sampling_step(t: np.ndarray) -> tuple[float, bool]:
     base = float(np.median(dt))
     finest = float(np.percentile(dt, 2))   # a stray near-duplicate timestamp is not a step
     if finest < 0.6 * base:                # most steps skip frames: the base is the finest step
-        base = float(np.median(dt[(dt >= finest) & (dt <= 1.5 * finest)]))
+        near = dt[(dt >= finest) & (dt <= 1.5 * finest)]
+        base = float(np.median(near)) if len(near) else float(dt.min())
     # Logging jitter (MSRC-12's 21-47 ms around 33 ms) is not a dropped frame.
     return base, bool(np.all(np.abs(dt - base) <= 0.5 * base))
 

@@ -487,25 +487,23 @@ class Take:
         seen = False
         # Damaged float bits (signalling NaNs) may trip the float32 -> float64 copy: such values
         # are masked as not seen below, the copy itself must not warn.
-        errstate = np.errstate(invalid="ignore", over="ignore")
-        errstate.__enter__()
-        for i, f in enumerate(self.frames):
-            if f.floor_point_mm is not None and f.floor_normal is not None and f.floor_confidence > 0:
-                floor_p[i] = f.floor_point_mm
-                floor_n[i] = f.floor_normal
-            u = f.user(uid)
-            if u is None or u.state != SKELETON_TRACKED:
-                continue
-            seen = True
-            pos[i] = u.positions_mm
-            conf[i] = u.confidence
-            if u.orientations is not None:
-                if orient is None:
-                    orient = np.full((n, JOINT_COUNT, 4), np.nan)
-                orient[i] = u.orientations
-                if u.orientation_confidence is not None:
-                    orient[i][np.asarray(u.orientation_confidence) <= 0] = np.nan
-        errstate.__exit__(None, None, None)
+        with np.errstate(invalid="ignore", over="ignore"):
+            for i, f in enumerate(self.frames):
+                if f.floor_point_mm is not None and f.floor_normal is not None and f.floor_confidence > 0:
+                    floor_p[i] = f.floor_point_mm
+                    floor_n[i] = f.floor_normal
+                u = f.user(uid)
+                if u is None or u.state != SKELETON_TRACKED:
+                    continue
+                seen = True
+                pos[i] = u.positions_mm
+                conf[i] = u.confidence
+                if u.orientations is not None:
+                    if orient is None:
+                        orient = np.full((n, JOINT_COUNT, 4), np.nan)
+                    orient[i] = u.orientations
+                    if u.orientation_confidence is not None:
+                        orient[i][np.asarray(u.orientation_confidence) <= 0] = np.nan
         if n and not seen:
             raise ValueError(f"{self.header.source or 'take'}: user {uid} is not tracked in any frame "
                              f"(users present: {self.user_ids()})")

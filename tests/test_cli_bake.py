@@ -101,7 +101,8 @@ def test_bake_take_with_user_and_fps(track, tmp_path):
     frames, _ = bvh_frames_and_joints(bvh)
     # Same duration at twice the rate: the keys keep real time.
     assert abs(frames - (2 * (len(track) - 1) + 1)) <= 1
-    assert "Frame Time:\t0.016667" in bvh.read_text() or "Frame Time: 0.016667" in bvh.read_text()
+    frame_time = next(ln for ln in bvh.read_text().splitlines() if ln.startswith("Frame Time:"))
+    assert abs(float(frame_time.split()[-1]) - 1 / 60) < 1e-9, frame_time
     assert run.stderr.strip() == "" or "error" not in run.stderr
 
 

@@ -69,8 +69,7 @@ def bake_throughput(report) -> None:
         bvh = export.export_bvh(arm, Path(tmp) / "same_frames.bvh")
 
         def blenders():
-            bpy.ops.import_anim.bvh(filepath=str(bvh), axis_forward='Y', axis_up='Z',
-                                    update_scene_fps=False, update_scene_duration=False)
+            bpy.ops.import_anim.bvh(filepath=str(bvh), update_scene_fps=False, update_scene_duration=False)
 
         ours_s = _best_of(ours)
         theirs_s = _best_of(blenders)

@@ -76,13 +76,13 @@ def bake_export_reimport(processed, bvh_path, reset_scene: bool = True) -> dict:
     t0 = time.perf_counter()
     arm_obj, _action = build_and_bake(processed, name="Validation")
     t1 = time.perf_counter()
-    export_bvh(arm_obj, bvh_path)
+    # Metres in the capture (floor) space, so the floor transform below undoes exactly; the BVH is
+    # Y up, which Blender's importer at its defaults turns back.
+    export_bvh(arm_obj, bvh_path, unit="m", keep_capture_space=True)
     t2 = time.perf_counter()
     if reset_scene:
         bpy.ops.wm.read_factory_settings(use_empty=True)
-    # Blender's BVH exporter writes the armature in Blender's own axes (Z up, no conversion), so
-    # the round trip imports with the identity conversion.
-    heads = import_bvh_joint_heads(bvh_path, axis_forward="Y", axis_up="Z")
+    heads = import_bvh_joint_heads(bvh_path, axis_forward="-Z", axis_up="Y")
     t3 = time.perf_counter()
     floor = np.asarray(processed.floor_matrix, float)
     inv = np.linalg.inv(floor)

@@ -82,8 +82,13 @@ def set_scene_timing(scene, fps: float, frame_start: int, frame_end: int) -> Non
     if abs(fps - round(fps)) < 1e-3 * fps:
         fps = float(round(fps))  # 29.9997 Hz from rounded frame times is 30 Hz
     rounded = max(1, int(round(fps)))
+    base = rounded / fps if fps > 0 else 1.0
+    for k in (2, 4) if fps != rounded else ():   # 7.5 = 15 / 2 exactly, not 8 / 1.0666667 (7.4999996)
+        if abs(fps * k - round(fps * k)) < 1e-9:
+            rounded, base = int(round(fps * k)), float(k)
+            break
     scene.render.fps = rounded
-    scene.render.fps_base = rounded / fps if fps > 0 else 1.0
+    scene.render.fps_base = base
     scene.frame_start = frame_start
     scene.frame_end = max(frame_start, frame_end)
     scene.frame_set(frame_start)
@@ -161,10 +166,14 @@ def build_and_bake(processed, name: str = "KinectMocap", fps: float | None = Non
     """
     from .armature import build_armature
 
+    from ..core import timing
+
     rate = float(fps) if fps else processed.fps
     arm_obj = build_armature(processed.fit, name=name, collection=collection)
-    frames = key_frames(processed.time_s, rate, frame_start)
-    action = bake_motion(arm_obj, processed.motion, rate, frame_start=frame_start,
-                         action_name=f"{name}_{processed.filter_name}", frame_numbers=frames,
-                         progress=progress)
+    # The one frame rule (core/timing.py): resampled onto whole scene frames at the scene rate.
+    plan = timing.plan_frames(processed.time_s, rate)
+    motion = timing.resample_motion(processed.motion, processed.time_s, plan)
+    action = bake_motion(arm_obj, motion, rate, frame_start=frame_start,
+                         action_name=f"{name}_{processed.filter_name}", progress=progress)
+    action["kinect_mocap_frames"] = plan.describe()
     return arm_obj, action

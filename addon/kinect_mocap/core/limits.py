@@ -115,6 +115,9 @@ BONE_TO_TABLE: dict[str, str] = {
 
 FREE = "free"
 LOCKED = "locked"
+# One-DOF rows in the thesis (rx only): the solver measures their flexion about the parent's hinge
+# axis directly, plus, where the table frees rz, the side angle (``solve.HINGE_SIDE``).
+HINGE_ROWS = frozenset({"radius", "tibia"})
 
 # Rows whose bone's twist (the rotation about the bone itself) is the noisiest thing the solver
 # measures: it comes from the elbow's / knee's hinge plane, which noise spins when the limb is nearly
@@ -300,13 +303,32 @@ class Limits:
         # (No change is the coarse candidate 0: the pick is never worse than leaving the twist.)
         return np.where(has[k_idx][:, None, None], out, sel)
 
+    def side_range(self, bone: int, axis: np.ndarray):
+        """For a hinge bone (:meth:`hinge_range`): its side angle (the rotation about the bone's
+        armature-space rest Z ``axis``, what the hinge cannot reach, see ``solve.HINGE_SIDE``) as
+        (sign, lo, hi) like :meth:`hinge_range`; False when the table locks it (the thesis's radius
+        and tibia: rx only), None when it is free or the bone has no limits."""
+        lim = self.joints.get(bone)
+        if lim is None or lim.table_row not in HINGE_ROWS:
+            return None
+        r = lim.ranges[2]
+        if r == LOCKED:
+            return False
+        if r == FREE:
+            return None
+        c = float(lim.frame[:, 2] @ np.asarray(axis, float))
+        if abs(abs(c) - 1) > 1e-9:
+            return None
+        lo, hi = lim.bounds()
+        return (1.0, lo[2], hi[2]) if c > 0 else (-1.0, -hi[2], -lo[2])
+
     def hinge_range(self, bone: int, axis: np.ndarray) -> tuple[float, float, float] | None:
         """For a one-DOF bone (rx only, ry and rz locked) whose rotation is about the armature-space
         rest ``axis``: (sign, lo, hi) such that the ASF rx = sign * angle about ``axis``, so the
         clamp can act on the hinge angle directly (the same clamp, without decomposing). None when
         the bone has no limits or is not such a hinge."""
         lim = self.joints.get(bone)
-        if lim is None or lim.ranges[1] != LOCKED or lim.ranges[2] != LOCKED:
+        if lim is None or lim.table_row not in HINGE_ROWS or lim.ranges[0] in (FREE, LOCKED):
             return None
         c = float(lim.frame[:, 0] @ np.asarray(axis, float))
         if abs(abs(c) - 1) > 1e-9:
@@ -314,12 +336,13 @@ class Limits:
         lo, hi = lim.bounds()
         return (1.0, lo[0], hi[0]) if c > 0 else (-1.0, -hi[0], -lo[0])
 
-    def clamp_hinge(self, bones, theta: np.ndarray, ranges, count: np.ndarray) -> np.ndarray:
-        """Clamp hinge angles ``theta`` (N, K) with ``ranges`` from :meth:`hinge_range`."""
+    def clamp_hinge(self, bones, theta: np.ndarray, ranges, count: np.ndarray, axis: int = 0) -> np.ndarray:
+        """Clamp hinge angles ``theta`` (N, K) with ``ranges`` from :meth:`hinge_range` (or the
+        side angles with :meth:`side_range`, ``axis=2``, counted as rz)."""
         lo = np.array([r[1] for r in ranges])
         hi = np.array([r[2] for r in ranges])
         out = np.minimum(np.maximum(theta, lo), hi)
-        self.violations[np.asarray(bones), 0] += ((np.abs(out - theta) > self.tolerance) & count).sum(axis=0)
+        self.violations[np.asarray(bones), axis] += ((np.abs(out - theta) > self.tolerance) & count).sum(axis=0)
         return out
 
     def angles(self, bone: int, q: np.ndarray) -> np.ndarray:
@@ -378,3 +401,115 @@ def thesis_limits(use_ry: bool = True, lock_root_tilt: bool = True) -> Limits:
             out[J.BONE_INDEX[right]] = JointLimit(right, row, mirror_frame(frame), order,
                                                   _mirror_ranges(ranges))
     return Limits(out)
+
+
+# -- the anatomical preset (the default) --------------------------------------------------------
+#
+# Published normal ranges of motion (degrees; docs/joint_limits.md gives the sources and how each
+# clinical movement maps onto these ASF angles): AAOS (Greene & Heckman 1994), the neutral-0
+# method (Ryf & Weymann 1999) and Soucie et al. 2011. Each range is widened by
+# ANATOMICAL_MARGIN_DEG: normal values are population means, not extremes (athletes, dancers and
+# hypermobile performers exceed them), and a depth sensor's joints are not the bones' pivots. The
+# limits are there to catch tracker glitches (a knee bent backwards, an arm through the chest), not
+# to shape motion. Left side; the right side is mirrored as for the thesis's table. FREE: a DOF
+# the joint has but no published range bounds within what this decomposition can express (the
+# humerus's twist, the middle Euler angle, which XYZ confines to +-90 anyway), or one the solver
+# never sets (the forearm's pronation: the hand is a leaf bone).
+ANATOMICAL_MARGIN_DEG = 15.0
+ANATOMICAL_TABLE: dict[str, tuple] = {
+    # row: (rx, ry, rz) each (min, max) published, FREE or LOCKED; and what they are
+    "clavicle": (LOCKED, (-30, 25), (-10, 40)),    # axial (not measured), protraction/retraction, depression/elevation
+    "humerus": ((-135, 45), FREE, (-140, 90)),      # horizontal flexion/extension, twist, adduction..abduction
+    "radius": ((-10, 150), FREE, (-15, 15)),        # elbow extension..flexion, pronation/supination, carrying angle
+    "hip": (FREE, FREE, FREE),                      # the root: the pelvis's orientation in the world
+    "spine": ((-30, 80), (-45, 45), (-35, 35)),     # thoracolumbar extension..flexion, rotation, lateral bend
+    "neck": ((-45, 45), FREE, (-45, 45)),           # cervical extension..flexion, rotation (min-twist: 0), lateral
+    "femur": ((-120, 30), (-45, 45), (-30, 45)),    # flexion..extension, internal/external rotation, adduction..abduction
+    "tibia": ((-10, 135), FREE, (-15, 15)),         # hyperextension..flexion, tibial rotation, varus/valgus
+    "foot": ((-20, 50), FREE, (-35, 25)),           # dorsiflexion..plantarflexion, -, eversion..inversion
+}
+ANATOMICAL_BONE_TO_TABLE = dict(BONE_TO_TABLE, TORSO="spine", NECK="neck")
+# The solver's own DOFs that have no clinical counterpart get this (a hinge's side angle, which
+# takes up what the hinge cannot reach while the upper arm's / thigh's twist is carried: up to the
+# bend angle at which the twist starts to follow the hinge plane, solve.BEND_FULL_DEG).
+HINGE_SIDE_DEG = 35.0
+
+LIMIT_PRESETS = ("anatomical", "thesis", "off")
+DEFAULT_LIMITS = "anatomical"
+
+
+def _anatomical_ranges(row: str) -> list:
+    out = []
+    for axis, r in enumerate(ANATOMICAL_TABLE[row]):
+        if r in (FREE, LOCKED):
+            out.append(r)
+            continue
+        m = ANATOMICAL_MARGIN_DEG
+        lo, hi = r
+        if row in HINGE_ROWS and axis == 2:
+            lo, hi, m = -HINGE_SIDE_DEG, HINGE_SIDE_DEG, 0.0
+        out.append((np.radians(lo - m), np.radians(hi + m)))
+    return out
+
+
+def _clavicle_neutral(fit, lim: JointLimit) -> np.ndarray | None:
+    """The clavicle's rest angles on the fitted skeleton: NiTE's NECK sits above the shoulder line,
+    so a clavicle (NECK to shoulder, length L) of a skeleton whose shoulders are 2w apart droops by
+    acos(w / L) in every pose; the range is measured from there, not from the T-pose."""
+    w = float(getattr(fit, "shoulder_half_width", 0.0) or 0.0)
+    length = float(fit.lengths[J.BONE_INDEX[lim.bone]])
+    if not (w > 0 and length > 0):
+        return None
+    side = J.LEFT if lim.bone.startswith("LEFT_") else J.RIGHT
+    c = min(w / length, 1.0)
+    d = side * c + J.DOWN * np.sqrt(max(1.0 - c * c, 0.0))
+    rest = np.asarray(J.BONES[J.BONE_INDEX[lim.bone]].rest_direction, float)
+    axis = np.cross(rest, d)
+    ang = np.arctan2(np.linalg.norm(axis), rest @ d)
+    if ang < 1e-9:
+        return np.zeros(3)
+    q = axis_angle_to_matrix(axis / np.linalg.norm(axis), ang)
+    return matrix_to_euler(lim.frame.T @ q @ lim.frame, lim.order)
+
+
+def anatomical_limits(fit=None) -> Limits:
+    """Published normal ranges of motion with a margin (``ANATOMICAL_TABLE``), zero at the fitted
+    skeleton's anatomy (the clavicles' droop, ``_clavicle_neutral``) when ``fit`` is given."""
+    out: dict[int, JointLimit] = {}
+    for left_name, row in ANATOMICAL_BONE_TO_TABLE.items():
+        ranges = _anatomical_ranges(row)
+        order = "YXZ" if row == "hip" else "XYZ"
+        frame = _BODY if row in ("spine", "neck") else _LEFT_FRAMES[row]
+        out[J.BONE_INDEX[left_name]] = JointLimit(left_name, row, frame, order, tuple(ranges))
+        if left_name.startswith("LEFT_"):
+            right = left_name.replace("LEFT_", "RIGHT_")
+            out[J.BONE_INDEX[right]] = JointLimit(right, row, mirror_frame(frame), order,
+                                                  _mirror_ranges(ranges))
+    lim = Limits(out)
+    if fit is not None:
+        neutrals = {}
+        for b, jl in lim.joints.items():
+            if jl.table_row == "clavicle":
+                n = _clavicle_neutral(fit, jl)
+                if n is not None:
+                    n = np.asarray(n, float)
+                    n[0] = 0.0
+                    neutrals[b] = n
+        lim = lim.calibrated(neutrals)
+    return lim
+
+
+def make_limits(preset, fit=None) -> Limits | None:
+    """``"anatomical"`` (the default), ``"thesis"`` (Table 1) or ``"off"`` (None); a ``Limits``
+    passes through; True means the default, False / None off."""
+    if isinstance(preset, Limits):
+        return preset
+    if preset is True:
+        preset = DEFAULT_LIMITS
+    if preset is False or preset is None or preset == "off":
+        return None
+    if preset == "anatomical":
+        return anatomical_limits(fit)
+    if preset == "thesis":
+        return thesis_limits()
+    raise ValueError(f"unknown limits {preset!r}; choose one of {', '.join(LIMIT_PRESETS)}")

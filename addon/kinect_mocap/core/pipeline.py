@@ -35,6 +35,7 @@ class ProcessedTake:
     floor_matrix: np.ndarray  # 4x4: Blender-axes metres -> armature space (floor at z=0)
     track_filtered: JointTrack  # the filtered track, still sensor millimetres
     filter_name: str = NO_FILTER
+    unseen_joints: int = 0   # joint samples made unseen by sensor_range (impossible positions)
 
     @property
     def fps(self) -> float:
@@ -98,17 +99,33 @@ def apply_matrix(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points @ matrix[:3, :3].T + matrix[:3, 3]
 
 
-def process_track(track: JointTrack, filter_name: str | None = None, limits: bool = True,
+def process_track(track: JointTrack, filter_name: str | None = None, limits: bool | str = True,
                   progress: Progress | None = None, filter_params: dict | None = None) -> ProcessedTake:
-    """Filter, map to Blender axes, put on the floor, fit the skeleton and solve every frame."""
+    """Filter, map to Blender axes, put on the floor, fit the skeleton and solve every frame.
+
+    ``limits``: "anatomical" (the default, also True), "thesis" or "off" (also False), see
+    ``limits.make_limits``. Joints a sensor cannot produce are made unseen first
+    (``sensor_range``); their count goes to ``progress.message`` when the progress has one."""
     from .filters import filter_track
+    from .limits import LIMIT_PRESETS
+    from .sensor_range import describe, mask_out_of_range
     from .skeleton_fit import fit_skeleton
     from .solve import PoseSolver, floor_transform
 
     if len(track) == 0:
         raise PipelineInputError(f"{track.source or 'track'}: no frames to process")
+    if isinstance(limits, str) and limits not in LIMIT_PRESETS:
+        raise PipelineInputError(f"unknown limits {limits!r}; choose one of {', '.join(LIMIT_PRESETS)}")
+    positions, confidence, bad = mask_out_of_range(track.positions_mm, track.confidence)
+    unseen = int(bad.sum())
+    if unseen:
+        track = track.with_positions(positions, confidence)
+        message = getattr(progress, "message", None)
+        if message is not None:
+            message(describe(unseen, int(bad.any(axis=-1).sum())))
     if not track.valid.any():
-        raise PipelineInputError(f"{track.source or 'track'}: no joint was ever tracked")
+        why = " (every joint is at or behind the sensor, beyond 8 m or NaN)" if unseen else ""
+        raise PipelineInputError(f"{track.source or 'track'}: no joint was ever tracked{why}")
     name = default_bake_filter() if filter_name is None else filter_name
     if name not in filter_names():
         raise PipelineInputError(f"unknown filter {name!r}; choose one of {', '.join(filter_names())}")
@@ -143,7 +160,7 @@ def process_track(track: JointTrack, filter_name: str | None = None, limits: boo
     motion = hold_first_pose(solver.solve_track(on_floor, valid))
     _note(progress, "solve", 1.0)
     return ProcessedTake(fit=fit, motion=motion, floor_matrix=floor, track_filtered=filtered,
-                         filter_name=name)
+                         filter_name=name, unseen_joints=unseen)
 
 
 def hold_first_pose(motion):

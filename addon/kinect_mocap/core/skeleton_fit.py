@@ -47,6 +47,9 @@ class SkeletonFit:
     lengths: np.ndarray        # (B,)
     hip_half_width: float = 0.0
     foot_joint_height: float = 0.0
+    # Half the shoulders' distance: with the clavicles' length (from NECK), how far NiTE's NECK sits
+    # above the shoulder line, the clavicles' anatomical zero (limits.anatomical_limits).
+    shoulder_half_width: float = 0.0
     stats: dict = field(default_factory=dict)   # per measured bone: samples used, spread (m)
 
     @property
@@ -99,6 +102,23 @@ def _joint_label(j: int) -> str:
     return "the hips' mid-point" if j == J.PELVIS_HEAD else J.JOINTS[j]
 
 
+# Left and right are pooled (halving the variance of a short or noisy take) unless their medians
+# differ by more than this many standard errors: then the performer (or the mocap skeleton) is
+# asymmetric and each side keeps its own length.
+SIDE_DIFFER_SIGMAS = 4.0
+MIN_SIDE_SAMPLES = 10
+
+
+def _sides_differ(a: np.ndarray, b: np.ndarray) -> bool:
+    if len(a) < MIN_SIDE_SAMPLES or len(b) < MIN_SIDE_SAMPLES:
+        return False
+    # The standard error of a median, 1.2533 sigma / sqrt(n), with sigma from the MAD; a floor of
+    # 0.5 mm for the exact (noise-free) case, where any difference is real.
+    se = [1.2533 * max(1.4826 * np.median(np.abs(x - np.median(x))), 1e-4) / np.sqrt(len(x)) for x in (a, b)]
+    diff = abs(float(np.median(a) - np.median(b)))
+    return diff > max(SIDE_DIFFER_SIGMAS * float(np.hypot(*se)), 5e-4)
+
+
 def measure_lengths(positions_m: np.ndarray, valid: np.ndarray) -> tuple[dict, float, dict]:
     """Robust, left/right-symmetrised lengths of the measured bones, the hips' half-width, stats."""
     pooled: dict[str, np.ndarray] = {}
@@ -107,7 +127,9 @@ def measure_lengths(positions_m: np.ndarray, valid: np.ndarray) -> tuple[dict, f
     lengths, stats = {}, {}
     for name, (head, tail) in MEASURED.items():
         mirror = _mirror_name(name)
-        s = pooled[name] if mirror is None else np.concatenate([pooled[name], pooled[mirror]])
+        own = pooled[name]
+        s = own if mirror is None or _sides_differ(own, pooled[mirror]) else \
+            np.concatenate([own, pooled[mirror]])
         if len(s) == 0:
             also = f" (nor its mirror {mirror})" if mirror else ""
             raise ValueError(
@@ -188,6 +210,36 @@ def measured_foot_height(positions_m: np.ndarray, valid: np.ndarray, floor_heigh
     return float(np.clip(np.percentile(h, STANCE_PERCENTILE) - floor_height, 0.0, 0.3))
 
 
+# A frame is used for the fit when every joint is seen and every measured segment is within
+# PLAUSIBLE_SIGMAS robust deviations (or PLAUSIBLE_FRACTION) of its median over the take's complete
+# frames: a swapped, occluded-and-guessed or glitched joint disqualifies the whole frame. Used when at
+# least MIN_FIT_FRAMES frames qualify, else every frame counts per bone as before.
+PLAUSIBLE_SIGMAS = 3.0
+PLAUSIBLE_FRACTION = 0.08
+MIN_FIT_FRAMES = 10
+
+
+def fit_frames(positions_m: np.ndarray, valid: np.ndarray) -> np.ndarray | None:
+    """(F,) bool: the complete, plausible frames of a take (see ``PLAUSIBLE_SIGMAS``), or None
+    when fewer than ``MIN_FIT_FRAMES`` qualify."""
+    complete = valid.all(axis=1)
+    if complete.sum() < MIN_FIT_FRAMES:
+        return None
+    p = positions_m[complete]
+    ok = np.ones(len(p), bool)
+    for head, tail in list(MEASURED.values()) + [(J.L_HIP, J.R_HIP)]:
+        hp = J.pelvis_point(p) if head == J.PELVIS_HEAD else p[:, head]
+        d = np.linalg.norm(p[:, tail] - hp, axis=-1)
+        med = np.median(d)
+        mad = 1.4826 * np.median(np.abs(d - med))
+        ok &= np.abs(d - med) <= max(PLAUSIBLE_SIGMAS * mad, PLAUSIBLE_FRACTION * med, 1e-3)
+    if ok.sum() < MIN_FIT_FRAMES:
+        return None
+    out = np.zeros(len(valid), bool)
+    out[np.flatnonzero(complete)[ok]] = True
+    return out
+
+
 def fit_skeleton(positions_m, valid, floor_height: float | None = None) -> SkeletonFit:
     """Bone lengths fitted robustly from a take, rest pose a T-pose with those lengths.
 
@@ -203,9 +255,16 @@ def fit_skeleton(positions_m, valid, floor_height: float | None = None) -> Skele
     if v.shape != p.shape[:2]:
         raise ValueError(f"fit_skeleton: valid must be {p.shape[:2]}, got {v.shape}")
     v = v & np.isfinite(p).all(axis=-1)
+    use = fit_frames(p, v)
+    if use is not None:
+        v = v & use[:, None]
     lengths, hw, stats = measure_lengths(p, v)
+    stats["fit_frames"] = int(v.any(axis=1).sum() if use is None else use.sum())
+    sw = _trim(_segment_samples(p, v, J.L_SHOULDER, J.R_SHOULDER))
     leg = lengths["LEFT_HIP"] + lengths["LEFT_KNEE"]
     foot_h = None if floor_height is None else measured_foot_height(p, v, float(floor_height))
     if foot_h is None:
         foot_h = ANKLE_HEIGHT_PER_LEG * leg
-    return build_rest_skeleton(lengths, hw, foot_h, stats)
+    fit = build_rest_skeleton(lengths, hw, foot_h, stats)
+    fit.shoulder_half_width = 0.5 * float(np.median(sw)) if len(sw) else 0.0
+    return fit

@@ -54,7 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import joints as J
-from .limits import Limits, thesis_limits
+from .limits import Limits, make_limits, thesis_limits
 from .rotations import (axis_angle_to_matrix, cross, dot, euler_to_matrix, make_sign_continuous,
                         matrix_to_quat, normalize, quat_to_matrix, rot_x, rotate_about, signed_angle,
                         swing_vector)
@@ -163,6 +163,8 @@ class _Group:
     euler_sign: np.ndarray   # (E,) +1 if the rest direction is the ASF +x, -1 if -x
     key: tuple = ()          # the bones as a tuple (the limits' cache key)
     hinge_ranges: list | None = None   # hinge groups: (sign, lo, hi) per bone, see Limits.hinge_range
+    side_ranges: list | None | bool = False   # hinge groups: the side angle's (sign, lo, hi) per bone;
+    #                                          None = free, False = locked at 0 (see HINGE_SIDE)
     twists: bool = True      # some bone of the group takes its twist from a reference
     offsets: np.ndarray | None = None   # (K, 3) rest head offset from the parent's head (armature space)
     head: np.ndarray | None = None      # (K,) head point index into the 16 points
@@ -175,7 +177,8 @@ class _Group:
     euler_frames_t: np.ndarray | None = None   # (E, 3, 3) their transposes
 
 
-def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> list[_Group]:
+def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits,
+            limited: bool = True) -> list[_Group]:
     nb = len(rules)
     depth = []
     for b in range(nb):
@@ -197,9 +200,16 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> li
         ef = np.stack([table[bones[k]].frame for k in euler]) if len(euler) else np.zeros((0, 3, 3))
         es = np.array([np.sign(ef[i][:, 0] @ J.BONES[bones[k]].rest_direction) for i, k in enumerate(euler)])
         ranges = None
+        side = False
         if hinge:
             ranges = [frames_from.hinge_range(int(b), fit.rest_frames[b][:, 0]) for b in bones]
             ranges = None if any(r is None for r in ranges) else ranges
+            if limited:
+                side = [frames_from.side_range(int(b), fit.rest_frames[b][:, 2]) for b in bones]
+                side = False if all(r is False for r in side) else (
+                    None if any(r is None for r in side) else [(1.0, 0.0, 0.0) if r is False else r for r in side])
+            else:
+                side = None
         parents = np.asarray(fit.parents)[bones]
         offsets = np.array([fit.rest_heads[b] - fit.rest_heads[p] if p >= 0 else np.zeros(3)
                             for b, p in zip(bones, parents)])
@@ -208,7 +218,7 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> li
         groups.append(_Group(hinge, bones, np.array([p if p >= 0 else nb for p in parents]),
                              rest, np.swapaxes(rest, -1, -2),
                              np.array([rules[b].kind == _ROOT for b in bones]), euler, ef, es,
-                             tuple(int(b) for b in bones), ranges,
+                             tuple(int(b) for b in bones), ranges, side,
                              any(rules[b].kind in (_ROOT, _AIM_HINT, _AIM_HINGE) for b in bones),
                              offsets,
                              np.array([rules[b].head for b in bones]),
@@ -223,6 +233,17 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> li
                              has_children=any(fit.parents[c] in set(bones.tolist()) and rules[c].kind != _LEAF
                                               for c in range(nb))))
     return groups
+
+
+def _rot_z(a) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    m = np.zeros(np.shape(a) + (3, 3))
+    m[..., 0, 0] = c
+    m[..., 0, 1] = -s
+    m[..., 1, 0] = s
+    m[..., 1, 1] = c
+    m[..., 2, 2] = 1.0
+    return m
 
 
 def _smoothstep(x, lo, hi):
@@ -268,26 +289,25 @@ class _State:
 
 
 class PoseSolver:
-    """Joint positions -> pose. ``limits``: True (the thesis's table), False, or a ``Limits``.
+    """Joint positions -> pose. ``limits``: ``"anatomical"`` (published ranges of motion, zero at the
+    fitted skeleton's anatomy; also True), ``"thesis"`` (Table 1, measured from the take's neutral,
+    see :func:`calibrate_limits`), ``"off"`` (also False / None), or a ``Limits``.
     ``floor``: a 4x4 from :func:`floor_transform` applied to every input (None = the inputs are
     already in the level floor frame)."""
 
-    def __init__(self, fit: SkeletonFit, limits: bool | Limits = True, floor: np.ndarray | None = None,
+    def __init__(self, fit: SkeletonFit, limits: bool | str | Limits = True, floor: np.ndarray | None = None,
                  calibrate: bool = True):
         self.fit = fit
-        if limits is True:
-            self.limits: Limits | None = thesis_limits()
-        elif limits is False or limits is None:
-            self.limits = None
-        else:
-            self.limits = limits
-        # solve_track measures the subject's neutral from the take (see calibrate_limits) and
-        # keeps it for later live frames; the table itself stays in _table.
-        self.calibrate = calibrate
+        self.limits: Limits | None = make_limits(limits, fit)
+        anatomical = limits is True or limits == "anatomical"
+        # The thesis's table (and a Limits given as is) is measured from the subject's neutral in
+        # the take (calibrate_limits) and keeps it for later live frames; the table itself stays in
+        # _table. The anatomical limits' zero is the fitted skeleton's anatomy: nothing to measure.
+        self.calibrate = calibrate and not anatomical
         self._table = self.limits
         self.floor = None if floor is None else np.asarray(floor, float)
         rules = _rules()
-        self._groups = _groups(fit, rules, self.limits or thesis_limits())
+        self._groups = _groups(fit, rules, self.limits or thesis_limits(), self.limits is not None)
         leaves = [b for b, r in enumerate(rules) if r.kind == _LEAF]
         self._leaves = (np.array(leaves), np.array([fit.parents[b] for b in leaves]))
         # Per limb bone (upper arm, thigh): its child (forearm, shin), and the solved bone and the
@@ -358,7 +378,7 @@ class PoseSolver:
     def calibrate_from(self, positions_m, valid) -> None:
         """Measure the subject's neutral for the limits from some frames (the live path: the frames
         the skeleton was fitted on, or a few seconds of warm-up); solve_track does it by itself."""
-        if self._table is not None:
+        if self._table is not None and self.calibrate:
             self.limits = calibrate_limits(self.fit, positions_m, valid, self._table, floor=self.floor)
 
     # -- public API ------------------------------------------------------------------------------
@@ -443,6 +463,14 @@ class PoseSolver:
                 if self.limits is not None and g.hinge_ranges is not None:
                     theta = self.limits.clamp_hinge(bones, theta, g.hinge_ranges, ok)
                 q = g.rest @ rot_x(theta) @ g.rest_t
+                if g.side_ranges is not False:
+                    # The side angle (HINGE_SIDE): what the hinge cannot reach while the parent's
+                    # twist is carried, so a clean limb ends exactly at its measured far joint.
+                    b = dot(yg, carried[..., 0])
+                    side = np.arctan2(-b, np.hypot(a, c))
+                    if self.limits is not None and g.side_ranges is not None:
+                        side = self.limits.clamp_hinge(bones, side, g.side_ranges, ok, axis=2)
+                    q = q @ g.rest @ _rot_z(side) @ g.rest_t
             elif not g.twists:
                 q, ok = self._aim(g, dp, carried, yg, ok, None, None, None, st)
             else:

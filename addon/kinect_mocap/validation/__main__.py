@@ -177,7 +177,23 @@ def placed_truth(path: Path, clip, rate: float):
     if near < MIN_DEPTH_MM:
         truth = mocap_to_nite_track(path, clip=clip, frame_rate=rate, anchor="centre",
                                     distance_mm=2500.0 + MIN_DEPTH_MM - near)
-    return truth
+    return in_sensor_range(truth)
+
+
+def in_sensor_range(truth):
+    """The longest run of frames a depth sensor could see whole: a walk longer than its range
+    (core.sensor_range: 8 m) is cut to the part within it, as a real recording would be."""
+    from ..core.sensor_range import out_of_range
+    inside = ~out_of_range(truth.positions_mm).any(axis=1)
+    if inside.all() or not inside.any():
+        return truth
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(int), [0]])))
+    starts, stops = edges[::2], edges[1::2]
+    k = int(np.argmax(stops - starts))
+    cut = truth.slice(int(starts[k]), int(stops[k]))
+    cut.time_s = cut.time_s - cut.time_s[0]
+    cut.meta = dict(cut.meta, cut_to_sensor_range=(int(starts[k]), int(stops[k]), len(truth)))
+    return cut
 
 
 def run_clip(path: Path, index: int, args, stages: Stages, noise: KinectNoise, filters: list[str],
@@ -190,6 +206,9 @@ def run_clip(path: Path, index: int, args, stages: Stages, noise: KinectNoise, f
     truth = placed_truth(path, clip, args.rate)
     if truth.meta.get("reference_frame_dropped"):
         notes.append("T-pose reference frame 1 dropped")
+    if truth.meta.get("cut_to_sensor_range"):
+        a, b, n = truth.meta["cut_to_sensor_range"]
+        notes.append(f"frames {a}..{b - 1} of {n} kept: the rest is beyond the sensor's 8 m")
     if args.quick and len(truth) > QUICK_FRAMES:
         truth = truth.slice(0, QUICK_FRAMES)
     noisy = apply_noise(truth, noise, seed=args.seed + index)

@@ -102,7 +102,8 @@ def test_rotations_inside_the_limits_pass_untouched():
     assert lim.violations.sum() == 0
 
 
-def test_solver_output_respects_the_limits_and_counts_violations():
+@pytest.mark.parametrize("preset", ["thesis", "anatomical"])
+def test_solver_output_respects_the_limits_and_counts_violations(preset):
     rng = np.random.default_rng(3)
     fit = make_fit()
     # Far outside the table: arbitrary rotations everywhere (arms behind the back, knees backward...).
@@ -111,17 +112,21 @@ def test_solver_output_respects_the_limits_and_counts_violations():
     for b in ("HEAD", "LEFT_HAND", "RIGHT_HAND", "LEFT_FOOT", "RIGHT_FOOT"):
         q[:, BI[b]] = np.eye(3)
     pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
-    solver = PoseSolver(fit, limits=True)
+    solver = PoseSolver(fit, limits=preset)
     motion = solver.solve_track(pos, np.ones((n, 15), bool))
     rel = quat_to_matrix(motion.local_quats)
     rel = fit.rest_frames[None] @ rel @ np.swapaxes(fit.rest_frames, -1, -2)[None]   # basis -> Q
     for b, jl in solver.limits.joints.items():
         lo, hi = jl.bounds()
         ang = solver.limits.angles(b, rel[:, b])
-        assert (ang >= lo - 1e-6).all() and (ang <= hi + 1e-6).all(), (jl.bone, np.degrees(ang.min(0)))
+        assert (ang >= lo - 1e-6).all() and (ang <= hi + 1e-6).all(), \
+            (jl.bone, np.degrees(ang.min(0)), np.degrees(ang.max(0)))
     rep = motion.limit_violations
-    assert rep["PELVIS"]["rx"] > 0 and rep["LEFT_KNEE"]["rx"] > 0 and rep["RIGHT_SHOULDER"]
-    assert "TORSO" not in rep
+    assert rep["LEFT_KNEE"]["rx"] > 0 and rep["RIGHT_SHOULDER"]
+    if preset == "thesis":
+        assert rep["PELVIS"]["rx"] > 0 and "TORSO" not in rep
+    else:   # the root is free; the spine has ranges
+        assert "PELVIS" not in rep and rep["TORSO"] and rep["LEFT_ELBOW"]["rz"] > 0
 
 
 def test_a_twist_outside_the_box_is_turned_back_before_the_direction_is_moved():
@@ -164,7 +169,7 @@ def test_knee_clamp_keeps_the_hinge():
     jl = LIM.joints[BI["LEFT_KNEE"]]
     q[:, BI["LEFT_KNEE"]] = jl.frame @ euler_to_matrix(np.c_[np.radians(bends), np.zeros(n), np.zeros(n)]) @ jl.frame.T
     pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
-    motion = PoseSolver(fit).solve_track(pos, np.ones((n, 15), bool))
+    motion = PoseSolver(fit, limits="thesis").solve_track(pos, np.ones((n, 15), bool))
     rel = fit.rest_frames @ quat_to_matrix(motion.local_quats) @ np.swapaxes(fit.rest_frames, -1, -2)
     got = np.degrees(LIM.angles(BI["LEFT_KNEE"], rel[:, BI["LEFT_KNEE"]]))
     np.testing.assert_allclose(got[:, 0], np.minimum(bends, 110), atol=1e-6)
@@ -179,7 +184,7 @@ def test_pelvis_tilt_is_locked_and_the_torso_takes_it():
     fit = make_fit()
     rng = np.random.default_rng(4)
     quats, root, pos = posed(fit, rng, 50, within_limits=False)
-    motion = PoseSolver(fit, limits=True, calibrate=False).solve_track(pos, np.ones((50, 15), bool))
+    motion = PoseSolver(fit, limits="thesis", calibrate=False).solve_track(pos, np.ones((50, 15), bool))
     _, world, _ = forward_kinematics(fit, motion.local_quats, motion.root_location, return_world=True)
     up = world[:, BI["PELVIS"]] @ [0, 0, 1.0]
     np.testing.assert_allclose(up, np.tile([0, 0, 1.0], (50, 1)), atol=1e-9)
@@ -210,7 +215,7 @@ def test_the_root_tilt_can_be_unlocked():
     assert err.max() < 1e-6 and "PELVIS" not in free.limit_violations
     lim = thesis_limits(lock_root_tilt=False).joints[BI["PELVIS"]]
     assert lim.ranges[0] == FREE and lim.ranges[2] == FREE and lim.ranges[1] == LIM.joints[BI["PELVIS"]].ranges[1]
-    locked = PoseSolver(fit, calibrate=False).solve_track(pos, valid)
+    locked = PoseSolver(fit, limits="thesis", calibrate=False).solve_track(pos, valid)
     err = np.linalg.norm(forward_kinematics(fit, locked.local_quats, locked.root_location) - pos, axis=-1)
     assert err[:, J.TORSO].mean() > 0.03
 
@@ -233,8 +238,8 @@ def test_calibration_measures_the_table_from_the_subjects_neutral():
                                          "YXZ") @ jl.frame.T
     pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
     valid = np.ones((n, 15), bool)
-    raw = PoseSolver(fit, calibrate=False).solve_track(pos, valid)
-    cal = PoseSolver(fit).solve_track(pos, valid)
+    raw = PoseSolver(fit, limits="thesis", calibrate=False).solve_track(pos, valid)
+    cal = PoseSolver(fit, limits="thesis").solve_track(pos, valid)
     err_raw = np.linalg.norm(forward_kinematics(fit, raw.local_quats, raw.root_location) - pos, axis=-1)
     err_cal = np.linalg.norm(forward_kinematics(fit, cal.local_quats, cal.root_location) - pos, axis=-1)
     assert err_raw[:, J.L_SHOULDER].mean() > 0.05          # 5 cm and more, on every frame
@@ -246,4 +251,4 @@ def test_calibration_measures_the_table_from_the_subjects_neutral():
     q[:2, BI["LEFT_CLAVICLE"]] = LIM.joints[BI["LEFT_CLAVICLE"]].frame @ euler_to_matrix(
         np.radians([0, 0, -5.0])) @ LIM.joints[BI["LEFT_CLAVICLE"]].frame.T
     pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
-    assert PoseSolver(fit).solve_track(pos, valid).limit_violations["LEFT_CLAVICLE"]["rz"] == 2
+    assert PoseSolver(fit, limits="thesis").solve_track(pos, valid).limit_violations["LEFT_CLAVICLE"]["rz"] == 2

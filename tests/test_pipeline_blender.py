@@ -23,9 +23,12 @@ pytestmark = [pytest.mark.blender, pytest.mark.slow]
 
 @pytest.fixture(scope="module")
 def truth_and_noisy():
+    from kinect_mocap.validation.__main__ import in_sensor_range
     from kinect_mocap.validation.bvh import mocap_to_nite_track
     from kinect_mocap.validation.noise import KinectNoise, apply_noise
-    truth = mocap_to_nite_track(shared_path(*CLIP))
+    # The walk starts 2.5 m away and walks through the sensor: the frames behind it are ones the
+    # pipeline treats as unseen (core.sensor_range), so the test keeps the frames in front of it.
+    truth = in_sensor_range(mocap_to_nite_track(shared_path(*CLIP)))
     return truth, apply_noise(truth, KinectNoise(), seed=11)
 
 

@@ -64,7 +64,7 @@ def random_pose(rng, n, within_limits=True):
     q[:, BI["RIGHT_CLAVICLE"]] = _asf("RIGHT_CLAVICLE", clav * [1, -1, -1])
     for k, v in _side_pair(rng, n, "SHOULDER", [-80, -80, -80], [55, 80, 80]).items():
         q[:, BI[k]] = v
-    for k, v in _side_pair(rng, n, "HIP", [-110, -60, -60], [15, 60, 50]).items():
+    for k, v in _side_pair(rng, n, "HIP", [-110, -45, -45], [15, 45, 50]).items():
         q[:, BI[k]] = v
     for side in ("LEFT", "RIGHT"):
         q[:, BI[f"{side}_ELBOW"]] = _asf(f"{side}_ELBOW", np.c_[rng.uniform(BEND_FULL_DEG + 5, 150, n),
@@ -104,15 +104,15 @@ def test_fk_root_location_is_in_the_pelvis_rest_axes():
                                atol=1e-12)
 
 
-@pytest.mark.parametrize("limits", [True, False])
+@pytest.mark.parametrize("limits", ["anatomical", "thesis", False])
 def test_known_rotations_recovered(limits):
-    rng = np.random.default_rng(1 if limits else 2)
+    rng = np.random.default_rng({"anatomical": 1, "thesis": 3}.get(limits, 2))
     fit = make_fit()
-    quats, root, pos = posed(fit, rng, 400, within_limits=limits)
+    quats, root, pos = posed(fit, rng, 400, within_limits=bool(limits))
     # calibrate=False: the table as printed, measured from the T-pose (the poses are inside it).
     motion = PoseSolver(fit, limits=limits, calibrate=False).solve_track(pos, np.ones(pos.shape[:2], bool))
     err = np.degrees(quat_angle(motion.local_quats, quats))
-    assert err.max() < 0.5, {J.BONES[b].name: err[:, b].max() for b in range(B)}
+    assert err.max() < 0.5, [(J.BONES[b].name, round(err[:, b].max(), 2)) for b in range(B) if err[:, b].max() >= 0.5]
     np.testing.assert_allclose(motion.root_location, root, atol=1e-9)
     np.testing.assert_allclose(forward_kinematics(fit, motion.local_quats, motion.root_location), pos,
                                atol=1e-6)

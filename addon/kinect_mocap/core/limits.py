@@ -478,7 +478,8 @@ def anatomical_limits(fit=None) -> Limits:
     out: dict[int, JointLimit] = {}
     for left_name, row in ANATOMICAL_BONE_TO_TABLE.items():
         ranges = _anatomical_ranges(row)
-        order = "YXZ" if row == "hip" else "XYZ"
+        # Hinges: flexion after the side angle (R = Rx Rz), as the solver composes them.
+        order = "YXZ" if row == "hip" else "ZYX" if row in HINGE_ROWS else "XYZ"
         frame = _BODY if row in ("spine", "neck") else _LEFT_FRAMES[row]
         out[J.BONE_INDEX[left_name]] = JointLimit(left_name, row, frame, order, tuple(ranges))
         if left_name.startswith("LEFT_"):

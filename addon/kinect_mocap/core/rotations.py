@@ -153,12 +153,14 @@ def swing_vector(v, a_unit, b_unit) -> np.ndarray:
     return v - s * ((v * s).sum(-1) * k)[..., None] + 2.0 * b_unit * (v * a_unit).sum(-1)[..., None]
 
 
-_ORDERS = ("XYZ", "YXZ")
+_ORDERS = ("XYZ", "YXZ", "ZYX")
 
 
 def euler_to_matrix(angles, order: str = "XYZ") -> np.ndarray:
     """(..., 3) angles (rx, ry, rz) in radians -> matrices, ``order`` as Blender names it."""
     a = np.asarray(angles, float)
+    if order == "ZYX":  # Rx Ry Rz, the transpose of XYZ with the angles negated
+        return np.swapaxes(euler_to_matrix(-a, "XYZ"), -1, -2)
     cx, cy, cz = np.cos(a[..., 0]), np.cos(a[..., 1]), np.cos(a[..., 2])
     sx, sy, sz = np.sin(a[..., 0]), np.sin(a[..., 1]), np.sin(a[..., 2])
     if order == "XYZ":  # Rz Ry Rx
@@ -182,6 +184,8 @@ def matrix_to_euler(m, order: str = "XYZ") -> np.ndarray:
     """Inverse of :func:`euler_to_matrix`; the middle angle is in [-pi/2, pi/2]. At gimbal lock
     (middle angle +-90 degrees) the last angle is set to 0 and the first absorbs the rotation."""
     m = np.asarray(m, float)
+    if order == "ZYX":
+        return -matrix_to_euler(np.swapaxes(m, -1, -2), "XYZ")
     if order == "XYZ":
         cy = np.hypot(m[..., 0, 0], m[..., 1, 0])
         ry = np.arctan2(-m[..., 2, 0], cy)

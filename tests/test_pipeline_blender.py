@@ -211,7 +211,8 @@ def test_live_path_poses_the_armature_frame_by_frame(blender, truth_and_noisy):
         heads = np.array([arm.pose.bones[n].head for n in joints.JOINTS]) @ world[:3, :3].T + world[:3, 3]
         posed.append(heads * 1000.0)
         expected.append(truth_mm[f])
-    assert len(posed) >= len(noisy) - 25
+    # A walking performer never stands still: calibrated within 3 s all the same.
+    assert len(posed) >= len(noisy) - 3 * 30
     error = mean_position_error_mm(np.array(posed), np.array(expected), align=True)
     print(f"live path: mean joint error {error:.1f} mm over {len(posed)} frames")
     assert error < MEAN_ERROR_BOUND_MM

@@ -146,7 +146,7 @@ class CaptureSession:
                             client_module.CLOSED)
         if not self.live.calibrated:
             if self.frames:
-                s.status = f"Calibrating: {int(100 * self.live.calibration_progress)}% (stand still, facing the camera)"
+                s.status = f"Calibrating {int(100 * self.live.calibration_progress)}%: {self.live.calibration_status}"
             if stopped:
                 s.status = self.client.message
             return not stopped

@@ -70,7 +70,7 @@ class KINECT_MOCAP_PT_take(_Base, bpy.types.Panel):
         layout.use_property_split = True
         layout.operator("kinect_mocap.load_take", icon='FILE_FOLDER')
         layout.prop(s, "bake_filter")
-        layout.prop(s, "use_limits")
+        layout.prop(s, "limits")
         layout.prop(s, "fps")
         col = layout.column(align=True)
         col.operator("kinect_mocap.build_armature", icon='ARMATURE_DATA')

@@ -74,8 +74,19 @@ class KinectMocapSettings(bpy.types.PropertyGroup):
     bake_filter: EnumProperty(name="Bake filter", items=filter_items,
                               default=_filter_index(_default_bake_filter()),
                               description="Smoothing applied to the whole take before baking")
-    use_limits: BoolProperty(name="Joint limits", default=True,
-                             description="Clamp joints to the anatomical DOF limits (thesis Table 1)")
+    limits: EnumProperty(
+        name="Joint limits",
+        items=(('anatomical', "Anatomical", "Published normal ranges of motion (with a margin): catch tracker "
+                                            "glitches, never shape real motion (the default)"),
+               ('thesis', "Thesis Table 1", "The thesis's DOF limits (ASF Table 1), measured from the take's neutral"),
+               ('off', "Off", "No joint limits")),
+        default='anatomical',
+        description="Joint limits the solver clamps each bone's rotation to")
+
+    @property
+    def use_limits(self) -> str:
+        """The limits preset, under the name the operators have always passed to the pipeline."""
+        return self.limits
     fps: FloatProperty(name="FPS", default=0.0, min=0.0, max=240.0,
                        description="Frame rate of the baked action (0: the take's own rate)")
 

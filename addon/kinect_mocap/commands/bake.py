@@ -51,6 +51,12 @@ class ProgressDisplay:
             self.stream.write(line + "\n")
         self.stream.flush()
 
+    def message(self, text: str) -> None:
+        """A line of its own (a count of what was skipped, say), between the percentages."""
+        if not self.quiet:
+            self.stream.write(("\n" if self.tty and self._last_stage else "") + f"kinect-mocap bake: {text}\n")
+            self.stream.flush()
+
     def done(self) -> None:
         if not self.quiet:
             self("export", 1.0)
@@ -79,7 +85,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"smoothing filter (default {default}). Choices: {lines}")
     parser.add_argument("--user", type=int, default=None, metavar="ID",
                         help="which tracked user to bake (default: the one seen in most frames)")
-    parser.add_argument("--no-limits", action="store_true", help="do not clamp joints to the DOF limits")
+    parser.add_argument("--limits", choices=("anatomical", "thesis", "off"), default="anatomical",
+                        help="joint limits: anatomical (published ranges of motion, the default), thesis "
+                             "(its Table 1) or off")
+    parser.add_argument("--no-limits", dest="limits", action="store_const", const="off",
+                        help="the same as --limits off")
     parser.add_argument("--fps", type=float, default=None, metavar="N",
                         help="scene frame rate for the action and exports (default: the take's own rate)")
     parser.add_argument("--name", default="KinectMocap", help="armature object name (default KinectMocap)")
@@ -121,7 +131,7 @@ def run(args) -> int:
         raise UserError(str(exc)) from None
     progress("load", 1.0)
     try:
-        processed = pipeline.process_track(track, filter_name=args.filter, limits=not args.no_limits,
+        processed = pipeline.process_track(track, filter_name=args.filter, limits=args.limits,
                                            progress=progress)
     except pipeline.PipelineInputError as exc:
         raise UserError(f"{input_path}: {exc}" if str(input_path) not in str(exc) else str(exc)) from None

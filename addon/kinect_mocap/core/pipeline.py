@@ -225,17 +225,35 @@ class LivePose:
     valid: np.ndarray         # (15,) bool
 
 
+# Live calibration (LivePipeline): frames are candidates once at least ``min_joints`` joints are
+# seen; a candidate is *still* when its joints moved less than CALIBRATION_STILL_M_S on average
+# since the previous frame (a standing performer's Kinect joints wander 2-5 cm/s; walking is
+# 1 m/s and more). ``calibration_frames`` still and complete frames calibrate at once; a performer
+# who never stands still is calibrated CALIBRATION_TIMEOUT_S after the first candidate from every
+# candidate seen (bone lengths do not need stillness, only more frames), so never later than 3 s;
+# sooner when MOVING_CALIBRATION_FACTOR times as many complete frames have been seen.
+CALIBRATION_STILL_M_S = 0.25
+CALIBRATION_TIMEOUT_S = 2.5
+MIN_CALIBRATION_FRAMES = 10
+# Complete frames of a moving performer are as good for bone lengths, only noisier: this many
+# times ``calibration_frames`` of them calibrate without waiting for the timeout.
+MOVING_CALIBRATION_FACTOR = 1.5
+MAX_CALIBRATION_BUFFER = 300
+
+
 class LivePipeline:
     """The same stages as :func:`process_track`, one frame at a time, for the live preview.
 
-    The skeleton cannot be fitted from one frame, so the first ``calibration_frames`` frames in
-    which at least ``min_joints`` joints are seen are collected (the performer should stand still,
-    facing the camera); then the floor and the skeleton are fitted on them and every later frame is
-    solved as it arrives. Pass ``fit`` (and ``floor_matrix``) to skip calibration, e.g. to drive an
-    armature already built from an earlier take of the same performer.
+    The skeleton cannot be fitted from one frame, so frames are collected first (see
+    ``CALIBRATION_STILL_M_S``): ``calibration_frames`` still frames with every joint seen, or,
+    ``CALIBRATION_TIMEOUT_S`` after the performer came into view, whatever was seen (complete frames
+    when there are enough); then the floor and the skeleton are fitted on them and every later
+    frame is solved as it arrives. :attr:`calibration_status` says what it is waiting for. Pass
+    ``fit`` (and ``floor_matrix``) to skip calibration, e.g. to drive an armature already built from
+    an earlier take of the same performer.
     """
 
-    def __init__(self, filter_name: str | None = None, limits: bool = True, mirrored: bool = False,
+    def __init__(self, filter_name: str | None = None, limits: bool | str = True, mirrored: bool = False,
                  calibration_frames: int = 30, min_joints: int = 13, fit=None,
                  floor_matrix: np.ndarray | None = None, filter_params: dict | None = None):
         from .filters import make_filter
@@ -254,7 +272,13 @@ class LivePipeline:
         self.min_joints = min_joints
         self.floor_point_m = None
         self.floor_normal = None
-        self._calibration: list[tuple[np.ndarray, np.ndarray]] = []
+        # Candidate frames: (time, positions (15, 3) Blender metres, valid (15,), still, complete).
+        self._calibration: list[tuple] = []
+        self._previous: tuple | None = None     # (time, positions, valid) of the last frame
+        self._last_seen = 0
+        self._last_missing: tuple = ()
+        self._fit_error = ""
+        self.unseen_joints = 0                  # joint samples sensor_range made unseen so far
         self.fit = None
         self.floor_matrix = None
         self.solver = None
@@ -265,9 +289,39 @@ class LivePipeline:
     def calibrated(self) -> bool:
         return self.solver is not None
 
+    def _still_complete(self) -> int:
+        return sum(1 for c in self._calibration if c[3] and c[4])
+
+    def _waited_s(self) -> float:
+        return self._calibration[-1][0] - self._calibration[0][0] if self._calibration else 0.0
+
     @property
     def calibration_progress(self) -> float:
-        return 1.0 if self.calibrated else len(self._calibration) / self.calibration_frames
+        if self.calibrated:
+            return 1.0
+        still = max(self._still_complete() / self.calibration_frames,
+                    sum(1 for c in self._calibration if c[4]) / (MOVING_CALIBRATION_FACTOR * self.calibration_frames))
+        waited = self._waited_s() / CALIBRATION_TIMEOUT_S if len(self._calibration) >= MIN_CALIBRATION_FRAMES else 0.0
+        return float(min(max(still, waited), 0.99))
+
+    @property
+    def calibration_status(self) -> str:
+        """One line for the panel: "calibrated", or "waiting for: ..." what calibration needs."""
+        if self.calibrated:
+            return "calibrated"
+        if self._fit_error:
+            return f"waiting for: {self._fit_error}"
+        if not self._calibration:
+            missing = ", ".join(self._last_missing[:4]) + (" ..." if len(self._last_missing) > 4 else "")
+            return (f"waiting for: the performer in view ({self._last_seen} of {J_COUNT} joints seen"
+                    + (f"; not seen: {missing})" if self._last_seen else ")"))
+        left = max(CALIBRATION_TIMEOUT_S - self._waited_s(), 0.0)
+        last = self._calibration[-1]
+        if not last[4]:
+            missing = ", ".join(self._last_missing[:4])
+            return f"waiting for: the whole body in view (not seen: {missing}), or {left:.1f} s"
+        return (f"waiting for: the performer to hold still ({self._still_complete()} of "
+                f"{self.calibration_frames} still frames), or {left:.1f} s")
 
     def set_floor(self, point_mm, normal) -> None:
         """The stream's floor plane (sensor mm / axes), used when calibrating; NaNs ignored."""
@@ -284,37 +338,79 @@ class LivePipeline:
         self.floor_matrix = floor_matrix
         self.solver = PoseSolver(fit, limits=self.limits)
 
-    def _calibrate(self) -> None:
+    def _observe(self, t_s: float, blender_m: np.ndarray, valid: np.ndarray) -> None:
+        """Keep the frame as a calibration candidate, with its stillness and completeness."""
+        self._last_seen = int(valid.sum())
+        self._last_missing = tuple(joints.JOINTS[j] for j in np.flatnonzero(~valid))
+        still = False
+        prev = self._previous
+        if prev is not None and t_s > prev[0]:
+            both = valid & prev[2]
+            if both.sum() >= self.min_joints:
+                speed = np.linalg.norm(blender_m[both] - prev[1][both], axis=-1).mean() / (t_s - prev[0])
+                still = bool(speed < CALIBRATION_STILL_M_S)
+        self._previous = (t_s, blender_m, valid)
+        if self._last_seen < self.min_joints:
+            return
+        self._calibration.append((t_s, blender_m, valid, still, bool(valid.all())))
+        if len(self._calibration) > MAX_CALIBRATION_BUFFER:
+            del self._calibration[0]
+
+    def _chosen(self):
+        """The frames to calibrate on now, or None to keep waiting."""
+        still = [c for c in self._calibration if c[3] and c[4]]
+        if len(still) >= self.calibration_frames:
+            return still
+        complete = [c for c in self._calibration if c[4]]
+        if len(complete) >= MOVING_CALIBRATION_FACTOR * self.calibration_frames:
+            return complete
+        if len(self._calibration) >= MIN_CALIBRATION_FRAMES and self._waited_s() >= CALIBRATION_TIMEOUT_S:
+            complete = [c for c in self._calibration if c[4]]
+            return complete if len(complete) >= MIN_CALIBRATION_FRAMES else list(self._calibration)
+        return None
+
+    def _calibrate(self, frames) -> bool:
         from .skeleton_fit import fit_skeleton
         from .solve import floor_transform
-        positions = np.stack([p for p, _ in self._calibration])
-        valid = np.stack([v for _, v in self._calibration])
+        positions = np.stack([c[1] for c in frames])
+        valid = np.stack([c[2] for c in frames])
         floor = np.asarray(floor_transform(positions, valid, floor_point_m=self.floor_point_m,
                                            floor_normal=self.floor_normal), float)
         on_floor = apply_matrix(floor, positions)
-        self._use_fit(fit_skeleton(on_floor, valid, floor_height=0.0), floor)
-        # The limits are measured from this subject's resting angles, as solve_track does offline.
+        try:
+            fit = fit_skeleton(on_floor, valid, floor_height=0.0)
+        except ValueError as exc:     # a bone never seen in these frames: keep waiting
+            self._fit_error = str(exc).split(": ", 1)[-1]
+            return False
+        self._fit_error = ""
+        self._use_fit(fit, floor)
+        # The thesis's table is measured from this subject's resting angles, as solve_track does
+        # offline (the anatomical limits need nothing: their zero is the fitted skeleton's).
         self.solver.calibrate_from(on_floor, valid)
         self._calibration.clear()
+        return True
 
     def push(self, t_s: float, positions_mm, confidence) -> LivePose | None:
         """One frame in; its pose out, or None while calibrating."""
-        p = np.asarray(positions_mm, float)
-        c = np.asarray(confidence, float)
+        from .sensor_range import mask_out_of_range
+        p, c, bad = mask_out_of_range(positions_mm, confidence)
+        self.unseen_joints += int(bad.sum())
         if self.filter is not None:
             p = self.filter.update(float(t_s), p, c)
         with np.errstate(invalid="ignore"):
             valid = (c > 0) & np.isfinite(p).all(axis=-1)
         blender_m = joints.nite_to_blender(p, self.mirrored)
         if not self.calibrated:
-            if valid.sum() >= self.min_joints:
-                self._calibration.append((blender_m, valid))
-            if len(self._calibration) < self.calibration_frames:
+            self._observe(float(t_s), blender_m, valid)
+            frames = self._chosen()
+            if frames is None or not self._calibrate(frames):
                 return None
-            self._calibrate()
         on_floor = apply_matrix(self.floor_matrix, blender_m)
         quats, root = self.solver.solve_frame(on_floor, valid)
         return LivePose(np.asarray(quats), np.asarray(root), on_floor, valid)
+
+
+J_COUNT = joints.JOINT_COUNT
 
 
 @dataclass

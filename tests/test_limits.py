@@ -122,11 +122,12 @@ def test_solver_output_respects_the_limits_and_counts_violations(preset):
         assert (ang >= lo - 1e-6).all() and (ang <= hi + 1e-6).all(), \
             (jl.bone, np.degrees(ang.min(0)), np.degrees(ang.max(0)))
     rep = motion.limit_violations
-    assert rep["LEFT_KNEE"]["rx"] > 0 and rep["RIGHT_SHOULDER"]
+    assert rep["LEFT_KNEE"]["rx"] > 0
     if preset == "thesis":
-        assert rep["PELVIS"]["rx"] > 0 and "TORSO" not in rep
-    else:   # the root is free; the spine has ranges
-        assert "PELVIS" not in rep and rep["TORSO"] and rep["LEFT_ELBOW"]["rz"] > 0
+        assert rep["PELVIS"]["rx"] > 0 and "TORSO" not in rep and rep["RIGHT_SHOULDER"]
+    else:   # the root, spine and ball joints are free; hinges (flexion and side) and clavicles clamped
+        assert not {"PELVIS", "TORSO", "LEFT_SHOULDER", "LEFT_HIP"} & set(rep)
+        assert rep["LEFT_ELBOW"]["rx"] > 0 and rep["RIGHT_CLAVICLE"]
 
 
 def test_a_twist_outside_the_box_is_turned_back_before_the_direction_is_moved():

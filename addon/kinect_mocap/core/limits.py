@@ -89,7 +89,7 @@ parent's clamped hinge axis, so a clamp never fights the hinge logic.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -159,6 +159,9 @@ class JointLimit:
     ranges: tuple
     # The subject's neutral angles (radians) the table is measured from, see ``Limits.calibrated``.
     neutral: tuple = (0.0, 0.0, 0.0)
+    # TWIST_FIRST_ROWS applies (the thesis's table); the anatomical preset clamps plainly, since a
+    # searched twist changes frame to frame and a child hinge then cannot reach its far joint.
+    twist_first: bool = True
 
     def bounds(self, with_neutral: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """(lo, hi) radians per angle, -inf/inf where free, lo = hi where locked."""
@@ -262,10 +265,10 @@ class Limits:
         lo, hi = (np.stack(x) for x in zip(*(lim.bounds() for lim in lims)))
         rows = np.array([bones[k] for k in limited])
         twist = None
-        if any(lim.table_row in TWIST_FIRST_ROWS for lim in lims):
+        if any(lim.table_row in TWIST_FIRST_ROWS and lim.twist_first for lim in lims):
             # Per bone, twists about its rest direction in its ASF frame (the identity for bones
             # without the search), at the search's angles.
-            has = np.array([lim.table_row in TWIST_FIRST_ROWS for lim in lims])
+            has = np.array([lim.table_row in TWIST_FIRST_ROWS and lim.twist_first for lim in lims])
             axes = np.stack([lim.frame.T @ np.asarray(J.BONES[bones[k]].rest_direction, float)
                              for k, lim in zip(limited, lims)])[:, None]
             coarse = axis_angle_to_matrix(np.broadcast_to(axes, (len(lims), len(_COARSE), 3)),
@@ -374,8 +377,7 @@ class Limits:
         out = {}
         for b, jl in self.joints.items():
             n = neutrals.get(b)
-            out[b] = jl if n is None else JointLimit(jl.bone, jl.table_row, jl.frame, jl.order,
-                                                      jl.ranges, tuple(float(x) for x in n))
+            out[b] = jl if n is None else replace(jl, neutral=tuple(float(x) for x in n))
         return Limits(out, tolerance=self.tolerance)
 
     def neutral_report(self) -> dict[str, tuple]:
@@ -434,6 +436,8 @@ ANATOMICAL_BONE_TO_TABLE = dict(BONE_TO_TABLE, TORSO="spine", NECK="neck")
 # bend angle at which the twist starts to follow the hinge plane, solve.BEND_FULL_DEG).
 HINGE_SIDE_DEG = 35.0
 
+ANATOMICAL_CLAMPED_ROWS = frozenset({"radius", "tibia", "clavicle"})
+
 LIMIT_PRESETS = ("anatomical", "thesis", "off")
 DEFAULT_LIMITS = "anatomical"
 
@@ -477,6 +481,8 @@ def anatomical_limits(fit=None) -> Limits:
     skeleton's anatomy (the clavicles' droop, ``_clavicle_neutral``) when ``fit`` is given."""
     out: dict[int, JointLimit] = {}
     for left_name, row in ANATOMICAL_BONE_TO_TABLE.items():
+        if row not in ANATOMICAL_CLAMPED_ROWS:
+            continue
         ranges = _anatomical_ranges(row)
         # Hinges: flexion after the side angle (R = Rx Rz), as the solver composes them.
         order = "YXZ" if row == "hip" else "ZYX" if row in HINGE_ROWS else "XYZ"

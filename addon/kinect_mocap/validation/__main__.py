@@ -213,6 +213,10 @@ def run_clip(path: Path, index: int, args, stages: Stages, noise: KinectNoise, f
         truth = truth.slice(0, QUICK_FRAMES)
     noisy = apply_noise(truth, noise, seed=args.seed + index)
     t_mm = truth.positions_mm
+    if args.limits_tables and stages.process_track is not None and stages.filter_track is not None:
+        from .limits_tables import measure_clip
+        measure_clip(path, index, truth, noise, args.seed, stages, results,
+                     stages.default_live or RAW, stages.default_bake or RAW)
     entry = {"clip": path.name, "convention": truth.meta["convention"], "unit": truth.meta["unit"],
              "frames": len(truth), "source_fps": 1.0 / clip.frame_time,
              "distance_mm": truth.meta["distance_mm"], "notes": notes, "stages": {}}
@@ -311,7 +315,8 @@ def run_clip(path: Path, index: int, args, stages: Stages, noise: KinectNoise, f
             st[f"reimport:{label}"] = fig
 
 
-def run_recording(path: Path, stages: Stages, filters: list[str], results: dict, quick: bool) -> None:
+def run_recording(path: Path, stages: Stages, filters: list[str], results: dict, quick: bool,
+                  args_limits_tables: bool = False) -> None:
     if stages.load_input is None:
         return
     try:
@@ -322,6 +327,10 @@ def run_recording(path: Path, stages: Stages, filters: list[str], results: dict,
     if quick and len(track) > 2 * QUICK_FRAMES:
         track = track.slice(0, 2 * QUICK_FRAMES)
     rec = {"recording": f"{path.parent.name}/{path.name}", "frames": len(track), "stages": {}}
+    if args_limits_tables and stages.filter_track is not None:
+        from .limits_tables import measure_recording
+        measure_recording(rec["recording"], track, stages, results, stages.default_live or RAW,
+                          stages.default_bake or RAW)
     results["kinect"].append(rec)
 
     def stat(p):
@@ -359,6 +368,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-kinect", dest="kinect", action="store_false", help="skip the real Kinect recordings")
     p.add_argument("--trace-clip", default="dataset-1_punch_normal_001.bvh", help="clip whose joint trace is plotted")
     p.add_argument("--data", type=Path, default=None, help="the shared data folder (default ../shared/data)")
+    p.add_argument("--no-limits-tables", dest="limits_tables", action="store_false",
+                   help="skip the joint-limit tables (clean solve per preset, noise sweep, cross-dataset split)")
     p.add_argument("--verbose", action="store_true")
     for f in KinectNoise.__dataclass_fields__.values():
         if isinstance(f.default, (int, float)) and not isinstance(f.default, bool):
@@ -418,7 +429,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.quick:
             recordings = recordings[:: max(1, len(recordings) // 4)][:4]
         for path in recordings:
-            run_recording(path, stages, filters, results, args.quick)
+            run_recording(path, stages, filters, results, args.quick, args.limits_tables)
     results["elapsed_s"] = time.perf_counter() - started
     report = write_report(results, out_dir)
     print(f"validation: report written to {report}")

@@ -141,6 +141,8 @@ def write_report(results: dict, out_dir: Path) -> Path:
     lines.append(table(HEAD_COLS, solve_rows) if solve_rows else "_Not measured: see the notes below._")
     lines.append("")
     re_rows = headline_rows(results, "reimport:", raw_stage=None)
+    from .limits_tables import render as render_limits
+    lines += render_limits(results)
     lines.append("## Baked in Blender, exported BVH re-imported with Blender's importer")
     lines.append("")
     if re_rows:

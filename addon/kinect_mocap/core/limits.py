@@ -460,13 +460,17 @@ def _clavicle_neutral(fit, lim: JointLimit) -> np.ndarray | None:
     """The clavicle's rest angles on the fitted skeleton: NiTE's NECK sits above the shoulder line,
     so a clavicle (NECK to shoulder, length L) of a skeleton whose shoulders are 2w apart droops by
     acos(w / L) in every pose; the range is measured from there, not from the T-pose."""
-    w = float(getattr(fit, "shoulder_half_width", 0.0) or 0.0)
-    length = float(fit.lengths[J.BONE_INDEX[lim.bone]])
-    if not (w > 0 and length > 0):
-        return None
     side = J.LEFT if lim.bone.startswith("LEFT_") else J.RIGHT
-    c = min(w / length, 1.0)
-    d = side * c + J.DOWN * np.sqrt(max(1.0 - c * c, 0.0))
+    fitted = getattr(fit, "clavicle_direction", None)
+    if fitted is not None:      # measured from the fitted pivot (solve.fit_clavicle_pivots)
+        d = np.asarray(fitted, float) * ((1.0, 1.0, 1.0) if side[0] > 0 else (-1.0, 1.0, 1.0))
+    else:
+        w = float(getattr(fit, "shoulder_half_width", 0.0) or 0.0)
+        length = float(fit.lengths[J.BONE_INDEX[lim.bone]])
+        if not (w > 0 and length > 0):
+            return None
+        c = min(w / length, 1.0)
+        d = side * c + J.DOWN * np.sqrt(max(1.0 - c * c, 0.0))
     rest = np.asarray(J.BONES[J.BONE_INDEX[lim.bone]].rest_direction, float)
     axis = np.cross(rest, d)
     ang = np.arctan2(np.linalg.norm(axis), rest @ d)

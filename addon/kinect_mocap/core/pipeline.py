@@ -153,6 +153,8 @@ def process_track(track: JointTrack, filter_name: str | None = None, limits: boo
         where = track.source or "track"
         after = "" if name == NO_FILTER else f" after the {name!r} filter"
         raise PipelineInputError(f"{where}: cannot fit the skeleton{after}: {exc}") from exc
+    from .solve import fit_clavicle_pivots
+    fit = fit_clavicle_pivots(fit, on_floor, valid)
     _note(progress, "fit", 1.0)
 
     _note(progress, "solve", 0.0)
@@ -383,7 +385,8 @@ class LivePipeline:
             self._fit_error = str(exc).split(": ", 1)[-1]
             return False
         self._fit_error = ""
-        self._use_fit(fit, floor)
+        from .solve import fit_clavicle_pivots
+        self._use_fit(fit_clavicle_pivots(fit, on_floor, valid), floor)
         # The thesis's table is measured from this subject's resting angles, as solve_track does
         # offline (the anatomical limits need nothing: their zero is the fitted skeleton's).
         self.solver.calibrate_from(on_floor, valid)

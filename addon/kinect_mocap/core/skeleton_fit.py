@@ -50,6 +50,10 @@ class SkeletonFit:
     # Half the shoulders' distance: with the clavicles' length (from NECK), how far NiTE's NECK sits
     # above the shoulder line, the clavicles' anatomical zero (limits.anatomical_limits).
     shoulder_half_width: float = 0.0
+    # The clavicles' pivot (left side, from the NECK joint, armature rest axes) and their mean
+    # direction from it in the chest's frame, when solve.fit_clavicle_pivots found them.
+    clavicle_offset: np.ndarray | None = None
+    clavicle_direction: np.ndarray | None = None
     stats: dict = field(default_factory=dict)   # per measured bone: samples used, spread (m)
 
     @property
@@ -146,7 +150,8 @@ def measure_lengths(positions_m: np.ndarray, valid: np.ndarray) -> tuple[dict, f
 
 
 def build_rest_skeleton(lengths: dict[str, float], hip_half_width: float,
-                        foot_joint_height: float, stats: dict | None = None) -> SkeletonFit:
+                        foot_joint_height: float, stats: dict | None = None,
+                        clavicle_offset=None) -> SkeletonFit:
     """T-pose along ``joints.BONES`` rest directions with the given lengths of the measured bones.
 
     ``lengths`` needs every bone with a measured tail (``MEASURED``); leaf lengths are derived."""
@@ -170,8 +175,12 @@ def build_rest_skeleton(lengths: dict[str, float], hip_half_width: float,
             lateral = J.LEFT if b.side == "L" else J.RIGHT
             head = heads[J.BONE_INDEX["PELVIS"]] + lateral * hip_half_width
         else:
-            # Connected bones and the clavicles (which start at the NECK joint, the TORSO's tail).
+            # Connected bones and the clavicles (which start at the NECK joint, the TORSO's tail,
+            # or at their fitted pivot: ``clavicle_offset`` from it, left side, mirrored right).
             head = tails[J.BONE_INDEX[b.parent]]
+            if b.name.endswith("CLAVICLE") and clavicle_offset is not None:
+                off = np.asarray(clavicle_offset, float)
+                head = head + (off if b.side == "L" else off * (-1.0, 1.0, 1.0))
         heads[i] = head
         tails[i] = head + np.asarray(b.rest_direction) * full[b.name]
     return SkeletonFit(

@@ -59,7 +59,7 @@ from .rotations import (axis_angle_to_matrix, cross, dot, euler_to_matrix, make_
                         matrix_to_quat, normalize, quat_to_matrix, rot_x, rotate_about, signed_angle,
                         swing_vector)
 from .skeleton_fit import (ANKLE_HEIGHT_PER_LEG, JOINT_BONE, STANCE_PERCENTILE, SkeletonFit,
-                           stance_foot_heights)
+                           build_rest_skeleton, stance_foot_heights)
 
 # A segment shorter than this is two coincident joints, not a direction.
 MIN_SEGMENT_M = 0.01
@@ -820,3 +820,67 @@ def apply_transform(matrix: np.ndarray, positions) -> np.ndarray:
     """Apply a 4x4 to points (..., 3); NaNs stay NaN."""
     m = np.asarray(matrix, float)
     return np.asarray(positions, float) @ m[:3, :3].T + m[:3, 3]
+
+
+# -- the clavicles' pivot ------------------------------------------------------------------------
+# NiTE's (and a mocap skeleton's) NECK is not where the clavicle turns: the NECK-shoulder distance
+# changes as the shoulder rises or comes forward (by 60 mm on a CMU clip with the arms overhead),
+# so a clavicle rooted at the NECK puts the shoulder, and the arm hanging from it, off by that much.
+# The pivot is fitted as the centre of the sphere the shoulders move on in the chest's frame
+# (both sides pooled, mirrored); it is used only when it makes the clavicle's length markedly
+# steadier (PIVOT_MIN_GAIN), lies within PIVOT_MAX_FRACTION of the NECK-shoulder distance and
+# leaves a clavicle of at least PIVOT_MIN_LENGTH of it, so a performer who hardly moves the
+# shoulders (an ill-posed sphere: a tiny one around the shoulder itself) keeps the NECK.
+PIVOT_MIN_GAIN = 0.6
+PIVOT_MAX_FRACTION = 0.9
+PIVOT_MIN_LENGTH = 0.3
+PIVOT_MIN_FRAMES = 30
+PIVOT_PASSES = 2
+
+
+def fit_clavicle_pivots(fit: SkeletonFit, positions_m, valid) -> SkeletonFit:
+    """``fit`` with its clavicles rooted at their fitted pivot (see ``PIVOT_MIN_GAIN``), or ``fit``
+    itself when the take does not determine one. ``positions_m`` in the fit's floor frame."""
+    from dataclasses import replace as _replace
+    p = np.asarray(positions_m, float)
+    v = np.asarray(valid, bool) & np.isfinite(p).all(axis=-1)
+    if len(p) < PIVOT_MIN_FRAMES:
+        return fit
+    motion = PoseSolver(fit, limits=False, calibrate=False).solve_track(p, v)
+    _, world, heads = forward_kinematics(fit, motion.local_quats, motion.root_location, return_world=True)
+    torso = J.BONE_INDEX["TORSO"]
+    neck = heads[:, J.BONE_INDEX["NECK"]]
+    local = []
+    for joint, flip in ((J.L_SHOULDER, 1.0), (J.R_SHOULDER, -1.0)):
+        ok = v[:, joint] & v[:, J.NECK] & motion.solved[:, torso]
+        u = (np.swapaxes(world[ok, torso], -1, -2) @ (p[ok, joint] - neck[ok])[..., None])[..., 0]
+        local.append(u * (flip, 1.0, 1.0))
+    u = np.concatenate(local)
+    if len(u) < 2 * PIVOT_MIN_FRAMES:
+        return fit
+    # Algebraic sphere fit |u|^2 = 2 u.c + k, trimmed once of outliers.
+    keep = np.ones(len(u), bool)
+    for _ in range(PIVOT_PASSES):
+        a = np.column_stack([2 * u[keep], np.ones(keep.sum())])
+        sol, *_ = np.linalg.lstsq(a, (u[keep] ** 2).sum(-1), rcond=None)
+        c = sol[:3]
+        r = np.linalg.norm(u - c, axis=-1)
+        med = np.median(r[keep])
+        mad = 1.4826 * np.median(np.abs(r[keep] - med))
+        keep = np.abs(r - med) <= max(3 * mad, 1e-3)
+    before = np.linalg.norm(u[keep], axis=-1)
+    after = np.linalg.norm(u[keep] - c, axis=-1)
+    length = float(np.median(after))
+    original = float(np.median(before))
+    if not (np.isfinite(c).all() and np.std(after) < PIVOT_MIN_GAIN * np.std(before)
+            and np.linalg.norm(c) <= PIVOT_MAX_FRACTION * original and length >= PIVOT_MIN_LENGTH * original):
+        return fit
+    lengths = {n: float(fit.lengths[J.BONE_INDEX[n]]) for n in J.BONE_INDEX if J.BONES[J.BONE_INDEX[n]].tail != J.LEAF}
+    lengths["LEFT_CLAVICLE"] = lengths["RIGHT_CLAVICLE"] = length
+    out = build_rest_skeleton(lengths, fit.hip_half_width, fit.foot_joint_height, dict(fit.stats),
+                              clavicle_offset=c)
+    d, _ = normalize(np.median(u[keep] - c, axis=0))
+    out = _replace(out, shoulder_half_width=fit.shoulder_half_width, clavicle_offset=c, clavicle_direction=d)
+    out.stats["clavicle_pivot"] = {"offset_m": [float(x) for x in c], "length_m": length,
+                                   "spread_before_m": float(np.std(before)), "spread_after_m": float(np.std(after))}
+    return out

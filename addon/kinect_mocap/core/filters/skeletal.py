@@ -87,6 +87,8 @@ _MAX_SPEED_MM_S = 8000.0     # a jump taken starts at most this fast (a punching
 
 
 class SkeletalFilter(JointFilter):
+    # The One Euro stage's speed term measured in units of the noise (see update): on by default.
+    noise_adaptive = True
     name = "skeletal"
     causal = True
 
@@ -134,6 +136,7 @@ class SkeletalFilter(JointFilter):
         self._adjacency[self._a, self._b] = 1.0
         self._adjacency[self._b, self._a] = 1.0
         self._smoother = OneEuroFilter(mincutoff, beta)
+        self._beta = float(beta)
         self._hold = HoldLast()
         self.reset()
 
@@ -428,5 +431,10 @@ class SkeletalFilter(JointFilter):
         self.held_back = reject
         self._fit_lengths(z, accept | restart)
 
+        if self.noise_adaptive:
+            # The One Euro stage's speed term in units of the measured noise: a noisier sensor (a
+            # farther performer) has noisier speeds, which would open the cutoff on noise alone.
+            k = float(np.median(self._scale)) / self.noise_mm
+            self._smoother.beta = self._beta / max(k, 1.0)
         self._smoother.step(t, cleaned, live)
         return self._hold.apply(self._smoother.estimate, live)

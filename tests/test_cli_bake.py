@@ -163,3 +163,31 @@ def test_bad_inputs_exit_2_naming_the_file_and_leave_no_output(track, tmp_path):
 def every_line_is_one(stderr: str) -> bool:
     """A UserError is one clear line, not a traceback."""
     return "Traceback" not in stderr
+
+
+def test_joints_a_sensor_cannot_see_are_counted_and_a_take_of_only_them_fails(track, tmp_path):
+    """z <= 0, beyond 8 m or NaN: unseen, counted in the progress; nothing else: exit 2, one line."""
+    impossible = tmp_path / "behind.csv"
+    head = "frame,time_s,user,joint,x_mm,y_mm,z_mm,confidence"
+    rows = [f"{f},{f / 30:.4f},1,{j},{10 * k},{500 + k},{z},1" for f in range(30)
+            for k, (j, z) in enumerate(zip(("HEAD", "NECK", "TORSO", "LEFT_HIP", "RIGHT_HIP"),
+                                           (-100, 0, 9000, -2500, 12000)))]
+    impossible.write_text("\n".join([head] + rows) + "\n")
+    run = run_cli("bake", impossible, "--bvh", tmp_path / "x.bvh")
+    assert run.returncode == 2, run.stderr
+    lines = [ln for ln in run.stderr.splitlines() if "behind.csv" in ln]
+    assert len(lines) == 1 and "sensor" in lines[0] and "Traceback" not in run.stderr, run.stderr
+    assert not (tmp_path / "x.bvh").exists()
+
+    mixed = track.slice(0, 60)
+    p = mixed.positions_mm.copy()
+    p[10:14, 3, 2] = -50.0          # four frames of a shoulder behind the sensor
+    p[20, 6, 2] = 9500.0            # a hand beyond 8 m
+    csv = tmp_path / "mixed.csv"
+    write_skeleton_csv(csv, mixed.with_positions(p))
+    out = tmp_path / "mixed.bvh"
+    run = run_cli("bake", csv, "--bvh", out, "--limits", "thesis")
+    assert run.returncode == 0, run.stderr
+    assert "5 joint samples in 5 frames treated as unseen" in run.stderr, run.stderr
+    assert out.exists()
+    assert run_cli("bake", csv, "--bvh", tmp_path / "y.bvh", "--limits", "sideways").returncode == 2

@@ -253,3 +253,49 @@ def test_calibration_measures_the_table_from_the_subjects_neutral():
         np.radians([0, 0, -5.0])) @ LIM.joints[BI["LEFT_CLAVICLE"]].frame.T
     pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
     assert PoseSolver(fit, limits="thesis").solve_track(pos, valid).limit_violations["LEFT_CLAVICLE"]["rz"] == 2
+
+
+def test_anatomical_preset_is_the_published_ranges_with_the_margin():
+    from kinect_mocap.core.limits import (ANATOMICAL_CLAMPED_ROWS, ANATOMICAL_MARGIN_DEG, ANATOMICAL_TABLE,
+                                          HINGE_SIDE_DEG, anatomical_limits, make_limits)
+    lim = anatomical_limits()
+    rows = {jl.table_row for jl in lim.joints.values()}
+    assert rows == set(ANATOMICAL_CLAMPED_ROWS)
+    # The root, the spine and the ball joints are free: a performer bows, lies down, hangs.
+    assert not {BI["PELVIS"], BI["TORSO"], BI["NECK"], BI["LEFT_SHOULDER"], BI["RIGHT_HIP"]} & set(lim.joints)
+    knee = lim.joints[BI["LEFT_KNEE"]]
+    lo, hi = np.degrees(knee.bounds()[0]), np.degrees(knee.bounds()[1])
+    published = ANATOMICAL_TABLE["tibia"][0]
+    assert np.isclose(lo[0], published[0] - ANATOMICAL_MARGIN_DEG) and np.isclose(hi[0], published[1] + ANATOMICAL_MARGIN_DEG)
+    assert np.isclose(hi[2], HINGE_SIDE_DEG) and knee.ranges[1] == FREE and knee.order == "ZYX"
+    # Right side mirrored: side angle negated, flexion kept.
+    rk = lim.joints[BI["RIGHT_KNEE"]]
+    assert np.allclose(rk.bounds()[0][[0, 2]], [knee.bounds()[0][0], -knee.bounds()[1][2]])
+    assert make_limits("off") is None and make_limits(False) is None
+    assert set(make_limits(True).joints) == set(lim.joints)
+    assert BI["PELVIS"] in make_limits("thesis").joints
+    with pytest.raises(ValueError, match="sideways"):
+        make_limits("sideways")
+
+
+def test_anatomical_clavicle_zero_is_the_fitted_skeletons_droop():
+    """NiTE's NECK above the shoulder line: the clavicles droop in every pose. Their zero comes from
+    the fitted skeleton (half shoulder width / clavicle length), whatever pose the take starts in."""
+    from kinect_mocap.core.limits import anatomical_limits
+    fit = make_fit()
+    length = fit.lengths[BI["LEFT_CLAVICLE"]]
+    fit.shoulder_half_width = length * np.cos(np.radians(30.0))
+    lim = anatomical_limits(fit)
+    assert np.isclose(np.degrees(lim.joints[BI["LEFT_CLAVICLE"]].neutral[2]), -30.0)
+    assert np.isclose(np.degrees(lim.joints[BI["RIGHT_CLAVICLE"]].neutral[2]), 30.0)
+    # Drooping clavicles pass untouched; a shrug far past the published elevation is clamped.
+    n = 3
+    q = np.tile(np.eye(3), (n, J.BONE_COUNT, 1, 1))
+    jl = LIM.joints[BI["LEFT_CLAVICLE"]]
+    for k, rz in enumerate((-30.0, 10.0, 60.0)):
+        q[k, BI["LEFT_CLAVICLE"]] = jl.frame @ euler_to_matrix(np.radians([0, 0, rz])) @ jl.frame.T
+    pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
+    motion = PoseSolver(fit, limits="anatomical").solve_track(pos, np.ones((n, 15), bool))
+    err = np.linalg.norm(forward_kinematics(fit, motion.local_quats, motion.root_location) - pos, axis=-1)
+    assert err[:2].max() < 1e-9 and err[2, J.L_SHOULDER] > 0.01
+    assert motion.limit_violations["LEFT_CLAVICLE"]["rz"] == 1

@@ -96,3 +96,96 @@ def test_foot_height_from_the_floor_or_in_proportion():
     leg = fit2.lengths[BI["LEFT_HIP"]] + fit2.lengths[BI["LEFT_KNEE"]]
     assert np.isclose(fit2.foot_joint_height, ANKLE_HEIGHT_PER_LEG * leg)
     assert 0.05 < fit2.foot_joint_height < 0.09   # about 7 cm for an 85 cm leg
+
+
+def test_an_asymmetric_skeleton_keeps_its_own_sides_and_a_symmetric_one_is_pooled():
+    from kinect_mocap.core.skeleton_fit import fit_frames
+    lengths = dict(LENGTHS)
+    lengths["LEFT_SHOULDER"] = LENGTHS["LEFT_SHOULDER"] + 0.012    # a 12 mm longer left upper arm
+    truth = build_rest_skeleton(lengths, 0.1, 0.08)
+    rng = np.random.default_rng(3)
+    _, _, pos = posed(truth, rng, 400)
+    valid = np.ones(pos.shape[:2], bool)
+    fit = fit_skeleton(pos, valid)
+    assert abs(fit.lengths[BI["LEFT_SHOULDER"]] - lengths["LEFT_SHOULDER"]) < 1e-6
+    assert abs(fit.lengths[BI["RIGHT_SHOULDER"]] - lengths["RIGHT_SHOULDER"]) < 1e-6
+    noisy = fit_skeleton((pos + rng.normal(scale=0.02, size=pos.shape))[:40], valid[:40])   # 40 noisy frames
+    assert noisy.lengths[BI["LEFT_HIP"]] == noisy.lengths[BI["RIGHT_HIP"]]               # not told apart: pooled
+    assert fit_frames(pos, valid).all()
+
+
+def test_the_fit_uses_complete_plausible_frames_from_the_whole_take():
+    """A take that starts crouched and half out of view, with a swapped knee later: the lengths come
+    from the complete, plausible frames wherever they are, not from the first frames."""
+    from kinect_mocap.core.skeleton_fit import fit_frames
+    truth, pos, rng = _take(n=200, noise=0.002, seed=4)
+    valid = np.ones(pos.shape[:2], bool)
+    valid[:60, [J.L_FOOT, J.R_FOOT]] = False             # feet out of view at first
+    pos[100:110, J.L_KNEE] = pos[100:110, J.R_KNEE]       # the tracker swaps a knee for ten frames
+    use = fit_frames(pos, valid)
+    assert not use[:60].any() and not use[100:110].any() and use[60:100].all()
+    fit = fit_skeleton(pos, valid)
+    for name in MEASURED:
+        assert abs(fit.lengths[BI[name]] - truth.lengths[BI[name]]) < 0.003, name
+
+
+def _live_frames(moving: bool, n=150, seed=0):
+    """A performer 2.5 m away: standing (a few mm of tracker wander) or walking at 1.2 m/s."""
+    from kinect_mocap.core import joints
+    rng = np.random.default_rng(seed)
+    truth = make_fit()
+    _, _, pos = posed(truth, rng, n)
+    pos = np.repeat(pos[:1], n, axis=0) if not moving else pos * 0.2 + pos[:1] * 0.8
+    t = np.arange(n) / 30.0
+    if moving:
+        pos = pos + np.array([1.2, 0, 0]) * t[:, None, None]
+    pos = pos + rng.normal(scale=0.003, size=pos.shape) + np.array([0, 2.5, 0])
+    mm = joints.blender_to_nite(pos)
+    return t, mm, np.ones(mm.shape[:2])
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_live_calibration_by_stillness_and_completeness_within_3_s(moving):
+    from kinect_mocap.core.pipeline import CALIBRATION_TIMEOUT_S, LivePipeline
+    t, mm, conf = _live_frames(moving)
+    conf[:20, J.L_FOOT] = 0.0                             # the feet come into view after 20 frames
+    live = LivePipeline(filter_name="none")
+    statuses, first = [], None
+    for f in range(len(t)):
+        pose = live.push(t[f], mm[f], conf[f])
+        statuses.append(live.calibration_status)
+        if pose is not None:
+            first = f
+            break
+    assert first is not None and t[first] <= 3.0
+    assert any("whole body" in s and "LEFT_FOOT" in s for s in statuses[:20])
+    if moving:
+        assert any("hold still" in s for s in statuses[20:first])
+        assert t[first] >= 1.0            # waited for stillness a while, then calibrated anyway
+    else:
+        assert first <= 20 + live.calibration_frames + 2 and t[first] < CALIBRATION_TIMEOUT_S
+    assert statuses[-1] == "calibrated" and live.calibrated
+
+
+def test_live_frames_out_of_the_sensors_range_are_unseen():
+    from kinect_mocap.core.pipeline import LivePipeline
+    t, mm, conf = _live_frames(False, n=60)
+    mm[40:, J.HEAD, 2] = -10.0            # behind the sensor from frame 40 on
+    mm[5, J.L_HAND] = np.nan
+    mm[50, J.TORSO, 2] = 8500.0           # beyond 8 m
+    live = LivePipeline(filter_name="none", min_joints=13)
+    poses = [live.push(t[f], mm[f], conf[f]) for f in range(len(t))]
+    assert live.unseen_joints == 22
+    late = [p for p in poses[40:] if p is not None]
+    assert len(late) == 20 and all(not p.valid[J.HEAD] for p in late) and not late[10].valid[J.TORSO]
+    assert all(np.isfinite(p.local_quats).all() and np.isfinite(p.root_location).all() for p in late)
+
+
+def test_live_calibration_says_which_joints_it_waits_for():
+    from kinect_mocap.core.pipeline import LivePipeline
+    t, mm, conf = _live_frames(False, n=40)
+    conf[:, [J.HEAD, J.L_FOOT, J.R_FOOT]] = 0.0
+    live = LivePipeline(filter_name="none")
+    assert all(live.push(t[f], mm[f], conf[f]) is None for f in range(len(t)))
+    status = live.calibration_status
+    assert status.startswith("waiting for: the performer in view") and "LEFT_FOOT" in status

@@ -435,3 +435,63 @@ def test_forward_kinematics_is_what_blender_poses(blender):
         heads = np.array([obj.pose.bones[J.BONES[b].name].head for b in range(B)])
         joint_heads = heads[[BI[n] for n in J.JOINTS]]
         np.testing.assert_allclose(joint_heads, pos[f], atol=1e-5)
+
+
+@pytest.mark.parametrize("limits", ["anatomical", "off", "thesis"])
+def test_a_nearly_straight_limb_reaches_its_far_joint(limits):
+    """An arm bent 8 degrees sideways (out of the plane its carried twist gives the elbow hinge) and
+    a leg bent 6 degrees: the side angle takes what the hinge cannot, so the hand and foot are where
+    they were measured; the thesis's one-DOF hinge misses them."""
+    fit = make_fit()
+    n = 20
+    q = np.tile(np.eye(3), (n, B, 1, 1))
+    lim = LIMITS.joints[BI["LEFT_ELBOW"]]
+    side = np.radians(np.linspace(-8, 8, n))
+    for bone, axis in (("LEFT_ELBOW", 2), ("RIGHT_KNEE", 2)):
+        ang = np.zeros((n, 3))
+        ang[:, axis] = side if bone.endswith("ELBOW") else 0.75 * side
+        jl = LIMITS.joints[BI[bone]]
+        q[:, BI[bone]] = jl.frame @ euler_to_matrix(ang, "XYZ") @ jl.frame.T
+    pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
+    motion = PoseSolver(fit, limits=limits).solve_track(pos, np.ones(pos.shape[:2], bool))
+    err = np.linalg.norm(forward_kinematics(fit, motion.local_quats, motion.root_location) - pos, axis=-1)
+    ends = err[:, [J.L_HAND, J.R_FOOT]]
+    if limits == "thesis":
+        assert ends.max() > 0.02
+    else:
+        assert ends.max() < 1e-6, ends.max()
+    assert lim.table_row == "radius"
+
+
+def test_joints_a_sensor_cannot_produce_are_unseen_and_counted():
+    from kinect_mocap.core import pipeline
+    from kinect_mocap.core.joints import blender_to_nite
+    from kinect_mocap.core.track import JointTrack
+    fit = make_fit()
+    rng = np.random.default_rng(12)
+    _, _, pos = posed(fit, rng, 60)
+    mm = blender_to_nite(pos + np.array([0.0, 2.5, 0.0]))
+    conf = np.ones(mm.shape[:2])
+    bad = mm.copy()
+    bad[5:8, J.L_HAND, 2] = 0.0          # at the sensor
+    bad[9, J.HEAD, 2] = -300.0           # behind it
+    bad[10, J.R_KNEE, 2] = 8001.0        # beyond 8 m
+    bad[11, J.TORSO, 0] = np.inf
+    t = np.arange(60) / 30.0
+    messages = []
+
+    class Progress:
+        def __call__(self, stage, fraction):
+            pass
+
+        def message(self, text):
+            messages.append(text)
+
+    track = JointTrack(t, np.arange(60), bad, conf, source="bad.csv")
+    processed = pipeline.process_track(track, filter_name="none", progress=Progress())
+    assert processed.unseen_joints == 6 and messages == [
+        "6 joint samples in 6 frames treated as unseen (at or behind the sensor, beyond 8 m, or NaN)"]
+    assert np.isfinite(processed.motion.local_quats).all() and np.isfinite(processed.motion.root_location).all()
+    hopeless = JointTrack(t, np.arange(60), np.where(np.isfinite(mm), -mm, mm) * (1, 1, 1), conf, source="behind.csv")
+    with pytest.raises(pipeline.PipelineInputError, match=r"behind\.csv: no joint was ever tracked \(every joint"):
+        pipeline.process_track(hopeless)

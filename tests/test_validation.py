@@ -300,3 +300,36 @@ def test_validation_run_writes_a_report(tmp_path, shared_data):
     st = res["clips"][0]["stages"]
     assert st["filter:one_euro"]["jitter"] < st["raw"]["jitter"]
     assert (out / "trace.png").stat().st_size > 0
+    # Issue 8's tables: clean truth per limits preset, the noise sweep, the cross-dataset split.
+    for title in ("## Joint limits: clean truth through the solver", "## Noise sweep",
+                  "## Cross-dataset split"):
+        assert title in text
+    clean = res["limits"]["clean"][0]
+    assert clean["anatomical"]["vs_off_deg"] < 0.3 and clean["anatomical"]["position_mm"] < 3.0
+    assert clean["thesis"]["direction_deg"] > clean["anatomical"]["direction_deg"]
+    levels = sorted(r["level"] for r in res["limits"]["sweep"])
+    assert levels == [1.0, 1.5, 2.0]
+    raw = {r["level"]: r["raw"]["position_mm"] for r in res["limits"]["sweep"]}
+    assert raw[1.0] < raw[1.5] < raw[2.0]
+
+
+def test_noise_scaling_and_the_held_out_choice():
+    from kinect_mocap.validation.limits_tables import BAKE_GRID, LIVE_GRID, scaled_noise, split_summary
+    from kinect_mocap.validation.noise import KinectNoise
+    n = scaled_noise(KinectNoise(), 2.0)
+    assert n.white_mm == 2 * KinectNoise().white_mm and n.ar_mm == 2 * KinectNoise().ar_mm
+    assert n.glitch_mm == KinectNoise().glitch_mm
+    raw = {"direction_deg": 10.0, "p999_mm": 100.0}
+
+    def row(part, best):  # each part's score is lowest at its own ``best`` grid value
+        def fig(v, grid):
+            return {"direction_deg": 5.0 + abs(grid.index(v) - best), "p999_mm": 30.0, "lag_frames": 0.5}
+        return {"part": part, "raw": raw,
+                "live": {v: fig(v, LIVE_GRID[1]) for v in LIVE_GRID[1]},
+                "bake": {v: fig(v, BAKE_GRID[1]) for v in BAKE_GRID[1]}}
+    s = split_summary([row("bandai", 0), row("bandai", 0), row("cmu", 0), row("kinect_like", 2)])
+    held = s["live"]["parts"]
+    # Held out, each part gets the value the other two prefer, never its own best unless they agree.
+    assert held["kinect_like"]["chosen"] == LIVE_GRID[1][0] and held["kinect_like"]["best_here"] == LIVE_GRID[1][2]
+    assert held["bandai"]["tuned_on"] == ["cmu", "kinect_like"]
+    assert held["bandai"]["score_chosen"] <= held["bandai"]["score_default"]

@@ -72,6 +72,22 @@ def run(report) -> None:
     def do_solve(i):
         solved[i] = solver.solve_frame(on_floor[i], valid[i])
     solve_ms = _per_frame_ms(do_solve, n)
+    # Baselines in the same process: the thesis's table (the previous default) and no limits.
+    others = {}
+    for preset in ("thesis", "off"):
+        other = PoseSolver(fit, limits=preset)
+        if preset == "thesis":
+            other.calibrate_from(on_floor, valid)
+        others[preset] = _per_frame_ms(lambda i, o=other: o.solve_frame(on_floor[i], valid[i]), n)
+    # The whole core live step as the capture operator calls it: sensor-range check, filter, solve.
+    from kinect_mocap.core.pipeline import LivePipeline
+    live = LivePipeline(fit=fit, floor_matrix=floor)
+    push_ms = _per_frame_ms(lambda i: live.push(track.time_s[i], track.positions_mm[i], track.confidence[i]), n)
+    old_filter = make_filter(DEFAULT_LIVE_FILTER)
+    if hasattr(old_filter, "noise_adaptive"):
+        old_filter.noise_adaptive = False
+    old_filter_ms = _per_frame_ms(lambda i: old_filter.update(track.time_s[i], track.positions_mm[i],
+                                                              track.confidence[i]), n)
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
     arm = build_armature(fit, name="BenchLive")
@@ -106,3 +122,14 @@ def run(report) -> None:
                "Blender frame_set of the same motion imported from BVH", playback_ms, better="lower")
     report.add("live: filter + solve + apply per frame (share of budget)", total, "ms",
                "30 Hz frame budget", BUDGET_MS, better="lower")
+    report.add(f"live: solve per frame, anatomical limits (default) {label}", solve_ms, "ms",
+               "the same solve with the thesis's Table 1 (previous default)", others["thesis"], better="lower")
+    report.add(f"live: solve per frame, anatomical limits {label}", solve_ms, "ms",
+               "the same solve without limits", others["off"], better="lower")
+    report.add(f"live: {DEFAULT_LIVE_FILTER!r} with its noise-scaled One Euro stage {label}", filter_ms, "ms",
+               "the same filter without it (previous)", old_filter_ms, better="lower")
+    report.add(f"live: filter + solve + apply per frame, after issue 8 {label}", total, "ms",
+               "before (thesis limits, previous filter), same process",
+               old_filter_ms + others["thesis"] + apply_ms, better="lower")
+    report.add(f"live: LivePipeline.push (range check + filter + solve) + apply per frame {label}",
+               push_ms + apply_ms, "ms", "1.5 ms (issue 8's bar in Blender)", 1.5, better="lower")

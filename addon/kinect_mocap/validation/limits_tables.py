@@ -95,10 +95,20 @@ def measure_clip(path, index: int, truth, noise: KinectNoise, seed: int, stages,
         noisy = apply_noise(truth, noise, seed=seed + index)
         raw = _fig(noisy.positions_mm, t_mm)
         row = {"clip": path.name, "part": part_of(path), "raw": raw, "live": {}, "bake": {}}
+        # The defaults at 1x are the sweep's first row (same noise, same seed): not measured twice.
+        first = out["sweep"][-len(NOISE_LEVELS)] if sweep and out["sweep"] else {}
+        reuse = first.get("clip") == path.name and first.get("level") == 1.0 and "live_filter" in first \
+            and "solve:bake:anatomical" in first
         try:
             for v in LIVE_GRID[1]:
+                if reuse and v == LIVE_GRID[1][1]:
+                    row["live"][v] = first["live_filter"]
+                    continue
                 row["live"][v] = _fig(stages.filter_track(noisy, live, **{LIVE_GRID[0]: v}).positions_mm, t_mm)
             for v in BAKE_GRID[1]:
+                if reuse and v == BAKE_GRID[1][1]:
+                    row["bake"][v] = first["solve:bake:anatomical"]
+                    continue
                 baked = stages.filter_track(noisy, bake, **{BAKE_GRID[0]: v})
                 p = stages.solved_positions_mm(stages.process_track(baked, filter_name="none"))
                 row["bake"][v] = _fig(p, t_mm)

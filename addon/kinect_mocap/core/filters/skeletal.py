@@ -434,7 +434,7 @@ class SkeletalFilter(JointFilter):
         if self.noise_adaptive:
             # The One Euro stage's speed term in units of the measured noise: a noisier sensor (a
             # farther performer) has noisier speeds, which would open the cutoff on noise alone.
-            k = float(np.median(self._scale)) / self.noise_mm
+            k = float(np.partition(self._scale, JOINT_COUNT // 2)[JOINT_COUNT // 2]) / self.noise_mm   # the median
             self._smoother.beta = self._beta / max(k, 1.0)
         self._smoother.step(t, cleaned, live)
         return self._hold.apply(self._smoother.estimate, live)

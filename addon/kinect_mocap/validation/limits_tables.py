@@ -32,8 +32,8 @@ BAKE_BARS = {"direction": 0.6, "p999": 0.35}
 WORSE_TOLERANCE = 0.02
 SWEEP_METRICS = ("position_mm", "direction_deg", "p999_mm", "jitter")
 # Lower is better for every metric but lag, which is compared by its size.
-LIVE_GRID = ("mincutoff", (2.0, 3.0, 4.5))
-BAKE_GRID = ("cutoff_hz", (3.0, 4.0, 5.5))
+LIVE_GRID = ("mincutoff", (2.0, 3.0, 4.5))    # the middle value is the default
+BAKE_GRID = ("cutoff_hz", (2.25, 3.0, 4.0))   # the middle value is the default
 
 
 def scaled_noise(noise: KinectNoise, level: float) -> KinectNoise:

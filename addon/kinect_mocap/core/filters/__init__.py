@@ -72,7 +72,7 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
     _spec(SkeletalZeroPhaseFilter,
           "Bake default (offline): the skeletal glitch test run forward and backward in time, held-back "
           "samples and gaps bridged, then a zero-phase Butterworth low-pass; missing frames stay missing.",
-          {"cutoff_hz": "low-pass cutoff, Hz (4)", "order": "Butterworth order (2)",
+          {"cutoff_hz": "low-pass cutoff, Hz (3)", "order": "Butterworth order (2)",
            "accel_mm_s2": "motion model of the glitch test, as skeletal (6000)"}),
 )}
 

@@ -33,7 +33,9 @@ def held_back_mask(time_s: np.ndarray, positions_mm: np.ndarray, confidence: np.
 class SkeletalZeroPhaseFilter(OfflineJointFilter):
     name = "skeletal_zero_phase"
 
-    def __init__(self, cutoff_hz: float = 4.0, order: int = 2, accel_mm_s2: float = 6000.0) -> None:
+    # 3 Hz (was 4): the cutoff chosen on two of Bandai / CMU / the real Kinect recordings and held
+    # out on the third, in every split (make validate, "Cross-dataset split").
+    def __init__(self, cutoff_hz: float = 3.0, order: int = 2, accel_mm_s2: float = 6000.0) -> None:
         if not cutoff_hz > 0 or int(order) < 1:
             raise ValueError(f"skeletal_zero_phase: cutoff_hz > 0 and order >= 1 required, got {cutoff_hz}, {order}")
         self.cutoff_hz, self.order = float(cutoff_hz), int(order)

@@ -1,4 +1,10 @@
-"""The thesis's DOF limits (its Table 1, ASF/AMC convention) as clamps on our bones.
+"""Joint limits as clamps on our bones: presets ``anatomical`` (the default), ``thesis``, ``off``.
+
+``make_limits(preset, fit)`` builds one. The anatomical preset (published normal ranges of motion
+with a margin, its zero at the fitted skeleton's anatomy) is at the end of this module and in
+docs/joint_limits.md; what follows first describes the thesis's table and the machinery both use.
+
+The thesis's DOF limits (its Table 1, ASF/AMC convention) as clamps on our bones.
 
 The table, as printed (degrees; ``None`` is the thesis's "null")::
 

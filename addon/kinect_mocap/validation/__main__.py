@@ -136,17 +136,14 @@ class Stages:
         A bone's parent-relative armature-space rotation is ``Q = R_rest L R_rest^T`` (L its local
         pose rotation, R_rest its rest frame), which core.limits decomposes into the thesis's ASF
         angles; each angle is compared with its range (a locked DOF with its lock value). Measured
-        twice: against the limits the solver applied (Table 1 shifted to the subject's neutral,
-        ``motion.limit_neutral``: this checks the clamp) and against Table 1 as printed, from the
-        T-pose (how far the calibration moved the limits)."""
+        twice: against the limits the solver applied (the default, anatomical preset on this fitted
+        skeleton: this checks the clamp) and against Table 1 as printed, from the T-pose (what the
+        thesis's table would have clamped)."""
         if self.limits is None:
             return None
-        from ..core.joints import BONE_INDEX
         from ..core.rotations import quat_to_matrix
         table = self.limits.thesis_limits()
-        neutral = getattr(processed.motion, "limit_neutral", None) or {}
-        applied = table.calibrated({BONE_INDEX[k]: np.radians(np.asarray(v, float)) for k, v in neutral.items()}) \
-            if neutral and hasattr(table, "calibrated") else table
+        applied = self.limits.make_limits(self.limits.DEFAULT_LIMITS, processed.fit)
         rest = np.asarray(processed.fit.rest_frames, float)
         quats = np.asarray(processed.motion.local_quats, float)
         out = {}

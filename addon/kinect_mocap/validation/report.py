@@ -169,8 +169,8 @@ def write_report(results: dict, out_dir: Path) -> Path:
         lines.append("")
         lines.append("Each limited bone's rotation re-measured from the solved motion and decomposed into the "
                      "thesis's ASF angles (core.limits); a bone-frame violates when an angle is more than 0.5° "
-                     "outside its range. *Applied*: the limits the solver clamped to (Table 1 measured from "
-                     "the subject's neutral); *Table 1 from the T-pose*: the table as printed.")
+                     "outside its range. *Applied*: the limits the solver clamped to (the default anatomical "
+                     "preset, docs/joint_limits.md); *Table 1 from the T-pose*: the thesis's table as printed.")
         lines.append("")
         rows = []
         for s, ms in dof.items():

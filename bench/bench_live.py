@@ -72,13 +72,19 @@ def run(report) -> None:
     def do_solve(i):
         solved[i] = solver.solve_frame(on_floor[i], valid[i])
     solve_ms = _per_frame_ms(do_solve, n)
-    # Baselines in the same process: the thesis's table (the previous default) and no limits.
-    others = {}
-    for preset in ("thesis", "off"):
-        other = PoseSolver(fit, limits=preset)
-        if preset == "thesis":
-            other.calibrate_from(on_floor, valid)
-        others[preset] = _per_frame_ms(lambda i, o=other: o.solve_frame(on_floor[i], valid[i]), n)
+    # Baselines in the same process: the thesis's table (the previous default) and no limits,
+    # interleaved frame by frame with the default (a neighbour's burst on the shared cores then
+    # slows all three alike), medians over the frames.
+    solvers = {"anatomical": PoseSolver(fit, limits="anatomical"), "thesis": PoseSolver(fit, limits="thesis"),
+               "off": PoseSolver(fit, limits="off")}
+    solvers["thesis"].calibrate_from(on_floor, valid)
+    times = {k: np.empty(n) for k in solvers}
+    for i in range(n):
+        for k, sv in solvers.items():
+            t0 = time.perf_counter()
+            sv.solve_frame(on_floor[i], valid[i])
+            times[k][i] = time.perf_counter() - t0
+    others = {k: float(np.median(v) * 1000.0) for k, v in times.items()}
     # The whole core live step as the capture operator calls it: sensor-range check, filter, solve.
     from kinect_mocap.core.pipeline import LivePipeline
     live = LivePipeline(fit=fit, floor_matrix=floor)
@@ -122,14 +128,14 @@ def run(report) -> None:
                "Blender frame_set of the same motion imported from BVH", playback_ms, better="lower")
     report.add("live: filter + solve + apply per frame (share of budget)", total, "ms",
                "30 Hz frame budget", BUDGET_MS, better="lower")
-    report.add(f"live: solve per frame, anatomical limits (default) {label}", solve_ms, "ms",
-               "the same solve with the thesis's Table 1 (previous default)", others["thesis"], better="lower")
-    report.add(f"live: solve per frame, anatomical limits {label}", solve_ms, "ms",
+    report.add(f"live: solve per frame, anatomical limits (default), interleaved {label}", others["anatomical"],
+               "ms", "the same solve with the thesis's Table 1 (previous default)", others["thesis"], better="lower")
+    report.add(f"live: solve per frame, anatomical limits, interleaved {label}", others["anatomical"], "ms",
                "the same solve without limits", others["off"], better="lower")
     report.add(f"live: {DEFAULT_LIVE_FILTER!r} with its noise-scaled One Euro stage {label}", filter_ms, "ms",
                "the same filter without it (previous)", old_filter_ms, better="lower")
-    report.add(f"live: filter + solve + apply per frame, after issue 8 {label}", total, "ms",
-               "before (thesis limits, previous filter), same process",
+    report.add(f"live: filter + solve + apply per frame, after issue 8 {label}",
+               filter_ms + others["anatomical"] + apply_ms, "ms", "before (thesis limits, previous filter), same process",
                old_filter_ms + others["thesis"] + apply_ms, better="lower")
     report.add(f"live: LivePipeline.push (range check + filter + solve) + apply per frame {label}",
                push_ms + apply_ms, "ms", "1.5 ms (issue 8's bar in Blender)", 1.5, better="lower")

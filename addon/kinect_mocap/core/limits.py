@@ -433,7 +433,7 @@ ANATOMICAL_TABLE: dict[str, tuple] = {
     "spine": ((-30, 80), (-45, 45), (-35, 35)),     # thoracolumbar extension..flexion, rotation, lateral bend
     "neck": ((-45, 45), FREE, (-45, 45)),           # cervical extension..flexion, rotation (min-twist: 0), lateral
     "femur": ((-120, 30), (-45, 45), (-30, 45)),    # flexion..extension, internal/external rotation, adduction..abduction
-    "tibia": ((-10, 135), FREE, (-15, 15)),         # hyperextension..flexion, tibial rotation, varus/valgus
+    "tibia": ((-10, 160), FREE, (-15, 15)),         # hyperextension..flexion (deep squat), tibial rotation, varus/valgus
     "foot": ((-20, 50), FREE, (-35, 25)),           # dorsiflexion..plantarflexion, -, eversion..inversion
 }
 ANATOMICAL_BONE_TO_TABLE = dict(BONE_TO_TABLE, TORSO="spine", NECK="neck")

@@ -23,9 +23,12 @@ pytestmark = [pytest.mark.blender, pytest.mark.slow]
 
 @pytest.fixture(scope="module")
 def truth_and_noisy():
+    from kinect_mocap.validation.__main__ import in_sensor_range
     from kinect_mocap.validation.bvh import mocap_to_nite_track
     from kinect_mocap.validation.noise import KinectNoise, apply_noise
-    truth = mocap_to_nite_track(shared_path(*CLIP))
+    # The walk starts 2.5 m away and walks through the sensor: the frames behind it are ones the
+    # pipeline treats as unseen (core.sensor_range), so the test keeps the frames in front of it.
+    truth = in_sensor_range(mocap_to_nite_track(shared_path(*CLIP)))
     return truth, apply_noise(truth, KinectNoise(), seed=11)
 
 
@@ -207,7 +210,8 @@ def test_live_path_poses_the_armature_frame_by_frame(blender, truth_and_noisy):
         heads = np.array([arm.pose.bones[n].head for n in joints.JOINTS]) @ world[:3, :3].T + world[:3, 3]
         posed.append(heads * 1000.0)
         expected.append(truth_mm[f])
-    assert len(posed) >= len(noisy) - 25
+    # A walking performer never stands still: calibrated within 3 s all the same.
+    assert len(posed) >= len(noisy) - 3 * 30
     error = mean_position_error_mm(np.array(posed), np.array(expected), align=True)
     print(f"live path: mean joint error {error:.1f} mm over {len(posed)} frames")
     assert error < MEAN_ERROR_BOUND_MM

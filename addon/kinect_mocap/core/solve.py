@@ -54,12 +54,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import joints as J
-from .limits import Limits, thesis_limits
+from .limits import Limits, make_limits, thesis_limits
 from .rotations import (axis_angle_to_matrix, cross, dot, euler_to_matrix, make_sign_continuous,
                         matrix_to_quat, normalize, quat_to_matrix, rot_x, rotate_about, signed_angle,
                         swing_vector)
 from .skeleton_fit import (ANKLE_HEIGHT_PER_LEG, JOINT_BONE, STANCE_PERCENTILE, SkeletonFit,
-                           stance_foot_heights)
+                           build_rest_skeleton, stance_foot_heights)
 
 # A segment shorter than this is two coincident joints, not a direction.
 MIN_SEGMENT_M = 0.01
@@ -163,6 +163,8 @@ class _Group:
     euler_sign: np.ndarray   # (E,) +1 if the rest direction is the ASF +x, -1 if -x
     key: tuple = ()          # the bones as a tuple (the limits' cache key)
     hinge_ranges: list | None = None   # hinge groups: (sign, lo, hi) per bone, see Limits.hinge_range
+    side_ranges: list | None | bool = False   # hinge groups: the side angle's (sign, lo, hi) per bone;
+    #                                          None = free, False = locked at 0 (see HINGE_SIDE)
     twists: bool = True      # some bone of the group takes its twist from a reference
     offsets: np.ndarray | None = None   # (K, 3) rest head offset from the parent's head (armature space)
     head: np.ndarray | None = None      # (K,) head point index into the 16 points
@@ -175,7 +177,8 @@ class _Group:
     euler_frames_t: np.ndarray | None = None   # (E, 3, 3) their transposes
 
 
-def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> list[_Group]:
+def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits,
+            limited: bool = True) -> list[_Group]:
     nb = len(rules)
     depth = []
     for b in range(nb):
@@ -197,9 +200,16 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> li
         ef = np.stack([table[bones[k]].frame for k in euler]) if len(euler) else np.zeros((0, 3, 3))
         es = np.array([np.sign(ef[i][:, 0] @ J.BONES[bones[k]].rest_direction) for i, k in enumerate(euler)])
         ranges = None
+        side = False
         if hinge:
             ranges = [frames_from.hinge_range(int(b), fit.rest_frames[b][:, 0]) for b in bones]
             ranges = None if any(r is None for r in ranges) else ranges
+            if limited:
+                side = [frames_from.side_range(int(b), fit.rest_frames[b][:, 2]) for b in bones]
+                side = False if all(r is False for r in side) else (
+                    None if any(r is None for r in side) else [(1.0, 0.0, 0.0) if r is False else r for r in side])
+            else:
+                side = None
         parents = np.asarray(fit.parents)[bones]
         offsets = np.array([fit.rest_heads[b] - fit.rest_heads[p] if p >= 0 else np.zeros(3)
                             for b, p in zip(bones, parents)])
@@ -208,7 +218,7 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> li
         groups.append(_Group(hinge, bones, np.array([p if p >= 0 else nb for p in parents]),
                              rest, np.swapaxes(rest, -1, -2),
                              np.array([rules[b].kind == _ROOT for b in bones]), euler, ef, es,
-                             tuple(int(b) for b in bones), ranges,
+                             tuple(int(b) for b in bones), ranges, side,
                              any(rules[b].kind in (_ROOT, _AIM_HINT, _AIM_HINGE) for b in bones),
                              offsets,
                              np.array([rules[b].head for b in bones]),
@@ -223,6 +233,17 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits) -> li
                              has_children=any(fit.parents[c] in set(bones.tolist()) and rules[c].kind != _LEAF
                                               for c in range(nb))))
     return groups
+
+
+def _rot_z(a) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    m = np.zeros(np.shape(a) + (3, 3))
+    m[..., 0, 0] = c
+    m[..., 0, 1] = -s
+    m[..., 1, 0] = s
+    m[..., 1, 1] = c
+    m[..., 2, 2] = 1.0
+    return m
 
 
 def _smoothstep(x, lo, hi):
@@ -268,26 +289,25 @@ class _State:
 
 
 class PoseSolver:
-    """Joint positions -> pose. ``limits``: True (the thesis's table), False, or a ``Limits``.
+    """Joint positions -> pose. ``limits``: ``"anatomical"`` (published ranges of motion, zero at the
+    fitted skeleton's anatomy; also True), ``"thesis"`` (Table 1, measured from the take's neutral,
+    see :func:`calibrate_limits`), ``"off"`` (also False / None), or a ``Limits``.
     ``floor``: a 4x4 from :func:`floor_transform` applied to every input (None = the inputs are
     already in the level floor frame)."""
 
-    def __init__(self, fit: SkeletonFit, limits: bool | Limits = True, floor: np.ndarray | None = None,
+    def __init__(self, fit: SkeletonFit, limits: bool | str | Limits = True, floor: np.ndarray | None = None,
                  calibrate: bool = True):
         self.fit = fit
-        if limits is True:
-            self.limits: Limits | None = thesis_limits()
-        elif limits is False or limits is None:
-            self.limits = None
-        else:
-            self.limits = limits
-        # solve_track measures the subject's neutral from the take (see calibrate_limits) and
-        # keeps it for later live frames; the table itself stays in _table.
-        self.calibrate = calibrate
+        self.limits: Limits | None = make_limits(limits, fit)
+        anatomical = limits is True or limits == "anatomical"
+        # The thesis's table (and a Limits given as is) is measured from the subject's neutral in
+        # the take (calibrate_limits) and keeps it for later live frames; the table itself stays in
+        # _table. The anatomical limits' zero is the fitted skeleton's anatomy: nothing to measure.
+        self.calibrate = calibrate and not anatomical
         self._table = self.limits
         self.floor = None if floor is None else np.asarray(floor, float)
         rules = _rules()
-        self._groups = _groups(fit, rules, self.limits or thesis_limits())
+        self._groups = _groups(fit, rules, self.limits or thesis_limits(), self.limits is not None)
         leaves = [b for b, r in enumerate(rules) if r.kind == _LEAF]
         self._leaves = (np.array(leaves), np.array([fit.parents[b] for b in leaves]))
         # Per limb bone (upper arm, thigh): its child (forearm, shin), and the solved bone and the
@@ -358,7 +378,7 @@ class PoseSolver:
     def calibrate_from(self, positions_m, valid) -> None:
         """Measure the subject's neutral for the limits from some frames (the live path: the frames
         the skeleton was fitted on, or a few seconds of warm-up); solve_track does it by itself."""
-        if self._table is not None:
+        if self._table is not None and self.calibrate:
             self.limits = calibrate_limits(self.fit, positions_m, valid, self._table, floor=self.floor)
 
     # -- public API ------------------------------------------------------------------------------
@@ -443,6 +463,14 @@ class PoseSolver:
                 if self.limits is not None and g.hinge_ranges is not None:
                     theta = self.limits.clamp_hinge(bones, theta, g.hinge_ranges, ok)
                 q = g.rest @ rot_x(theta) @ g.rest_t
+                if g.side_ranges is not False:
+                    # The side angle (HINGE_SIDE): what the hinge cannot reach while the parent's
+                    # twist is carried, so a clean limb ends exactly at its measured far joint.
+                    b = dot(yg, carried[..., 0])
+                    side = np.arctan2(-b, np.hypot(a, c))
+                    if self.limits is not None and g.side_ranges is not None:
+                        side = self.limits.clamp_hinge(bones, side, g.side_ranges, ok, axis=2)
+                    q = q @ g.rest @ _rot_z(side) @ g.rest_t
             elif not g.twists:
                 q, ok = self._aim(g, dp, carried, yg, ok, None, None, None, st)
             else:
@@ -792,3 +820,67 @@ def apply_transform(matrix: np.ndarray, positions) -> np.ndarray:
     """Apply a 4x4 to points (..., 3); NaNs stay NaN."""
     m = np.asarray(matrix, float)
     return np.asarray(positions, float) @ m[:3, :3].T + m[:3, 3]
+
+
+# -- the clavicles' pivot ------------------------------------------------------------------------
+# NiTE's (and a mocap skeleton's) NECK is not where the clavicle turns: the NECK-shoulder distance
+# changes as the shoulder rises or comes forward (by 60 mm on a CMU clip with the arms overhead),
+# so a clavicle rooted at the NECK puts the shoulder, and the arm hanging from it, off by that much.
+# The pivot is fitted as the centre of the sphere the shoulders move on in the chest's frame
+# (both sides pooled, mirrored); it is used only when it makes the clavicle's length markedly
+# steadier (PIVOT_MIN_GAIN), lies within PIVOT_MAX_FRACTION of the NECK-shoulder distance and
+# leaves a clavicle of at least PIVOT_MIN_LENGTH of it, so a performer who hardly moves the
+# shoulders (an ill-posed sphere: a tiny one around the shoulder itself) keeps the NECK.
+PIVOT_MIN_GAIN = 0.6
+PIVOT_MAX_FRACTION = 0.9
+PIVOT_MIN_LENGTH = 0.3
+PIVOT_MIN_FRAMES = 30
+PIVOT_PASSES = 2
+
+
+def fit_clavicle_pivots(fit: SkeletonFit, positions_m, valid) -> SkeletonFit:
+    """``fit`` with its clavicles rooted at their fitted pivot (see ``PIVOT_MIN_GAIN``), or ``fit``
+    itself when the take does not determine one. ``positions_m`` in the fit's floor frame."""
+    from dataclasses import replace as _replace
+    p = np.asarray(positions_m, float)
+    v = np.asarray(valid, bool) & np.isfinite(p).all(axis=-1)
+    if len(p) < PIVOT_MIN_FRAMES:
+        return fit
+    motion = PoseSolver(fit, limits=False, calibrate=False).solve_track(p, v)
+    _, world, heads = forward_kinematics(fit, motion.local_quats, motion.root_location, return_world=True)
+    torso = J.BONE_INDEX["TORSO"]
+    neck = heads[:, J.BONE_INDEX["NECK"]]
+    local = []
+    for joint, flip in ((J.L_SHOULDER, 1.0), (J.R_SHOULDER, -1.0)):
+        ok = v[:, joint] & v[:, J.NECK] & motion.solved[:, torso]
+        u = (np.swapaxes(world[ok, torso], -1, -2) @ (p[ok, joint] - neck[ok])[..., None])[..., 0]
+        local.append(u * (flip, 1.0, 1.0))
+    u = np.concatenate(local)
+    if len(u) < 2 * PIVOT_MIN_FRAMES:
+        return fit
+    # Algebraic sphere fit |u|^2 = 2 u.c + k, trimmed once of outliers.
+    keep = np.ones(len(u), bool)
+    for _ in range(PIVOT_PASSES):
+        a = np.column_stack([2 * u[keep], np.ones(keep.sum())])
+        sol, *_ = np.linalg.lstsq(a, (u[keep] ** 2).sum(-1), rcond=None)
+        c = sol[:3]
+        r = np.linalg.norm(u - c, axis=-1)
+        med = np.median(r[keep])
+        mad = 1.4826 * np.median(np.abs(r[keep] - med))
+        keep = np.abs(r - med) <= max(3 * mad, 1e-3)
+    before = np.linalg.norm(u[keep], axis=-1)
+    after = np.linalg.norm(u[keep] - c, axis=-1)
+    length = float(np.median(after))
+    original = float(np.median(before))
+    if not (np.isfinite(c).all() and np.std(after) < PIVOT_MIN_GAIN * np.std(before)
+            and np.linalg.norm(c) <= PIVOT_MAX_FRACTION * original and length >= PIVOT_MIN_LENGTH * original):
+        return fit
+    lengths = {n: float(fit.lengths[J.BONE_INDEX[n]]) for n in J.BONE_INDEX if J.BONES[J.BONE_INDEX[n]].tail != J.LEAF}
+    lengths["LEFT_CLAVICLE"] = lengths["RIGHT_CLAVICLE"] = length
+    out = build_rest_skeleton(lengths, fit.hip_half_width, fit.foot_joint_height, dict(fit.stats),
+                              clavicle_offset=c)
+    d, _ = normalize(np.median(u[keep] - c, axis=0))
+    out = _replace(out, shoulder_half_width=fit.shoulder_half_width, clavicle_offset=c, clavicle_direction=d)
+    out.stats["clavicle_pivot"] = {"offset_m": [float(x) for x in c], "length_m": length,
+                                   "spread_before_m": float(np.std(before)), "spread_after_m": float(np.std(after))}
+    return out

@@ -136,17 +136,14 @@ class Stages:
         A bone's parent-relative armature-space rotation is ``Q = R_rest L R_rest^T`` (L its local
         pose rotation, R_rest its rest frame), which core.limits decomposes into the thesis's ASF
         angles; each angle is compared with its range (a locked DOF with its lock value). Measured
-        twice: against the limits the solver applied (Table 1 shifted to the subject's neutral,
-        ``motion.limit_neutral``: this checks the clamp) and against Table 1 as printed, from the
-        T-pose (how far the calibration moved the limits)."""
+        twice: against the limits the solver applied (the default, anatomical preset on this fitted
+        skeleton: this checks the clamp) and against Table 1 as printed, from the T-pose (what the
+        thesis's table would have clamped)."""
         if self.limits is None:
             return None
-        from ..core.joints import BONE_INDEX
         from ..core.rotations import quat_to_matrix
         table = self.limits.thesis_limits()
-        neutral = getattr(processed.motion, "limit_neutral", None) or {}
-        applied = table.calibrated({BONE_INDEX[k]: np.radians(np.asarray(v, float)) for k, v in neutral.items()}) \
-            if neutral and hasattr(table, "calibrated") else table
+        applied = self.limits.make_limits(self.limits.DEFAULT_LIMITS, processed.fit)
         rest = np.asarray(processed.fit.rest_frames, float)
         quats = np.asarray(processed.motion.local_quats, float)
         out = {}
@@ -177,7 +174,23 @@ def placed_truth(path: Path, clip, rate: float):
     if near < MIN_DEPTH_MM:
         truth = mocap_to_nite_track(path, clip=clip, frame_rate=rate, anchor="centre",
                                     distance_mm=2500.0 + MIN_DEPTH_MM - near)
-    return truth
+    return in_sensor_range(truth)
+
+
+def in_sensor_range(truth):
+    """The longest run of frames a depth sensor could see whole: a walk longer than its range
+    (core.sensor_range: 8 m) is cut to the part within it, as a real recording would be."""
+    from ..core.sensor_range import out_of_range
+    inside = ~out_of_range(truth.positions_mm).any(axis=1)
+    if inside.all() or not inside.any():
+        return truth
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(int), [0]])))
+    starts, stops = edges[::2], edges[1::2]
+    k = int(np.argmax(stops - starts))
+    cut = truth.slice(int(starts[k]), int(stops[k]))
+    cut.time_s = cut.time_s - cut.time_s[0]
+    cut.meta = dict(cut.meta, cut_to_sensor_range=(int(starts[k]), int(stops[k]), len(truth)))
+    return cut
 
 
 def run_clip(path: Path, index: int, args, stages: Stages, noise: KinectNoise, filters: list[str],
@@ -190,10 +203,17 @@ def run_clip(path: Path, index: int, args, stages: Stages, noise: KinectNoise, f
     truth = placed_truth(path, clip, args.rate)
     if truth.meta.get("reference_frame_dropped"):
         notes.append("T-pose reference frame 1 dropped")
+    if truth.meta.get("cut_to_sensor_range"):
+        a, b, n = truth.meta["cut_to_sensor_range"]
+        notes.append(f"frames {a}..{b - 1} of {n} kept: the rest is beyond the sensor's 8 m")
     if args.quick and len(truth) > QUICK_FRAMES:
         truth = truth.slice(0, QUICK_FRAMES)
     noisy = apply_noise(truth, noise, seed=args.seed + index)
     t_mm = truth.positions_mm
+    if args.limits_tables and stages.process_track is not None and stages.filter_track is not None:
+        from .limits_tables import measure_clip
+        measure_clip(path, index, truth, noise, args.seed, stages, results,
+                     stages.default_live or RAW, stages.default_bake or RAW)
     entry = {"clip": path.name, "convention": truth.meta["convention"], "unit": truth.meta["unit"],
              "frames": len(truth), "source_fps": 1.0 / clip.frame_time,
              "distance_mm": truth.meta["distance_mm"], "notes": notes, "stages": {}}
@@ -292,7 +312,8 @@ def run_clip(path: Path, index: int, args, stages: Stages, noise: KinectNoise, f
             st[f"reimport:{label}"] = fig
 
 
-def run_recording(path: Path, stages: Stages, filters: list[str], results: dict, quick: bool) -> None:
+def run_recording(path: Path, stages: Stages, filters: list[str], results: dict, quick: bool,
+                  args_limits_tables: bool = False) -> None:
     if stages.load_input is None:
         return
     try:
@@ -303,6 +324,10 @@ def run_recording(path: Path, stages: Stages, filters: list[str], results: dict,
     if quick and len(track) > 2 * QUICK_FRAMES:
         track = track.slice(0, 2 * QUICK_FRAMES)
     rec = {"recording": f"{path.parent.name}/{path.name}", "frames": len(track), "stages": {}}
+    if args_limits_tables and stages.filter_track is not None:
+        from .limits_tables import measure_recording
+        measure_recording(rec["recording"], track, stages, results, stages.default_live or RAW,
+                          stages.default_bake or RAW)
     results["kinect"].append(rec)
 
     def stat(p):
@@ -340,6 +365,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-kinect", dest="kinect", action="store_false", help="skip the real Kinect recordings")
     p.add_argument("--trace-clip", default="dataset-1_punch_normal_001.bvh", help="clip whose joint trace is plotted")
     p.add_argument("--data", type=Path, default=None, help="the shared data folder (default ../shared/data)")
+    p.add_argument("--no-limits-tables", dest="limits_tables", action="store_false",
+                   help="skip the joint-limit tables (clean solve per preset, noise sweep, cross-dataset split)")
     p.add_argument("--verbose", action="store_true")
     for f in KinectNoise.__dataclass_fields__.values():
         if isinstance(f.default, (int, float)) and not isinstance(f.default, bool):
@@ -399,7 +426,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.quick:
             recordings = recordings[:: max(1, len(recordings) // 4)][:4]
         for path in recordings:
-            run_recording(path, stages, filters, results, args.quick)
+            run_recording(path, stages, filters, results, args.quick, args.limits_tables)
     results["elapsed_s"] = time.perf_counter() - started
     report = write_report(results, out_dir)
     print(f"validation: report written to {report}")

@@ -269,10 +269,11 @@ def test_sphere_packing_invariants():
 
 
 def test_figure_graph_is_connected(figure_rig):
-    df = figure_rig.distance_field
-    pts, _ = medial_points(df)
-    sp = pack_spheres(pts, df.exact.unsigned(pts))
-    assert np.all(sp.radii <= -df.exact(sp.centers) + 1e-9)       # spheres inside the character
+    from kinect_mocap.rig.volume import medial_points as voxel_medial_points
+    df = figure_rig.distance_field          # the repaired volume's field (rig.volume)
+    pts, radii = voxel_medial_points(df)
+    sp = pack_spheres(pts, radii)
+    assert np.all(sp.radii <= -df.evaluate(sp.centers) + 1e-9)       # spheres inside the character
     g = build_graph(df, sp.centers, sp.radii)
     assert components(g).max() == 0
     assert np.all(np.isfinite(g.distances))
@@ -381,12 +382,11 @@ def test_simplified_copy_stays_on_the_surface():
     assert np.all((sf[:, 0] != sf[:, 1]) & (sf[:, 1] != sf[:, 2]) & (sf[:, 0] != sf[:, 2]))
 
 
-def test_figure_with_holes_through_a_simplified_copy_still_rigs(figure):
+def test_figure_with_holes_still_rigs(figure):
     v, f = figure
     rng = np.random.default_rng(7)
     holed = np.delete(f, rng.choice(len(f), 25, replace=False), axis=0)   # 25 quads missing
-    res = embed_skeleton(v, holed, max_depth=7, max_faces=6000)
-    assert res.diagnostics["simplified"]["triangles"] <= 1.2 * 6000
+    res = embed_skeleton(v, holed)
     p = res.joint_positions
     assert p[J.L_HAND, 0] > 0.45 and p[J.R_HAND, 0] < -0.45
     assert p[J.L_FOOT, 2] < 0.25 and p[J.R_FOOT, 2] < 0.25

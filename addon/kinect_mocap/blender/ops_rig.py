@@ -114,6 +114,9 @@ def embed(vertices, triangles, progress=None, cancel=None):
         kwargs["progress"] = progress
     if "cancel" in params or takes_any:
         kwargs["cancel"] = cancel
+    if "up_axis" in params:
+        # world coordinates of whatever the user imported: Y- or Z-up, facing any way
+        kwargs.update(up_axis="auto", forward="auto")
     try:
         result = fn(vertices, triangles, **kwargs)
     except attach_mod.Cancelled:
@@ -161,11 +164,15 @@ def compute_auto_rig(meshes, settings: Settings, progress, cancel) -> Result:
             attach_mod.check_mesh(m.vertices, m.triangles)
         except MeshError as exc:
             raise RigError(f"mesh {m.obj_name!r}: {exc}") from exc
-    body = max(meshes, key=lambda m: len(m.vertices))
+    # every piece together: the embedding discretizes one repaired volume of the whole character
+    offsets = np.cumsum([0] + [len(m.vertices) for m in meshes])
+    all_v = np.concatenate([m.vertices for m in meshes])
+    all_t = np.concatenate([m.triangles + o for m, o in zip(meshes, offsets)])
     t0 = time.perf_counter()
     (joints_xyz, heads, tails), stats = embed(
-        body.vertices, body.triangles,
+        all_v, all_t,
         progress=lambda f, msg: progress(0.6 * f, f"embedding: {msg}"), cancel=cancel)
+    stats["mesh_objects"] = len(meshes)
     result.timings["embedding"] = time.perf_counter() - t0
     result.embedding_stats = stats
     result.joints = joints_xyz
@@ -238,7 +245,17 @@ def write_auto_rig(context, result: Result) -> bpy.types.Object:
         raise
     if result.embedding_stats:
         _store_figures(created, result.embedding_stats, prefix="kinect_mocap_embed_")
+        for name in result.weights:
+            _store_figures(bpy.data.objects[name], {
+                "embedding": str(result.embedding_stats.get("assessment_summary", "")),
+                "doubtful": int(bool(result.embedding_stats.get("assessment_doubtful", False))),
+                "doubts": str(result.embedding_stats.get("assessment_doubts", ""))})
     return created
+
+
+def embedding_summary(result: Result) -> str:
+    """One line on what the embedding did (pieces and joining, penalty and runner-up, symmetry)."""
+    return str(result.embedding_stats.get("assessment_summary", ""))
 
 
 def auto_rig(context, mesh_objs, settings: Settings | None = None, progress=None, cancel=None):
@@ -427,7 +444,10 @@ class KINECT_MOCAP_OT_auto_rig(_RigOperator, bpy.types.Operator):
 
     def prepare(self, context):
         obj = _active_mesh(context)
-        meshes = [read_mesh(obj)]
+        # the active mesh and the other selected meshes: a character's pieces rig together
+        others = [o for o in context.selected_objects if o.type == 'MESH' and o is not obj
+                  and len(o.data.vertices)]
+        meshes = [read_mesh(obj)] + [read_mesh(o) for o in others]
         settings = self.settings()
         why = embedding_available()
         if why:
@@ -437,8 +457,11 @@ class KINECT_MOCAP_OT_auto_rig(_RigOperator, bpy.types.Operator):
     def finish(self, context, result):
         arm = write_auto_rig(context, result)
         w = next(iter(result.weights.values()))
-        self.report({'INFO'}, f"rigged {len(result.weights)} mesh(es) with {arm.name!r}: "
-                              f"{w.matrix.shape[0]} vertices, {sum(result.timings.values()):.2f} s")
+        doubtful = bool(result.embedding_stats.get("assessment_doubtful", False))
+        self.report({'WARNING' if doubtful else 'INFO'},
+                    f"rigged {len(result.weights)} mesh(es) with {arm.name!r}: "
+                    f"{w.matrix.shape[0]} vertices, {sum(result.timings.values()):.2f} s; "
+                    f"{embedding_summary(result)}")
 
 
 def _mesh_armature_bones(context, no_armature: str):
@@ -473,7 +496,10 @@ class KINECT_MOCAP_OT_replace_weights(_OnRiggedMesh, bpy.types.Operator):
     def prepare(self, context):
         obj, arm, (names, heads, tails) = _mesh_armature_bones(
             context, "has no armature: auto-rig it or select an armature")
-        meshes = [read_mesh(obj)]
+        # the active mesh and the other selected meshes: a character's pieces rig together
+        others = [o for o in context.selected_objects if o.type == 'MESH' and o is not obj
+                  and len(o.data.vertices)]
+        meshes = [read_mesh(obj)] + [read_mesh(o) for o in others]
         settings = self.settings()
         arm_name = arm.name
 
@@ -502,7 +528,10 @@ class KINECT_MOCAP_OT_compare_weights(_OnRiggedMesh, bpy.types.Operator):
 
     def prepare(self, context):
         obj, arm, (names, heads, tails) = _mesh_armature_bones(context, "has no armature to compare on")
-        meshes = [read_mesh(obj)]
+        # the active mesh and the other selected meshes: a character's pieces rig together
+        others = [o for o in context.selected_objects if o.type == 'MESH' and o is not obj
+                  and len(o.data.vertices)]
+        meshes = [read_mesh(obj)] + [read_mesh(o) for o in others]
         settings = self.settings()
         obj_name, arm_name = obj.name, arm.name
 
@@ -566,6 +595,10 @@ def draw_panel(layout, context):
         box = layout.box()
         box.label(text=f"Skin: {obj[RIG_PREFIX + 'vertices']} vertices, {obj[RIG_PREFIX + 'bones']} bones, "
                        f"{obj[RIG_PREFIX + 'seconds']:.2f} s")
+        if obj.get(RIG_PREFIX + "doubtful"):
+            box.label(text="Embedding doubtful: " + str(obj.get(RIG_PREFIX + "doubts", "")), icon='ERROR')
+        elif obj.get(RIG_PREFIX + "embedding"):
+            box.label(text="Embedding looks sound", icon='CHECKMARK')
         if obj.get(RIG_PREFIX + "islands_by_distance"):
             box.label(text=f"{obj[RIG_PREFIX + 'islands_by_distance']} island(s) weighted by distance",
                       icon='INFO')

@@ -160,6 +160,12 @@ def run(args) -> int:
             targets = meshes
             figures["armature"] = arm.name
             figures["joints"] = result.joints.tolist()
+            figures["embedding"] = {k[len("assessment_"):]: v for k, v in result.embedding_stats.items()
+                                    if k.startswith("assessment_")}
+            figures["embedding"]["stage_seconds"] = {k[:-2]: v for k, v in result.embedding_stats.items()
+                                                     if k in ("discretization_s", "embedding_s",
+                                                              "refinement_s")}
+            progress(0.9, "embedding: " + ops_rig.embedding_summary(result))
         figures["timings"] = result.timings
         for m in targets:
             w = result.weights[m.name]

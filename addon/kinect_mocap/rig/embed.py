@@ -35,11 +35,18 @@ from .graph import SphereGraph
 from .skeleton import EmbeddingSkeleton
 
 TERMS = ("short", "orient_between", "symmetric", "sharing", "feet", "zero_length", "orient_bone",
-         "extreme", "far_close")
+         "extreme", "far_close", "mirror")
 DEFAULT_WEIGHTS = {
     "short": 1.0, "orient_between": 2.0, "symmetric": 0.5, "sharing": 3.0, "feet": 1.0,
-    "zero_length": 3.0, "orient_bone": 1.0, "extreme": 1.0, "far_close": 1.0,
+    "zero_length": 3.0, "orient_bone": 1.0, "extreme": 1.0, "far_close": 1.0, "mirror": 2.0,
 }
+# On a mirror-symmetric character (pipeline.SYMMETRIC_VOLUME): centre-line joints are searched
+# within this fraction of the height of the mid-plane (or half their sphere's radius, if more), and
+# "mirror" costs 1 when a joint lies MIRROR_SCALE of the height away from its partner's mirror image;
+# partners farther than MIRROR_REACH from it are not searched at all.
+MIDPLANE_TOLERANCE = 0.025
+MIRROR_SCALE = 0.1
+MIRROR_REACH = 0.25
 # a bone pointing within this cone of its rest direction is not penalised: T- and A-poses both fit
 ORIENT_TOLERANCE_DEG = 40.0
 # chains shorter than this fraction of their rest length (scaled to the character's height) count as
@@ -56,6 +63,8 @@ FAT_FRACTION = 0.3  # branching joints (pelvis, neck) sit in the trunk: spheres 
 # chest from the neck): sharing up to this fraction of the shorter chain is free, two chains down the
 # same limb share far more
 SHARING_FREE = 0.1
+# the runner-up embedding must move some reduced joint at least this fraction of the height
+RUNNER_UP_APART = 0.15
 
 
 class EmbeddingError(ValueError):
@@ -74,8 +83,9 @@ class DiscreteEmbedding:
 
 class _Problem:
     def __init__(self, graph: SphereGraph, sk: EmbeddingSkeleton, height: float, ground: float,
-                 weights: dict):
+                 weights: dict, mid_plane: float | None = None):
         self.g, self.sk, self.h, self.ground = graph, sk, height, ground
+        self.mid = mid_plane
         self.w = {**DEFAULT_WEIGHTS, **(weights or {})}
         red = sk.reduced
         self.red = red
@@ -106,6 +116,10 @@ class _Problem:
                 cand = np.flatnonzero(graph.radii >= FAT_FRACTION * rmax)
             else:
                 cand = np.arange(self.N)
+            if self.mid is not None and red.mirror[r] == r:
+                tol = np.maximum(MIDPLANE_TOLERANCE * height, 0.5 * graph.radii[cand])
+                near = cand[np.abs(self.c[cand, 0] - self.mid) <= tol]
+                cand = near if len(near) else cand
             self.candidates.append(cand)
         # skeleton distance between reduced joints (sum of chain lengths on the reduced tree path)
         self.skel_dist = self._reduced_tree_distances()
@@ -176,7 +190,7 @@ class _Problem:
         """Terms between joint r (candidates ``vr``) and already placed joints ``placed`` (reduced ids).
         Returns a dict term -> (len(vr),) array."""
         n = len(vr)
-        terms = {k: np.zeros(n) for k in ("orient_between", "symmetric", "sharing", "far_close")}
+        terms = {k: np.zeros(n) for k in ("orient_between", "symmetric", "sharing", "far_close", "mirror")}
         cr = self.c[vr]
         par = self.red.parent
         for a, b, axis, s in self.pair_axes:
@@ -194,6 +208,8 @@ class _Problem:
             Lr = self.D[verts[par[r]], vr]
             Lm = self.D[verts[par[m]], verts[m]]
             terms["symmetric"] += np.abs(Lr - Lm) / (0.5 * (self.length[r] + self.length[m]))
+        if m != r and m in placed and self.mid is not None:
+            terms["mirror"] += self._mirror_distance(cr, verts[m]) / (MIRROR_SCALE * self.h)
         for o in placed:
             if o == r or par[o] == r or par[r] == o:
                 continue
@@ -202,6 +218,21 @@ class _Problem:
                 terms["far_close"] += np.clip(0.5 * S - self.D[verts[o], vr], 0, None) / (0.5 * S)
         terms["sharing"] += self._sharing(r, verts, placed, vr)
         return terms
+
+    def _mirror_distance(self, points, partner_vertex):
+        mirrored = points.copy()
+        mirrored[:, 0] = 2 * self.mid - mirrored[:, 0]
+        return np.linalg.norm(mirrored - self.c[partner_vertex], axis=1)
+
+    def candidates_for(self, r, verts, placed):
+        """Where joint r may go given the joints already placed: near its partner's mirror image on a
+        symmetric character."""
+        cand = self.candidates[r]
+        m = self.red.mirror[r]
+        if self.mid is None or m == r or m not in placed:
+            return cand
+        near = cand[self._mirror_distance(self.c[cand], verts[m]) <= MIRROR_REACH * self.h]
+        return near if len(near) else cand
 
     def chain_path(self, r, verts):
         p = self.red.parent[r]
@@ -278,14 +309,20 @@ def _accumulate_to_root(mark, pred, root):
 
 def discrete_embedding(graph: SphereGraph, sk: EmbeddingSkeleton, height: float, ground: float,
                        weights: dict | None = None, max_expansions: int = 20000, branch: int = 24,
-                       cancel=None) -> DiscreteEmbedding:
+                       cancel=None, mid_plane: float | None = None,
+                       runner_up_expansions: int = 3000) -> DiscreteEmbedding:
     """A* over partial embeddings: the queue holds (lower bound, partial assignment); expanding one adds
     the next reduced joint at each of its ``branch`` best vertices (the rest have a higher bound and are
-    dropped, as the paper drops partial embeddings with very high bounds)."""
+    dropped, as the paper drops partial embeddings with very high bounds).
+
+    After the best embedding the search goes on to the runner-up: the next complete embedding that puts
+    some reduced joint at least ``RUNNER_UP_APART`` of the height away from where the best one put it
+    (a different reading of the limbs, not the same one shifted by a sphere). A runner-up nearly as
+    cheap as the best means the character is ambiguous (which lobes are the arms?)."""
     if len(graph.centers) < 2:
         raise EmbeddingError("the sphere graph has fewer than 2 vertices: the character's interior is too "
                              "thin for tau (limbs thinner than 2 tau?)")
-    prob = _Problem(graph, sk, height, ground, weights)
+    prob = _Problem(graph, sk, height, ground, weights, mid_plane)
     R = prob.R
     counter = itertools.count()
     heap = []
@@ -296,21 +333,29 @@ def discrete_embedding(graph: SphereGraph, sk: EmbeddingSkeleton, height: float,
     for v, hv in zip(root_cand, h0):
         heapq.heappush(heap, (float(hv), next(counter), 0.0, (int(v),)))
     expansions = 0
-    best = None
+    best = runner_up = None
+    budget = max_expansions
     while heap:
         bound, _, g, verts = heapq.heappop(heap)
         if len(verts) == R:
-            best = (bound, verts)
-            break
+            if best is None:
+                best = (bound, verts)
+                budget = expansions + runner_up_expansions
+                continue
+            apart = np.linalg.norm(prob.c[list(verts)] - prob.c[list(best[1])], axis=1).max()
+            if apart >= RUNNER_UP_APART * height:
+                runner_up = (bound, verts)
+                break
+            continue
         expansions += 1
-        if expansions > max_expansions:
+        if expansions > budget:
             break
         if cancel is not None and expansions % 256 == 0 and cancel():
             raise EmbeddingCancelled("embedding cancelled")
         r = len(verts)
-        cand = prob.candidates[r]
         va = np.full(R, -1, np.int64)
         va[:r] = verts
+        cand = prob.candidates_for(r, va, range(r))
         cost, _ = prob.step_cost(r, va, list(range(r)), cand)
         hrest = prob.heuristic_after(r, va, cand)
         f = g + cost + hrest
@@ -327,9 +372,9 @@ def discrete_embedding(graph: SphereGraph, sk: EmbeddingSkeleton, height: float,
         _, _, g, verts = heap[0]
         while len(verts) < R:
             r = len(verts)
-            cand = prob.candidates[r]
             va = np.full(R, -1, np.int64)
             va[:r] = verts
+            cand = prob.candidates_for(r, va, range(r))
             cost, _ = prob.step_cost(r, va, list(range(r)), cand)
             f = cost + prob.heuristic_after(r, va, cand)
             t = int(np.argmin(f))
@@ -340,7 +385,10 @@ def discrete_embedding(graph: SphereGraph, sk: EmbeddingSkeleton, height: float,
     joints = restore_joints(graph, sk, verts)
     return DiscreteEmbedding(verts, joints, float(best[0]), terms, expansions,
                              stats={"graph_vertices": prob.N, "candidates": [len(c) for c in prob.candidates],
-                                    "search_exhausted": exhausted})
+                                    "search_exhausted": exhausted,
+                                    "runner_up_penalty": float(runner_up[0]) if runner_up else float("inf"),
+                                    "runner_up_joints": restore_joints(graph, sk, np.array(runner_up[1]))
+                                    if runner_up else None})
 
 
 class EmbeddingCancelled(EmbeddingError):
@@ -358,9 +406,9 @@ def evaluate_terms(prob: _Problem, verts: np.ndarray) -> dict:
 
 
 def embedding_penalty(graph: SphereGraph, sk: EmbeddingSkeleton, height: float, ground: float,
-                      verts, weights: dict | None = None) -> dict:
+                      verts, weights: dict | None = None, mid_plane: float | None = None) -> dict:
     """Term breakdown of an arbitrary complete embedding (reduced joint -> graph vertex)."""
-    prob = _Problem(graph, sk, height, ground, weights)
+    prob = _Problem(graph, sk, height, ground, weights, mid_plane)
     return evaluate_terms(prob, np.asarray(verts, np.int64))
 
 

@@ -23,6 +23,12 @@ from .medial import medial_points
 from .refine import refine_joints
 from .skeleton import PELVIS, SKELETON
 from .spheres import pack_spheres
+from .volume import medial_points as voxel_medial_points
+from .volume import VoxelField, guess_orientation, mirror_plane, voxelize
+
+# a volume whose mirror image overlaps itself this well (share of voxels that miss) is taken as
+# mirror-symmetric: the embedding keeps the centre-line joints on its mid-plane and pairs mirrored
+SYMMETRIC_VOLUME = 0.2
 
 
 class RigError(ValueError):
@@ -31,6 +37,17 @@ class RigError(ValueError):
 
 class RigCancelled(RigError):
     pass
+
+
+class NotBipedError(RigError):
+    """The character is not a biped: the message says what was found instead."""
+
+
+# The embedding is "doubtful" (the panel shows a warning, the report says so) when the runner-up
+# embedding costs less than this much more than the best (relative to max(penalty, 1)): another
+# reading of the limbs is nearly as good; or when the penalty itself is this high
+NEAR_TIE = 0.05
+DOUBTFUL_PENALTY = 6.0
 
 
 @dataclass
@@ -140,7 +157,8 @@ def _check_input(vertices, faces):
 
 
 def discretize(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", tau: float = 0.003,
-               max_depth: int = 8, max_faces: int = 40000, progress=None, cancel=None) -> Discretization:
+               max_depth: int = 8, max_faces: int = 40000, method: str = "voxel", resolution: int = 160,
+               progress=None, cancel=None) -> Discretization:
     """Unit cube, octree distance field, medial surface, sphere packing and graph (Pinocchio sec. 3)."""
     def report(frac, msg):
         if progress is not None:
@@ -149,29 +167,56 @@ def discretize(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", tau:
             raise RigCancelled(f"rigging cancelled during {msg}")
 
     diag = {}
-    R = canonical_rotation(up_axis, forward)
+    auto_up, auto_fw = str(up_axis).lower() == "auto", str(forward).lower() == "auto"
+    if (auto_up or auto_fw) and method != "voxel":
+        raise RigError("up_axis/forward 'auto' needs the voxel discretization (method='voxel')")
+    R = None if (auto_up or auto_fw) else canonical_rotation(up_axis, forward)
     verts, tris = _check_input(vertices, faces)
     diag["input_vertices"], diag["input_triangles"] = len(verts), len(tris)
     t0 = time.perf_counter()
     report(0.0, "discretization: distance field")
     work_v, work_f = verts, tris
-    if len(tris) > max_faces:
+    if method != "voxel" and len(tris) > max_faces:
         work_v, work_f, cell = simplify_by_clustering(verts, tris, max_faces)
         diag["simplified"] = {"vertices": len(work_v), "triangles": len(work_f), "cell": float(cell)}
-    try:
-        df = build_distance_field(work_v, work_f, tau=tau, max_depth=max_depth)
-    except ValueError as exc:
-        raise RigError(f"distance field: {exc}") from None
-    diag["octree_leaves"], diag["exact_distance_evaluations"] = df.leaf_count, df.exact_evaluations
-    if not np.any(df.leaf_values < 0):
-        raise RigError("distance field: the mesh encloses no volume (no point is inside it); an open "
-                       "sheet or a flat mesh has no interior to put bones in")
-    report(0.3, "discretization: medial surface")
-    mp, _ = medial_points(df, tau)
+    if method == "voxel":
+        try:
+            df = voxelize(work_v, work_f, resolution=resolution, tau=tau)
+        except ValueError as exc:
+            raise RigError(f"volume: {exc}") from None
+        diag.update(df.diagnostics)
+        if R is None and df.inside.any():
+            g_up, g_fw, evidence = guess_orientation(df)
+            up = g_up if auto_up else up_axis
+            fw = g_fw if auto_fw else forward
+            if parse_axis(up, "up_axis") @ parse_axis(fw, "forward") != 0:
+                fw = next("+" + a for a in "XYZ" if parse_axis(a, "forward") @ parse_axis(up, "up_axis") == 0
+                          and a != g_fw[-1]) if not auto_fw else g_fw
+            R = canonical_rotation(up, fw)
+            diag["orientation"] = {"up": up, "forward": fw, "auto_up": auto_up, "auto_forward": auto_fw,
+                                   **evidence}
+        elif R is None:
+            R = np.eye(3)
+        if not df.inside.any():
+            raise RigError("volume: the mesh encloses no volume (no point is inside it); an open "
+                           "sheet or a flat mesh has no interior to put bones in")
+        report(0.3, "discretization: medial surface")
+        mp, radii = voxel_medial_points(df)
+    else:
+        try:
+            df = build_distance_field(work_v, work_f, tau=tau, max_depth=max_depth)
+        except ValueError as exc:
+            raise RigError(f"distance field: {exc}") from None
+        diag["octree_leaves"], diag["exact_distance_evaluations"] = df.leaf_count, df.exact_evaluations
+        if not np.any(df.leaf_values < 0):
+            raise RigError("distance field: the mesh encloses no volume (no point is inside it); an open "
+                           "sheet or a flat mesh has no interior to put bones in")
+        report(0.3, "discretization: medial surface")
+        mp, _ = medial_points(df, tau)
+        radii = df.exact.unsigned(mp) if len(mp) else np.empty(0)
     if len(mp) == 0:
         raise RigError(f"medial surface: no interior point is deeper than 2*tau = {2 * tau:g} of the unit "
                        "cube; the character is too thin for tau (limbs thinner than 2 tau)")
-    radii = df.exact.unsigned(mp)
     packing = pack_spheres(mp, radii)
     report(0.4, "discretization: sphere graph")
     graph = build_graph(df, packing.centers, packing.radii)
@@ -182,6 +227,11 @@ def discretize(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", tau:
     canon_graph = SphereGraph(graph.centers @ R.T, graph.radii, graph.adjacency, graph.distances,
                               graph.predecessors)
     unit_mesh = df.normalization.to_unit(work_v) @ R.T
+    if method == "voxel":
+        mid, sym_err = mirror_plane(df, R)
+        diag["volume_symmetry_error"] = sym_err
+        if sym_err <= SYMMETRIC_VOLUME:
+            diag["mid_plane"] = mid
     ground = float(unit_mesh[:, 2].min())
     height = float(unit_mesh[:, 2].max() - ground)
     return Discretization(df, canon_graph, R, unit_mesh, height, ground, time.perf_counter() - t0, diag)
@@ -203,14 +253,16 @@ def embed_discretized(disc: Discretization, *, weights: dict | None = None, refi
     report(0.5, "embedding: discrete search")
     try:
         emb: DiscreteEmbedding = discrete_embedding(disc.graph, SKELETON, disc.height, disc.ground,
-                                                    weights=weights, cancel=cancel)
+                                                    weights=weights, cancel=cancel,
+                                                    mid_plane=disc.diagnostics.get("mid_plane"))
     except EmbeddingCancelled as exc:
         raise RigCancelled(str(exc)) from None
     except EmbeddingError as exc:
         raise RigError(f"embedding: {exc}") from None
     times["embedding"] = time.perf_counter() - t1
     diag.update(penalty=emb.penalty, penalty_terms=emb.terms, search_expansions=emb.expansions,
-                search_exhausted=emb.stats["search_exhausted"], reduced_vertices=emb.vertices)
+                search_exhausted=emb.stats["search_exhausted"], reduced_vertices=emb.vertices,
+                runner_up_penalty=emb.stats["runner_up_penalty"])
 
     t2 = time.perf_counter()
     joints = emb.joints
@@ -222,16 +274,31 @@ def embed_discretized(disc: Discretization, *, weights: dict | None = None, refi
                     refine_evaluations=ref.evaluations)
     times["refinement"] = time.perf_counter() - t2
 
+    gaps = _biped_gaps(df, R, joints)
+    diag.update({f"gap_{k}": v for k, v in gaps.items()})
+    if not any(gaps.values()):
+        ext = np.ptp(disc.unit_mesh, axis=0)
+        raise NotBipedError(
+            "not a biped: found one solid body ({} piece(s), width:depth:height {:.2f}:{:.2f}:1) with no "
+            "gap between the legs and none between the arms and the trunk; nothing was rigged".format(
+                diag.get("pieces", 1), ext[0] / ext[2], ext[1] / ext[2]))
+    mid = disc.diagnostics.get("mid_plane")
+    diag["joint_asymmetry"] = joint_asymmetry(joints, disc.height,
+                                              mid if mid is not None else float(joints[:, 0].mean()))
+    if mid is not None:
+        joints = symmetrize(joints, mid)
     mesh_joints = df.normalization.from_unit(joints @ R)
     diag["discrete_joints"] = df.normalization.from_unit(emb.joints @ R)
     diag["facing_check"] = _facing_check(disc.unit_mesh, joints, disc.height, disc.ground)
+    diag.update({f"assessment_{k}": v for k, v in assess(diag).items()})
     report(1.0, "done")
     return _result(mesh_joints, times, diag, df)
 
 
 def embed_skeleton(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", tau: float = 0.003,
                    max_depth: int = 8, max_faces: int = 40000, weights: dict | None = None,
-                   refine: bool = True, progress=None, cancel=None) -> EmbeddedSkeleton:
+                   refine: bool = True, method: str = "voxel", resolution: int = 160, progress=None,
+                   cancel=None) -> EmbeddedSkeleton:
     """Embed the capture skeleton into a closed (or nearly closed) character mesh.
 
     ``faces`` may be triangles, an (F,k) polygon array or a list of polygons. Meshes over ``max_faces``
@@ -241,8 +308,108 @@ def embed_skeleton(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", 
     naming the step that failed.
     """
     disc = discretize(vertices, faces, up_axis=up_axis, forward=forward, tau=tau, max_depth=max_depth,
-                      max_faces=max_faces, progress=progress, cancel=cancel)
-    return embed_discretized(disc, weights=weights, refine=refine, progress=progress, cancel=cancel)
+                      max_faces=max_faces, method=method, resolution=resolution, progress=progress,
+                      cancel=cancel)
+    res = embed_discretized(disc, weights=weights, refine=refine, progress=progress, cancel=cancel)
+    orient = disc.diagnostics.get("orientation")
+    if orient and orient["auto_forward"] and res.diagnostics["facing_check"].startswith("feet point backwards"):
+        # the guessed forward was the back: the same volume, turned about the up axis
+        fw = orient["forward"]
+        flipped = ("-" if fw.startswith("+") else "+") + fw[-1]
+        turned = reorient(disc, orient["up"], flipped)
+        turned.diagnostics["orientation"] = {**orient, "forward": flipped}
+        first = res
+        res = embed_discretized(turned, weights=weights, refine=refine, progress=progress, cancel=cancel)
+        for stage in ("embedding", "refinement"):
+            res.stage_times[stage] += first.stage_times[stage]
+        res.diagnostics["re_embedded_facing_the_other_way"] = 1
+    return res
+
+
+def reorient(disc: "Discretization", up_axis: str, forward: str) -> "Discretization":
+    """The same discretization seen with another up axis and forward."""
+    R2 = canonical_rotation(up_axis, forward)
+    M = disc.rotation.T @ R2.T          # old canonical -> unit -> new canonical
+    g = disc.graph
+    graph = SphereGraph(g.centers @ M, g.radii, g.adjacency, g.distances, g.predecessors)
+    diag = dict(disc.diagnostics)
+    diag.pop("mid_plane", None)
+    if isinstance(disc.field, VoxelField):
+        mid, err = mirror_plane(disc.field, R2)
+        diag["volume_symmetry_error"] = err
+        if err <= SYMMETRIC_VOLUME:
+            diag["mid_plane"] = mid
+    unit_mesh = disc.unit_mesh @ M
+    ground = float(unit_mesh[:, 2].min())
+    return Discretization(disc.field, graph, R2, unit_mesh, float(unit_mesh[:, 2].max() - ground), ground,
+                          disc.seconds, diag)
+
+
+def _segment_leaves(df, R, a, b, samples: int = 24) -> bool:
+    t = np.linspace(0.0, 1.0, samples)[:, None]
+    pts = (a[None] * (1 - t) + b[None] * t) @ R
+    return bool(np.any(df.evaluate(pts) > 0.0))
+
+
+def _biped_gaps(df, R, joints) -> dict:
+    """Whether the body has air between the feet (separate legs) and between a hand and the pelvis
+    (arms apart from the trunk): a biped has at least one of the two, a blob has neither."""
+    pelvis = joints[PELVIS]
+    return {"legs": _segment_leaves(df, R, joints[J.L_FOOT], joints[J.R_FOOT]),
+            "arms": _segment_leaves(df, R, joints[J.L_HAND], pelvis)
+            or _segment_leaves(df, R, joints[J.R_HAND], pelvis)}
+
+
+def assess(diag: dict) -> dict:
+    """What the embedding did, in words and flags: pieces and how they were joined, penalty and
+    runner-up, symmetry, and whether the result is doubtful."""
+    pen = float(diag.get("penalty", float("nan")))
+    runner = float(diag.get("runner_up_penalty", float("inf")))
+    margin = (runner - pen) / max(pen, 1.0)
+    reasons = []
+    if margin < NEAR_TIE:
+        reasons.append(f"near tie with the runner-up ({pen:.2f} vs {runner:.2f}): check the arms")
+    if pen > DOUBTFUL_PENALTY:
+        reasons.append(f"high penalty {pen:.2f}")
+    if diag.get("facing_check", "ok").startswith("feet point backwards"):
+        reasons.append("the feet point backwards: left and right may be swapped")
+    pieces = int(diag.get("pieces", 1))
+    if diag.get("inside_by_enclosure_only", 0) > 0.05 * max(diag.get("inside_voxels", 1), 1):
+        how = "one volume (parity vote, plus regions the surfaces enclose)"
+    else:
+        how = "one volume (parity vote per piece, union)"
+    joined = f"{pieces} piece(s) joined into {how}" if pieces > 1 else f"1 piece, discretized as {how}"
+    sym = diag.get("volume_symmetry_error")
+    out = {
+        "pieces": pieces, "joined": joined, "penalty": pen, "runner_up_penalty": runner,
+        "runner_up_margin": margin, "symmetry_error": float(diag.get("joint_asymmetry", float("nan"))),
+        "volume_symmetry_error": float(sym) if sym is not None else float("nan"),
+        "mirror_constraint": "mid_plane" in diag, "doubtful": bool(reasons), "doubts": "; ".join(reasons),
+    }
+    out["summary"] = (f"{joined}; penalty {pen:.2f}, runner-up {runner:.2f}; symmetry error "
+                      f"{100 * out['symmetry_error']:.1f}% of height" + (f"; DOUBTFUL: {out['doubts']}"
+                                                                          if reasons else ""))
+    return out
+
+
+def joint_asymmetry(joints: np.ndarray, height: float, mid: float) -> float:
+    """Mean distance between each joint and its partner's mirror image across ``x = mid`` (centre-line
+    joints: twice their distance from the plane), over the height: 0 for a mirror-symmetric embedding."""
+    mirrored = joints[SKELETON.mirror].copy()
+    mirrored[:, 0] = 2 * mid - mirrored[:, 0]
+    return float(np.linalg.norm(joints - mirrored, axis=1).mean() / height)
+
+
+def symmetrize(joints: np.ndarray, mid: float) -> np.ndarray:
+    """Each joint moved half-way to its partner's mirror image: the hips and shoulders symmetric about
+    the mid-plane and the centre-line joints on it. The head top is put straight above the skull base
+    (an upright head bone)."""
+    mirrored = joints[SKELETON.mirror].copy()
+    mirrored[:, 0] = 2 * mid - mirrored[:, 0]
+    out = 0.5 * (joints + mirrored)
+    top, base = SKELETON.index("HEAD_TOP"), J.HEAD
+    out[top, :2] = out[base, :2]
+    return out
 
 
 def _largest_component(graph: SphereGraph, df: DistanceField, R: np.ndarray, diag: dict) -> SphereGraph:

@@ -87,10 +87,10 @@ class _Energy:
         length = np.maximum(np.linalg.norm(vec, axis=1), 1e-12)
         unit_vec = vec / length[:, None]
         # g_L: too short
-        short = np.clip(0.9 * self.target - length, 0, None) / self.target
+        short = np.clip(0.9 * self.target - length, 0, None) / np.maximum(self.target, 1e-12)
         total += ALPHA["L"] * (short ** 2).sum()
         if want_grad:
-            gl = (-ALPHA["L"] * 2 * short / self.target)[:, None] * unit_vec
+            gl = (-ALPHA["L"] * 2 * short / np.maximum(self.target, 1e-12))[:, None] * unit_vec
             np.add.at(grad, E[:, 1], gl)
             np.add.at(grad, E[:, 0], -gl)
         # g_O: orientation outside the tolerance cone

@@ -65,6 +65,7 @@ FAT_FRACTION = 0.3  # branching joints (pelvis, neck) sit in the trunk: spheres 
 SHARING_FREE = 0.1
 # the runner-up embedding must move some reduced joint at least this fraction of the height
 RUNNER_UP_APART = 0.15
+GRAPH_SIZE_FOR_FULL_BUDGET = 200
 
 
 class EmbeddingError(ValueError):
@@ -334,7 +335,8 @@ def discrete_embedding(graph: SphereGraph, sk: EmbeddingSkeleton, height: float,
         heapq.heappush(heap, (float(hv), next(counter), 0.0, (int(v),)))
     expansions = 0
     best = runner_up = None
-    budget = max_expansions
+    # an expansion costs about N^2: big graphs (blobs, whose medial surface is a sheet) get fewer
+    budget = max_expansions = int(max_expansions * min(1.0, (GRAPH_SIZE_FOR_FULL_BUDGET / prob.N) ** 2))
     while heap:
         bound, _, g, verts = heapq.heappop(heap)
         if len(verts) == R:

@@ -329,7 +329,7 @@ def embed_skeleton(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", 
 def reorient(disc: "Discretization", up_axis: str, forward: str) -> "Discretization":
     """The same discretization seen with another up axis and forward."""
     R2 = canonical_rotation(up_axis, forward)
-    M = disc.rotation.T @ R2.T          # old canonical -> unit -> new canonical
+    M = disc.rotation @ R2.T            # old canonical -> unit -> new canonical
     g = disc.graph
     graph = SphereGraph(g.centers @ M, g.radii, g.adjacency, g.distances, g.predecessors)
     diag = dict(disc.diagnostics)

@@ -172,7 +172,8 @@ def _parity_axis(v, tris, piece, axis, origin, h, shape):
     return inside.transpose(perm)
 
 
-def voxelize(vertices, tris, *, resolution: int = 160, tau: float = 0.003, margin: float = 0.02):
+def voxelize(vertices, tris, *, resolution: int = 160, tau: float = 0.003, margin: float = 0.02,
+             max_voxels: int = 1_500_000):
     """The repaired volume of all the pieces together and its signed distance field.
 
     ``resolution`` is the number of voxels along the character's largest extent."""
@@ -180,9 +181,11 @@ def voxelize(vertices, tris, *, resolution: int = 160, tau: float = 0.003, margi
     tris = np.asarray(tris, np.int64)
     norm = Normalization.fit(v, margin)
     unit = norm.to_unit(v)
-    h = (1.0 - 2 * margin) / resolution
-    pad = 3
     lo, hi = unit.min(0), unit.max(0)
+    h = (1.0 - 2 * margin) / resolution
+    # a compact body (a blob, a crate) would fill the whole cube: the voxel count is capped instead
+    h = max(h, float(np.prod(hi - lo) / max_voxels) ** (1 / 3))
+    pad = 3
     shape = np.ceil((hi - lo) / h).astype(np.int64) + 1 + 2 * pad
     origin = lo - pad * h
     n_pieces, piece = islands(len(v), tris)
@@ -270,9 +273,25 @@ def mirror_plane(field: VoxelField, rotation: np.ndarray) -> tuple[float, float]
     return c, float(1.0 - hit.mean())
 
 
-def _axis_symmetry_error(field: VoxelField, axis: int) -> float:
-    rot = np.roll(np.eye(3), -axis, axis=0)    # row 0 = the axis
-    return mirror_plane(field, rot)[1]
+def _axis_symmetry_error(field: VoxelField, axis: int, far_fraction: float = 0.12) -> float:
+    """Mirror error across the median plane normal to a grid axis, counted over the voxels farther
+    than ``far_fraction`` of the largest extent from that plane: a thin slab is nearly symmetric
+    about its own mid-plane, but only a biped's left-right plane has its far parts (arms, legs)
+    mirrored. An axis with almost nothing far from the plane is no mirror axis (error 1)."""
+    idx = np.argwhere(field.inside)
+    if not len(idx):
+        return 1.0
+    x = idx[:, axis].astype(float)
+    c = np.median(x)
+    far = np.abs(x - c) > far_fraction * np.ptp(idx, axis=0).max()
+    if far.sum() < 0.05 * len(idx):
+        return 1.0
+    mirrored = idx[far].copy()
+    mirrored[:, axis] = np.rint(2 * c - x[far]).astype(np.int64)
+    ok = (mirrored[:, axis] >= 0) & (mirrored[:, axis] < field.inside.shape[axis])
+    hit = np.zeros(len(mirrored), bool)
+    hit[ok] = field.inside[mirrored[ok, 0], mirrored[ok, 1], mirrored[ok, 2]]
+    return float(1.0 - hit.mean())
 
 
 def guess_orientation(field: VoxelField) -> tuple[str, str, dict]:
@@ -290,4 +309,7 @@ def guess_orientation(field: VoxelField) -> tuple[str, str, dict]:
     centre = 0.5 * (idx[:, up].min() + idx[:, up].max()) if len(idx) else 0.0
     sign = "+" if (idx[:, up].mean() if len(idx) else 0.0) >= centre else "-"
     names = "XYZ"
-    return sign + names[up], "+" + names[depth], {"axis_symmetry_errors": errors}
+    # until the feet say otherwise, the convention of the usual files: Blender's Z up facing -Y, an
+    # OBJ's or glTF's Y up facing +Z
+    fw_sign = "-" if (names[up], names[depth]) == ("Z", "Y") else "+"
+    return sign + names[up], fw_sign + names[depth], {"axis_symmetry_errors": errors}

@@ -1,8 +1,9 @@
-"""Pinocchio skeleton embedding: per-stage times (discretization, embedding, refinement) on the real
-characters, against the paper's Table 1 (single-threaded 1.73 GHz Core Duo, mean of 16 characters of
-33,224 vertices: discretization 24.3 s, embedding 5.2 s), and the joint placement error on the MakeHuman
-body against its ground-truth rig, plus the penalty-weight measurements (margin over the left/right
-swapped embedding, and the ablation: which characters still embed correctly with one weight at zero).
+"""Auto-rigging end to end (discretize + embed + attach), each stage's wall and process-CPU time, on
+MakeHuman (and subdivided to 53k vertices), Pinocchio's test.obj and the DEV caricature set (its tune
+and held-out halves reported apart), with the joint error against the warped ground truth. Baselines
+in the same process: Blender's Automatic Weights on the same skeleton, and issue 4's octree
+discretization on MakeHuman. Also the penalty-weight measurements (margin over the left/right swapped
+embedding, and the ablation: which weights change the embedding when set to zero).
 
 Run alone: ``python -m bench --only embed`` (or ``python -m bench.bench_embed`` for a printout)."""
 from __future__ import annotations
@@ -101,75 +102,104 @@ def subdivide_quads(v: np.ndarray, faces) -> tuple[np.ndarray, list]:
     return np.asarray(v, float), out
 
 
-def _stages(report, label, n, res, total):
-    st, d = res.stage_times, res.diagnostics
-    report.add(f"{label} ({n} v): discretization", st["discretization"], "s",
-               "Pinocchio Table 1 mean (33k v, 1.73 GHz)", PAPER_DISCRETIZATION_S, better="lower",
-               note=f"{d['octree_leaves']} leaves, {d['exact_distance_evaluations']} exact distances, "
-                    f"{d['spheres']} spheres" + (f", simplified to {d['simplified']['triangles']} tris"
-                                                 if "simplified" in d else ""))
-    report.add(f"{label} ({n} v): embedding (discrete)", st["embedding"], "s",
-               "Pinocchio Table 1 mean", PAPER_EMBEDDING_S, better="lower",
-               note=f"{d['search_expansions']} A* expansions")
-    report.add(f"{label} ({n} v): refinement", st["refinement"], "s", better="lower")
-    report.add(f"{label} ({n} v): total embed_skeleton", total, "s", "Pinocchio Table 1 mean disc.+emb.",
-               PAPER_DISCRETIZATION_S + PAPER_EMBEDDING_S, better="lower")
+def _cpu_wall(fn):
+    c0, t0 = time.process_time(), time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t0, time.process_time() - c0
+
+
+def _blender_baseline(v, tris, res):
+    """Blender's Automatic Weights on the same mesh and the embedded skeleton, in this process:
+    (seconds, Blender's error or None). None when bpy is unavailable."""
+    try:
+        import bpy
+    except ImportError:
+        return None
+    from kinect_mocap.blender import rig_io
+    from kinect_mocap.blender.armature import build_armature
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    mesh = bpy.data.meshes.new("character")
+    mesh.from_pydata(np.asarray(v, float).tolist(), [], np.asarray(tris).tolist())
+    obj = bpy.data.objects.new("character", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    arm = build_armature(rig_io.capture_fit(res.joint_positions, res.bone_heads, res.bone_tails), name="Rig")
+    _, seconds, error = rig_io.blender_auto_weights(obj, arm, list(res.bone_names))
+    return seconds, error
+
+
+def rig_end_to_end(report, label, v, faces, truth=None, height_axis=1, baseline=True):  # noqa: C901
+    """discretize + embed (+ refine) + attach, each stage's wall and CPU time, the joint error
+    against ``truth`` and Blender's Automatic Weights time on the same skeleton (the ratio)."""
+    from kinect_mocap.rig import attach
+    from kinect_mocap.rig.distance import triangulate
+    from kinect_mocap.rig.pipeline import discretize, embed_discretized
+    tris = triangulate(faces)
+    disc, w_d, c_d = _cpu_wall(lambda: discretize(v, tris, up_axis="auto", forward="auto"))
+    res, w_e, c_e = _cpu_wall(lambda: embed_discretized(disc))
+    _, w_a, c_a = _cpu_wall(lambda: attach.attach(v, tris, res.bone_heads, res.bone_tails, res.bone_names))
+    total_w, total_c = w_d + w_e + w_a, c_d + c_e + c_a
+    d = res.diagnostics
+    out = {"label": label, "vertices": len(v), "wall": total_w, "cpu": total_c,
+           "stages": {"discretize": (w_d, c_d), "embed+refine": (w_e, c_e), "attach": (w_a, c_a)}}
+    note = (f"{len(v)} v, {d['pieces']} piece(s), grid {'x'.join(map(str, d['grid']))}, {d['spheres']} spheres; "
+            + "; ".join(f"{k} {a:.2f} s wall / {b:.2f} s CPU" for k, (a, b) in out["stages"].items())
+            + f"; penalty {d['penalty']:.2f}, runner-up {d['runner_up_penalty']:.2f}"
+            + (" DOUBTFUL" if d["assessment_doubtful"] else ""))
+    base = _blender_baseline(v, tris, res) if baseline else None
+    report.add(f"rig {label}: end to end (wall)", total_w, "s",
+               "Blender Automatic Weights (same skeleton)" if base else None,
+               base[0] if base else None, "lower", note + (f"; Blender: {base[1]}" if base and base[1] else ""))
+    report.add(f"rig {label}: end to end (CPU)", total_c, "s", better="lower",
+               note="process CPU time (the machine is shared: wall time is noisy)")
+    if truth is not None:
+        err = np.linalg.norm(res.joint_positions - truth, axis=1) / np.ptp(v[:, height_axis]) * 100
+        out["err"] = err
+        report.add(f"rig {label}: joint error mean", float(err.mean()), "% height", better="lower",
+                   note="worst " + _worst(err))
+    return out
 
 
 def run(report) -> None:
     from kinect_mocap.rig.pipeline import discretize, embed_discretized
     data = shared_data()
-    for label, rel, up, fw in CHARACTERS:
-        path = data / rel
-        if not path.exists():
-            report.skip(f"embed {label}", f"{path} not found")
-            continue
-        v, f = load_obj(path)
-        t0 = time.perf_counter()
-        disc = discretize(v, f, up_axis=up, forward=fw)
-        res = embed_discretized(disc)
-        total = time.perf_counter() - t0
-        _stages(report, label, len(v), res, total)
-        problems = check_biped(res, up="XYZ".index(up), left=0)
-        report.add(f"{label}: plausible biped (hands/feet sides, spine order)", 0.0 if problems else 1.0, "",
-                   better="higher", note="; ".join(problems) or "ok")
-        if "makehuman" in rel:
-            gt, _ = makehuman_ground_truth(data)
-            height = float(v[:, 1].max() - v[:, 1].min())
-            err = joint_errors(res, gt, height)
-            report.add("MakeHuman joint error, mean", float(err.mean()), "% height", better="lower")
-            report.add("MakeHuman joint error, max", float(err.max()), "% height", better="lower",
-                       note="worst: " + _worst(err))
-            disc_err = np.linalg.norm(res.diagnostics["discrete_joints"][:15] - gt, axis=1) / height * 100
-            report.add("MakeHuman joint error before refinement, mean", float(disc_err.mean()), "% height",
-                       better="lower")
-        _weights(report, label, disc, up)
-    # the paper's mean character has 33k vertices: the MakeHuman body subdivided once (53k) is timed too
-    path = data / CHARACTERS[1][1]
-    if path.exists():
-        v, f = subdivide_quads(*load_obj(path))
-        from kinect_mocap.rig.pipeline import embed_skeleton
-        t0 = time.perf_counter()
-        res = embed_skeleton(v, f, up_axis="Y", forward="+Z")
-        _stages(report, "MakeHuman subdivided", len(v), res, time.perf_counter() - t0)
-        # and twice (214k vertices): the large-mesh path, its memory measured by tracemalloc (numpy's
-        # allocations are traced)
-        import tracemalloc
-        v2, f2 = subdivide_quads(v, f)
-        tracemalloc.start()
-        t0 = time.perf_counter()
-        res = embed_skeleton(v2, f2, up_axis="Y", forward="+Z")
-        total = time.perf_counter() - t0
-        peak = tracemalloc.get_traced_memory()[1] / 2 ** 20
-        tracemalloc.stop()
-        _stages(report, "MakeHuman subdivided twice", len(v2), res, total)
-        report.add(f"MakeHuman subdivided twice ({len(v2)} v): peak memory of embed_skeleton", peak, "MiB",
-                   better="lower", note=f"discretized from {res.diagnostics['simplified']['triangles']} "
-                                        "clustered triangles")
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    mh_path = data / CHARACTERS[1][1]
+    if mh_path.exists():
+        v, f = load_obj(mh_path)
         gt, _ = makehuman_ground_truth(data)
-        err = joint_errors(res, gt, float(v[:, 1].max() - v[:, 1].min()))
-        report.add("MakeHuman subdivided twice: joint error, mean", float(err.mean()), "% height",
-                   better="lower")
+        rig_end_to_end(report, "MakeHuman", v, f, gt)
+        # before (issue 4's octree SDF with ray-parity sign), same process
+        (res_old), w_old, c_old = _cpu_wall(lambda: embed_discretized(discretize(v, f, up_axis="Y", forward="+Z",
+                                                                               method="octree")))
+        err = joint_errors(res_old, gt, float(np.ptp(v[:, 1])))
+        disc_new, w_new, c_new = _cpu_wall(lambda: embed_discretized(discretize(v, f, up_axis="Y", forward="+Z")))
+        report.add("MakeHuman: discretize+embed, voxel volume", w_new, "s", "octree SDF (issue 4)", w_old,
+                   "lower", f"CPU {c_new:.2f} s vs {c_old:.2f} s; octree joint error mean {err.mean():.2f}% "
+                            f"worst {_worst(err)}")
+        # a 50k-vertex character: the body subdivided once (53k)
+        v2, f2 = subdivide_quads(v, f)
+        rig_end_to_end(report, "MakeHuman subdivided", v2, f2, gt)
+        _weights(report, "MakeHuman", discretize(v, f, up_axis="Y", forward="+Z"), "Y")
+    pin = data / CHARACTERS[0][1]
+    if pin.exists():
+        v, f = load_obj(pin)
+        rig_end_to_end(report, "Pinocchio test.obj", v, f)
+    if not mh_path.exists():
+        report.skip("caricature DEV set", f"{mh_path} not found")
+        return
+    from blender_test_scenes.caricatures import HELD_OUT, TUNE, caricature, load_base
+    base = load_base(data)
+    for part, cs in (("tune", TUNE), ("held-out", HELD_OUT)):
+        rows = [rig_end_to_end(report, f"{part} {c.name}", *caricature(*base, c)) for c in cs]
+        err = np.array([r["err"] for r in rows])
+        worst = np.unravel_index(err.argmax(), err.shape)
+        from kinect_mocap.core import joints as J
+        report.add(f"caricatures {part}: joint error mean", float(err.mean()), "% height", better="lower",
+                   note=f"{len(cs)} characters; worst joint {J.JOINTS[worst[1]]} of {cs[worst[0]].name} "
+                        f"{err.max():.1f}%; per character " + ", ".join(f"{c.name} {e.mean():.1f}" for c, e in zip(cs, err)))
+        report.add(f"caricatures {part}: slowest end to end (wall)", max(r["wall"] for r in rows), "s",
+                   better="lower", note=f"CPU max {max(r['cpu'] for r in rows):.2f} s; budget 5 s")
 
 
 def _worst(err):

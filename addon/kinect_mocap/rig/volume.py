@@ -284,7 +284,7 @@ def _axis_symmetry_error(field: VoxelField, axis: int, far_fraction: float = 0.1
     x = idx[:, axis].astype(float)
     c = np.median(x)
     far = np.abs(x - c) > far_fraction * np.ptp(idx, axis=0).max()
-    if far.sum() < 0.05 * len(idx):
+    if far.sum() < 0.005 * len(idx):
         return 1.0
     mirrored = idx[far].copy()
     mirrored[:, axis] = np.rint(2 * c - x[far]).astype(np.int64)

@@ -87,6 +87,7 @@ class _Problem:
                  weights: dict, mid_plane: float | None = None):
         self.g, self.sk, self.h, self.ground = graph, sk, height, ground
         self.mid = mid_plane
+        self._sharing_cache = {}
         self.w = {**DEFAULT_WEIGHTS, **(weights or {})}
         red = sk.reduced
         self.red = red
@@ -194,16 +195,16 @@ class _Problem:
         terms = {k: np.zeros(n) for k in ("orient_between", "symmetric", "sharing", "far_close", "mirror")}
         cr = self.c[vr]
         par = self.red.parent
-        for a, b, axis, s in self.pair_axes:
-            if r not in (a, b):
-                continue
-            o = b if a == r else a
-            if o not in placed:
-                continue
-            # separation b - a along the axis, signed like the rest separation
-            sep = (self.c[verts[o], axis] - cr[:, axis]) if a == r else (cr[:, axis] - self.c[verts[o], axis])
-            keep = SEPARATION_KEEP * abs(s)
-            terms["orient_between"] += np.clip(keep - np.sign(s) * sep, 0, None) / keep
+        placed_set = set(placed)
+        pairs = [q for q in self._pairs_of(r) if q[0] in placed_set]
+        if pairs:
+            o_idx = np.array([q[0] for q in pairs])
+            axes = np.array([q[1] for q in pairs])
+            signed = np.array([q[2] for q in pairs])      # rest separation (o - r), signed
+            keep = SEPARATION_KEEP * np.abs(signed)
+            # separation o - r along each axis, signed like the rest separation
+            sep = self.c[verts[o_idx], axes][None, :] - cr[:, axes]
+            terms["orient_between"] += (np.maximum(keep - np.sign(signed) * sep, 0) / keep).sum(1)
         m = self.red.mirror[r]
         if m != r and m in placed and par[r] >= 0:
             Lr = self.D[verts[par[r]], vr]
@@ -216,14 +217,28 @@ class _Problem:
                 continue
             S = self.skel_dist[r, o]
             if S > 0:
-                terms["far_close"] += np.clip(0.5 * S - self.D[verts[o], vr], 0, None) / (0.5 * S)
+                terms["far_close"] += np.maximum(0.5 * S - self.D[verts[o], vr], 0) / (0.5 * S)
         terms["sharing"] += self._sharing(r, verts, placed, vr)
         return terms
 
+    def _pairs_of(self, r):
+        """(other joint, axis, rest separation other - r) of the ordering pairs involving r."""
+        if not hasattr(self, "_pairs_cache"):
+            self._pairs_cache = {}
+        if r not in self._pairs_cache:
+            out = []
+            for a, b, axis, s in self.pair_axes:
+                if a == r:
+                    out.append((b, axis, s))
+                elif b == r:
+                    out.append((a, axis, -s))
+            self._pairs_cache[r] = out
+        return self._pairs_cache[r]
+
     def _mirror_distance(self, points, partner_vertex):
-        mirrored = points.copy()
-        mirrored[:, 0] = 2 * self.mid - mirrored[:, 0]
-        return np.linalg.norm(mirrored - self.c[partner_vertex], axis=1)
+        d = points - self.c[partner_vertex]
+        d[:, 0] = 2 * self.mid - points[:, 0] - self.c[partner_vertex, 0]
+        return np.sqrt((d * d).sum(1))
 
     def candidates_for(self, r, verts, placed):
         """Where joint r may go given the joints already placed: near its partner's mirror image on a
@@ -252,17 +267,23 @@ class _Problem:
         for o in placed:
             if self.red.parent[o] < 0:
                 continue
-            path = self.chain_path(o, verts)
-            mark[:] = 0
-            mark[path] = edge_len[path]
-            ends = {int(verts[o]), int(verts[self.red.parent[o]])}
-            for e in ends & {vp}:
-                near = np.linalg.norm(self.c - self.c[e], axis=1) <= self.g.radii[e]
-                mark[near] = 0
-            mark[vp] = 0
-            acc = _accumulate_to_root(mark, pred, vp)
+            # the overlap with chain o depends only on the three vertices: partial embeddings in the
+            # queue share most of them, so each is accumulated once
+            key = (vp, int(verts[o]), int(verts[self.red.parent[o]]))
+            acc = self._sharing_cache.get(key)
+            if acc is None:
+                path = self.chain_path(o, verts)
+                mark[:] = 0
+                mark[path] = edge_len[path]
+                ends = {int(verts[o]), int(verts[self.red.parent[o]])}
+                for e in ends & {vp}:
+                    near = np.linalg.norm(self.c - self.c[e], axis=1) <= self.g.radii[e]
+                    mark[near] = 0
+                mark[vp] = 0
+                acc = _accumulate_to_root(mark, pred, vp)
+                self._sharing_cache[key] = acc
             norm = min(self.length[r], self.length[o])
-            total += np.clip(acc[vr] / norm - SHARING_FREE, 0, None)
+            total += np.maximum(acc[vr] / norm - SHARING_FREE, 0)
         return total
 
     # ----------------------------------------------------------------- search

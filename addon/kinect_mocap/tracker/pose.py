@@ -72,31 +72,425 @@ def mp_world_to_sensor(world_m: np.ndarray) -> np.ndarray:
     return np.stack([w[..., 0], -w[..., 1], w[..., 2]], axis=-1) * 1000.0
 
 
+class TrackerUnavailable(RuntimeError):
+    """MediaPipe is not installed (or fails to import): ``str()`` says what to install."""
+
+
+INSTALL_HINT = ("pip install mediapipe==0.10.21 opencv-contrib-python==4.11.0.86 numpy==1.26.4 "
+                "(into the Python that runs `kinect-mocap track`: CPython 3.11 or 3.12)")
+
+# Depth of a landmark's joint centre behind the body surface the depth camera sees there (mm): half the
+# thickness of the body part, from the MakeHuman body's proportions (HEAD uses the face surface).
+SURFACE_TO_CENTRE_MM = np.array(
+    [95.0] * 11 +                  # face: the skull's centre behind the nose/eyes/mouth surface
+    [55.0, 55.0, 40.0, 40.0, 30.0, 30.0, 15.0, 15.0, 15.0, 15.0, 15.0, 15.0] +   # shoulders .. thumbs
+    [85.0, 85.0, 50.0, 50.0, 40.0, 40.0, 30.0, 30.0, 20.0, 20.0])                # hips .. foot index
+TORSO_SURFACE_TO_CENTRE_MM = 100.0
+DEPTH_TOLERANCE_MM = 220.0        # a depth sample this far from where the model expects the body is not the body
+CLUSTER_GAP_MM = 50.0             # depth samples further apart than this belong to different surfaces
+OCCLUDER_MARGIN_MM = 80.0         # a limb expected this much nearer in front of a landmark hides it
+
+# Limb segments (landmark pairs) that can hide a landmark behind them.
+_SEGMENTS = ((11, 13), (13, 15), (12, 14), (14, 16), (15, 19), (16, 20), (23, 25), (25, 27), (24, 26), (26, 28))
+
+
+def _ray_rotation(u: float, v: float, intr: Intrinsics) -> np.ndarray:
+    """The rotation taking the optical axis (0, 0, 1) onto the ray through pixel (u, v), sensor axes.
+
+    MediaPipe predicts world landmarks from a crop centred on the person, so they are posed as seen
+    along that crop's ray, not along the optical axis."""
+    ray = np.array([(u - intr.cx) / intr.fx, -(v - intr.cy) / intr.fy, 1.0])
+    ray /= np.linalg.norm(ray)
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(z, ray)
+    s, c = np.linalg.norm(axis), float(ray @ z)
+    if s < 1e-9:
+        return np.eye(3)
+    k = axis / s
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * kx + (1 - c) * (kx @ kx)
+
+
+def back_project(px: np.ndarray, z_mm: np.ndarray, intr: Intrinsics) -> np.ndarray:
+    """Pixels (n, 2) at depths (n,) -> sensor mm (n, 3) (X right, Y up, Z away)."""
+    px = np.asarray(px, float)
+    z = np.asarray(z_mm, float)
+    return np.stack([(px[:, 0] - intr.cx) * z / intr.fx, -(px[:, 1] - intr.cy) * z / intr.fy, z], axis=1)
+
+
+def place_by_projection(shape_mm: np.ndarray, px: np.ndarray, weight: np.ndarray, intr: Intrinsics) -> np.ndarray:
+    """The translation t (3,) for which shape_mm + t projects best onto the pixels px (weighted least squares,
+    linear in t after multiplying out the perspective division; two reweighting passes by 1/depth)."""
+    ok = np.isfinite(px).all(1) & np.isfinite(shape_mm).all(1) & (weight > 0)
+    if ok.sum() < 3:
+        return np.array([np.nan, np.nan, np.nan])
+    s, p, w = shape_mm[ok], px[ok], weight[ok]
+    du, dv = p[:, 0] - intr.cx, -(p[:, 1] - intr.cy)
+    t = np.array([0.0, 0.0, 2500.0])
+    for _ in range(3):
+        zi = np.maximum(s[:, 2] + t[2], 100.0)
+        sw = np.sqrt(w) / zi
+        # fx (X + tx) = du (Z + tz)  and  fy (Y + ty) = dv (Z + tz)
+        a = np.zeros((2 * len(s), 3))
+        b = np.zeros(2 * len(s))
+        a[0::2, 0], a[0::2, 2], b[0::2] = intr.fx, -du, du * s[:, 2] - intr.fx * s[:, 0]
+        a[1::2, 1], a[1::2, 2], b[1::2] = intr.fy, -dv, dv * s[:, 2] - intr.fy * s[:, 1]
+        ww = np.repeat(sw, 2)
+        t = np.linalg.lstsq(a * ww[:, None], b * ww, rcond=None)[0]
+    return t
+
+
+def _clusters(values: np.ndarray) -> list[np.ndarray]:
+    v = np.sort(values)
+    cuts = np.nonzero(np.diff(v) > CLUSTER_GAP_MM)[0] + 1
+    return np.split(v, cuts)
+
+
+def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    ab = b - a
+    t = float(np.clip((p - a) @ ab / max(ab @ ab, 1e-9), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + t * ab))), t
+
+
+def _inside_quad(p: np.ndarray, quad: np.ndarray) -> bool:
+    sign = 0.0
+    for i in range(4):
+        a, b = quad[i], quad[(i + 1) % 4]
+        c = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0])
+        if c != 0:
+            if sign == 0:
+                sign = np.sign(c)
+            elif np.sign(c) != sign:
+                return False
+    return True
+
+
 class PoseTracker:
     """MediaPipe Pose (model_complexity=1, never downloads) -> 15 NiTE joints in sensor mm.
 
     intrinsics: the colour camera's, or None for monocular (from the image size and ``monocular_hfov_deg``).
     Options: ``monocular_hfov_deg`` (DEFAULT_MONOCULAR_HFOV_DEG), ``min_detection_confidence`` (0.5),
-    ``min_tracking_confidence`` (0.5), ``lock_jump_mm`` (how far the locked performer's torso may move
-    between frames before a detection is taken for someone else), ``static_image_mode`` (False: video).
+    ``min_tracking_confidence`` (0.5), ``lock_jump_mm`` (600: how far the locked performer's torso may move
+    in one frame, plus 3 m/s times the frame interval, before a detection is taken for someone else),
+    ``lost_after_s`` (1.0: a locked performer unseen this long is released), ``static_image_mode`` (False),
+    ``segmentation`` (True: MediaPipe's person mask keeps depth samples on the body).
     ``process(rgb, depth_mm=None, timestamp_s=0.0) -> PoseEstimate`` (see the package docstring).
     """
 
-    def __init__(self, intrinsics: Intrinsics | None, **options):
-        raise NotImplementedError
+    def __init__(self, intrinsics: Intrinsics | None, *, monocular_hfov_deg: float = DEFAULT_MONOCULAR_HFOV_DEG,
+                 min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
+                 lock_jump_mm: float = 600.0, lost_after_s: float = 1.0, static_image_mode: bool = False,
+                 segmentation: bool = True, weights: np.ndarray | None = None):
+        from . import mapping
+        try:
+            import mediapipe as mp  # noqa: F401 (import error -> one clear line)
+            from mediapipe.python.solutions import pose as mp_pose
+        except Exception as exc:   # ImportError, or a binary that does not load
+            raise TrackerUnavailable(f"MediaPipe is not available ({exc}); {INSTALL_HINT}") from exc
+        self.intrinsics = intrinsics
+        self.monocular_hfov_deg = float(monocular_hfov_deg)
+        self.min_detection_confidence = float(min_detection_confidence)
+        self.min_tracking_confidence = float(min_tracking_confidence)
+        self.lock_jump_mm = float(lock_jump_mm)
+        self.lost_after_s = float(lost_after_s)
+        self.static_image_mode = bool(static_image_mode)
+        self.segmentation = bool(segmentation)
+        self.weights = mapping.WEIGHTS if weights is None else np.asarray(weights, float)
+        self._mp_pose = mp_pose
+        self._mp_version = getattr(mp, "__version__", "?")
+        self._pose = self._new_pose(self.static_image_mode)
+        self._search = None          # a static-image instance, made when someone else walks in
+        self.user_id = 0             # the locked performer's id (0: none yet)
+        self._last_centre = None     # (3,) mm, the locked performer's TORSO
+        self._last_seen_s = None
+        self._tz_smooth = None       # monocular: the smoothed distance of the hips
+        self._floor_feet = []        # monocular: lowest foot points, for the floor
+        self.floor = None            # monocular: (point (3,), normal (3,)) fitted from the feet
 
-    def process(self, rgb: np.ndarray, depth_mm: np.ndarray | None = None, timestamp_s: float = 0.0) -> PoseEstimate:
-        raise NotImplementedError
+    def _new_pose(self, static: bool):
+        return self._mp_pose.Pose(static_image_mode=static, model_complexity=1, smooth_landmarks=not static,
+                                  enable_segmentation=self.segmentation, smooth_segmentation=not static,
+                                  min_detection_confidence=self.min_detection_confidence,
+                                  min_tracking_confidence=self.min_tracking_confidence)
 
     def settings(self) -> dict:
-        """The tracker, model and settings, JSON-safe (for a take header's ``extra``)."""
-        raise NotImplementedError
+        from . import mapping
+        return {"tracker": "kinect_mocap.tracker", "model": MEDIAPIPE_MODEL, "mediapipe": self._mp_version,
+                "mode": "monocular" if self.intrinsics is None else "depth",
+                "intrinsics": None if self.intrinsics is None else self.intrinsics.__dict__.copy(),
+                "monocular_hfov_deg": self.monocular_hfov_deg,
+                "min_detection_confidence": self.min_detection_confidence,
+                "min_tracking_confidence": self.min_tracking_confidence,
+                "lock_jump_mm": self.lock_jump_mm, "lost_after_s": self.lost_after_s,
+                "segmentation": self.segmentation,
+                "mapping": {"head_toward_shoulders": mapping.HEAD_TOWARD_SHOULDERS,
+                            "neck_toward_ears": mapping.NECK_TOWARD_EARS}}
 
     def close(self) -> None:
-        pass
+        for p in (self._pose, self._search):
+            if p is not None:
+                p.close()
+        self._pose = self._search = None
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         self.close()
+
+    # ------------------------------------------------------------------------------------------
+    def _intrinsics_for(self, w: int, h: int) -> Intrinsics:
+        if self.intrinsics is None:
+            return Intrinsics.from_hfov(w, h, self.monocular_hfov_deg)
+        if (self.intrinsics.width, self.intrinsics.height) != (w, h):
+            return self.intrinsics.scaled_to(w, h)
+        return self.intrinsics
+
+    @staticmethod
+    def _result(res, w: int, h: int) -> tuple[MediaPipeResult, np.ndarray | None]:
+        nan = np.full((LANDMARK_COUNT, 2), np.nan)
+        if res.pose_landmarks is None or res.pose_world_landmarks is None:
+            return MediaPipeResult(False, nan, np.full(LANDMARK_COUNT, np.nan), np.full((LANDMARK_COUNT, 3), np.nan),
+                                   np.zeros(LANDMARK_COUNT), np.zeros(LANDMARK_COUNT)), None
+        lm = np.array([(p.x, p.y, p.z, p.visibility, p.presence) for p in res.pose_landmarks.landmark])
+        wl = np.array([(p.x, p.y, p.z) for p in res.pose_world_landmarks.landmark])
+        mask = getattr(res, "segmentation_mask", None)
+        return MediaPipeResult(True, lm[:, :2] * (w, h), lm[:, 2] * w, wl, lm[:, 3], lm[:, 4]), mask
+
+    def process(self, rgb: np.ndarray, depth_mm: np.ndarray | None = None, timestamp_s: float = 0.0) -> PoseEstimate:
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise ValueError(f"colour frame: expected uint8 (H, W, 3) RGB, got {rgb.dtype} {rgb.shape}")
+        h, w = rgb.shape[:2]
+        if depth_mm is not None and np.asarray(depth_mm).shape != (h, w):
+            raise ValueError(f"depth frame {np.asarray(depth_mm).shape[::-1]} is not registered to the "
+                             f"{w}x{h} colour frame (expected the same size)")
+        intr = self._intrinsics_for(w, h)
+        mpr, mask = self._result(self._pose.process(rgb), w, h)
+        est = self._estimate(mpr, mask, depth_mm, intr, timestamp_s)
+        if est.detected and not self._consistent(est, timestamp_s):
+            est = self._search_locked(rgb, mpr, depth_mm, intr, timestamp_s)
+        self._update_lock(est, timestamp_s)
+        return est
+
+    # ------------------------------------------------------------------------------------------
+    def _estimate(self, mpr, mask, depth_mm, intr, t) -> PoseEstimate:
+        n = JOINT_COUNT
+        if not mpr.detected:
+            return PoseEstimate(t, False, np.full((n, 3), np.nan), np.zeros(n), np.zeros(n, bool), mpr)
+        from . import mapping
+        info: dict = {}
+        shape = mp_world_to_sensor(mpr.world_m)
+        hip_px = 0.5 * (mpr.landmarks_px[mapping.L_HIP] + mpr.landmarks_px[mapping.R_HIP])
+        shape = shape @ _ray_rotation(hip_px[0], hip_px[1], intr).T
+        if depth_mm is not None:
+            points, from_depth = self._lift_with_depth(mpr, shape, mask, np.asarray(depth_mm), intr, info)
+        else:
+            points, from_depth = None, np.zeros(LANDMARK_COUNT, bool)
+        if points is None:
+            points = self._lift_monocular(mpr, shape, intr, info)
+            from_depth = np.zeros(LANDMARK_COUNT, bool)
+        joints = mapping.map_points(points, self.weights)
+        conf = mapping.map_confidence(mpr.visibility, self.weights)
+        jd = (self.weights > 0) @ from_depth.astype(float) >= (self.weights > 0).sum(1) - 0.5
+        bad = ~np.isfinite(joints).all(1)
+        joints[bad] = np.nan
+        conf[bad] = 0.0
+        return PoseEstimate(t, bool(np.isfinite(joints).all(1).any()), joints, conf, jd & ~bad, mpr, info)
+
+    def _lift_with_depth(self, mpr, shape, mask, depth, intr, info):
+        """Landmarks in sensor mm from the registered depth, where it shows that landmark's own surface;
+        the others from the model's shape placed on those (translation fitted on the torso)."""
+        from . import mapping
+        px = mpr.landmarks_px
+        h, w = depth.shape
+        body = depth > 0
+        if mask is not None and mask.shape == depth.shape:
+            body &= mask > 0.5
+        torso_px = px[list(mapping.TORSO_LANDMARKS)]
+        scale_px = max(np.linalg.norm(torso_px[0] - torso_px[1]), np.linalg.norm(torso_px[0] - torso_px[2]), 8.0)
+        # The torso's surface depth: samples over the inner part of the shoulder-hip quad.
+        centre = torso_px.mean(0)
+        grid = np.linspace(-0.6, 0.6, 7)
+        pts = []
+        for a in grid:
+            for b in grid:
+                top = centre + 0.5 * ((1 + a) * (torso_px[0] - centre) + (1 - a) * (torso_px[1] - centre))
+                bot = centre + 0.5 * ((1 + a) * (torso_px[2] - centre) + (1 - a) * (torso_px[3] - centre))
+                pts.append(centre + (1 + b) / 2 * (top - centre) + (1 - b) / 2 * (bot - centre) - centre
+                           + centre)
+        pts = np.round(np.array(pts)).astype(int)
+        inb = (pts[:, 0] >= 0) & (pts[:, 0] < w) & (pts[:, 1] >= 0) & (pts[:, 1] < h)
+        pts = pts[inb]
+        vals = depth[pts[:, 1], pts[:, 0]][body[pts[:, 1], pts[:, 0]]].astype(float)
+        if len(vals) < 5:
+            info["depth"] = "no body depth on the torso"
+            return None, None
+        # The farthest large cluster is the torso; an arm in front of it is a nearer one.
+        clusters = [c for c in _clusters(vals) if len(c) >= max(3, 0.2 * len(vals))]
+        torso_surface = float(np.median(clusters[-1] if clusters else vals))
+        torso_shape = shape[list(mapping.TORSO_LANDMARKS)].mean(0)
+        torso_centre_z = torso_surface + TORSO_SURFACE_TO_CENTRE_MM
+        expected = torso_centre_z + (shape[:, 2] - torso_shape[2])           # joint-centre depth per landmark
+        expected_surface = expected - SURFACE_TO_CENTRE_MM
+        r = int(np.clip(round(0.06 * scale_px), 2, 10))
+        z = np.full(LANDMARK_COUNT, np.nan)
+        reason = {}
+        for i in range(LANDMARK_COUNT):
+            u, v = px[i]
+            if not (0 <= u < w and 0 <= v < h) or mpr.visibility[i] < 0.3:
+                reason[i] = "unseen"
+                continue
+            # Limbs (or the torso) the model puts well in front of this landmark hide it.
+            front = np.inf
+            for a, b in _SEGMENTS:
+                if i in (a, b):
+                    continue
+                d, s = _point_segment_distance(px[i], px[a], px[b])
+                ez = (1 - s) * expected_surface[a] + s * expected_surface[b]
+                if d < r + 0.12 * scale_px and ez < expected_surface[i] - OCCLUDER_MARGIN_MM:
+                    front = min(front, ez)
+            if i not in mapping.TORSO_LANDMARKS and i > 10 and _inside_quad(px[i], torso_px[[0, 1, 3, 2]]) and \
+                    torso_surface < expected_surface[i] - OCCLUDER_MARGIN_MM:
+                front = min(front, torso_surface)
+            ui, vi = int(round(u)), int(round(v))
+            win_d = depth[max(vi - r, 0):vi + r + 1, max(ui - r, 0):ui + r + 1]
+            win_b = body[max(vi - r, 0):vi + r + 1, max(ui - r, 0):ui + r + 1]
+            vals = win_d[win_b].astype(float)
+            if len(vals) < 3:
+                reason[i] = "no depth"
+                continue
+            best, best_err = None, np.inf
+            for c in _clusters(vals):
+                m = float(np.median(c))
+                if np.isfinite(front) and m < front + 0.5 * OCCLUDER_MARGIN_MM:
+                    continue                      # the surface of the limb in front, not this landmark's
+                err = abs(m - expected_surface[i]) - 0.5 * min(len(c), 12)   # prefer larger clusters a little
+                if err < best_err:
+                    best, best_err = m, err
+            if best is None or abs(best - expected_surface[i]) > DEPTH_TOLERANCE_MM:
+                reason[i] = "occluded" if np.isfinite(front) else "off the body"
+                continue
+            z[i] = best + SURFACE_TO_CENTRE_MM[i]
+        ok = np.isfinite(z)
+        points = np.full((LANDMARK_COUNT, 3), np.nan)
+        points[ok] = back_project(px[ok], z[ok], intr)
+        # The model's shape anchored on the visible torso (else on every landmark with depth).
+        anchor = [i for i in mapping.TORSO_LANDMARKS if ok[i]]
+        if len(anchor) < 2:
+            anchor = list(np.nonzero(ok)[0])
+        if not anchor:
+            info["depth"] = "no landmark has depth"
+            return None, None
+        wts = mpr.visibility[anchor]
+        t = np.average(points[anchor] - shape[anchor], axis=0, weights=np.maximum(wts, 1e-3))
+        fill = ~ok
+        points[fill] = shape[fill] + t
+        info["fallback"] = {mapping.LANDMARK_NAMES[i]: reason.get(i, "?") for i in np.nonzero(fill)[0]}
+        return points, ok
+
+    def _lift_monocular(self, mpr, shape, intr, info):
+        """The model's shape (metres -> mm) placed by the translation that fits its 2D landmarks, the distance
+        smoothed over time and put back so that the feet stand on the floor fitted from earlier frames; then
+        every landmark moved along its depth plane onto its own pixel's ray (the 2D landmarks are sharper
+        than the shape's X, Y)."""
+        from . import mapping
+        t = place_by_projection(shape, mpr.landmarks_px, mpr.visibility, intr)
+        if not np.isfinite(t).all():
+            return np.full((LANDMARK_COUNT, 3), np.nan)
+        placed = shape + t
+        feet = [mapping.L_HEEL, mapping.R_HEEL, mapping.L_FOOT_INDEX, mapping.R_FOOT_INDEX]
+        # Feet on the floor: the lowest foot point lies on the floor plane, when the floor is known and
+        # that foot is near it (standing, not jumping).
+        if self.floor is not None:
+            p0, n = self.floor
+            lowest = feet[int(np.argmin(placed[feet] @ n))]
+            # moving the placement along its own ray (t -> k t) keeps the 2D fit's direction
+            denom = float(t @ n)
+            if abs(denom) > 1e-6:
+                k = float(p0 @ n - shape[lowest] @ n) / denom
+                if 0.85 < k < 1.15:
+                    t = t * k
+                    info["floor_scale"] = k
+        tz = t[2]
+        self._tz_smooth = tz if self._tz_smooth is None else 0.6 * self._tz_smooth + 0.4 * tz
+        k = self._tz_smooth / max(tz, 1.0)
+        t = t * k
+        placed = shape + t
+        z = placed[:, 2]
+        points = back_project(mpr.landmarks_px, z, intr)
+        bad = ~np.isfinite(points).all(1) | (mpr.visibility < 0.05)
+        points[bad] = placed[bad]
+        # The floor, from the lowest foot point of the frames so far (refitted every 15 frames).
+        lowest = points[feet][np.argmin(points[feet][:, 1])]
+        self._floor_feet.append(lowest)
+        if len(self._floor_feet) >= 30 and len(self._floor_feet) % 15 == 0:
+            self.floor = fit_floor_from_feet(np.array(self._floor_feet[-600:]))
+        return points
+
+    # ------------------------------------------------------------------------------------------
+    def _consistent(self, est: PoseEstimate, t: float) -> bool:
+        if self._last_centre is None or self._last_seen_s is None:
+            return True
+        from ..core.joints import TORSO
+        c = est.joints_mm[TORSO]
+        if not np.isfinite(c).all():
+            return True
+        dt = max(0.0, t - self._last_seen_s)
+        return float(np.linalg.norm(c - self._last_centre)) <= self.lock_jump_mm + 3000.0 * dt
+
+    def _search_locked(self, rgb, mpr, depth_mm, intr, t) -> PoseEstimate:
+        """Someone else was detected: look for the locked performer with that person masked out."""
+        px = mpr.landmarks_px[np.isfinite(mpr.landmarks_px).all(1)]
+        h, w = rgb.shape[:2]
+        lo = np.clip(np.floor(px.min(0) - 0.1 * np.ptp(px, 0)), 0, [w - 1, h - 1]).astype(int)
+        hi = np.clip(np.ceil(px.max(0) + 0.1 * np.ptp(px, 0)), 0, [w - 1, h - 1]).astype(int)
+        masked = rgb.copy()
+        masked[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1] = 127
+        if self._search is None:
+            self._search = self._new_pose(True)
+        mpr2, mask2 = self._result(self._search.process(masked), w, h)
+        est = self._estimate(mpr2, mask2, depth_mm, intr, t)
+        est.info["lock"] = "someone else was detected; searched with them masked out"
+        if est.detected and self._consistent(est, t):
+            return est
+        n = JOINT_COUNT
+        return PoseEstimate(t, False, np.full((n, 3), np.nan), np.zeros(n), np.zeros(n, bool), mpr,
+                            {"lock": "only someone other than the locked performer is in view"})
+
+    def _update_lock(self, est: PoseEstimate, t: float) -> None:
+        from ..core.joints import TORSO
+        if est.detected and np.isfinite(est.joints_mm[TORSO]).all():
+            if self.user_id == 0:
+                self.user_id = 1
+            elif self._last_seen_s is None:
+                self.user_id += 1         # a new performer after the last one was released
+            self._last_centre = est.joints_mm[TORSO].copy()
+            self._last_seen_s = t
+        elif self._last_seen_s is not None and t - self._last_seen_s > self.lost_after_s:
+            self._last_centre = self._last_seen_s = None    # released: the next one seen is locked
+            self._tz_smooth = None
+        est.info["user_id"] = self.user_id if est.detected else 0
+
+
+def fit_floor_from_feet(feet_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """A floor plane (point, upward unit normal) through the lowest feet: a least-squares plane through the
+    points within 50 mm of the lower envelope (feet in the air are above it)."""
+    p = np.asarray(feet_mm, float)
+    p = p[np.isfinite(p).all(1)]
+    if len(p) < 10:
+        return None
+    # Y = a X + b Z + c through the lower half, then keep those within 50 mm of it and refit.
+    keep = p[:, 1] <= np.median(p[:, 1])
+    for _ in range(2):
+        q = p[keep]
+        a = np.c_[q[:, 0], q[:, 2], np.ones(len(q))]
+        coef = np.linalg.lstsq(a, q[:, 1], rcond=None)[0]
+        resid = p[:, 1] - np.c_[p[:, 0], p[:, 2], np.ones(len(p))] @ coef
+        keep = np.abs(resid) < 50.0
+        if keep.sum() < 5:
+            return None
+    n = np.array([-coef[0], 1.0, -coef[1]])
+    n /= np.linalg.norm(n)
+    point = np.array([0.0, coef[2], 0.0])
+    return point, n

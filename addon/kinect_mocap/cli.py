@@ -10,7 +10,7 @@ import argparse
 import importlib
 import sys
 
-COMMANDS = ("bake", "rig")
+COMMANDS = ("bake", "rig", "track", "devices")
 
 
 class UserError(Exception):

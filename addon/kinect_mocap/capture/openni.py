@@ -255,3 +255,157 @@ def oni_info(path) -> OniInfo:
             return OniInfo(p, _text(info.name), streams)
         finally:
             lib.oniDeviceClose(dev)
+
+
+# ----------------------------------------------------------------------------------------------
+# Streaming colour and depth (for the open tracker, which runs in its own process: `kinect-mocap track`)
+
+class _Frame(ctypes.Structure):
+    _fields_ = [("dataSize", ctypes.c_int), ("data", ctypes.c_void_p), ("sensorType", ctypes.c_int),
+                ("timestamp", ctypes.c_uint64), ("frameIndex", ctypes.c_int), ("width", ctypes.c_int),
+                ("height", ctypes.c_int), ("videoMode", _VideoMode), ("croppingEnabled", ctypes.c_int),
+                ("cropOriginX", ctypes.c_int), ("cropOriginY", ctypes.c_int), ("stride", ctypes.c_int)]
+
+
+assert ctypes.sizeof(_Frame) == 80
+
+_DEVICE_PROP_REGISTRATION, _DEVICE_PROP_PLAYBACK_SPEED, _DEVICE_PROP_PLAYBACK_REPEAT = 5, 100, 101
+_REGISTRATION_DEPTH_TO_COLOR = 1
+
+
+@dataclass
+class StreamFrame:
+    sensor: str               # "depth" or "color"
+    timestamp_us: int
+    frame_index: int
+    pixels: "object"          # numpy: depth (H, W) uint16 mm, colour (H, W, 3) uint8 RGB
+
+
+class OpenNIStreams:
+    """Colour and depth of one OpenNI2 device or ``.oni`` recording, read with ``oniWaitForAnyStream``.
+
+    A recording plays at OpenNI2's default speed (1.0: the only mode in which Debian's player delivers
+    colour and depth together; manual stepping with colour hangs) with repeat off; its end is reported as
+    ``read()`` returning None after ``eof_timeout_s`` without a frame. A live device that delivers nothing
+    for ``stall_timeout_s`` raises ``OpenNIError`` (unplugged). ``registered`` says whether the device
+    registers depth to colour itself (IMAGE_REGISTRATION); otherwise map depth by the fields of view.
+    """
+
+    def __init__(self, uri: str, *, color: bool = True, stall_timeout_s: float = 5.0, eof_timeout_s: float = 1.5):
+        import numpy as np   # noqa: F401 (numpy is needed by read())
+        lib = _initialize()
+        self._lib = lib
+        self._extra_signatures(lib)
+        self.uri = uri
+        self.is_file = uri.lower().endswith(".oni")
+        self.stall_timeout_s = float(stall_timeout_s)
+        self.eof_timeout_s = float(eof_timeout_s)
+        dev = ctypes.c_void_p()
+        target = None if uri == "any" else uri.encode()
+        rc = lib.oniDeviceOpen(target, ctypes.byref(dev))
+        if rc != STATUS_OK:
+            raise OpenNIError(f"{uri}: OpenNI2 cannot open it (status {rc}){_extended_error(lib)}")
+        self._dev = dev
+        info = _DeviceInfo()
+        lib.oniDeviceGetInfo(dev, ctypes.byref(info))
+        self.device_name = _text(info.name)
+        if self.is_file:
+            speed, repeat = ctypes.c_float(1.0), ctypes.c_int(0)
+            lib.oniDeviceSetProperty(dev, _DEVICE_PROP_PLAYBACK_SPEED, ctypes.byref(speed), ctypes.sizeof(speed))
+            lib.oniDeviceSetProperty(dev, _DEVICE_PROP_PLAYBACK_REPEAT, ctypes.byref(repeat), ctypes.sizeof(repeat))
+        self.registered = False
+        self.streams: dict[str, ctypes.c_void_p] = {}
+        self.info: dict[str, StreamInfo] = {}
+        for sensor in ("depth", "color") if color else ("depth",):
+            if not lib.oniDeviceGetSensorInfo(dev, SENSORS[sensor]):
+                continue
+            s = ctypes.c_void_p()
+            if lib.oniDeviceCreateStream(dev, SENSORS[sensor], ctypes.byref(s)) != STATUS_OK:
+                raise OpenNIError(f"{uri}: its {sensor} stream cannot be opened{_extended_error(lib)}")
+            vm = _prop(lib, s, _PROP_VIDEO_MODE, _VideoMode)
+            hfov = _prop(lib, s, _PROP_HFOV, ctypes.c_float)
+            vfov = _prop(lib, s, _PROP_VFOV, ctypes.c_float)
+            mirror = _prop(lib, s, _PROP_MIRRORING, ctypes.c_int)
+            self.info[sensor] = StreamInfo(sensor, _mode(vm) if vm is not None else VideoMode("?", 0, 0, 0), [],
+                                           None, hfov.value if hfov else None, vfov.value if vfov else None,
+                                           bool(mirror.value) if mirror is not None else None)
+            self.streams[sensor] = s
+        if "depth" not in self.streams and "color" not in self.streams:
+            raise OpenNIError(f"{uri}: neither a colour nor a depth stream")
+        if not self.is_file and "depth" in self.streams and "color" in self.streams:
+            mode = ctypes.c_int(_REGISTRATION_DEPTH_TO_COLOR)
+            self.registered = lib.oniDeviceSetProperty(dev, _DEVICE_PROP_REGISTRATION, ctypes.byref(mode),
+                                                       ctypes.sizeof(mode)) == STATUS_OK
+        for sensor, s in self.streams.items():
+            if lib.oniStreamStart(s) != STATUS_OK:
+                raise OpenNIError(f"{uri}: its {sensor} stream does not start{_extended_error(lib)}")
+        self._order = list(self.streams)
+        self._handles = (ctypes.c_void_p * len(self._order))(*[self.streams[k].value for k in self._order])
+
+    @staticmethod
+    def _extra_signatures(lib) -> None:
+        c_void_pp = ctypes.POINTER(ctypes.c_void_p)
+        for fn, restype, argtypes in (
+                ("oniStreamStart", ctypes.c_int, [ctypes.c_void_p]),
+                ("oniStreamStop", None, [ctypes.c_void_p]),
+                ("oniWaitForAnyStream", ctypes.c_int, [c_void_pp, ctypes.c_int, ctypes.POINTER(ctypes.c_int),
+                                                       ctypes.c_int]),
+                ("oniStreamReadFrame", ctypes.c_int, [ctypes.c_void_p, ctypes.POINTER(ctypes.POINTER(_Frame))]),
+                ("oniFrameRelease", None, [ctypes.POINTER(_Frame)]),
+                ("oniDeviceSetProperty", ctypes.c_int, [ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p,
+                                                        ctypes.c_int])):
+            f = getattr(lib, fn)
+            f.restype, f.argtypes = restype, argtypes
+
+    def read(self) -> StreamFrame | None:
+        """The next frame of either stream; None at the end of a recording."""
+        import time
+
+        import numpy as np
+        lib = self._lib
+        waited = 0.0
+        idx = ctypes.c_int(-1)
+        while True:
+            t0 = time.monotonic()
+            rc = lib.oniWaitForAnyStream(self._handles, len(self._order), ctypes.byref(idx), 200)
+            if rc == STATUS_OK:
+                break
+            if rc != STATUS_TIME_OUT:
+                raise OpenNIError(f"{self.uri}: waiting for a frame failed (status {rc}){_extended_error(lib)}")
+            waited += time.monotonic() - t0
+            if self.is_file and waited >= self.eof_timeout_s:
+                return None
+            if not self.is_file and waited >= self.stall_timeout_s:
+                raise OpenNIError(f"{self.uri}: no frame for {waited:.0f} s (unplugged?)")
+        sensor = self._order[idx.value]
+        fp = ctypes.POINTER(_Frame)()
+        rc = lib.oniStreamReadFrame(self.streams[sensor], ctypes.byref(fp))
+        if rc != STATUS_OK:
+            raise OpenNIError(f"{self.uri}: reading a {sensor} frame failed (status {rc}){_extended_error(lib)}")
+        try:
+            f = fp.contents
+            fmt = f.videoMode.pixelFormat
+            w, h, stride = f.width, f.height, f.stride or 0
+            raw = ctypes.string_at(f.data, f.dataSize)
+            if sensor == "depth":
+                if fmt not in (100, 101):
+                    raise OpenNIError(f"{self.uri}: depth pixel format {PIXEL_FORMATS.get(fmt, fmt)} is not supported")
+                row = stride // 2 if stride else w
+                px = np.frombuffer(raw, dtype="<u2")[:row * h].reshape(h, row)[:, :w].copy()
+                if fmt == 101:
+                    px = px // 10
+            else:
+                if fmt != 200:
+                    raise OpenNIError(f"{self.uri}: colour pixel format {PIXEL_FORMATS.get(fmt, fmt)} is not "
+                                      "supported (RGB888 only)")
+                row = stride // 3 if stride else w
+                px = np.frombuffer(raw, dtype=np.uint8)[:row * h * 3].reshape(h, row, 3)[:, :w].copy()
+            return StreamFrame(sensor, int(f.timestamp), int(f.frameIndex), px)
+        finally:
+            lib.oniFrameRelease(fp)
+
+    def close(self) -> None:
+        # Streams are stopped, nothing destroyed: teardown is where OpenNI2's drivers crash (native/README.md).
+        for s in self.streams.values():
+            self._lib.oniStreamStop(s)
+        self.streams = {}

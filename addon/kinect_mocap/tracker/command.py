@@ -1,0 +1,185 @@
+"""``kinect-mocap track SOURCE [--out TAKE.kmt] [--port N] [--max-frames N] [--every K]``: the tracker in its
+own process (also ``python -m kinect_mocap.tracker``, which is what the add-on launches). No bpy.
+
+With ``--port`` it prints ``LISTENING <host> <port>`` on stdout once the source is open (as the native helper
+does), waits for one client and streams to it; with ``--out`` it writes the take as it goes; both may be given.
+Progress and the final summary go to stderr. Exit codes: ``sources.EXIT_MEANINGS``.
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from . import sources
+from .pose import DEFAULT_MONOCULAR_HFOV_DEG
+
+HELP = "track a performer with the open tracker (MediaPipe, lifted by depth) into a take or a stream"
+PROG = "kinect-mocap track"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("source", metavar="SOURCE",
+                   help="an OpenNI2 device URI or 'any', an .oni recording, a webcam index, a video file, "
+                        "or a TUM RGB-D folder")
+    p.add_argument("--out", metavar="TAKE.kmt", help="write the take here (refuses to replace a file)")
+    p.add_argument("--port", type=int, help="stream to one client on this port (0: a free one)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (keep it on loopback)")
+    p.add_argument("--max-frames", type=int, metavar="N", help="stop after N tracked frames")
+    p.add_argument("--every", type=int, default=1, metavar="K", help="track every K-th source frame (default 1)")
+    p.add_argument("--monocular", action="store_true", help="ignore depth even where the source has it")
+    p.add_argument("--hfov", type=float, default=None, metavar="DEG",
+                   help=f"horizontal field of view of a camera without known intrinsics (webcam, video); "
+                        f"default {DEFAULT_MONOCULAR_HFOV_DEG:g}")
+    p.add_argument("--preview-every", type=int, default=3, metavar="K",
+                   help="a depth and colour preview every K tracked frames (0: none; default 3)")
+    p.add_argument("--preview-width", type=int, default=160, metavar="W", help="preview width (default 160)")
+    p.add_argument("--stall-timeout", type=float, default=10.0, metavar="S",
+                   help="give up when the source or the model blocks this long (default 10; exit 8)")
+    p.add_argument("--parent-pid", type=int, default=0, help="stop cleanly when that process is gone")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+
+
+def _say(msg: str) -> None:
+    print(f"{PROG}: {msg}", file=sys.stderr, flush=True)
+
+
+def run(args) -> int:
+    if args.out is None and args.port is None:
+        _say("error: give --out TAKE.kmt, --port N, or both")
+        return sources.EXIT_USAGE
+    if args.every < 1 or (args.max_frames is not None and args.max_frames < 1):
+        _say("error: --every and --max-frames must be at least 1")
+        return sources.EXIT_USAGE
+    out = Path(args.out) if args.out else None
+    if out is not None and out.exists():
+        _say(f"error: {out}: already exists (a take is never replaced)")
+        return sources.EXIT_USAGE
+    if out is not None and not out.parent.is_dir():
+        _say(f"error: {out.parent}: no such folder for --out")
+        return sources.EXIT_USAGE
+    try:
+        src = sources.open_source(args.source)
+    except sources.SourceError as exc:
+        _say(f"error: {exc}")
+        return exc.code
+    from .pose import PoseTracker, TrackerUnavailable
+    intr = None if args.monocular or not src.has_depth else src.intrinsics
+    opts = {}
+    if args.hfov is not None:
+        opts["monocular_hfov_deg"] = args.hfov
+    elif src.intrinsics is not None and intr is None:
+        # A source with known intrinsics tracked without depth keeps its field of view.
+        import math
+        opts["monocular_hfov_deg"] = math.degrees(2 * math.atan(src.intrinsics.width / 2 / src.intrinsics.fx))
+    try:
+        tracker = PoseTracker(intr, **opts)
+    except TrackerUnavailable as exc:
+        _say(f"error: {exc}")
+        return sources.EXIT_NO_TRACKER
+
+    from ..core.take import TakeWriter, encode_end, encode_header
+    from .session import StreamServer, TrackSession, watchdog
+
+    stop = threading.Event()
+    server = None
+    if args.port is not None:
+        try:
+            server = StreamServer(args.host, args.port)
+        except OSError as exc:
+            _say(f"error: cannot listen on {args.host}:{args.port} ({exc.strerror or exc})")
+            return sources.EXIT_PORT_IN_USE
+    beat = [time.monotonic()]
+    total = getattr(src, "frame_count", 0) or len(getattr(src, "pairs", ())) or None
+    last = [0.0]
+    started = time.monotonic()
+
+    def progress(s):
+        beat[0] = time.monotonic()
+        if args.quiet or beat[0] - last[0] < 1.0:
+            return
+        last[0] = beat[0]
+        fps = s.tracked / max(beat[0] - started, 1e-6)
+        pct = f" {100 * s.source_frames / total:3.0f}%" if total else ""
+        _say(f"{s.tracked} frames tracked{pct} ({fps:.1f} fps, {s.with_performer} with the performer)")
+
+    def on_signal(signum, _frame):
+        stop.set()
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+
+    session = None
+    writer = None
+
+    def finish_take():
+        if writer is not None and not writer.closed:
+            writer.close()
+
+    def stall():
+        _say(f"error: no progress for {args.stall_timeout:g} s (a driver or the model blocked): stopping; "
+             f"the take keeps the {session.summary.tracked if session else 0} frames tracked")
+        try:
+            finish_take()
+        finally:
+            import os
+            os._exit(sources.EXIT_RUNTIME)
+
+    def parent_gone():
+        _say(f"parent process {args.parent_pid} exited: stopping")
+        stop.set()
+
+    dog_stop = threading.Event()
+    # Loading the model and waiting for a client are not stalls: the watchdog starts at the first frame.
+    beat_age = lambda: time.monotonic() - beat[0]  # noqa: E731
+    try:
+        header = None
+        session = TrackSession(src, tracker, max_frames=args.max_frames, every=args.every,
+                               preview_every=args.preview_every, preview_width=args.preview_width,
+                               progress=progress, stop=stop, heartbeat=lambda: beat.__setitem__(0, time.monotonic()))
+        header = session.header()
+        if out is not None:
+            writer = TakeWriter(out, header)
+            session.writer = writer
+        if server is not None:
+            print(f"LISTENING {server.host} {server.port}", flush=True)
+            if not server.wait_client(stop):
+                _say("stopped before a client connected")
+                finish_take()
+                return sources.EXIT_OK
+            server.send(encode_header(header))
+            session.server = server
+        beat[0] = time.monotonic() + 30.0       # first frame: the model's first run takes longer
+        watchdog(beat_age, args.stall_timeout, stall, args.parent_pid or None, parent_gone, dog_stop)
+        code = sources.EXIT_OK
+        try:
+            summary = session.run()
+        except sources.SourceError as exc:
+            _say(f"error: {exc}")
+            code, summary = exc.code, session.summary
+        except ValueError as exc:       # a frame the tracker refuses (size or type): the source's fault
+            _say(f"error: {args.source}: {exc}")
+            code, summary = sources.EXIT_BAD_FOLDER if src.kind == "tum" else sources.EXIT_RUNTIME, session.summary
+        dog_stop.set()
+        summary.dropped = int(getattr(src, "dropped", 0))
+        if server is not None and code == sources.EXIT_OK:
+            server.send(encode_end(summary.tracked))
+        finish_take()
+        _say(("done: " if code == 0 else "stopped: ") + summary.line()
+             + (f"; take {out}" if out is not None else ""))
+        return code
+    finally:
+        dog_stop.set()
+        finish_take()
+        if server is not None:
+            server.close()
+        src.close()
+        tracker.close()
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog=PROG, description=HELP)
+    add_arguments(p)
+    return run(p.parse_args(argv))

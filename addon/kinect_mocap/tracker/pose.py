@@ -82,7 +82,8 @@ INSTALL_HINT = ("pip install mediapipe==0.10.21 opencv-contrib-python==4.11.0.86
 # Depth of a landmark's joint centre behind the body surface the depth camera sees there (mm): half the
 # thickness of the body part, from the MakeHuman body's proportions (HEAD uses the face surface).
 SURFACE_TO_CENTRE_MM = np.array(
-    [95.0] * 11 +                  # face: the skull's centre behind the nose/eyes/mouth surface
+    [95.0] * 11 +      # face: HEAD is the skull base, this far behind the face's surface (measured better than
+                       # the landmarks' own skin depth: HEAD 42 vs 87 mm mean error on the DEV clip "bye")
     [55.0, 55.0, 40.0, 40.0, 30.0, 30.0, 15.0, 15.0, 15.0, 15.0, 15.0, 15.0] +   # shoulders .. thumbs
     [85.0, 85.0, 50.0, 50.0, 40.0, 40.0, 30.0, 30.0, 20.0, 20.0])                # hips .. foot index
 TORSO_SURFACE_TO_CENTRE_MM = 100.0

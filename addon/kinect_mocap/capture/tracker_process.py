@@ -1,0 +1,124 @@
+"""Run the open tracker (``kinect-mocap track``, ``tracker/``) as a child process, exactly as the native helper
+is run (``helper_process.HelperProcess``: it prints ``LISTENING host port``, streams one client, is watched for
+stalls and stopped with SIGTERM): MediaPipe or a camera driver failing never reaches Blender.
+
+The tracker needs MediaPipe, which is not bundled (``TRACKER_INSTALL`` says what to install and where). The
+Python that runs it is, in order: the explicit path (the panel's *Tracker Python*), $KINECT_MOCAP_TRACKER_PYTHON,
+this checkout's ``.venv/bin/python``, then the Python running this code when it can import MediaPipe. It runs
+the tracker of this very package (its parent folder put first on ``sys.path``), so the add-on's own copy of
+the tracker is what runs. Pure Python, no bpy.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from .helper_process import EXIT_MEANINGS, HelperError, HelperProcess
+
+TRACKER_PYTHON_ENV = "KINECT_MOCAP_TRACKER_PYTHON"
+TRACKER_INSTALL = ("The open tracker needs MediaPipe in a CPython 3.11 or 3.12 (Blender's own Python cannot "
+                   "install it from the panel): python3.11 -m venv ~/kinect-mocap-tracker && "
+                   "~/kinect-mocap-tracker/bin/pip install mediapipe==0.10.21 opencv-contrib-python==4.11.0.86 "
+                   "numpy==1.26.4, then set Tracker Python to ~/kinect-mocap-tracker/bin/python "
+                   f"(or ${TRACKER_PYTHON_ENV})")
+
+
+def _package_root() -> Path:
+    return Path(__file__).resolve().parents[1]
+
+
+def _can_import_mediapipe(python: str) -> bool:
+    try:
+        return subprocess.run([python, "-c", "import mediapipe, cv2"], capture_output=True, timeout=60).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+def find_tracker_python(explicit: str | os.PathLike | None = None, check: bool = True) -> str:
+    """The Python that runs the tracker (see the module docstring). Raises HelperError with TRACKER_INSTALL."""
+    tried = []
+    candidates = []
+    if explicit:
+        candidates.append(str(Path(explicit).expanduser()))
+    elif os.environ.get(TRACKER_PYTHON_ENV):
+        candidates.append(os.environ[TRACKER_PYTHON_ENV])
+    else:
+        venv = _package_root().parents[1] / ".venv" / "bin" / "python"
+        candidates += [str(venv), sys.executable]
+    for c in candidates:
+        tried.append(c)
+        if Path(c).is_file() and os.access(c, os.X_OK) and (not check or _can_import_mediapipe(c)):
+            return c
+    raise HelperError(f"no Python with MediaPipe found (tried {', '.join(tried)}). {TRACKER_INSTALL}")
+
+
+def tracker_command(python: str, source: str, *, port: int = 0, host: str = "127.0.0.1",
+                    max_frames: int | None = None, every: int | None = None, monocular: bool = False,
+                    hfov: float | None = None, preview_every: int | None = None, preview_width: int | None = None,
+                    stall_timeout: float | None = None, parent_pid: int | None = None) -> list[str]:
+    # -c with this package's parent on sys.path: the add-on's own copy of the tracker runs (an installed
+    # extension is not on the child Python's path; PYTHONPATH would also leak into everything it imports).
+    boot = (f"import sys; sys.path.insert(0, {str(_package_root().parent)!r}); "
+            f"from {_package_root().name}.tracker.command import main; sys.exit(main(sys.argv[1:]))")
+    cmd = [python, "-c", boot, str(source), "--port", str(int(port)), "--host", host, "-q"]
+    for flag, value in (("--max-frames", max_frames), ("--every", every), ("--hfov", hfov),
+                        ("--preview-every", preview_every), ("--preview-width", preview_width),
+                        ("--stall-timeout", stall_timeout), ("--parent-pid", parent_pid)):
+        if value is not None:
+            cmd += [flag, str(value)]
+    if monocular:
+        cmd.append("--monocular")
+    return cmd
+
+
+# The tracker's exit codes where they differ from the helper's (tracker/sources.py EXIT_MEANINGS).
+TRACKER_EXIT_MEANINGS = dict(EXIT_MEANINGS)
+TRACKER_EXIT_MEANINGS.update({
+    3: "no camera there (OpenNI2 device or webcam)", 6: "not a playable .oni recording with colour",
+    8: "the source failed while running (unplugged, or stalled)", 9: "a video file OpenCV cannot open",
+    10: "an RGB-D folder with missing or mismatched frames", 11: "depth images of another size than colour",
+    12: "an image file that does not decode", 13: "MediaPipe is not installed",
+})
+
+
+class TrackerProcess(HelperProcess):
+    """``HelperProcess`` running the tracker. ``source``: device URI / ``any`` / ``.oni`` / webcam index /
+    video file / TUM folder; other settings as ``tracker_command``."""
+
+    def __init__(self, source: str, *, python: str | os.PathLike | None = None, startup_timeout: float = 60.0,
+                 no_data_seconds: float = 15.0, **settings):
+        # Not HelperProcess.__init__'s helper lookup: set up the same state by hand, with our command.
+        self.helper = Path(find_tracker_python(python))
+        settings.setdefault("parent_pid", os.getpid())
+        src = str(source)
+        if not src.isdigit() and src != "any" and Path(src).expanduser().exists():
+            src = str(Path(src).expanduser().resolve())
+        self.command = tracker_command(str(self.helper), src, **settings)
+        self.host = settings.get("host", "127.0.0.1")
+        self._init_state(startup_timeout, no_data_seconds)
+
+    def _init_state(self, startup_timeout, no_data_seconds):
+        import threading
+        from collections import deque
+        from .helper_process import STARTING
+        self.port = None
+        self.startup_timeout = float(startup_timeout)
+        self.no_data_seconds = float(no_data_seconds)
+        self.state = STARTING
+        self.message = "not started"
+        self.killed_reason = None
+        self._proc = None
+        self._stderr = deque(maxlen=200)
+        self._listening = threading.Event()
+        self._lock = threading.Lock()
+        self._stop_watch = threading.Event()
+        self._threads = []
+
+    def _exit_message(self, code):
+        if code is None or code < 0:
+            return super()._exit_message(code).replace("capture helper", "tracker")
+        meaning = TRACKER_EXIT_MEANINGS.get(code, "unknown exit code")
+        detail = self._last_error_line() if code != 0 else ""
+        return f"tracker exited {code} ({meaning})" + (f": {detail}" if detail else "")

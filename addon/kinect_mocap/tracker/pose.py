@@ -267,6 +267,9 @@ class PoseTracker:
             raise ValueError(f"depth frame {np.asarray(depth_mm).shape[::-1]} is not registered to the "
                              f"{w}x{h} colour frame (expected the same size)")
         intr = self._intrinsics_for(w, h)
+        if self._last_seen_s is not None and timestamp_s - self._last_seen_s > self.lost_after_s:
+            self._last_centre = self._last_seen_s = None    # released: the next one seen is locked
+            self._tz_smooth = None
         mpr, mask = self._result(self._pose.process(rgb), w, h)
         est = self._estimate(mpr, mask, depth_mm, intr, timestamp_s)
         if est.detected and not self._consistent(est, timestamp_s):

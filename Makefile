@@ -54,6 +54,11 @@ bench: setup
 validate: setup
 	$(PY) -m kinect_mocap.validation --out out/validate
 
+# The open tracker on rendered people (rendered frames cached in out/validate_tracker/frames/).
+.PHONY: validate-tracker
+validate-tracker: setup
+	$(PY) -m kinect_mocap.validation.tracker_validation --out out/validate_tracker
+
 native: setup
 	cmake -S native -B native/build -DCMAKE_BUILD_TYPE=Release
 	cmake --build native/build -j2

@@ -1,0 +1,146 @@
+"""`python -m kinect_mocap.validation.tracker_validation --out out/validate_tracker` (``make validate-tracker``):
+the open tracker on rendered people, against its three naive baselines, with depth and monocular.
+
+1. Render (cached): every clip of the split below on the MakeHuman body (``blender/render_people``),
+   colour plus Kinect-like depth, into ``OUT/frames/<clip>/`` (TUM layout + truth.json). A folder is
+   reused when its ``truth.json`` says it was rendered with the same settings.
+2. Track: the tracker (``tracker.pose.PoseTracker``) on every frame, with the depth (depth mode) and
+   without it (monocular mode); the baselines from the same MediaPipe results (``tracker_eval``).
+3. Measure (``tracker_eval``): detection, aligned / absolute error, bone direction, jitter, p99.9,
+   per joint; then the tracker's joints through filter + solve (``core.pipeline.process_track``).
+4. Report: ``OUT/report.md`` and ``OUT/results.json`` with the issue's bars and whether each is met.
+
+Split: Bandai Namco clips ``TUNE`` are the ones the tracker's parameters may be tuned on; the held-out
+set (CMU, both naming conventions, and the other Bandai clips listed) is what the bars are judged on.
+Blender is imported only by the render stage (``blender.render_people``), so this module stays pure.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import traceback
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from . import depth_image as di
+from . import people
+
+# (clip file, first BVH row, rows step, frames). Bandai is 30 fps (step 1); CMU 120 fps (step 4 = 30 Hz).
+TUNE = (
+    ("bandai_namco/dataset-1_bye_normal_001.bvh", 0, 1, 75),
+    ("bandai_namco/dataset-1_punch_normal_001.bvh", 40, 1, 75),
+    ("bandai_namco/dataset-1_kick_normal_001.bvh", 60, 1, 75),
+    ("bandai_namco/dataset-1_walk_normal_001.bvh", 0, 1, 75),
+)
+HELD_OUT = (
+    ("cmu/cmu_01_01_forward_jumps.bvh", 200, 4, 100),
+    ("cmu/cmu_131_01_start_walk_stop.bvh", 0, 4, 100),
+    ("bandai_namco/dataset-1_call_normal_001.bvh", 20, 1, 75),
+    ("bandai_namco/dataset-1_slash_normal_001.bvh", 100, 1, 75),
+    ("bandai_namco/dataset-1_respond_normal_001.bvh", 0, 1, 75),
+)
+RENDER_VERSION = 1
+
+
+def _render_key(entry, noise: di.KinectDepthNoise, seed: int) -> dict:
+    clip, start, step, frames = entry
+    return {"clip": clip, "start": start, "every": step, "frames": frames, "noise": asdict(noise),
+            "seed": seed, "version": RENDER_VERSION}
+
+
+def render_split(entries, data: Path, frames_dir: Path, noise: di.KinectDepthNoise, seed: int,
+                 log=print) -> dict[str, Path]:
+    """Render (or reuse) every clip; clip name -> its TUM folder."""
+    out = {}
+    for i, entry in enumerate(entries):
+        clip, start, step, frames = entry
+        name = Path(clip).stem
+        folder = frames_dir / name
+        key = _render_key(entry, noise, seed + i)
+        stamp = folder / "render_key.json"
+        if stamp.is_file() and (folder / "truth.json").is_file():
+            try:
+                if json.loads(stamp.read_text()) == key:
+                    out[name] = folder
+                    log(f"validate-tracker: {name}: cached frames reused")
+                    continue
+            except ValueError:
+                pass
+        from ..blender import render_people   # Blender only here
+        t0 = time.perf_counter()
+        render_people.render_tum(folder, clip=data / "bvh" / clip, frames=frames, start=start, every=step,
+                                 noise=noise, shared_data=data, seed=seed + i)
+        stamp.write_text(json.dumps(key) + "\n")
+        log(f"validate-tracker: {name}: rendered {frames} frames in {time.perf_counter() - t0:.1f} s")
+        out[name] = folder
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m kinect_mocap.validation.tracker_validation",
+                                description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="out/validate_tracker", help="output folder (report.md, results.json, frames/)")
+    p.add_argument("--data", type=Path, default=None, help="the shared data folder (default ../shared/data)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--render-only", action="store_true", help="render (or check the cache) and stop")
+    p.add_argument("--split", choices=("all", "tune", "held_out"), default="all")
+    p.add_argument("--no-bake", dest="bake", action="store_false",
+                   help="skip the Blender bake / BVH export / re-import of the default bake filter")
+    p.add_argument("--verbose", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .__main__ import shared_data_dir
+    args = build_parser().parse_args(argv)
+    data = args.data or shared_data_dir()
+    if not (data / "bvh").is_dir() or not (data / "meshes" / "makehuman_mpfb2").is_dir():
+        print(f"validate-tracker: no BVH clips or MakeHuman body under {data} (set KINECT_MOCAP_SHARED_DATA)",
+              file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    frames_dir = out / "frames"
+    frames_dir.mkdir(parents=True, exist_ok=True)
+    noise = di.KinectDepthNoise()
+    splits = {"tune": TUNE, "held_out": HELD_OUT}
+    if args.split != "all":
+        splits = {args.split: splits[args.split]}
+    folders = {}
+    offset = 0
+    for split, entries in splits.items():
+        folders[split] = render_split(entries, data, frames_dir, noise, args.seed + offset)
+        offset += 100
+    if args.render_only:
+        return 0
+    from .tracker_eval import evaluate_splits, write_tracker_report
+    t0 = time.perf_counter()
+    try:
+        bake_root = None
+        if args.bake:
+            from .reimport import available
+            ok, why = available()
+            bake_root = out / "bake" if ok else None
+            if not ok:
+                print(f"validate-tracker: no bake stage: {why}", file=sys.stderr)
+        results = evaluate_splits(folders, log=print, bake_root=bake_root)
+    except Exception:
+        traceback.print_exc()
+        return 1
+    results["config"] = {
+        "command": "python -m kinect_mocap.validation.tracker_validation " +
+                   " ".join(argv if argv is not None else sys.argv[1:]),
+        "split": {k: [list(e) for e in v] for k, v in splits.items()}, "depth_noise": asdict(noise),
+        "seed": args.seed, "placement": asdict(people.Placement()), "data": str(data),
+        "elapsed_eval_s": time.perf_counter() - t0,
+    }
+    report = write_tracker_report(results, out)
+    print(f"validate-tracker: report written to {report}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -62,19 +62,23 @@ def test_png_writer_round_trips_16_bit_depth_and_8_bit_colour(tmp_path):
     assert np.array_equal(di.read_png(tmp_path / "c.png"), rgb)
 
 
-def test_posed_body_follows_the_clip_with_its_own_bone_lengths():
+@pytest.mark.parametrize("clip", ["bandai_namco/dataset-1_bye_normal_001.bvh",   # every chain along X at rest
+                                  "cmu/cmu_01_01_forward_jumps.bvh",              # MotionBuilder names, T-pose rest
+                                  "cmu/cmu_131_01_start_walk_stop.bvh"])          # 3ds Max names, mixed orders
+def test_posed_body_follows_the_clip_with_its_own_bone_lengths(clip):
     data = shared_path()
     body = people.load_body(data)
-    posed = people.pose_clip(body, data / "bvh/bandai_namco/dataset-1_bye_normal_001.bvh", every=10)
+    posed = people.pose_clip(body, shared_path("bvh", *clip.split("/")), frames=slice(0, 400), every=10)
     j = posed.joints_mm()
     # the rig's bone lengths are kept in every frame (rigid bones)
     arm = np.linalg.norm(j[:, joints.L_ELBOW] - j[:, joints.L_SHOULDER], axis=1)
     assert np.ptp(arm) < 1e-6 and 200 < arm[0] < 350
-    # standing facing the camera: left at +X, head up, about 2.6 m away, feet near the floor
-    assert (j[:, joints.L_SHOULDER, 0] > j[:, joints.R_SHOULDER, 0]).all()
+    # facing the camera at the first frame (left at +X), head up, about 2.6 m away, feet mostly near
+    # the floor (a jump leaves it)
+    assert j[0, joints.L_SHOULDER, 0] > j[0, joints.R_SHOULDER, 0]
     assert (j[:, joints.HEAD, 1] > j[:, joints.TORSO, 1]).all()
-    assert 2000 < np.median(j[..., 2]) < 3200
-    assert np.all(j[:, joints.L_FOOT, 1] - posed.floor_z * 1000 < 150)
+    assert 1500 < np.median(j[..., 2]) < 3500
+    assert np.median(np.minimum(j[:, joints.L_FOOT, 1], j[:, joints.R_FOOT, 1]) - posed.floor_z * 1000) < 150
     # skinning: the skin stays near its bones (the wrist joint is inside the hand's skin)
     v = joints.blender_to_nite(posed.vertices(0))
     d = np.linalg.norm(v - j[0, joints.L_HAND], axis=1).min()

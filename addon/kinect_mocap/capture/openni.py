@@ -336,9 +336,12 @@ class OpenNIStreams:
             mode = ctypes.c_int(_REGISTRATION_DEPTH_TO_COLOR)
             self.registered = lib.oniDeviceSetProperty(dev, _DEVICE_PROP_REGISTRATION, ctypes.byref(mode),
                                                        ctypes.sizeof(mode)) == STATUS_OK
-        for sensor, s in self.streams.items():
-            if lib.oniStreamStart(s) != STATUS_OK:
-                raise OpenNIError(f"{uri}: its {sensor} stream does not start{_extended_error(lib)}")
+        self.frames_in_file = {}
+        if self.is_file:
+            for sensor, s in self.streams.items():
+                n = _prop(lib, s, _PROP_NUMBER_OF_FRAMES, ctypes.c_int)
+                self.frames_in_file[sensor] = n.value if n is not None else None
+        self.started = False
         self._order = list(self.streams)
         self._handles = (ctypes.c_void_p * len(self._order))(*[self.streams[k].value for k in self._order])
 
@@ -357,11 +360,21 @@ class OpenNIStreams:
             f = getattr(lib, fn)
             f.restype, f.argtypes = restype, argtypes
 
+    def start(self) -> None:
+        """Start the streams (a recording starts playing now: open, then get ready, then start)."""
+        if self.started:
+            return
+        for sensor, s in self.streams.items():
+            if self._lib.oniStreamStart(s) != STATUS_OK:
+                raise OpenNIError(f"{self.uri}: its {sensor} stream does not start{_extended_error(self._lib)}")
+        self.started = True
+
     def read(self) -> StreamFrame | None:
         """The next frame of either stream; None at the end of a recording."""
         import time
 
         import numpy as np
+        self.start()
         lib = self._lib
         waited = 0.0
         idx = ctypes.c_int(-1)

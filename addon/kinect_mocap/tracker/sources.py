@@ -162,7 +162,8 @@ class OpenNISource(Source):
         from ..capture import openni
         depths: deque = deque(maxlen=8)
         pending: deque = deque()
-        last_index = None
+        # A recording numbers its frames from 1: frames it played before we read one are dropped too.
+        last_index = 0 if self.is_file else None
         period_us = 1e6 / max(self.nominal_fps, 1.0)
 
         def emit(c, final=False):
@@ -196,6 +197,9 @@ class OpenNISource(Source):
                 yield emit(pending.popleft())
         while pending:
             yield emit(pending.popleft())
+        total = self._streams.frames_in_file.get("color")
+        if self.is_file and total and last_index is not None and total > last_index:
+            self.dropped += total - last_index      # played after the last frame we read
 
     def close(self) -> None:
         self._streams.close()

@@ -330,9 +330,28 @@ def pipeline_figures(track_mm, conf, times, truth, in_view, filters=None, bake_d
     return out
 
 
-def evaluate_splits(folders: dict[str, dict[str, Path]], log=print, bake_root=None) -> dict:
-    """Track and measure every rendered folder; figures per take and pooled per split."""
+def _summarise(per_method, pipe_takes, speed) -> dict:
+    sp = {"methods": {}, "pipeline": {},
+          "process_ms": {m: float(np.mean(speed[m])) if speed[m] else float("nan") for m in MODES}}
+    for mode in MODES:
+        sp["methods"][mode] = {k: pooled(v) for k, v in per_method[mode].items() if v}
+    for key, v in pipe_takes.items():
+        ok = [x for x in v if "error" not in x]
+        if ok:
+            sp["pipeline"][key] = pooled(ok)
+        errors = [x["error"] for x in v if "error" in x]
+        if errors:
+            sp["pipeline"].setdefault(key, {})["errors"] = errors
+    sp["bars"] = bars(sp["methods"])
+    return sp
+
+
+def evaluate_splits(folders: dict[str, dict[str, Path]], log=print, bake_root=None,
+                    groups: dict[str, tuple[str, ...]] | None = None) -> dict:
+    """Track and measure every rendered folder; figures per take, pooled per split, and pooled per
+    group of splits (``groups``: name -> the splits it pools, e.g. every held-out split)."""
     results = {"splits": {}, "takes": {}}
+    pools = {}
     for split, takes in folders.items():
         per_method = {m: {k: [] for k in METHODS} for m in MODES}
         pipe_takes: dict[str, list] = {}
@@ -365,18 +384,18 @@ def evaluate_splits(folders: dict[str, dict[str, Path]], log=print, bake_root=No
             results["takes"][name] = entry
             log(f"validate-tracker: {name}: tracked {run['frames']} frames in {time.perf_counter() - t0:.1f} s "
                 f"(depth {run['process_ms']['depth']:.0f} ms/frame, monocular {run['process_ms']['monocular']:.0f})")
-        sp = {"methods": {}, "pipeline": {}, "process_ms": {m: float(np.mean(speed[m])) for m in MODES}}
-        for mode in MODES:
-            sp["methods"][mode] = {k: pooled(v) for k, v in per_method[mode].items() if v}
-        for key, v in pipe_takes.items():
-            ok = [x for x in v if "error" not in x]
-            if ok:
-                sp["pipeline"][key] = pooled(ok)
-            errors = [x["error"] for x in v if "error" in x]
-            if errors:
-                sp["pipeline"].setdefault(key, {})["errors"] = errors
-        sp["bars"] = bars(sp["methods"])
-        results["splits"][split] = sp
+        pools[split] = (per_method, pipe_takes, speed)
+        results["splits"][split] = _summarise(per_method, pipe_takes, speed)
+    for group, members in (groups or {}).items():
+        members = [m for m in members if m in pools]
+        if not members:
+            continue
+        per_method = {m: {k: [x for s in members for x in pools[s][0][m][k]] for k in METHODS} for m in MODES}
+        keys = {k for s in members for k in pools[s][1]}
+        pipe_takes = {k: [x for s in members for x in pools[s][1].get(k, [])] for k in keys}
+        speed = {m: [x for s in members for x in pools[s][2][m]] for m in MODES}
+        results["splits"][group] = _summarise(per_method, pipe_takes, speed)
+        results["splits"][group]["members"] = members
     return results
 
 
@@ -504,14 +523,21 @@ def write_tracker_report(results: dict, out_dir) -> Path:
              f"true horizontal field of view given to the tracker. Errors in mm; aligned = after one similarity "
              "alignment per take; absolute = sensor space as reported. Timings were measured on a shared, loaded "
              "2-core machine.", ""]
-    for split in ("held_out", "tune"):
+    titles = {"held_out": "Held out, all (judged)", "held_out_cmu": "Held out: CMU (both naming conventions)",
+              "held_out_bandai": "Held out: Bandai Namco clips not tuned on",
+              "tune": "Tuning set (Bandai Namco; the tracker may be tuned on it)"}
+    for split in ("held_out", "held_out_cmu", "held_out_bandai", "tune"):
         sp = results["splits"].get(split)
         if not sp:
             continue
-        title = "Held out (judged)" if split == "held_out" else "Tuning set (Bandai Namco; the tracker may be tuned on it)"
-        clips = [name for name, t in results["takes"].items() if t["split"] == split]
+        title = titles[split]
+        members = sp.get("members", [split])
+        clips = [name for name, t in results["takes"].items() if t["split"] in members]
         lines += [f"## {title}", "", f"Clips: {', '.join(clips)}.", "",
-                  method_table(sp["methods"]), "", "### Bars", "", bars_table(sp["bars"]), "",
+                  method_table(sp["methods"]), "",
+                  f"Jitter of the truth itself (the motion's own acceleration): "
+                  f"{_f(sp['methods'].get('depth', {}).get('tracker', {}).get('truth_jitter'))} mm/frame² "
+                  "(30 Hz frames).", "", "### Bars", "", bars_table(sp["bars"]), "",
                   f"Tracker time per frame (mean over clips): depth {_f(sp['process_ms']['depth'])} ms, monocular "
                   f"{_f(sp['process_ms']['monocular'])} ms (MediaPipe included, under load).", "",
                   "### Per joint (aligned error, mm)", "", per_joint_table(sp["methods"]), "",

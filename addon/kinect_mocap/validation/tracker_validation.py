@@ -3,15 +3,18 @@ the open tracker on rendered people, against its three naive baselines, with dep
 
 1. Render (cached): every clip of the split below on the MakeHuman body (``blender/render_people``),
    colour plus Kinect-like depth, into ``OUT/frames/<clip>/`` (TUM layout + truth.json). A folder is
-   reused when its ``truth.json`` says it was rendered with the same settings.
+   reused when its ``render_key.json`` says it was rendered with the same settings.
 2. Track: the tracker (``tracker.pose.PoseTracker``) on every frame, with the depth (depth mode) and
    without it (monocular mode); the baselines from the same MediaPipe results (``tracker_eval``).
 3. Measure (``tracker_eval``): detection, aligned / absolute error, bone direction, jitter, p99.9,
-   per joint; then the tracker's joints through filter + solve (``core.pipeline.process_track``).
+   per joint; then the tracker's joints through every filter and filter + solve
+   (``core.pipeline.process_track``), and the default bake filter's solve baked in Blender, exported as BVH
+   and re-imported (``validation.reimport``; ``--no-bake`` skips it).
 4. Report: ``OUT/report.md`` and ``OUT/results.json`` with the issue's bars and whether each is met.
 
-Split: Bandai Namco clips ``TUNE`` are the ones the tracker's parameters may be tuned on; the held-out
-set (CMU, both naming conventions, and the other Bandai clips listed) is what the bars are judged on.
+Split: the Bandai Namco clips in ``TUNE`` are the ones the tracker's parameters may be tuned on; the
+held-out set, ``HELD_OUT_CMU`` (CMU, both naming conventions) plus ``HELD_OUT_BANDAI`` (other Bandai
+clips), is what the bars are judged on (reported pooled and per part).
 Blender is imported only by the render stage (``blender.render_people``), so this module stays pure.
 """
 from __future__ import annotations
@@ -36,14 +39,17 @@ TUNE = (
     ("bandai_namco/dataset-1_kick_normal_001.bvh", 60, 1, 75),
     ("bandai_namco/dataset-1_walk_normal_001.bvh", 0, 1, 75),
 )
-HELD_OUT = (
+HELD_OUT_CMU = (
     ("cmu/cmu_01_01_forward_jumps.bvh", 200, 4, 100),
     ("cmu/cmu_131_01_start_walk_stop.bvh", 0, 4, 100),
+)
+HELD_OUT_BANDAI = (
     ("bandai_namco/dataset-1_call_normal_001.bvh", 20, 1, 75),
     ("bandai_namco/dataset-1_slash_normal_001.bvh", 100, 1, 75),
     ("bandai_namco/dataset-1_respond_normal_001.bvh", 0, 1, 75),
 )
 RENDER_VERSION = 1
+SEED_OFFSET = {"tune": 0, "held_out_cmu": 100, "held_out_bandai": 102}
 
 
 def _render_key(entry, noise: di.KinectDepthNoise, seed: int) -> dict:
@@ -106,14 +112,15 @@ def main(argv: list[str] | None = None) -> int:
     frames_dir = out / "frames"
     frames_dir.mkdir(parents=True, exist_ok=True)
     noise = di.KinectDepthNoise()
-    splits = {"tune": TUNE, "held_out": HELD_OUT}
-    if args.split != "all":
-        splits = {args.split: splits[args.split]}
+    splits = {"tune": TUNE, "held_out_cmu": HELD_OUT_CMU, "held_out_bandai": HELD_OUT_BANDAI}
+    if args.split == "tune":
+        splits = {"tune": TUNE}
+    elif args.split == "held_out":
+        splits = {k: v for k, v in splits.items() if k != "tune"}
     folders = {}
-    offset = 0
+    # Noise seeds per clip: seed + SEED_OFFSET[split] + the clip's place in its split.
     for split, entries in splits.items():
-        folders[split] = render_split(entries, data, frames_dir, noise, args.seed + offset)
-        offset += 100
+        folders[split] = render_split(entries, data, frames_dir, noise, args.seed + SEED_OFFSET[split])
     if args.render_only:
         return 0
     from .tracker_eval import evaluate_splits, write_tracker_report
@@ -126,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
             bake_root = out / "bake" if ok else None
             if not ok:
                 print(f"validate-tracker: no bake stage: {why}", file=sys.stderr)
-        results = evaluate_splits(folders, log=print, bake_root=bake_root)
+        results = evaluate_splits(folders, log=print, bake_root=bake_root,
+                                  groups={"held_out": ("held_out_cmu", "held_out_bandai")})
     except Exception:
         traceback.print_exc()
         return 1

@@ -121,3 +121,20 @@ def test_tracker_and_baselines_on_rendered_frames(blender, tmp_path):
     # the torso of every depth-lifted method is within a body's depth of the truth
     for k in ("tracker", "world_on_depth"):
         assert np.all(np.abs(res["depth"][k][:, joints.TORSO, 2] - truth[:, joints.TORSO, 2]) < 250)
+
+
+def test_paired_figures_compare_on_the_joint_frames_both_reported():
+    rng = np.random.default_rng(4)
+    truth = rng.normal(size=(30, 15, 3)) * 300 + [0, 0, 2500]
+    tracker = truth + rng.normal(size=truth.shape) * 5
+    tracker[:10] += 400.0 * rng.normal(size=(10, 15, 3))  # the tracker is bad on the first ten frames...
+    baseline = truth + rng.normal(size=truth.shape) * 20
+    baseline[:10] = np.nan                                 # ...which the baseline does not report
+    ft, fb = te.paired_figures(tracker, baseline, truth, np.ones(30, bool))
+    alone = te.take_figures(tracker, truth, np.ones(30, bool))
+    assert ft["coverage"] == fb["coverage"] == pytest.approx(20 / 30)
+    assert ft["absolute_mm"] < fb["absolute_mm"] < alone["absolute_mm"]
+    pair = {"depth": {b: {"tracker": te.pooled([ft]), "baseline": te.pooled([fb])} for b in te.BASELINES}}
+    methods = {"depth": {"tracker": te.pooled([alone]), **{b: te.pooled([fb]) for b in te.BASELINES}}}
+    assert te.bars(methods, pair)["depth"]["absolute_mm"]["met"]       # judged on the common frames
+    assert not te.bars(methods)["depth"]["absolute_mm"]["met"]         # not against the tracker's bad frames

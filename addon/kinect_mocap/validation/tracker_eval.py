@@ -330,11 +330,22 @@ def pipeline_figures(track_mm, conf, times, truth, in_view, filters=None, bake_d
     return out
 
 
-def _summarise(per_method, pipe_takes, speed) -> dict:
-    sp = {"methods": {}, "pipeline": {},
+def paired_figures(tracker, baseline, truth, in_view) -> tuple[dict, dict]:
+    """The tracker and a baseline measured on the same joint-frames: those both reported (a baseline that
+    drops the hard joint-frames, (b) at a silhouette edge, is not compared with the tracker on all of them)."""
+    both = np.isfinite(tracker).all(-1) & np.isfinite(baseline).all(-1)
+    t = np.where(both[..., None], tracker, np.nan)
+    b = np.where(both[..., None], baseline, np.nan)
+    return take_figures(t, truth, in_view), take_figures(b, truth, in_view)
+
+
+def _summarise(per_method, pipe_takes, speed, per_pair=None) -> dict:
+    sp = {"methods": {}, "pipeline": {}, "paired": {},
           "process_ms": {m: float(np.mean(speed[m])) if speed[m] else float("nan") for m in MODES}}
     for mode in MODES:
         sp["methods"][mode] = {k: pooled(v) for k, v in per_method[mode].items() if v}
+        sp["paired"][mode] = {k: {"tracker": pooled(v["tracker"]), "baseline": pooled(v["baseline"])}
+                              for k, v in (per_pair or {}).get(mode, {}).items() if v["tracker"]}
     for key, v in pipe_takes.items():
         ok = [x for x in v if "error" not in x]
         if ok:
@@ -342,7 +353,7 @@ def _summarise(per_method, pipe_takes, speed) -> dict:
         errors = [x["error"] for x in v if "error" in x]
         if errors:
             sp["pipeline"].setdefault(key, {})["errors"] = errors
-    sp["bars"] = bars(sp["methods"])
+    sp["bars"] = bars(sp["methods"], sp["paired"])
     return sp
 
 
@@ -354,6 +365,7 @@ def evaluate_splits(folders: dict[str, dict[str, Path]], log=print, bake_root=No
     pools = {}
     for split, takes in folders.items():
         per_method = {m: {k: [] for k in METHODS} for m in MODES}
+        per_pair = {m: {k: {"tracker": [], "baseline": []} for k in BASELINES} for m in MODES}
         pipe_takes: dict[str, list] = {}
         speed = {m: [] for m in MODES}
         for name, folder in takes.items():
@@ -373,6 +385,10 @@ def evaluate_splits(folders: dict[str, dict[str, Path]], log=print, bake_root=No
                     fig = take_figures(run["results"][mode][k], tpos, iv, det)
                     per_method[mode][k].append(fig)
                     entry["methods"][mode][k] = _strip(fig)
+                    if k != "tracker":
+                        ft, fb = paired_figures(run["results"][mode]["tracker"], run["results"][mode][k], tpos, iv)
+                        per_pair[mode][k]["tracker"].append(ft)
+                        per_pair[mode][k]["baseline"].append(fb)
                 speed[mode].append(run["process_ms"][mode])
             for mode in MODES:
                 pf = pipeline_figures(run["results"][mode]["tracker"], run["confidence"][mode],
@@ -384,8 +400,8 @@ def evaluate_splits(folders: dict[str, dict[str, Path]], log=print, bake_root=No
             results["takes"][name] = entry
             log(f"validate-tracker: {name}: tracked {run['frames']} frames in {time.perf_counter() - t0:.1f} s "
                 f"(depth {run['process_ms']['depth']:.0f} ms/frame, monocular {run['process_ms']['monocular']:.0f})")
-        pools[split] = (per_method, pipe_takes, speed)
-        results["splits"][split] = _summarise(per_method, pipe_takes, speed)
+        pools[split] = (per_method, pipe_takes, speed, per_pair)
+        results["splits"][split] = _summarise(per_method, pipe_takes, speed, per_pair)
     for group, members in (groups or {}).items():
         members = [m for m in members if m in pools]
         if not members:
@@ -394,33 +410,45 @@ def evaluate_splits(folders: dict[str, dict[str, Path]], log=print, bake_root=No
         keys = {k for s in members for k in pools[s][1]}
         pipe_takes = {k: [x for s in members for x in pools[s][1].get(k, [])] for k in keys}
         speed = {m: [x for s in members for x in pools[s][2][m]] for m in MODES}
-        results["splits"][group] = _summarise(per_method, pipe_takes, speed)
+        per_pair = {m: {k: {w: [x for s in members for x in pools[s][3][m][k][w]] for w in ("tracker", "baseline")}
+                        for k in BASELINES} for m in MODES}
+        results["splits"][group] = _summarise(per_method, pipe_takes, speed, per_pair)
         results["splits"][group]["members"] = members
     return results
 
 
-def bars(methods: dict) -> dict:
-    """The issue's bars on pooled figures: depth vs the best baseline on each figure, monocular vs (a)."""
+def bars(methods: dict, paired: dict | None = None) -> dict:
+    """The issue's bars on pooled figures. With depth, each figure against the baseline it is hardest to
+    beat: for every baseline the tracker and the baseline are measured on the joint-frames both reported
+    (``paired``), and the largest tracker / baseline ratio is the one judged. Monocular: against (a)."""
     out = {"depth": {}, "monocular": {}}
+    paired = paired or {}
     d = methods.get("depth", {})
     tr = d.get("tracker")
     if tr:
         for fig, ratio in BARS_DEPTH.items():
-            vals = {b: d[b][fig] for b in BASELINES if b in d and np.isfinite(d[b][fig])}
-            if not vals:
+            cands = {}
+            for b in BASELINES:
+                pr = paired.get("depth", {}).get(b)
+                t_v, b_v = (pr["tracker"][fig], pr["baseline"][fig]) if pr else (tr[fig], d.get(b, {}).get(fig, np.nan))
+                if np.isfinite(t_v) and np.isfinite(b_v) and b_v > 0:
+                    cands[b] = (t_v / b_v, t_v, b_v)
+            if not cands:
                 continue
-            best = min(vals, key=vals.get)
-            got = tr[fig] / vals[best] if vals[best] > 0 else float("nan")
-            out["depth"][fig] = {"tracker": tr[fig], "best_baseline": best, "baseline": vals[best],
-                                 "ratio": got, "bar": ratio, "met": bool(got <= ratio)}
+            best = max(cands, key=lambda k: cands[k][0])
+            got, t_v, b_v = cands[best]
+            out["depth"][fig] = {"tracker": t_v, "best_baseline": best, "baseline": b_v, "ratio": got, "bar": ratio,
+                                 "met": bool(got <= ratio),
+                                 "ratios": {k: v[0] for k, v in cands.items()}}
         out["depth"]["detection"] = {"tracker": tr["detection"], "bar": MIN_DETECTION,
                                      "met": bool(tr["detection"] >= MIN_DETECTION)}
     m = methods.get("monocular", {})
     if m.get("tracker") and m.get("world_2d"):
+        pr = paired.get("monocular", {}).get("world_2d")
         for fig, ratio in BARS_MONO.items():
-            base = m["world_2d"][fig]
-            got = m["tracker"][fig] / base if base > 0 else float("nan")
-            out["monocular"][fig] = {"tracker": m["tracker"][fig], "best_baseline": "world_2d", "baseline": base,
+            t_v, base = (pr["tracker"][fig], pr["baseline"][fig]) if pr else (m["tracker"][fig], m["world_2d"][fig])
+            got = t_v / base if base > 0 else float("nan")
+            out["monocular"][fig] = {"tracker": t_v, "best_baseline": "world_2d", "baseline": base,
                                      "ratio": got, "bar": ratio, "met": bool(got <= ratio)}
     return out
 
@@ -467,15 +495,17 @@ def method_table(methods: dict) -> str:
 
 
 def bars_table(b: dict) -> str:
-    rows = ["| mode | figure | tracker | best baseline | baseline | ratio | bar | met |", "|---|---|---|---|---|---|---|---|"]
+    rows = ["| mode | figure | tracker | judged against | baseline | ratio | bar | met | ratio to each baseline |",
+            "|---|---|---|---|---|---|---|---|---|"]
     for mode in MODES:
         for fig, v in b.get(mode, {}).items():
             if fig == "detection":
                 rows.append(f"| {mode} | detection | {_f(100 * v['tracker'], '{:.1f}%')} | | | | ≥ {100 * v['bar']:.0f}% | "
-                            f"{'yes' if v['met'] else '**no**'} |")
+                            f"{'yes' if v['met'] else '**no**'} | |")
                 continue
+            each = ", ".join(f"{k} {_f(r, '{:.2f}')}×" for k, r in v.get("ratios", {}).items())
             rows.append(f"| {mode} | {fig} | {_f(v['tracker'], '{:.2f}')} | {v['best_baseline']} | {_f(v['baseline'], '{:.2f}')} | "
-                        f"{_f(v['ratio'], '{:.2f}')}× | ≤ {v['bar']}× | {'yes' if v['met'] else '**no**'} |")
+                        f"{_f(v['ratio'], '{:.2f}')}× | ≤ {v['bar']}× | {'yes' if v['met'] else '**no**'} | {each} |")
     return "\n".join(rows)
 
 
@@ -537,7 +567,9 @@ def write_tracker_report(results: dict, out_dir) -> Path:
                   method_table(sp["methods"]), "",
                   f"Jitter of the truth itself (the motion's own acceleration): "
                   f"{_f(sp['methods'].get('depth', {}).get('tracker', {}).get('truth_jitter'))} mm/frame² "
-                  "(30 Hz frames).", "", "### Bars", "", bars_table(sp["bars"]), "",
+                  "(30 Hz frames).", "", "### Bars", "",
+                  "Each figure of the tracker against each baseline on the joint-frames both reported; the baseline "
+                  "it is hardest to beat (the largest ratio) is the one judged.", "", bars_table(sp["bars"]), "",
                   f"Tracker time per frame (mean over clips): depth {_f(sp['process_ms']['depth'])} ms, monocular "
                   f"{_f(sp['process_ms']['monocular'])} ms (MediaPipe included, under load).", "",
                   "### Per joint (aligned error, mm)", "", per_joint_table(sp["methods"]), "",

@@ -544,7 +544,7 @@ def write_tracker_report(results: dict, out_dir) -> Path:
     (out / "results.json").write_text(json.dumps(_jsonable(results), indent=1) + "\n")
     cfg = results.get("config", {})
     lines = ["# Open tracker on rendered people", "",
-             f"Command: `{cfg.get('command', 'make validate-tracker')}`.", "",
+             f"Command: `{cfg.get('command', 'make validate-tracker')}` (code {cfg.get('code', '?')}).", "",
              "The MakeHuman body (MPFB2, CC0) with its ground-truth game_engine rig and skin weights, posed by the BVH "
              "clips, rendered by Blender (Workbench) with Kinect v1 intrinsics (640×480, fx = fy = 525) as colour plus "
              "registered depth with the Kinect v1 depth-image noise model (`validation/depth_image.py`: disparity noise "

@@ -86,6 +86,20 @@ def render_split(entries, data: Path, frames_dir: Path, noise: di.KinectDepthNoi
     return out
 
 
+def _code_version() -> str:
+    """The checkout's commit (and whether the tracker or the validation had uncommitted changes)."""
+    import subprocess
+    here = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
+                              timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "../tracker", "."], cwd=here,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + (" (uncommitted changes in tracker/ or validation/)" if dirty else "") if head else "unknown"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m kinect_mocap.validation.tracker_validation",
                                 description=__doc__.splitlines()[0])
@@ -143,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
                    " ".join(argv if argv is not None else sys.argv[1:]),
         "split": {k: [list(e) for e in v] for k, v in splits.items()}, "depth_noise": asdict(noise),
         "seed": args.seed, "placement": asdict(people.Placement()), "data": str(data),
-        "elapsed_eval_s": time.perf_counter() - t0,
+        "elapsed_eval_s": time.perf_counter() - t0, "code": _code_version(),
     }
     report = write_tracker_report(results, out)
     print(f"validate-tracker: report written to {report}")

@@ -100,6 +100,16 @@ class CaptureSession:
                 self.helper.stop()
                 raise
             host, port = self.helper.host, self.helper.port
+        elif client is None and s.source == 'TRACKER':
+            # The open tracker, in its own process, started in the background (loading MediaPipe takes seconds).
+            from ..capture.tracker_process import StartingTracker
+            source = s.tracker_source.strip() or "any"
+            if source.startswith("//"):
+                source = bpy.path.abspath(source)
+            self.helper = StartingTracker(source, recorder=self.record, python=s.tracker_python or None,
+                                          monocular=s.tracker_monocular)
+            client = self.helper.client
+            host, port = "tracker", source
         else:
             host, port = s.host, s.port
         self.client = client or StreamClient(host, port, recorder=self.record)

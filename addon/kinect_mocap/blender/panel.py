@@ -28,6 +28,13 @@ class KINECT_MOCAP_PT_main(_Base, bpy.types.Panel):
         elif s.source == 'NETWORK':
             col.prop(s, "host")
             col.prop(s, "port")
+        elif s.source == 'TRACKER':
+            col.prop(s, "tracker_source")
+            col.prop(s, "tracker_python")
+            col.prop(s, "tracker_monocular")
+            from ..capture import tracker_process
+            for line in tracker_process.panel_hint(s.tracker_python):
+                col.label(text=line, icon='ERROR')
         elif s.source == 'FILE':
             row = col.row(align=True)
             row.prop(s, "take_path")

@@ -48,8 +48,20 @@ class KinectMocapSettings(bpy.types.PropertyGroup):
         name="Source",
         items=(('HELPER', "Capture helper", "Stream from the native capture helper on this machine"),
                ('NETWORK', "Host:port", "Stream from a helper or a take replay at host:port"),
-               ('FILE', "Take / skeleton file", "A recorded take or an importable skeleton file")),
+               ('FILE', "Take / skeleton file", "A recorded take or an importable skeleton file"),
+               ('TRACKER', "Open tracker", "The open skeleton tracker (MediaPipe, lifted by depth; no NiTE2) on "
+                                          "a depth camera, an .oni, a webcam or video file, or an RGB-D folder")),
         default='HELPER')
+    tracker_source: StringProperty(
+        name="Tracker source", default="any", subtype='FILE_PATH',
+        description="What the open tracker reads: an OpenNI2 device URI or 'any', an .oni recording, a webcam "
+                    "index (0, 1...), a video file, or a TUM RGB-D folder (rgb.txt, depth.txt, camera.json)")
+    tracker_python: StringProperty(
+        name="Tracker Python", subtype='FILE_PATH', default=os.environ.get("KINECT_MOCAP_TRACKER_PYTHON", ""),
+        description="A CPython 3.11/3.12 with mediapipe==0.10.21 installed (see the README's tracker section). "
+                    "Empty: $KINECT_MOCAP_TRACKER_PYTHON, then this checkout's .venv")
+    tracker_monocular: BoolProperty(name="Colour only", default=False,
+                                    description="Ignore depth even where the source has it (monocular tracking)")
     device: StringProperty(name="Device", default="any",
                            description="OpenNI2 device URI ('any' for the first sensor, 'Dummy' for OpenNI2's "
                                        "test device) or the path of an .oni recording")

@@ -112,7 +112,9 @@ class TrackerProcess(HelperProcess):
         self._proc = None
         self._stderr = deque(maxlen=200)
         self._listening = threading.Event()
-        self._lock = threading.Lock()
+        # Re-entrant: HelperProcess.wait() holds it while _exit_message() reads the stderr tail under it
+        # (with a plain Lock a non-zero exit seen by wait() deadlocks).
+        self._lock = threading.RLock()
         self._stop_watch = threading.Event()
         self._threads = []
 
@@ -122,3 +124,154 @@ class TrackerProcess(HelperProcess):
         meaning = TRACKER_EXIT_MEANINGS.get(code, "unknown exit code")
         detail = self._last_error_line() if code != 0 else ""
         return f"tracker exited {code} ({meaning})" + (f": {detail}" if detail else "")
+
+
+class StartingTracker:
+    """The tracker started in a background thread, so the UI never waits for MediaPipe to load or a camera to
+    open; a stand-in for the ``StreamClient`` (``client``) until the real one is connected.
+
+    ``client`` answers ``state``/``message``/``header``/``drain()``/``latest_image()``/``close()`` at once
+    ('connecting' while starting, 'error' with the tracker's own line when it could not start), and delegates to
+    the real client once there; the object itself answers what the capture session asks of a helper
+    (``running``, ``returncode``, ``message``, ``stop()``)."""
+
+    def __init__(self, source: str, *, recorder=None, client_options: dict | None = None, **settings):
+        import threading
+        self.source = source
+        self.process: TrackerProcess | None = None
+        self.error: str | None = None
+        self._real = None
+        self._stopped = False
+        self._lock = threading.Lock()
+        self._recorder = recorder
+        self._client_options = dict(client_options or {})
+        self._settings = settings
+        self.client = _ClientProxy(self)
+        self._thread = threading.Thread(target=self._start, name="tracker-start", daemon=True)
+        self._thread.start()
+
+    def _start(self) -> None:
+        try:
+            proc = TrackerProcess(self.source, **self._settings)
+            with self._lock:
+                if self._stopped:
+                    return
+                self.process = proc
+            proc.start()
+            client = proc.connect(recorder=self._recorder, **self._client_options)
+            with self._lock:
+                if self._stopped:
+                    client.close()
+                    proc.stop()
+                    return
+                self._real = client
+        except (HelperError, OSError, ValueError) as exc:
+            self.error = str(exc)
+
+    def wait_started(self, timeout: float | None = None) -> bool:
+        self._thread.join(timeout)
+        return self._real is not None
+
+    @property
+    def running(self) -> bool:
+        return self.process is not None and self.process.running
+
+    @property
+    def returncode(self):
+        return None if self.process is None else self.process.returncode
+
+    @property
+    def message(self) -> str:
+        if self.error:
+            return self.error
+        return "starting the tracker" if self.process is None else self.process.message
+
+    @property
+    def host(self):
+        return "127.0.0.1" if self.process is None else self.process.host
+
+    @property
+    def port(self):
+        return None if self.process is None else self.process.port
+
+    def stop(self, timeout: float = 3.0):
+        with self._lock:
+            self._stopped = True
+            proc = self.process
+        if self._real is not None:
+            self._real.close()
+        return None if proc is None else proc.stop(timeout)
+
+
+class _ClientProxy:
+    def __init__(self, owner: StartingTracker):
+        self._owner = owner
+
+    def __getattr__(self, name):
+        real = self._owner._real
+        if real is not None:
+            return getattr(real, name)
+        raise AttributeError(name)
+
+    @property
+    def state(self) -> str:
+        real = self._owner._real
+        if real is not None:
+            return real.state
+        return "error" if self._owner.error else "connecting"
+
+    @property
+    def message(self) -> str:
+        real = self._owner._real
+        return real.message if real is not None else self._owner.message
+
+    @property
+    def header(self):
+        real = self._owner._real
+        return None if real is None else real.header
+
+    @property
+    def bytes_received(self) -> int:
+        real = self._owner._real
+        return 0 if real is None else real.bytes_received
+
+    def drain(self):
+        real = self._owner._real
+        return [] if real is None else real.drain()
+
+    def latest(self):
+        real = self._owner._real
+        return None if real is None else real.latest()
+
+    def latest_image(self, kind):
+        real = self._owner._real
+        return None if real is None else real.latest_image(kind)
+
+    def close(self) -> None:
+        self._owner.stop()
+
+
+_hint_cache: dict = {}
+
+
+def panel_hint(explicit: str | None) -> list[str]:
+    """Lines for the panel when no Python with MediaPipe is found (checked once per path, in the background,
+    so drawing the panel never waits): what to install, and where."""
+    import threading
+    key = explicit or os.environ.get(TRACKER_PYTHON_ENV, "")
+    state = _hint_cache.get(key)
+    if state is None:
+        _hint_cache[key] = "checking"
+
+        def check():
+            try:
+                find_tracker_python(explicit or None)
+                _hint_cache[key] = []
+            except HelperError:
+                _hint_cache[key] = ["Needs MediaPipe in a CPython 3.11/3.12:",
+                                    "pip install mediapipe==0.10.21",
+                                    "opencv-contrib-python==4.11.0.86 numpy==1.26.4",
+                                    "then set Tracker Python to that python"]
+        threading.Thread(target=check, daemon=True).start()
+        return []
+    return [] if state == "checking" else state

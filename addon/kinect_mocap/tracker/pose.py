@@ -93,6 +93,8 @@ OCCLUDER_MARGIN_MM = 80.0         # a limb expected this much nearer in front of
 
 # Limb segments (landmark pairs) that can hide a landmark behind them.
 _SEGMENTS = ((11, 13), (13, 15), (12, 14), (14, 16), (15, 19), (16, 20), (23, 25), (25, 27), (24, 26), (26, 28))
+_SEG_A = np.array([a for a, _ in _SEGMENTS])
+_SEG_B = np.array([b for _, b in _SEGMENTS])
 
 
 def _ray_rotation(u: float, v: float, intr: Intrinsics) -> np.ndarray:
@@ -142,28 +144,9 @@ def place_by_projection(shape_mm: np.ndarray, px: np.ndarray, weight: np.ndarray
 
 
 def _clusters(values: np.ndarray) -> list[np.ndarray]:
+    """Depth samples split into surfaces: sorted, cut where neighbours differ by more than CLUSTER_GAP_MM."""
     v = np.sort(values)
-    cuts = np.nonzero(np.diff(v) > CLUSTER_GAP_MM)[0] + 1
-    return np.split(v, cuts)
-
-
-def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    ab = b - a
-    t = float(np.clip((p - a) @ ab / max(ab @ ab, 1e-9), 0.0, 1.0))
-    return float(np.linalg.norm(p - (a + t * ab))), t
-
-
-def _inside_quad(p: np.ndarray, quad: np.ndarray) -> bool:
-    sign = 0.0
-    for i in range(4):
-        a, b = quad[i], quad[(i + 1) % 4]
-        c = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0])
-        if c != 0:
-            if sign == 0:
-                sign = np.sign(c)
-            elif np.sign(c) != sign:
-                return False
-    return True
+    return np.split(v, np.flatnonzero(np.diff(v) > CLUSTER_GAP_MM) + 1)
 
 
 class PoseTracker:
@@ -308,25 +291,28 @@ class PoseTracker:
         from . import mapping
         px = mpr.landmarks_px
         h, w = depth.shape
-        body = depth > 0
-        if mask is not None and mask.shape == depth.shape:
-            body &= mask > 0.5
+        if mask is None or mask.shape != depth.shape:
+            mask = None
+
+        def body_samples(region):
+            d = depth[region]
+            keep = d > 0
+            if mask is not None:
+                keep &= mask[region] > 0.5
+            return d[keep]
         torso_px = px[list(mapping.TORSO_LANDMARKS)]
         scale_px = max(np.linalg.norm(torso_px[0] - torso_px[1]), np.linalg.norm(torso_px[0] - torso_px[2]), 8.0)
         # The torso's surface depth: samples over the inner part of the shoulder-hip quad.
         centre = torso_px.mean(0)
-        grid = np.linspace(-0.6, 0.6, 7)
-        pts = []
-        for a in grid:
-            for b in grid:
-                top = centre + 0.5 * ((1 + a) * (torso_px[0] - centre) + (1 - a) * (torso_px[1] - centre))
-                bot = centre + 0.5 * ((1 + a) * (torso_px[2] - centre) + (1 - a) * (torso_px[3] - centre))
-                pts.append(centre + (1 + b) / 2 * (top - centre) + (1 - b) / 2 * (bot - centre) - centre
-                           + centre)
-        pts = np.round(np.array(pts)).astype(int)
+        # bilinear points over the quad shoulders (0, 1) / hips (2, 3), shrunk to its inner 60%
+        a, b = np.meshgrid(np.linspace(0.2, 0.8, 7), np.linspace(0.2, 0.8, 7))
+        a, b = a.ravel()[:, None], b.ravel()[:, None]
+        top = (1 - a) * torso_px[1] + a * torso_px[0]
+        bot = (1 - a) * torso_px[3] + a * torso_px[2]
+        pts = np.round((1 - b) * top + b * bot).astype(int)
         inb = (pts[:, 0] >= 0) & (pts[:, 0] < w) & (pts[:, 1] >= 0) & (pts[:, 1] < h)
         pts = pts[inb]
-        vals = depth[pts[:, 1], pts[:, 0]][body[pts[:, 1], pts[:, 0]]].astype(float)
+        vals = body_samples((pts[:, 1], pts[:, 0])).astype(float)
         if len(vals) < 5:
             info["depth"] = "no body depth on the torso"
             return None, None
@@ -340,42 +326,35 @@ class PoseTracker:
         r = int(np.clip(round(0.06 * scale_px), 2, 10))
         z = np.full(LANDMARK_COUNT, np.nan)
         reason = {}
+        front = self._occluders(px, expected_surface, r + 0.12 * scale_px, torso_px, torso_surface)
         for i in range(LANDMARK_COUNT):
             u, v = px[i]
             if not (0 <= u < w and 0 <= v < h) or mpr.visibility[i] < 0.3:
                 reason[i] = "unseen"
                 continue
-            # Limbs (or the torso) the model puts well in front of this landmark hide it.
-            front = np.inf
-            for a, b in _SEGMENTS:
-                if i in (a, b):
-                    continue
-                d, s = _point_segment_distance(px[i], px[a], px[b])
-                ez = (1 - s) * expected_surface[a] + s * expected_surface[b]
-                if d < r + 0.12 * scale_px and ez < expected_surface[i] - OCCLUDER_MARGIN_MM:
-                    front = min(front, ez)
-            if i not in mapping.TORSO_LANDMARKS and i > 10 and _inside_quad(px[i], torso_px[[0, 1, 3, 2]]) and \
-                    torso_surface < expected_surface[i] - OCCLUDER_MARGIN_MM:
-                front = min(front, torso_surface)
             ui, vi = int(round(u)), int(round(v))
-            win_d = depth[max(vi - r, 0):vi + r + 1, max(ui - r, 0):ui + r + 1]
-            win_b = body[max(vi - r, 0):vi + r + 1, max(ui - r, 0):ui + r + 1]
-            vals = win_d[win_b].astype(float)
+            win = (slice(max(vi - r, 0), vi + r + 1), slice(max(ui - r, 0), ui + r + 1))
+            vals = body_samples(win)
             if len(vals) < 3:
                 reason[i] = "no depth"
                 continue
-            best, best_err = None, np.inf
-            for c in _clusters(vals):
-                m = float(np.median(c))
-                if np.isfinite(front) and m < front + 0.5 * OCCLUDER_MARGIN_MM:
-                    continue                      # the surface of the limb in front, not this landmark's
-                err = abs(m - expected_surface[i]) - 0.5 * min(len(c), 12)   # prefer larger clusters a little
-                if err < best_err:
-                    best, best_err = m, err
-            if best is None or abs(best - expected_surface[i]) > DEPTH_TOLERANCE_MM:
-                reason[i] = "occluded" if np.isfinite(front) else "off the body"
+            vals = np.sort(vals.astype(np.float64))
+            cuts = np.flatnonzero(np.diff(vals) > CLUSTER_GAP_MM) + 1
+            starts = np.concatenate(([0], cuts))
+            ends = np.concatenate((cuts, [len(vals)]))
+            medians = vals[(starts + ends - 1) // 2]
+            sizes = ends - starts
+            usable = ~(np.isfinite(front[i]) & (medians < front[i] + 0.5 * OCCLUDER_MARGIN_MM))  # not the limb in front
+            if not usable.any():
+                reason[i] = "occluded"
                 continue
-            z[i] = best + SURFACE_TO_CENTRE_MM[i]
+            # nearest to where the model expects this landmark's surface; larger clusters preferred a little
+            score = np.abs(medians - expected_surface[i]) - 0.5 * np.minimum(sizes, 12)
+            k = int(np.argmin(np.where(usable, score, np.inf)))
+            if abs(medians[k] - expected_surface[i]) > DEPTH_TOLERANCE_MM:
+                reason[i] = "occluded" if np.isfinite(front[i]) else "off the body"
+                continue
+            z[i] = medians[k] + SURFACE_TO_CENTRE_MM[i]
         ok = np.isfinite(z)
         points = np.full((LANDMARK_COUNT, 3), np.nan)
         points[ok] = back_project(px[ok], z[ok], intr)
@@ -392,6 +371,32 @@ class PoseTracker:
         points[fill] = shape[fill] + t
         info["fallback"] = {mapping.LANDMARK_NAMES[i]: reason.get(i, "?") for i in np.nonzero(fill)[0]}
         return points, ok
+
+    @staticmethod
+    def _occluders(px, expected_surface, reach_px, torso_px, torso_surface):
+        """(33,) the nearest surface depth the model puts in front of each landmark (inf: none): a limb segment
+        passing within ``reach_px`` of it that is OCCLUDER_MARGIN_MM nearer, or the torso for a limb landmark
+        inside the torso's outline and well behind it."""
+        from . import mapping
+        sa, sb = _SEG_A, _SEG_B
+        a, b = px[sa], px[sb]
+        ab = b - a
+        t = np.clip(((px[:, None, :] - a[None]) * ab[None]).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-9), 0, 1)
+        dist = np.linalg.norm(px[:, None, :] - (a[None] + t[..., None] * ab[None]), axis=-1)
+        ez = (1 - t) * expected_surface[sa][None] + t * expected_surface[sb][None]
+        idx = np.arange(LANDMARK_COUNT)[:, None]
+        hides = (sa[None] != idx) & (sb[None] != idx) & (dist < reach_px) & \
+            (ez < expected_surface[:, None] - OCCLUDER_MARGIN_MM)
+        front = np.where(hides, ez, np.inf).min(1)
+        quad = torso_px[[0, 1, 3, 2]]
+        e0, e1 = quad, np.roll(quad, -1, axis=0)
+        cross = (e1[:, 0] - e0[:, 0])[None] * (px[:, None, 1] - e0[None, :, 1]) - \
+            (e1[:, 1] - e0[:, 1])[None] * (px[:, None, 0] - e0[None, :, 0])
+        inside = (cross >= 0).all(1) | (cross <= 0).all(1)
+        limb = np.ones(LANDMARK_COUNT, bool)
+        limb[list(mapping.FACE) + list(mapping.TORSO_LANDMARKS)] = False
+        behind = inside & limb & (torso_surface < expected_surface - OCCLUDER_MARGIN_MM)
+        return np.where(behind, np.minimum(front, torso_surface), front)
 
     def _lift_monocular(self, mpr, shape, intr, info):
         """The model's shape (metres -> mm) placed by the translation that fits its 2D landmarks, the distance

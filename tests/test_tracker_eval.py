@@ -117,6 +117,7 @@ def test_tracker_and_baselines_on_rendered_frames(blender, tmp_path):
     assert figs["tracker"]["absolute_mm"] < 150
     assert figs["world_on_depth"]["absolute_mm"] < 200
     assert np.isfinite(res["monocular"]["world_2d"]).all()
+    assert run["from_depth"].shape == (3, 15) and run["from_depth"].mean() > 0.5   # a frontal body: depth seen
     assert np.isnan(res["monocular"]["depth_5x5"]).all()
     # the torso of every depth-lifted method is within a body's depth of the truth
     for k in ("tracker", "world_on_depth"):

@@ -175,6 +175,7 @@ def track_folder(folder, log=None) -> dict:
     res = {m: {k: np.full((n, len(JOINTS), 3), np.nan) for k in METHODS} for m in MODES}
     conf = {m: np.zeros((n, len(JOINTS))) for m in MODES}
     detected = {m: np.zeros(n, bool) for m in MODES}
+    from_depth = np.zeros((n, len(JOINTS)), bool)
     seconds = {m: [] for m in MODES}
     trackers = {"depth": PoseTracker(intr), "monocular": PoseTracker(None, monocular_hfov_deg=hfov)}
     weights = trackers["depth"].weights if getattr(trackers["depth"], "weights", None) is not None \
@@ -203,6 +204,8 @@ def track_folder(folder, log=None) -> dict:
                 if est.detected:
                     res[mode]["tracker"][i] = est.joints_mm
                     conf[mode][i] = est.confidence
+                    if mode == "depth" and getattr(est, "from_depth", None) is not None:
+                        from_depth[i] = np.asarray(est.from_depth, bool)
                 b = baselines(est.mediapipe, depth_mm if mode == "depth" else None, cam, weights)
                 for key, val in b.items():
                     res[mode][key][i] = val
@@ -210,7 +213,7 @@ def track_folder(folder, log=None) -> dict:
         for tr in trackers.values():
             tr.close()
     # The baselines of monocular mode are (a) only; (b) and (c) need depth.
-    return {"truth": truth, "results": res, "confidence": conf, "detected": detected,
+    return {"truth": truth, "results": res, "confidence": conf, "detected": detected, "from_depth": from_depth,
             "process_ms": {m: 1000.0 * float(np.mean(seconds[m])) if seconds[m] else float("nan") for m in MODES},
             "process_ms_p95": {m: 1000.0 * float(np.percentile(seconds[m], 95)) if seconds[m] else float("nan")
                                for m in MODES},
@@ -357,6 +360,14 @@ def _summarise(per_method, pipe_takes, speed, per_pair=None) -> dict:
     return sp
 
 
+def _from_depth(takes: dict, splits) -> dict:
+    """Per joint, the share of the depth tracker's frames whose 3D came from the depth image (frame-weighted)."""
+    chosen = [t for t in takes.values() if t["split"] in splits and "from_depth" in t]
+    total = sum(t["frames"] for t in chosen)
+    return {j: sum(t["from_depth"][j] * t["frames"] for t in chosen) / total if total else float("nan")
+            for j in JOINTS}
+
+
 def evaluate_splits(folders: dict[str, dict[str, Path]], log=print, bake_root=None,
                     groups: dict[str, tuple[str, ...]] | None = None) -> dict:
     """Track and measure every rendered folder; figures per take, pooled per split, and pooled per
@@ -375,7 +386,8 @@ def evaluate_splits(folders: dict[str, dict[str, Path]], log=print, bake_root=No
             iv = np.asarray(truth["in_view"], bool)
             tpos = truth["positions_mm"]
             entry = {"split": split, "frames": run["frames"], "process_ms": run["process_ms"],
-                     "process_ms_p95": run["process_ms_p95"], "methods": {}}
+                     "process_ms_p95": run["process_ms_p95"], "methods": {},
+                     "from_depth": {j: float(run["from_depth"][:, k].mean()) for k, j in enumerate(JOINTS)}}
             for mode in MODES:
                 entry["methods"][mode] = {}
                 for k in METHODS:
@@ -402,6 +414,7 @@ def evaluate_splits(folders: dict[str, dict[str, Path]], log=print, bake_root=No
                 f"(depth {run['process_ms']['depth']:.0f} ms/frame, monocular {run['process_ms']['monocular']:.0f})")
         pools[split] = (per_method, pipe_takes, speed, per_pair)
         results["splits"][split] = _summarise(per_method, pipe_takes, speed, per_pair)
+        results["splits"][split]["from_depth"] = _from_depth(results["takes"], [split])
     for group, members in (groups or {}).items():
         members = [m for m in members if m in pools]
         if not members:
@@ -414,6 +427,7 @@ def evaluate_splits(folders: dict[str, dict[str, Path]], log=print, bake_root=No
                         for k in BASELINES} for m in MODES}
         results["splits"][group] = _summarise(per_method, pipe_takes, speed, per_pair)
         results["splits"][group]["members"] = members
+        results["splits"][group]["from_depth"] = _from_depth(results["takes"], members)
     return results
 
 
@@ -509,9 +523,9 @@ def bars_table(b: dict) -> str:
     return "\n".join(rows)
 
 
-def per_joint_table(methods: dict) -> str:
+def per_joint_table(methods: dict, from_depth: dict | None = None) -> str:
     head = "| joint | " + " | ".join(f"{m} {k}" for m in MODES for k in ("tracker", "world_2d")) + \
-           " | depth depth_5x5 | depth world_on_depth |"
+           " | depth depth_5x5 | depth world_on_depth | tracker 3D from depth |"
     rows = [head, "|" + "---|" * (len(head.split("|")) - 2)]
     for j in JOINTS:
         cells = []
@@ -520,6 +534,7 @@ def per_joint_table(methods: dict) -> str:
                 cells.append(_f(methods.get(m, {}).get(k, {}).get("per_joint_aligned_mm", {}).get(j)))
         for k in ("depth_5x5", "world_on_depth"):
             cells.append(_f(methods.get("depth", {}).get(k, {}).get("per_joint_aligned_mm", {}).get(j)))
+        cells.append(_f(100 * (from_depth or {}).get(j, float("nan")), "{:.0f}%"))
         rows.append(f"| {j} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
@@ -572,7 +587,7 @@ def write_tracker_report(results: dict, out_dir) -> Path:
                   "it is hardest to beat (the largest ratio) is the one judged.", "", bars_table(sp["bars"]), "",
                   f"Tracker time per frame (mean over clips): depth {_f(sp['process_ms']['depth'])} ms, monocular "
                   f"{_f(sp['process_ms']['monocular'])} ms (MediaPipe included, under load).", "",
-                  "### Per joint (aligned error, mm)", "", per_joint_table(sp["methods"]), "",
+                  "### Per joint (aligned error, mm)", "", per_joint_table(sp["methods"], sp.get("from_depth")), "",
                   "### Through filter + solve (the tracker's joints)", "", pipeline_table(sp["pipeline"]), ""]
     lines += ["## Per take", "", "| take | split | mode | method | detection | aligned | absolute | bone dir. | p99.9 |",
               "|---|---|---|---|---|---|---|---|---|"]

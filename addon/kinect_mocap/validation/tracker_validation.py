@@ -117,6 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from .__main__ import shared_data_dir
     args = build_parser().parse_args(argv)
+    code = _code_version()   # before the long run: what is measured is what was checked out at its start
     data = args.data or shared_data_dir()
     if not (data / "bvh").is_dir() or not (data / "meshes" / "makehuman_mpfb2").is_dir():
         print(f"validate-tracker: no BVH clips or MakeHuman body under {data} (set KINECT_MOCAP_SHARED_DATA)",
@@ -157,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
                    " ".join(argv if argv is not None else sys.argv[1:]),
         "split": {k: [list(e) for e in v] for k, v in splits.items()}, "depth_noise": asdict(noise),
         "seed": args.seed, "placement": asdict(people.Placement()), "data": str(data),
-        "elapsed_eval_s": time.perf_counter() - t0, "code": _code_version(),
+        "elapsed_eval_s": time.perf_counter() - t0, "code": code,
     }
     report = write_tracker_report(results, out)
     print(f"validate-tracker: report written to {report}")

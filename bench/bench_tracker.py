@@ -75,32 +75,36 @@ def run(report) -> None:
         from kinect_mocap.tracker.pose import PoseTracker
         from kinect_mocap.tracker.session import StreamServer, TrackSession
         warm = frames[:4]
-        with mp_pose.Pose(static_image_mode=False, model_complexity=1, enable_segmentation=True) as mp:
+        # Interleaved, frame by frame: the baseline and the tracker see the same load (the cores are shared).
+        with mp_pose.Pose(static_image_mode=False, model_complexity=1, enable_segmentation=True) as mp, \
+                mp_pose.Pose(static_image_mode=False, model_complexity=1, enable_segmentation=False) as plain, \
+                PoseTracker(src.intrinsics) as tr, PoseTracker(None) as mono:
             for f in warm:
-                mp.process(f.rgb)
-            base_ms = _median_ms(lambda i, f: mp.process(f.rgb), frames)
-        with mp_pose.Pose(static_image_mode=False, model_complexity=1, enable_segmentation=False) as mp:
-            for f in warm:
-                mp.process(f.rgb)
-            plain_ms = _median_ms(lambda i, f: mp.process(f.rgb), frames)
-        with PoseTracker(src.intrinsics) as tr:
-            for f in warm:
-                tr.process(f.rgb, f.depth_mm, 0.0)
-            track_ms = _median_ms(lambda i, f: tr.process(f.rgb, f.depth_mm, i / 30.0), frames)
-        with PoseTracker(None) as tr:
-            for f in warm:
-                tr.process(f.rgb, None, 0.0)
-            mono_ms = _median_ms(lambda i, f: tr.process(f.rgb, None, i / 30.0), frames)
-        report.add("tracker per frame, depth (640x480, 1 core)", track_ms, "ms",
-                   "MediaPipe process(), same settings (segmentation on)", base_ms, better="lower",
-                   note="bar: ratio <= 1.3")
+                mp.process(f.rgb), plain.process(f.rgb), tr.process(f.rgb, f.depth_mm, 0.0), mono.process(f.rgb)
+            t = {"mp": [], "plain": [], "depth": [], "mono": []}
+            for rep in range(2):
+                for i, f in enumerate(frames):
+                    ts = (rep * len(frames) + i) / 30.0
+                    for key, call in (("mp", lambda: mp.process(f.rgb)), ("plain", lambda: plain.process(f.rgb)),
+                                      ("depth", lambda: tr.process(f.rgb, f.depth_mm, ts)),
+                                      ("mono", lambda: mono.process(f.rgb, None, ts))):
+                        t0 = time.perf_counter()
+                        call()
+                        t[key].append(time.perf_counter() - t0)
+        a = {k: np.array(v) * 1000 for k, v in t.items()}
+        base_ms, plain_ms, track_ms, mono_ms = (float(np.median(a[k])) for k in ("mp", "plain", "depth", "mono"))
+        paired = float(np.median(a["depth"] / a["mp"]))
+        report({"name": "tracker per frame, depth (640x480, 1 core)", "value": track_ms, "unit": "ms",
+                "baseline": "MediaPipe process(), same settings (segmentation on)", "baseline_value": base_ms,
+                "ratio": paired, "better": "lower",
+                "note": "bar: ratio <= 1.3; ratio = median of per-frame ratios, interleaved"})
         report.add("tracker per frame, monocular (1 core)", mono_ms, "ms",
                    "MediaPipe process(), same settings", base_ms, better="lower")
         report.add("MediaPipe process() with its person mask", base_ms, "ms",
                    "MediaPipe process() without the mask", plain_ms, better="lower",
                    note="what the depth lifting's body mask costs inside MediaPipe")
         report.add("tracked frames per second, depth (1 core)", 1000.0 / track_ms, "fps", "30 fps (Kinect)", 30.0,
-                   note="bar: >= 30")
+                   note="bar: >= 30; the cores are shared with other work, see MediaPipe's own time")
         # Latency: arrival -> record sent to a connected client.
         with PoseTracker(src.intrinsics) as tr:
             for f in warm:

@@ -18,6 +18,7 @@ In-process API (what ``kinect-mocap track`` and the validation baselines use)
                             #          joint order core.joints.JOINTS; NaN rows where not detected
     est.confidence          # (15,) float64 in [0, 1], from MediaPipe's visibility; 0 where NaN
     est.from_depth          # (15,) bool: the joint's 3D came from the depth image (else model geometry)
+    est.landmarks_mm        # (33, 3) the lifted landmarks in sensor mm, before the 33 -> 15 mapping
     est.mediapipe           # MediaPipeResult: the one MediaPipe run of this frame, for baselines
     est.mediapipe.landmarks_px   # (33, 2) float64 pixel coordinates (x right, y down) in the colour image
     est.mediapipe.landmarks_z    # (33,) MediaPipe's relative image depth, scaled to pixels (x's scale)

@@ -42,9 +42,11 @@ L_FOOT_INDEX, R_FOOT_INDEX = LM["left_foot_index"], LM["right_foot_index"]
 FACE = tuple(range(11))
 TORSO_LANDMARKS = (L_SHOULDER, R_SHOULDER, L_HIP, R_HIP)
 
-# Measured (see the module docstring); the defaults before measurement were 0.25 and 0.2.
-HEAD_TOWARD_SHOULDERS = 0.25
-NECK_TOWARD_EARS = 0.2
+# Measured: ``measure_fractions`` on the depth-lifted landmarks of 20 rendered frames of the DEV clip
+# "dataset-1_bye_normal_001" gave 0.103 and 0.390 (guesses before: 0.25 and 0.2). Checked on another clip,
+# "dataset-1_bow_normal_001" (10 frames, depth): HEAD 66 -> 50 mm, NECK 64 -> 46 mm, all joints 30.5 -> 27.9 mm.
+HEAD_TOWARD_SHOULDERS = 0.10
+NECK_TOWARD_EARS = 0.39
 
 _DIRECT = {
     J.L_SHOULDER: "left_shoulder", J.R_SHOULDER: "right_shoulder", J.L_ELBOW: "left_elbow", J.R_ELBOW: "right_elbow",

@@ -64,6 +64,7 @@ class PoseEstimate:
     from_depth: np.ndarray        # (15,) bool
     mediapipe: MediaPipeResult
     info: dict = field(default_factory=dict)   # diagnostics: lock decisions, scale, etc.
+    landmarks_mm: np.ndarray | None = None     # (33, 3) the lifted landmarks, sensor mm (before the mapping)
 
 
 def mp_world_to_sensor(world_m: np.ndarray) -> np.ndarray:
@@ -283,7 +284,7 @@ class PoseTracker:
         bad = ~np.isfinite(joints).all(1)
         joints[bad] = np.nan
         conf[bad] = 0.0
-        return PoseEstimate(t, bool(np.isfinite(joints).all(1).any()), joints, conf, jd & ~bad, mpr, info)
+        return PoseEstimate(t, bool(np.isfinite(joints).all(1).any()), joints, conf, jd & ~bad, mpr, info, points)
 
     def _lift_with_depth(self, mpr, shape, mask, depth, intr, info):
         """Landmarks in sensor mm from the registered depth, where it shows that landmark's own surface;

@@ -129,6 +129,7 @@ def bake_motion(arm_obj, motion, fps: float, frame_start: int = 1, action_name: 
 
     pose_names = {pb.name for pb in arm_obj.pose.bones}
     names = list(motion.bone_names)
+    root_bone = getattr(motion, "root_bone", joints.ROOT_BONE)  # a retargeted motion names its own
     for b, name in enumerate(names):
         if name not in pose_names:
             continue
@@ -136,7 +137,7 @@ def bake_motion(arm_obj, motion, fps: float, frame_start: int = 1, action_name: 
         path = _bone_path(name, "rotation_quaternion")
         for c in range(4):
             _write_curve(channels.new(path, c, name), frames, quats[:, b, c])
-        if name == joints.ROOT_BONE:
+        if name == root_bone:
             path = _bone_path(name, "location")
             for c in range(3):
                 _write_curve(channels.new(path, c, name), frames, roots[:, c])

@@ -64,6 +64,13 @@ def _target_armature(context):
     return arm if is_capture_armature(arm) else None
 
 
+def _character_armature(context):
+    """The chosen armature when it is a character of its own (not the capture tree): retargeted."""
+    from .armature import is_capture_armature
+    arm = settings_of(context).armature
+    return arm if arm is not None and arm.type == 'ARMATURE' and not is_capture_armature(arm) else None
+
+
 class KINECT_MOCAP_OT_load_take(bpy.types.Operator, ImportHelper):
     """Choose a take or skeleton file and read it (frames, users and rate are reported)"""
     bl_idname = "kinect_mocap.load_take"
@@ -124,6 +131,17 @@ class KINECT_MOCAP_OT_bake(bpy.types.Operator):
         progress = _Progress(context)
         try:
             result = processed_take(context, progress)
+            character = _character_armature(context)
+            if character is not None:
+                # The user's own rig: retargeted through its bone map, baked to an NLA track per take.
+                from . import retarget, retarget_ui
+                action, _rt = retarget.bake_onto(
+                    character, result, Path(s.take_path).stem, fps=s.fps or None,
+                    frame_start=context.scene.frame_start, bone_map=retarget_ui.map_for_context(context, character),
+                    progress=lambda f: progress("bake", f))
+                s.status = f"Baked {len(result.motion.local_quats)} frames onto {character.name} ({action.name})"
+                self.report({'INFO'}, s.status)
+                return {'FINISHED'}
             obj = _target_armature(context)
             motion = result.motion
             if obj is None:
@@ -171,15 +189,16 @@ class KINECT_MOCAP_OT_export(bpy.types.Operator, ExportHelper):
 
     def execute(self, context):
         from . import export
-        obj = _target_armature(context)
+        obj = _target_armature(context) or _character_armature(context)
         if obj is None:
-            self.report({'ERROR'}, "No capture armature: build or pick one in the panel first")
+            self.report({'ERROR'}, "No armature: build or pick one in the panel first")
             return {'CANCELLED'}
         path = Path(bpy.path.abspath(self.filepath))
         path = path.with_suffix(".fbx" if self.format == 'FBX' else ".bvh")
         try:
             if self.format == 'FBX':
-                export.export_fbx(obj, path)
+                from .retarget import deformed_meshes
+                export.export_fbx(obj, path, extra_objects=deformed_meshes(obj))
             else:
                 export.export_bvh(obj, path)
         except export.ExportError as exc:

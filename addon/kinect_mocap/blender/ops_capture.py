@@ -156,7 +156,14 @@ class CaptureSession:
             except ReferenceError:
                 arm = None
             self.target_rest = None
-            if arm is None:
+            self.retargeter = None
+            character = s.armature if s.armature is not None and s.armature.type == 'ARMATURE' else None
+            if arm is None and character is not None:
+                # The user's own rig: retargeted every frame through its bone map.
+                from . import retarget, retarget_ui
+                arm = retarget.editable(character, context)
+                self.retargeter = retarget.Retargeter(self.live.fit, arm, retarget_ui.map_for_context(context, arm))
+            elif arm is None:
                 arm = build_armature(self.live.fit, name="KinectMocap")
                 s.armature = arm
             else:
@@ -167,12 +174,20 @@ class CaptureSession:
             s.status = "Capturing: Esc or Stop to end"
         if pose is not None:
             quats, root = pose.local_quats, pose.root_location
-            if self.target_rest is not None:
+            if getattr(self, "retargeter", None) is not None:
+                try:
+                    self.retargeter.apply(quats, root)
+                except ReferenceError:
+                    self.applier = None
+                    return not stopped
+                quats = None
+            elif self.target_rest is not None:
                 one = _OneFrame(quats[None], root[None])
                 moved = pipeline.retarget_motion(self.live.fit, one, *self.target_rest)
                 quats, root = moved.local_quats[0], moved.root_location[0]
             try:
-                self.applier.apply(quats, root)
+                if quats is not None:
+                    self.applier.apply(quats, root)
             except ReferenceError:
                 # The armature was deleted or undone away mid-capture: rebuild on the next tick.
                 self.applier = None

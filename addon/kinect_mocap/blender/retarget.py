@@ -260,3 +260,24 @@ def build_rest_armature(name, bone_names, parent_names, heads, tails, rolls=None
     finally:
         bpy.ops.object.mode_set(mode='OBJECT')
     return obj
+
+
+def bake_character(character_path, processed, take_name: str, armature: str | None = None, map_path=None,
+                   fps: float | None = None, progress=None):
+    """The command line's ``--onto``: load the character, bake the take onto its armature (a map
+    file, else the saved map / preset / guess), set the scene's range. Returns (armature, meshes)."""
+    from .bake import set_scene_timing
+    obj = load_character(character_path, armature)
+    obj = editable(obj)
+    bone_map = map_for(obj, map_path)
+    action, _rt = bake_onto(obj, processed, take_name, fps=fps, frame_start=1, bone_map=bone_map, progress=progress)
+    rate = float(fps) if fps else processed.fps
+    last = int(np.ceil(max(fc.keyframe_points[-1].co[0] for fc in _action_curves(action, obj))))
+    set_scene_timing(bpy.context.scene, rate, 1, last)
+    return obj, deformed_meshes(obj)
+
+
+def _action_curves(action, obj):
+    from .bake import action_fcurves
+    curves = action_fcurves(action, None)
+    return [c for c in curves if len(c.keyframe_points)]

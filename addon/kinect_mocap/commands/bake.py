@@ -72,7 +72,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     names, default, lines = _filter_help()
     parser.add_argument("input", metavar="INPUT", help="a take (.kmt) or any importable skeleton file: "
                         "skeleton CSV, MSRC-12 .csv, UTKinect .txt, Kinect v2 .json")
-    parser.add_argument("--bvh", metavar="OUT.bvh", required=True, help="BVH file to write")
+    parser.add_argument("--bvh", metavar="OUT.bvh", help="BVH file to write (required unless --onto writes "
+                        "--blend or --fbx)")
     parser.add_argument("--fbx", metavar="OUT.fbx", help="also write an FBX file")
     parser.add_argument("--blend", metavar="OUT.blend", help="also save the scene as a .blend file")
     parser.add_argument("--filter", choices=names, default=default, metavar="NAME",
@@ -84,6 +85,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scene frame rate for the action and exports (default: the take's own rate)")
     parser.add_argument("--name", default="KinectMocap", help="armature object name (default KinectMocap)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress display")
+    parser.add_argument("--onto", metavar="CHARACTER", help="retarget onto this character's armature: a .blend, "
+                        "FBX, glTF/GLB or VRM file; the outputs keep its mesh")
+    parser.add_argument("--armature", metavar="NAME", help="with --onto: the armature to drive (when the file has several)")
+    parser.add_argument("--map", metavar="MAP.json", help="with --onto: a bone map {\"map\": {capture bone: target "
+                        "bone}} instead of the saved map / preset / guess")
 
 
 def _output_paths(args, input_path: Path) -> dict[str, Path]:
@@ -110,6 +116,11 @@ def run(args) -> int:
 
     input_path = Path(args.input).expanduser()
     outputs = _output_paths(args, input_path)
+    if not outputs or (args.onto is None and "bvh" not in outputs):
+        raise UserError("--bvh OUT.bvh is required" if args.onto is None else
+                        "--onto needs an output: --blend, --fbx or --bvh")
+    if args.onto is None and (args.armature or args.map):
+        raise UserError("--armature and --map go with --onto CHARACTER")
     if args.fps is not None and not (0 < args.fps <= 1000):
         raise UserError(f"--fps {args.fps}: expected a frame rate in (0, 1000]")
     progress = ProgressDisplay(quiet=args.quiet)
@@ -129,15 +140,26 @@ def run(args) -> int:
     import bpy
     from ..blender import bake, export
 
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    progress("armature", 0.0)
-    arm_obj, _action = bake.build_and_bake(processed, name=args.name, fps=args.fps,
-                                           progress=lambda f: progress("bake", f))
+    extra = ()
+    if args.onto is not None:
+        from ..blender import retarget
+        progress("armature", 0.0)
+        try:
+            arm_obj, extra = retarget.bake_character(args.onto, processed, input_path.stem, args.armature,
+                                                     args.map, args.fps, progress=lambda f: progress("bake", f))
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+    else:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        progress("armature", 0.0)
+        arm_obj, _action = bake.build_and_bake(processed, name=args.name, fps=args.fps,
+                                               progress=lambda f: progress("bake", f))
     progress("export", 0.0)
     try:
         # Blender's exporters print their own chatter; stdout is kept for the list of outputs.
         with contextlib.redirect_stdout(sys.stderr if not args.quiet else io.StringIO()):
-            written = export.export_all(arm_obj, outputs, progress=lambda f: progress("export", f))
+            written = export.export_all(arm_obj, outputs, extra_objects=extra,
+                                        progress=lambda f: progress("export", f))
     except export.ExportError as exc:
         raise UserError(str(exc)) from None
     progress.done()

@@ -301,5 +301,5 @@ class RetargetPlan:
             if b == self.root:
                 # location is in the bone's rest frame (armature units), under its parent's pose.
                 Wpar = P[:, p] @ sk.frames[p].T if p >= 0 else np.broadcast_to(_I3, (n_frames, 3, 3))
-                heads[:, b] = heads[:, b] + Wpar @ (Mb @ (root_location[:, :, None] * sk.object_scale))[..., 0]
+                heads[:, b] = heads[:, b] + (Wpar @ (Mb @ (root_location[:, :, None] * sk.object_scale)))[..., 0]
         return heads

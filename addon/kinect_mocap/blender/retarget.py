@@ -65,11 +65,19 @@ def editable(obj, context=None):
     if obj.library is None:
         return obj
     context = context or bpy.context
+    for existing in bpy.data.objects:
+        if existing.override_library is not None and existing.override_library.reference == obj:
+            return existing
+    # The override is made from the hierarchy's root: the linked collection holding the armature.
+    root = next((c for c in bpy.data.collections if c.library is not None and obj.name in c.objects), obj)
     try:
-        made = obj.override_hierarchy_create(context.scene, context.view_layer, do_fully_editable=True)
+        made = root.override_hierarchy_create(context.scene, context.view_layer, do_fully_editable=True)
     except (RuntimeError, TypeError) as exc:
         raise RetargetError(f"armature {obj.name!r} is linked from {obj.library.filepath} and no library "
                             f"override could be made: {exc}") from None
+    if made is not None and made != obj and getattr(made, "type", None) != 'ARMATURE':
+        made = next((o for o in bpy.data.objects if o.override_library is not None
+                     and o.override_library.reference == obj), None)
     if made is None or made.type != 'ARMATURE':
         raise RetargetError(f"armature {obj.name!r} is linked from {obj.library.filepath}: make a library "
                             "override (Object > Library Override > Make) and choose that")

@@ -89,7 +89,8 @@ class KINECT_MOCAP_OT_guess_map(bpy.types.Operator):
         except rmap.BoneMapError as exc:
             # A guess that does not pass the checks is still the best start for editing by hand.
             self.report({'WARNING'}, str(exc))
-            bone_map = rmap.BoneMap({c: None for c in rmap.CAPTURE_BONES}, source="not found: fill it in")
+            bone_map = rmap.guess_map(sk, checked=False)
+            bone_map.source = "guessed, incomplete: fill in the rest"
         fill(context, obj, bone_map)
         self.report({'INFO'}, f"Bone map for {obj.name}: {bone_map.source}" +
                     (f" ({'; '.join(bone_map.notes)})" if bone_map.notes else ""))

@@ -200,11 +200,22 @@ def _capture_name(role: str, side: str) -> str | None:
                      "HIP": "HIP", "KNEE": "KNEE", "FOOT": "FOOT"}[role]
 
 
-def guess_map(skeleton: TargetSkeleton) -> BoneMap:
+def _common_prefix(names) -> int:
+    """Length of a prefix every bone shares up to a separator (a character's ``Hero_``), else 0."""
+    import os
+    common = os.path.commonprefix(list(names))
+    cut = max((common.rfind(ch) for ch in " _:.|-"), default=-1)
+    return cut + 1 if len(names) > 3 and cut >= 0 else 0
+
+
+def guess_map(skeleton: TargetSkeleton, checked: bool = True) -> BoneMap:
     """A map from names alone, choosing among candidates by the tree (the one nearest the root,
-    the deforming bone over its DEF/ORG copy), then checked and side-corrected by :func:`check_map`."""
+    the deforming bone over its DEF/ORG copy), then checked and side-corrected by :func:`check_map`
+    (``checked=False``: the raw guess, for the editor to start from)."""
     candidates: dict[str, list[int]] = {c: [] for c in CAPTURE_BONES}
-    for i, name in enumerate(skeleton.names):
+    strip = _common_prefix(skeleton.names)
+    for i, full_name in enumerate(skeleton.names):
+        name = full_name[strip:]
         if _is_helper(name):
             continue
         role, side = _role_of(name)
@@ -243,6 +254,8 @@ def guess_map(skeleton: TargetSkeleton) -> BoneMap:
         if p >= 0:
             bones["PELVIS"] = skeleton.names[p]
     bone_map = BoneMap(bones, source="guessed from bone names")
+    if not checked:
+        return bone_map
     return check_map(skeleton, bone_map, fix_sides=True)
 
 

@@ -213,7 +213,8 @@ def test_the_map_editor_saves_to_the_user_config_and_offers_it_again(blender, tm
 
 def _cli(*args, timeout=600):
     env = dict(os.environ, PYTHONPATH=str(REPO / "addon"))
-    return subprocess.run([sys.executable, "-m", "kinect_mocap.cli", "bake", *map(str, args), "-q"],
+    cli = Path(sys.executable).parent / "kinect-mocap"   # the installed console script, as a user runs it
+    return subprocess.run([str(cli), "bake", *map(str, args), "-q"],
                           capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO)
 
 

@@ -177,3 +177,13 @@ def test_root_travel_is_scaled_by_leg_length_and_the_feet_stay_down():
         if p >= 0:
             assert np.allclose(np.linalg.norm(posed[:, b] - posed[:, p], axis=-1),
                                np.linalg.norm(small.heads[b] - small.heads[p]), atol=1e-9)
+
+
+def test_the_live_forward_kinematics_equals_the_solver_s():
+    from kinect_mocap.core.solve import forward_kinematics
+    fit = _fit()
+    sk = _preset_skeleton(PRESETS["Mixamo"], "A")
+    plan = RetargetPlan(fit, sk, rmap.auto_map(sk, presets=PRESETS))
+    q, loc, delta, heads = scenes.random_capture_motion(fit, frames=7)
+    world, fast_heads = plan.capture_pose(q, loc)
+    assert np.allclose(world, delta, atol=1e-12) and np.allclose(fast_heads, heads, atol=1e-12)

@@ -115,12 +115,11 @@ class Retargeter:
 
     def apply(self, local_quats, root_location) -> None:
         """Pose the armature with one solved capture frame (the live path)."""
-        from ..core.solve import forward_kinematics
         q = np.asarray(local_quats, float)[None]
         loc = np.asarray(root_location, float)[None]
         if not (np.isfinite(q).all() and np.isfinite(loc).all()):
-            return
-        _, delta, heads = forward_kinematics(self.fit, q, loc, return_world=True)
+            return  # a frame the solver could not pose keeps the previous pose
+        delta, heads = self.plan.capture_pose(q, loc)
         moved = self.plan.solve(delta, heads, continuous=False)
         pose_bones = self.obj.pose.bones
         pose_bones.foreach_get("rotation_quaternion", self._buffer)

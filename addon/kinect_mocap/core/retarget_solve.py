@@ -61,17 +61,17 @@ def swing_batch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return _I3 + k + (k @ k) / np.maximum(1.0 + c, 1e-9)[..., None, None]
 
 
-def _rotation_power(r: np.ndarray, t: float) -> np.ndarray:
-    """(..., 3, 3) rotations raised to the power t (slerp from identity)."""
-    q = matrix_to_quat(r)
-    w = np.clip(q[..., 0], -1.0, 1.0)
-    half = np.arccos(w)
+def _rotation_powers(r: np.ndarray, ts) -> np.ndarray:
+    """(F, 3, 3) rotations raised to each power in ``ts`` (slerp from identity): (len(ts), F, 3, 3),
+    one quaternion conversion each way for all of them."""
+    from .rotations import quat_to_matrix
+    q = matrix_to_quat(r)                                   # w >= 0: the short way round
+    half = np.arccos(np.clip(q[..., 0], -1.0, 1.0))
     s = np.sin(half)
     axis = q[..., 1:] / np.maximum(s, 1e-12)[..., None]
-    h = half * t
-    qt = np.concatenate([np.cos(h)[..., None], axis * np.sin(h)[..., None]], axis=-1)
-    qt[s < 1e-9] = (1.0, 0.0, 0.0, 0.0)
-    from .rotations import quat_to_matrix
+    h = np.asarray(ts, float)[:, None] * half[None]         # (T, F)
+    qt = np.concatenate([np.cos(h)[..., None], axis[None] * np.sin(h)[..., None]], axis=-1)
+    qt[:, s < 1e-9] = (1.0, 0.0, 0.0, 0.0)
     return quat_to_matrix(qt)
 
 
@@ -210,8 +210,8 @@ class RetargetPlan:
             Wp = W[:, parent_slot]
             rel = np.swapaxes(Wp, -1, -2) @ V
             n = len(slots)
-            shares = [Wp @ _rotation_power(rel, (k + 1) / n) for k in range(n)]
-            chord = sum(s @ o for s, o in zip(shares, offsets))
+            shares = Wp[None] @ _rotation_powers(rel, (np.arange(n) + 1.0) / n)   # (n, F, 3, 3)
+            chord = np.einsum("nfij,nj->fi", shares, offsets)
             want = V @ (self.S[c].T @ rest_chord)               # = V @ (the target's rest chord)
             a = chord / np.linalg.norm(chord, axis=-1, keepdims=True)
             b = want / np.linalg.norm(want, axis=-1, keepdims=True)
@@ -272,6 +272,37 @@ class RetargetPlan:
         root_location = travel @ self.root_to_loc.T
         return Retargeted(tuple(self.skeleton.names), quats, root_location, self.root_name, self.scale,
                           tuple(self.skeleton.names[b] for b in self.driven))
+
+    def capture_pose(self, local_quats, root_location):
+        """Captured rotations from rest (F, B, 3, 3) and bone heads (F, B, 3): the capture armature's
+        forward kinematics (as ``solve.forward_kinematics``), batched by tree depth."""
+        from .rotations import quat_to_matrix
+        if not hasattr(self, "_levels"):
+            fit = self.fit
+            parents = np.asarray(fit.parents)
+            depth = np.zeros(len(parents), dtype=np.int64)
+            for b, p in enumerate(parents):
+                depth[b] = 0 if p < 0 else depth[p] + 1
+            self._levels = [np.flatnonzero(depth == d) for d in range(1, depth.max() + 1)]
+            self._parents = parents
+            self._rest = np.asarray(fit.rest_frames, float)
+            self._restT = np.swapaxes(self._rest, -1, -2)
+            heads = np.asarray(fit.rest_heads, float)
+            self._offsets = heads - heads[np.maximum(parents, 0)]
+            self._root_cap = int(np.flatnonzero(parents < 0)[0])
+        q = np.asarray(local_quats, float)
+        loc = np.asarray(root_location, float)
+        rel = self._rest @ quat_to_matrix(q) @ self._restT             # (F, B, 3, 3)
+        world = np.empty_like(rel)
+        heads = np.empty(q.shape[:-1] + (3,))
+        r = self._root_cap
+        world[:, r] = rel[:, r]
+        heads[:, r] = np.asarray(self.fit.rest_heads[r], float) + loc @ self._rest[r].T
+        for level in self._levels:
+            par = self._parents[level]
+            world[:, level] = world[:, par] @ rel[:, level]
+            heads[:, level] = heads[:, par] + (world[:, par] @ self._offsets[level][..., None])[..., 0]
+        return world, heads
 
     def solve_motion(self, motion) -> Retargeted:
         from .solve import forward_kinematics

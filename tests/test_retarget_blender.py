@@ -102,7 +102,10 @@ def test_a_gltf_import_whose_bones_point_along_gltf_axes(blender, processed, tmp
     import addon_utils
     from kinect_mocap.blender.retarget import bake_onto
     addon_utils.enable("io_scene_gltf2", default_set=False)
-    obj = _armature(PRESETS["VRM 1.0 humanoid"], "A", seed=5)
+    from kinect_mocap.blender.retarget import build_rest_armature
+    # Nodes with no rotation, as avatars exported from other tools have: every bone along glTF's +Y.
+    names, parents, heads, _tails, _rolls = scenes.preset_rest(PRESETS["VRM 1.0 humanoid"], "A")
+    obj = build_rest_armature("avatar", names, parents, heads, heads + np.array([0.0, 0.0, 0.08]))
     path = tmp_path / "character.glb"
     bpy = blender
     obj.select_set(True)
@@ -110,17 +113,24 @@ def test_a_gltf_import_whose_bones_point_along_gltf_axes(blender, processed, tmp
     assert 'FINISHED' in bpy.ops.export_scene.gltf(filepath=str(path), export_format='GLB', use_selection=True)
     bpy.ops.wm.read_factory_settings(use_empty=True)
     addon_utils.enable("io_scene_gltf2", default_set=False)
-    assert 'FINISHED' in bpy.ops.import_scene.gltf(filepath=str(path), bone_heuristic='FORTUNE')
+    assert 'FINISHED' in bpy.ops.import_scene.gltf(filepath=str(path), bone_heuristic='BLENDER')
     arm = next(o for o in bpy.context.scene.objects if o.type == 'ARMATURE')
     # glTF's bones have no tails: the importer points them along their local axes, not at the child.
-    arm_bone = arm.data.bones["leftUpperArm"]
-    child = arm.data.bones["leftLowerArm"]
+    arm_bone = arm.data.bones["leftUpperLeg"]
+    child = arm.data.bones["leftLowerLeg"]
     along = np.array(arm_bone.tail_local - arm_bone.head_local)
     to_child = np.array(child.head_local - arm_bone.head_local)
     cos = along @ to_child / np.linalg.norm(along) / np.linalg.norm(to_child)
+    assert cos < -0.9   # the thigh bone points up, away from its knee
     _action, rt = bake_onto(arm, processed, "demo")
     err = _chord_errors(arm, rt, processed, [1, 40, 80])
-    assert err.max() < 0.5, (err.max(axis=0), cos)
+    assert err.max() < 0.5, err.max(axis=0)
+    # A VRM is a GLB with its own extensions: read through the glTF importer under its own suffix.
+    from kinect_mocap.blender.retarget import load_character
+    vrm = tmp_path / "avatar.vrm"
+    vrm.write_bytes(path.read_bytes())
+    avatar = load_character(vrm)
+    assert "leftUpperArm" in avatar.data.bones
 
 
 def test_a_library_overridden_armature(blender, processed, tmp_path):
@@ -234,8 +244,11 @@ def test_cli_bake_onto_a_character_keeps_its_mesh(blender, tmp_path):
     bpy.ops.wm.save_as_mainfile(filepath=str(character), copy=True)
     out = tmp_path / "baked.blend"
     fbx = tmp_path / "baked.fbx"
-    run = _cli(DEMO_TAKE, "--onto", character, "--blend", out, "--fbx", fbx)
+    bvh = tmp_path / "baked.bvh"
+    run = _cli(DEMO_TAKE, "--onto", character, "--blend", out, "--fbx", fbx, "--bvh", bvh)
     assert run.returncode == 0, run.stderr[-2000:]
+    text = bvh.read_text()
+    assert "mixamorig:LeftForeArm" in text and "mixamorig:LeftHandIndex1" in text  # written from the character
     bpy.ops.wm.open_mainfile(filepath=str(out))
     assert "Body" in bpy.data.objects and bpy.data.objects["Body"].modifiers[0].object.name == "Armature"
     arm = bpy.data.objects["Armature"]

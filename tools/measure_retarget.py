@@ -102,6 +102,8 @@ def sliding_mm(feet, truth_feet_z, scale=1.0) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--clips", nargs="*", default=None)
+    ap.add_argument("--exclude", nargs="*", default=["walk_normal_001"],
+                    help="clips left out (default: the one the foot-contact threshold was chosen on)")
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--presets", nargs="*", default=None)
     ap.add_argument("--json", default=None)
@@ -111,6 +113,7 @@ def main(argv=None) -> int:
     clips = sorted((data / "bvh").rglob("*.bvh"))
     if args.clips:
         clips = [c for c in clips if any(p in c.name for p in args.clips)]
+    clips = [c for c in clips if not any(x in c.name for x in (args.exclude or ()))]
     presets = rmap.load_presets()
     if args.presets:
         presets = {k: v for k, v in presets.items() if v["key"] in args.presets}

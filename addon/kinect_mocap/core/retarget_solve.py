@@ -32,6 +32,7 @@ from .retarget_map import NEXT_BONE, BoneMap, TargetSkeleton, character_axes
 from .rotations import matrix_to_quat, make_sign_continuous
 
 _I3 = np.eye(3)
+FOOT_LOCK_SIGMA_M = 0.02  # how fast the body's weight moves to the lower foot, by height difference
 
 
 def swing(a, b) -> np.ndarray:
@@ -193,6 +194,10 @@ class RetargetPlan:
         if not self.foot_lock or len(self.feet) == 0:
             self.feet = []
         self._slot = slot
+        # Where each foot is when the performer stands at rest: the target's rest pose compensated
+        # (an A-pose's spread legs brought straight), the reference the foot lock measures from.
+        rest_delta = np.broadcast_to(_I3, (1, joints.BONE_COUNT, 3, 3)).copy()
+        self._foot_ref = [p[0] for p in self._foot_positions(self.world_deltas(rest_delta), np.zeros((1, 3)))]
 
     # -- per frame / per take ----------------------------------------------------------------
 
@@ -232,25 +237,32 @@ class RetargetPlan:
         d = (cap_heads[:, joints.BONE_INDEX["PELVIS"]] - self.cap_pelvis_rest) @ FT.T * self.scale
         if not self.feet:
             return d
-        sk = self.skeleton
         cap_rest = np.asarray(self.fit.rest_heads, float)
         errors, heights = [], []
-        for cap_foot, path in self.feet:
-            pos = sk.heads[path[0]] + d
-            for b, child in zip(path, path[1:]):
-                s = self._slot.get(b)
-                Wb = W[:, s] if s is not None else W[:, self._inherited_slot(b)]
-                pos = pos + Wb @ (sk.heads[child] - sk.heads[b])
+        for (cap_foot, _path), pos, ref in zip(self.feet, self._foot_positions(W, d), self._foot_ref):
             cap = cap_heads[:, cap_foot]
-            want = sk.heads[path[-1]] + (cap - cap_rest[cap_foot]) @ FT.T * self.scale
+            want = ref + (cap - cap_rest[cap_foot]) @ FT.T * self.scale
             errors.append(want - pos)
             heights.append(cap[:, 2])
         heights = np.stack(heights, axis=1)
         # The lower foot carries the body; the weight moves smoothly to the other as it lands.
-        w = np.exp(-(heights - heights.min(axis=1, keepdims=True)) / 0.02)
+        w = np.exp(-(heights - heights.min(axis=1, keepdims=True)) / FOOT_LOCK_SIGMA_M)
         w /= w.sum(axis=1, keepdims=True)
         correction = sum(w[:, i, None] * e for i, e in enumerate(errors))
         return d + correction
+
+    def _foot_positions(self, W: np.ndarray, d: np.ndarray) -> list[np.ndarray]:
+        """World heads (F, 3) of the mapped feet for world deltas W and root travel d."""
+        sk = self.skeleton
+        out = []
+        for _cap_foot, path in self.feet:
+            pos = sk.heads[path[0]] + d
+            for b, child in zip(path, path[1:]):
+                s = self._slot.get(b)
+                Wb = W[:, s] if s is not None else W[:, self._inherited_slot(b)]
+                pos = pos + (Wb @ (sk.heads[child] - sk.heads[b])[:, None])[..., 0]
+            out.append(pos)
+        return out
 
     def _inherited_slot(self, b: int) -> int:
         for a in self.skeleton.ancestors(b):

@@ -171,7 +171,9 @@ def test_root_travel_is_scaled_by_leg_length_and_the_feet_stay_down():
     travel = posed[-1, foot] - posed[0, foot]
     cap_travel = cap_heads[-1, joints.BONE_INDEX["LEFT_FOOT"]] - cap_heads[0, joints.BONE_INDEX["LEFT_FOOT"]]
     assert np.allclose(travel, cap_travel * plan.scale, atol=1e-6)
-    assert np.allclose(posed[:, foot, 2], small.heads[foot, 2], atol=1e-6)
+    # The foot stays at one height: its rest height with the legs brought straight like the performer's.
+    assert np.ptp(posed[:, foot, 2]) < 1e-6
+    assert abs(posed[0, foot, 2] - small.heads[foot, 2]) < 0.002
     # Bone lengths never change: only rotations are written, and head distances are kept.
     for b, p in enumerate(small.parents):
         if p >= 0:

@@ -254,14 +254,16 @@ class RetargetPlan:
     def _foot_positions(self, W: np.ndarray, d: np.ndarray) -> list[np.ndarray]:
         """World heads (F, 3) of the mapped feet for world deltas W and root travel d."""
         sk = self.skeleton
+        if not hasattr(self, "_foot_steps"):
+            # Per foot: the start head, then each bone's slot in W and its offset to the next head.
+            self._foot_steps = []
+            for _cap_foot, path in self.feet:
+                slots = [self._slot[b] if b in self._slot else self._inherited_slot(b) for b in path[:-1]]
+                offsets = np.stack([sk.heads[c] - sk.heads[b] for b, c in zip(path, path[1:])])[..., None]
+                self._foot_steps.append((sk.heads[path[0]], np.array(slots), offsets))
         out = []
-        for _cap_foot, path in self.feet:
-            pos = sk.heads[path[0]] + d
-            for b, child in zip(path, path[1:]):
-                s = self._slot.get(b)
-                Wb = W[:, s] if s is not None else W[:, self._inherited_slot(b)]
-                pos = pos + (Wb @ (sk.heads[child] - sk.heads[b])[:, None])[..., 0]
-            out.append(pos)
+        for start, slots, offsets in self._foot_steps:
+            out.append(start + d + (W[:, slots] @ offsets)[..., 0].sum(axis=1))
         return out
 
     def _inherited_slot(self, b: int) -> int:

@@ -285,3 +285,41 @@ def test_measured_check_on_a_dev_clip(blender):
         err, usable, _feet, _scale = mr.measure_target(obj, processed, tdirs)
         assert err.mean() - cap_err[:, usable].mean() < 1.0
         assert cap_err[:, usable].mean() < 10.0
+
+
+def test_live_capture_drives_the_chosen_character(blender, tmp_path):
+    """The Capture operator's tick against a real replay server over TCP, the panel's Armature a
+    Mixamo character in an A-pose: it is retargeted every frame, fingers left alone."""
+    import time
+
+    import kinect_mocap
+    from kinect_mocap.blender.ops_capture import CaptureSession
+    from kinect_mocap.capture.replay import ReplayServer
+    from kinect_mocap.core import take
+    kinect_mocap.register()
+    try:
+        character = _armature(PRESETS["Mixamo"], "A", seed=9)
+        finger = character.pose.bones["mixamorig:LeftHandIndex1"]
+        finger.rotation_mode = 'QUATERNION'
+        finger.rotation_quaternion = (0.9, 0.1, 0.3, 0.0)   # the animator's own finger pose
+        settings = blender.context.scene.kinect_mocap
+        settings.armature = character
+        with ReplayServer(take.read_take(DEMO_TAKE), speed=0.0) as server:
+            settings.source, settings.host, settings.port = 'NETWORK', server.host, server.port
+            settings.record_dir = str(tmp_path / "takes")
+            session = CaptureSession(blender.context)
+            deadline = time.monotonic() + 60
+            while session.step(blender.context):
+                assert time.monotonic() < deadline, "stream never ended"
+                time.sleep(0.01)
+            session.stop()
+        assert session.retargeter is not None and session.retargeter.obj == character
+        assert session.poses_applied >= 1 and settings.armature == character
+        q = np.array(character.pose.bones["mixamorig:LeftArm"].rotation_quaternion)
+        assert np.isfinite(q).all() and not np.allclose(q, [1, 0, 0, 0])
+        assert np.allclose(np.array(finger.rotation_quaternion), np.array([0.9, 0.1, 0.3, 0.0]) /
+                           np.linalg.norm([0.9, 0.1, 0.3, 0.0]), atol=1e-5) or \
+            np.allclose(np.array(finger.rotation_quaternion), [0.9, 0.1, 0.3, 0.0], atol=1e-5)
+        assert "KinectMocap" not in blender.data.objects   # no capture armature was built instead
+    finally:
+        kinect_mocap.unregister()

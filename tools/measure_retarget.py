@@ -107,6 +107,7 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--presets", nargs="*", default=None)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--poses", nargs="*", default=["T", "A"], help="rest poses of the characters: T, A, relaxed")
     args = ap.parse_args(argv)
     import bpy
     data = shared_data_dir()
@@ -132,7 +133,7 @@ def main(argv=None) -> int:
         truth_feet = p[:, [joints.L_FOOT, joints.R_FOOT]]
         cap_feet = cheads[:, [joints.BONE_INDEX["LEFT_FOOT"], joints.BONE_INDEX["RIGHT_FOOT"]]]
         for preset in presets.values():
-            for pose in ("T", "A"):
+            for pose in args.poses:
                 bpy.ops.wm.read_factory_settings(use_empty=True)
                 obj = preset_armature(preset, pose, data)
                 if obj is None:

@@ -323,3 +323,27 @@ def test_live_capture_drives_the_chosen_character(blender, tmp_path):
         assert "KinectMocap" not in blender.data.objects   # no capture armature was built instead
     finally:
         kinect_mocap.unregister()
+
+
+def test_an_fbx_style_object_rotated_and_in_centimetres(blender, processed):
+    """Mixamo/Unreal FBX imports: the armature object turned 90 degrees about X and scaled 0.01, its
+    bones in centimetres along Y-up axes. World directions, the root travel and the feet come out
+    as for a plain armature."""
+    from kinect_mocap.blender.apply import sample_heads
+    from kinect_mocap.blender.retarget import bake_onto, build_rest_armature
+    names, parents, heads, tails, rolls = scenes.preset_rest(PRESETS["Mixamo"], "A", seed=7)
+    to_local = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) * 100.0   # inverse of Rx(90) then / 0.01
+    obj = build_rest_armature("fbx", names, parents, heads @ to_local.T, tails @ to_local.T, rolls)
+    obj.rotation_euler = (np.pi / 2, 0.0, 0.0)
+    obj.scale = (0.01, 0.01, 0.01)
+    blender.context.view_layer.update()
+    _action, rt = bake_onto(obj, processed, "demo")
+    assert rt.plan.skeleton.object_scale == pytest.approx(0.01)
+    err = _chord_errors(obj, rt, processed, [1, 30, 60, 85])
+    assert err.max() < 0.5, err.max(axis=0)
+    plain = build_rest_armature("plain", names, parents, heads, tails, rolls)
+    bake_onto(plain, processed, "demo")
+    frames = [1, 30, 60, 85]
+    a = sample_heads(obj, ["mixamorig:Hips", "mixamorig:LeftFoot"], frames)
+    b = sample_heads(plain, ["mixamorig:Hips", "mixamorig:LeftFoot"], frames)
+    assert np.allclose(a, b, atol=1e-4)

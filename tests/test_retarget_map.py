@@ -189,3 +189,14 @@ def test_the_live_forward_kinematics_equals_the_solver_s():
     q, loc, delta, heads = scenes.random_capture_motion(fit, frames=7)
     world, fast_heads = plan.capture_pose(q, loc)
     assert np.allclose(world, delta, atol=1e-12) and np.allclose(fast_heads, heads, atol=1e-12)
+
+
+def test_rotation_powers_slerp_from_identity_also_near_a_half_turn():
+    from kinect_mocap.core.retarget_solve import _rotation_powers
+    from kinect_mocap.core.rotations import quat_to_matrix
+    for angle in (0.0, 1e-7, 0.4, 2.0, 3.1):
+        axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+        q = lambda t: np.concatenate([[np.cos(t * angle / 2)], axis * np.sin(t * angle / 2)])
+        got = _rotation_powers(quat_to_matrix(q(1.0))[None], [0.25, 0.5, 1.0])
+        for k, t in enumerate((0.25, 0.5, 1.0)):
+            assert np.allclose(got[k, 0], quat_to_matrix(q(t)), atol=1e-9), (angle, t)

@@ -54,7 +54,8 @@ def swing(a, b) -> np.ndarray:
 
 def swing_batch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(..., 3) x (..., 3) unit vectors -> (..., 3, 3) smallest rotations (not for opposite pairs)."""
-    v = np.cross(a, b)
+    from .rotations import cross
+    v = cross(a, b)
     c = (a * b).sum(-1)
     k = np.zeros(a.shape[:-1] + (3, 3))
     k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
@@ -63,17 +64,27 @@ def swing_batch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _rotation_powers(r: np.ndarray, ts) -> np.ndarray:
-    """(F, 3, 3) rotations raised to each power in ``ts`` (slerp from identity): (len(ts), F, 3, 3),
-    one quaternion conversion each way for all of them."""
-    from .rotations import quat_to_matrix
-    q = matrix_to_quat(r)                                   # w >= 0: the short way round
-    half = np.arccos(np.clip(q[..., 0], -1.0, 1.0))
-    s = np.sin(half)
-    axis = q[..., 1:] / np.maximum(s, 1e-12)[..., None]
-    h = np.asarray(ts, float)[:, None] * half[None]         # (T, F)
-    qt = np.concatenate([np.cos(h)[..., None], axis[None] * np.sin(h)[..., None]], axis=-1)
-    qt[:, s < 1e-9] = (1.0, 0.0, 0.0, 0.0)
-    return quat_to_matrix(qt)
+    """(F, 3, 3) rotations raised to each power in ``ts`` (slerp from identity): (len(ts), F, 3, 3).
+    Rodrigues on the axis and angle read off the matrix; near a half turn (where the axis is ill
+    read) through quaternions."""
+    cos = np.clip((np.trace(r, axis1=-2, axis2=-1) - 1.0) * 0.5, -1.0, 1.0)
+    if (cos < -0.95).any():
+        from .rotations import quat_to_matrix
+        q = matrix_to_quat(r)
+        half = np.arccos(np.clip(q[..., 0], -1.0, 1.0))
+        s = np.sin(half)
+        axis = q[..., 1:] / np.maximum(s, 1e-12)[..., None]
+        h = np.asarray(ts, float)[:, None] * half[None]
+        qt = np.concatenate([np.cos(h)[..., None], axis[None] * np.sin(h)[..., None]], axis=-1)
+        qt[:, s < 1e-9] = (1.0, 0.0, 0.0, 0.0)
+        return quat_to_matrix(qt)
+    angle = np.arccos(cos)                                          # (F,)
+    skew = 0.5 * (r - np.swapaxes(r, -1, -2))                       # sin(angle) K
+    k = skew / np.maximum(np.sin(angle), 1e-12)[..., None, None]    # the unit axis's cross matrix
+    k[angle < 1e-9] = 0.0
+    k2 = k @ k
+    t_angle = np.asarray(ts, float)[:, None] * angle[None]           # (T, F)
+    return _I3 + np.sin(t_angle)[..., None, None] * k[None] + (1.0 - np.cos(t_angle))[..., None, None] * k2[None]
 
 
 @dataclass
@@ -218,8 +229,8 @@ class RetargetPlan:
             shares = Wp[None] @ _rotation_powers(rel, (np.arange(n) + 1.0) / n)   # (n, F, 3, 3)
             chord = np.einsum("nfij,nj->fi", shares, offsets)
             want = V @ (self.S[c].T @ rest_chord)               # = V @ (the target's rest chord)
-            a = chord / np.linalg.norm(chord, axis=-1, keepdims=True)
-            b = want / np.linalg.norm(want, axis=-1, keepdims=True)
+            a = chord / np.sqrt((chord * chord).sum(-1, keepdims=True))
+            b = want / np.sqrt((want * want).sum(-1, keepdims=True))
             C = swing_batch(a, b)
             for s_slot, s in zip(slots, shares):
                 W[:, s_slot] = C @ s

@@ -80,6 +80,13 @@ def test_every_preset_armature_bakes_onto_its_chords(blender, processed, rig, po
     track = obj.animation_data.nla_tracks[-1]
     assert track.name == "Mocap: demo" and track.strips[0].action == action
     assert obj.animation_data.action is None
+    # Root motion on the rig's topmost bone (the hips, or the root bone they hang under), nowhere else.
+    from kinect_mocap.blender.bake import action_fcurves
+    moved = {fc.data_path.split('"')[1] for fc in action_fcurves(action) if fc.data_path.endswith(".location")}
+    top = obj.data.bones[rt.bone_map.bones["PELVIS"]]
+    while top.parent is not None:
+        top = top.parent
+    assert moved == {top.name}
 
 
 def test_rigify_def_bones_follow_the_fk_controls(blender, processed):

@@ -110,6 +110,8 @@ class Retargeter:
         """The whole take for this armature (``bake.bake_motion`` reads it like a solve.Motion)."""
         moved = self.plan.solve_motion(motion)
         keep = list(self.plan.driven)
+        if self.plan.root not in keep:
+            keep.insert(0, self.plan.root)  # the root bone carries the travel (its rotation stays at rest)
         return _BakeMotion(tuple(self.skeleton.names[b] for b in keep), moved.local_quats[:, keep],
                            moved.root_location, moved.root_bone, moved.scale)
 

@@ -178,8 +178,13 @@ class RetargetPlan:
             parent_slot = driven_ancestor(seg[0])
             self.multi.append((c, [slot[b] for b in seg], parent_slot, offsets, self.S[c] @ offsets.sum(0)))
 
-        root_name = mapped["PELVIS"]
-        self.root = ix[root_name]
+        # Root motion goes onto the hips, or onto the rig's root bone when the hips hang under one
+        # (UE's root, Rigify's root, CC's BoneRoot): the same motion, since nothing above the hips
+        # rotates, and where game engines and BVH (which moves only its root) look for it.
+        hips = ix[mapped["PELVIS"]]
+        above = sk.ancestors(hips)
+        self.root = above[-1] if above else hips
+        root_name = sk.names[self.root]
         self.root_name = root_name
         legs = [(mapped.get(f"{s}_HIP"), mapped.get(f"{s}_KNEE"), mapped.get(f"{s}_FOOT")) for s in ("LEFT", "RIGHT")]
         cap_legs, tgt_legs = [], []

@@ -106,6 +106,7 @@ class CaptureSession:
         self.user = None if s.user_id < 0 else s.user_id
         self.applier = None
         self.target_rest = None
+        self.retargeter = None   # set when the panel's Armature is the user's own rig
         self.frames = 0
         self.poses_applied = 0
         self._last_preview = 0.0
@@ -174,7 +175,7 @@ class CaptureSession:
             s.status = "Capturing: Esc or Stop to end"
         if pose is not None:
             quats, root = pose.local_quats, pose.root_location
-            if getattr(self, "retargeter", None) is not None:
+            if self.retargeter is not None:
                 try:
                     self.retargeter.apply(quats, root)
                 except ReferenceError:

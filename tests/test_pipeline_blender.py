@@ -350,7 +350,10 @@ def test_capture_session_streams_records_and_poses(blender, truth_and_noisy, tmp
         for name in ("LEFT_SHOULDER", "RIGHT_KNEE"):
             got = np.array(character.pose.bones[name].matrix)[:3, 1]
             want = np.array(arm.pose.bones[name].matrix)[:3, 1]   # the same last frame, fitted armature
-            assert np.allclose(got, want, atol=1e-3), name
+            # At speed 0 each run skips a different part of the backlog (only the newest frames are
+            # filtered and shown), so the live filter's history differs a little; an un-retargeted
+            # A-pose arm would be off by ~0.6.
+            assert np.allclose(got, want, atol=1e-2), name
     finally:
         kinect_mocap.unregister()
 

@@ -12,9 +12,15 @@ import bpy
 import numpy as np
 
 from ..core import pipeline
+from . import session_panel, session_users
 
 TIMER_INTERVAL_S = 1.0 / 60.0   # poll faster than the sensor's 30 Hz so the preview never lags a frame
 PREVIEW_INTERVAL_S = 0.2        # background images are refreshed at 5 Hz: uploading 640x480 is not free
+PUBLISH_HZ = 4.0                # panel figures (and so panel redraws) at most this often
+LOST_HANDOVER_S = 1.0           # an automatically followed user gone this long hands over to the next
+
+# Another calibration may report what it waits for: a callable() -> str | None, shown in the panel.
+CALIBRATION_STATUS_HOOK = None
 
 _running: dict = {"session": None}
 
@@ -36,7 +42,7 @@ def record_path(settings) -> Path:
     return path
 
 
-def user_arrays(frame, user_id):
+def user_arrays(frame, user_id):  # kept for callers outside the session
     """(time_s, positions_mm (15, 3), confidence (15,), user id, floor) of one tracked user in a
     streamed ``take.SkeletonFrame``, or None when that user is not tracked in it.
 
@@ -72,122 +78,235 @@ def start_helper(settings):
     return helper
 
 
-class _OneFrame:
-    """A one-frame motion for ``pipeline.retarget_motion`` on the live path."""
-
-    def __init__(self, local_quats, root_location):
-        self.local_quats = local_quats
-        self.root_location = root_location
-
-
 class CaptureSession:
-    """One capture: a StreamClient recording to a take, a LivePipeline, and the armature it poses."""
+    """One capture: a StreamClient recording to a take (on its own thread), one ``UserDriver`` per
+    performer driven, and the session's figures (``stats``).
 
-    def __init__(self, context, client=None):
+    ``step()`` is one UI tick and stays short whatever the stream's rate: it drains the frames that
+    arrived, feeds each performer's newest frames that fit the budget, applies only the newest pose,
+    and publishes the panel's figures at most ``PUBLISH_HZ`` times a second (each write to a scene
+    property redraws the window, so the figures live here and the scene gets them throttled).
+    """
+
+    def __init__(self, context, client=None, redraw=None):
         from ..capture.client import StreamClient
+        from ..capture.session import SessionStats
         s = context.scene.kinect_mocap
         self.scene = context.scene
         self.record = record_path(s)
-        self.live = pipeline.LivePipeline(filter_name=s.live_filter, limits=s.use_limits, mirrored=s.mirrored)
+        self.mode = session_panel.mode_of(context.scene)
+        # Checked now, so a bad setting is refused before anything connects.
+        self._make_live = lambda mirrored=s.mirrored: pipeline.LivePipeline(
+            filter_name=s.live_filter, limits=s.use_limits, mirrored=mirrored)
+        self._idle_live = self._make_live()
+        self.stats = SessionStats()
+        self.stats.take_path = str(self.record)
+        self.stats.calibration_hook = CALIBRATION_STATUS_HOOK
         self.helper = None
         if client is None and s.source == 'HELPER':
             # The sensor is driven by the native helper in its own process: a driver crash or hang
             # ends that process, never Blender.
             self.helper = start_helper(s)
             try:
-                client = self.helper.connect(recorder=self.record)
+                client = self.helper.connect(recorder=self.record, on_frame=self.stats.on_frame)
             except Exception:
                 self.helper.stop()
                 raise
             host, port = self.helper.host, self.helper.port
         else:
             host, port = s.host, s.port
-        self.client = client or StreamClient(host, port, recorder=self.record)
-        self.user = None if s.user_id < 0 else s.user_id
-        self.applier = None
-        self.target_rest = None
+        self.client = client or StreamClient(host, port, recorder=self.record, on_frame=self.stats.on_frame)
+        self.chosen_user = None if s.user_id < 0 else s.user_id
+        self.user = self.chosen_user
+        self.drivers: dict = {}
         self.frames = 0
-        self.poses_applied = 0
+        self.publishes = 0
+        self.tick_seconds: list[float] = []
+        self._redraw = redraw or _tag_panel_redraw
+        self._last_publish = -1e9
         self._last_preview = 0.0
+        self._last_image = None
+        self._absent_since: dict = {}
+        self._status = f"Connecting to {host}:{port}"
         s.frames_received = 0
-        s.status = f"Connecting to {host}:{port}"
+        s.status = self._status
 
     @property
     def settings(self):
         return self.scene.kinect_mocap
 
-    def step(self, context) -> bool:
-        """Drain the stream, pose the armature with the newest frame. False once the stream stopped."""
-        from ..capture import client as client_module
-        from . import viewer
-        from .apply import PoseApplier
-        from .armature import build_armature, is_capture_armature
-        s = self.settings
-        # The state is read before draining: a stream that had ended has delivered all its frames.
-        state = self.client.state
+    # -- compatibility with the one-performer session ---------------------------------------------
+    @property
+    def followed(self):
+        return self.drivers.get(self.user) if self.user is not None else None
+
+    @property
+    def live(self):
+        d = self.followed or next(iter(self.drivers.values()), None)
+        return d.live if d is not None else self._idle_live
+
+    @property
+    def poses_applied(self) -> int:
+        return sum(d.poses_applied for d in self.drivers.values())
+
+    @property
+    def target_rest(self):
+        d = self.followed
+        return d.target_rest if d is not None else None
+
+    # -- who is driven ----------------------------------------------------------------------------
+    def _tracked_in(self, frame):
+        return [u.user_id for u in frame.users if u.tracked]
+
+    def _choose_users(self, batch) -> None:
+        """Follow one: the chosen id, else the first tracked, kept while present (others entering
+        change nothing); an automatically followed user gone for a second hands over to the next.
+        One each: every tracked user gets a driver as they appear."""
+        if not batch:
+            return
+        newest = batch[-1]
+        present = {u.user_id for u in newest.users}
+        now = time.monotonic()
+        if self.mode == 'EACH':
+            for f in batch:
+                for uid in self._tracked_in(f):
+                    if uid not in self.drivers:
+                        self._add_driver(uid)
+            return
+        if self.user is not None and self.chosen_user is None:
+            if self.user in present:
+                self._absent_since.pop(self.user, None)
+            elif now - self._absent_since.setdefault(self.user, now) > LOST_HANDOVER_S:
+                self.drivers.pop(self.user, None)
+                self.user = None
+        if self.user is None:
+            for f in batch:
+                tracked = self._tracked_in(f)
+                if tracked:
+                    self.user = min(tracked)
+                    break
+        if self.user is not None and self.user not in self.drivers:
+            if any(self.user in self._tracked_in(f) for f in batch):
+                self._add_driver(self.user)
+
+    def _add_driver(self, uid):
         header = self.client.header
-        if header is not None and header.mirrored and not self.live.calibrated:
-            self.live.mirrored = True
-        # Every frame goes through the filter (its state must see them all); only the last is shown.
-        batch = self.client.drain()
-        pose = None
-        for frame in batch:
-            arrays = user_arrays(frame, self.user)
-            if arrays is None:
-                continue
-            t, positions, confidence, user, floor = arrays
-            self.user = user
-            if not self.live.calibrated and floor[0] is not None:
-                self.live.set_floor(floor[0], floor[1])
-            pose = self.live.push(t, positions, confidence) or pose
-        self.frames += len(batch)
-        s.frames_received = self.frames
-        stopped = state in (client_module.ERROR, client_module.DISCONNECTED, client_module.ENDED,
-                            client_module.CLOSED)
-        if not self.live.calibrated:
-            if self.frames:
-                s.status = f"Calibrating: {int(100 * self.live.calibration_progress)}% (stand still, facing the camera)"
-            if stopped:
-                s.status = self.client.message
-            return not stopped
-        if self.applier is None:
+        mirrored = self.settings.mirrored or bool(header is not None and header.mirrored)
+        live = self._idle_live if not self.drivers and self._idle_live.mirrored == mirrored else self._make_live(mirrored)
+        if live is self._idle_live:
+            self._idle_live = self._make_live()
+        self.drivers[uid] = session_users.UserDriver(uid, live)
+        session_panel.user_slot(self.scene, uid)
+
+    def _attach_armature(self, driver) -> None:
+        """The performer is calibrated: their capture armature (built now, fitted to them, unless the
+        panel names one to drive), and their character's driver when one is set."""
+        from .apply import PoseApplier
+        from .armature import build_armature, is_capture_armature, rest_pose
+        s = self.settings
+        slot = session_panel.user_slot(self.scene, driver.user_id)
+        arm = None
+        driver.target_rest = None
+        if self.mode == 'FOLLOW':
             try:
                 arm = s.armature if is_capture_armature(s.armature) else None
             except ReferenceError:
                 arm = None
-            self.target_rest = None
             if arm is None:
-                arm = build_armature(self.live.fit, name="KinectMocap")
+                arm = build_armature(driver.live.fit, name="KinectMocap")
                 s.armature = arm
             else:
                 # Not fitted to this performer: retarget every frame onto the armature's own rest pose.
-                from .armature import rest_pose
-                self.target_rest = rest_pose(arm)
-            self.applier = PoseApplier(arm)
-            s.status = "Capturing: Esc or Stop to end"
-        if pose is not None:
-            quats, root = pose.local_quats, pose.root_location
-            if self.target_rest is not None:
-                one = _OneFrame(quats[None], root[None])
-                moved = pipeline.retarget_motion(self.live.fit, one, *self.target_rest)
-                quats, root = moved.local_quats[0], moved.root_location[0]
+                driver.target_rest = rest_pose(arm)
+        else:
             try:
-                self.applier.apply(quats, root)
+                arm = slot.armature if is_capture_armature(slot.armature) else None
             except ReferenceError:
-                # The armature was deleted or undone away mid-capture: rebuild on the next tick.
-                self.applier = None
-                return not stopped
-            self.poses_applied += 1
-            viewer.set_measured_joints(pose.positions_m, pose.valid)
+                arm = None
+            if arm is None:
+                arm = build_armature(driver.live.fit, name=f"KinectMocap.User{driver.user_id}")
+            else:
+                driver.target_rest = rest_pose(arm)
+        slot.armature = arm
+        driver.armature = arm
+        driver.applier = PoseApplier(arm)
+        driver.target = slot.target
+        driver.target_driver = None
+        if slot.target is not None and slot.target != arm:
+            driver.target_driver = session_users.make_target_driver(driver.live.fit, arm, slot.target)
+
+    # -- the tick ---------------------------------------------------------------------------------
+    def step(self, context) -> bool:
+        """One UI tick. False once the stream stopped and every frame it delivered was handled."""
+        t0 = time.perf_counter()
+        try:
+            return self._step(context)
+        finally:
+            self.tick_seconds.append(time.perf_counter() - t0)
+
+    def _step(self, context) -> bool:
+        from ..capture import client as client_module
+        from . import viewer
+        s = self.settings
+        # The state is read before draining: a stream that had ended has delivered all its frames.
+        state = self.client.state
+        batch = self.client.drain()
+        self.frames = self.client.frames_received
+        self._choose_users(batch)
+        stopped = state in (client_module.ERROR, client_module.DISCONNECTED, client_module.ENDED,
+                            client_module.CLOSED)
+        shown = None
+        for uid, driver in list(self.drivers.items()):
+            pose = driver.feed(batch)
+            self.stats.set_calibration(uid, driver.waiting_for())
+            if not driver.calibrated:
+                continue
+            if driver.applier is None:
+                self._attach_armature(driver)
+                if pose is None and driver.last_pose is not None:
+                    pose = driver.last_pose
+            if pose is not None and driver.apply(pose):
+                self.stats.on_applied(driver.last_timestamp_us)
+                if shown is None or uid == self.user:
+                    shown = pose
+        if shown is not None:
+            viewer.set_measured_joints(shown.positions_m, shown.valid)
         now = time.monotonic()
         if s.background != 'NONE' and now - self._last_preview > PREVIEW_INTERVAL_S:
-            self._last_preview = now
             image = self.client.latest_image('depth' if s.background == 'DEPTH' else 'color')
-            if image is not None:
+            if image is not None and image is not self._last_image:
+                self._last_preview, self._last_image = now, image
                 viewer.set_preview(context, s.background, image.pixels)
-        if stopped:
-            s.status = self._stream_message()
-        return not stopped
+        pending = any(d.calibrating for d in self.drivers.values())
+        done = stopped and not pending
+        if done:
+            self.stats.state = state
+            self._status = self._stream_message()
+        elif not any(d.calibrated for d in self.drivers.values()):
+            if self.drivers:
+                self._status = "Calibrating: stand still, facing the camera"
+            elif self.frames:
+                self._status = "Waiting for a tracked user"
+        else:
+            self._status = "Capturing: Esc or Stop to end"
+        self.stats.state = state
+        self.publish(force=done)
+        return not done
+
+    def publish(self, force: bool = False) -> bool:
+        """Hand the figures to the scene and the panel, at most PUBLISH_HZ times a second."""
+        now = time.monotonic()
+        if not force and now - self._last_publish < 1.0 / PUBLISH_HZ:
+            return False
+        self._last_publish = now
+        s = self.settings
+        if s.frames_received != self.frames:
+            s.frames_received = self.frames
+        if s.status != self._status:
+            s.status = self._status
+        self.publishes += 1
+        self._redraw()
+        return True
 
     def _stream_message(self) -> str:
         """The client's word, plus the helper's reason when the helper is what ended the stream."""
@@ -201,14 +320,21 @@ class CaptureSession:
         s = self.settings
         message = self._stream_message()
         self.client.close()
+        for d in self.drivers.values():
+            d.wait()
         if self.helper is not None:
             self.helper.stop()
         s.is_capturing = False
+        self.frames = self.client.frames_received
+        s.frames_received = self.frames
         if self.record.exists() and self.record.stat().st_size > 0:
             s.take_path = str(self.record)
-            s.status = f"Recorded {self.frames} frames to {self.record.name}: Bake to Action next"
+            recorded = self.client.frames_recorded
+            s.status = f"Recorded {recorded} frames to {self.record.name}: Bake to Action next"
         else:
             s.status = f"Nothing recorded ({message})"
+        session_panel.refresh_takes(self.scene, self.record.parent)
+        self._redraw()
         return s.status
 
 
@@ -258,6 +384,17 @@ class KINECT_MOCAP_OT_capture(bpy.types.Operator):
         status = session.stop()
         self.report({'ERROR'} if error else {'INFO'}, status)
         return {'FINISHED'}
+
+
+def _tag_panel_redraw() -> None:
+    """Redraw the sidebars of the 3D viewports (where the panel is), nothing else."""
+    wm = bpy.context.window_manager
+    for window in (wm.windows if wm else ()):
+        for area in window.screen.areas:
+            if area.type == 'VIEW_3D':
+                for region in area.regions:
+                    if region.type == 'UI':
+                        region.tag_redraw()
 
 
 class KINECT_MOCAP_OT_stop(bpy.types.Operator):

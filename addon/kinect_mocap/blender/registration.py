@@ -7,7 +7,7 @@ import sys
 
 import bpy
 
-from . import ops_bake, ops_capture, panel, props, viewer
+from . import ops_bake, ops_capture, panel, props, session_panel, viewer
 
 _registered: list = []
 
@@ -26,6 +26,7 @@ def _rigging_module():
 
 def classes() -> list:
     found = list(props.CLASSES) + list(ops_bake.CLASSES) + list(ops_capture.CLASSES) + list(panel.CLASSES)
+    found += list(session_panel.CLASSES)
     rig = _rigging_module()
     if rig is not None:
         found += list(getattr(rig, "CLASSES", ()))
@@ -45,11 +46,13 @@ def register() -> None:
         bpy.utils.register_class(cls)
         _registered.append(cls)
     props.register_properties()
+    session_panel.register_properties()
     viewer.register()
 
 
 def unregister() -> None:
     viewer.unregister()
+    session_panel.unregister_properties()
     props.unregister_properties()
     for cls in reversed(_registered):
         bpy.utils.unregister_class(cls)

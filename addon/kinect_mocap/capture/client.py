@@ -36,10 +36,13 @@ class StreamClient:
     ``recorder`` is a ``TakeWriter`` (the caller owns it and closes it) or a path: a new take is
     created there when the stream's header arrives and closed when the stream stops (an existing
     file is refused at once, before connecting). ``record_images`` also stores image records.
+    ``on_frame(frame, arrival, recorded)`` is called on the reader thread for every frame, after it
+    was recorded (``arrival``: ``time.monotonic()`` when its bytes arrived): a session's counts and
+    rates then cover every frame however slowly the UI drains. It must be quick and never raise.
     """
 
     def __init__(self, host: str, port: int, buffer_frames: int = 256, recorder=None, *,
-                 record_images: bool = False, connect_timeout: float = 5.0):
+                 record_images: bool = False, connect_timeout: float = 5.0, on_frame=None):
         if buffer_frames < 1:
             raise ValueError(f"buffer_frames must be >= 1, got {buffer_frames}")
         self.host, self.port = host, int(port)
@@ -47,6 +50,7 @@ class StreamClient:
         self.buffer_frames = int(buffer_frames)
         self.connect_timeout = float(connect_timeout)
         self.record_images = record_images
+        self.on_frame = on_frame
         self._own_recorder_path: Path | None = None
         self._recorder: TakeWriter | None = None
         if isinstance(recorder, TakeWriter):
@@ -71,6 +75,7 @@ class StreamClient:
         self._images: dict[str, ImageRecord] = {}
         self._stop = threading.Event()
         self._sock: socket.socket | None = None
+        self._arrival = time.monotonic()
         self._thread = threading.Thread(target=self._run, name=f"stream-client:{host}:{port}", daemon=True)
         self._thread.start()
 
@@ -193,6 +198,7 @@ class StreamClient:
             if not data:
                 return self._end_of_data(decoder)
             self.bytes_received += len(data)
+            self._arrival = time.monotonic()
             try:
                 records = decoder.feed(data)
             except TakeFormatError as exc:
@@ -242,23 +248,26 @@ class StreamClient:
             return DISCONNECTED, "server closed the connection before sending a stream header"
         return DISCONNECTED, f"server closed the connection after {n} frames (no end-of-stream record)"
 
-    def _record(self, rec) -> None:
+    def _record(self, rec) -> bool:
+        """Append ``rec`` to the take; True if a frame was recorded."""
         if self.recorder_error is not None:
-            return
+            return False
         try:
             if self._recorder is None and self._own_recorder_path is not None and self.header is not None:
                 h = self.header
                 self._recorder = TakeWriter(self._own_recorder_path, replace(
                     h, extra=dict(h.extra, recorded_from=self.name)))
             if self._recorder is None:
-                return
+                return False
             if isinstance(rec, SkeletonFrame):
                 self._recorder.append(rec)
                 self.frames_recorded += 1
+                return True
             elif isinstance(rec, ImageRecord) and self.record_images:
                 self._recorder.append_image(rec.kind, rec.width, rec.height, rec.timestamp_us, rec.pixels)
         except (OSError, ValueError) as exc:
             self.recorder_error = str(exc)
+        return False
 
     def _deliver(self, records) -> None:
         for rec in records:
@@ -268,7 +277,12 @@ class StreamClient:
                 with self._arrived:
                     self._message = f"streaming from {self.host}:{self.port} ({rec.source or 'unnamed source'})"
             elif isinstance(rec, SkeletonFrame):
-                self._record(rec)   # first: the recording never depends on the UI keeping up
+                recorded = self._record(rec)   # first: the recording never depends on the UI keeping up
+                if self.on_frame is not None:
+                    try:
+                        self.on_frame(rec, self._arrival, recorded)
+                    except Exception:   # a status figure must never stop the recording
+                        self.on_frame = None
                 with self._arrived:
                     if len(self._frames) >= self.buffer_frames:
                         self._frames.popleft()

@@ -17,7 +17,7 @@ from . import session_panel, session_users
 TIMER_INTERVAL_S = 1.0 / 60.0   # poll faster than the sensor's 30 Hz so the preview never lags a frame
 PREVIEW_INTERVAL_S = 0.2        # background images are refreshed at 5 Hz: uploading 640x480 is not free
 PUBLISH_HZ = 4.0                # panel figures (and so panel redraws) at most this often
-LOST_HANDOVER_S = 1.0           # an automatically followed user gone this long hands over to the next
+LOST_HANDOVER_S = 1.0           # an automatically followed user gone this long (stream time) hands over
 
 # Another calibration may report what it waits for: a callable() -> str | None, shown in the panel.
 CALIBRATION_STATUS_HOOK = None
@@ -121,7 +121,9 @@ class CaptureSession:
         self.drivers: dict = {}
         self.frames = 0
         self.publishes = 0
-        self.tick_seconds: list[float] = []
+        self.tick_seconds: list[float] = []       # wall clock of each step()
+        self.tick_cpu_seconds: list[float] = []   # this thread's CPU time of each step(): no other process in it
+        self.armature_ticks: list[int] = []       # the ticks that built a capture armature
         self._redraw = redraw or _tag_panel_redraw
         self._last_publish = -1e9
         self._last_preview = 0.0
@@ -166,7 +168,7 @@ class CaptureSession:
             return
         newest = batch[-1]
         present = {u.user_id for u in newest.users}
-        now = time.monotonic()
+        now = newest.timestamp_us * 1e-6   # stream time: the handover does not depend on the UI's pace
         if self.mode == 'EACH':
             for f in batch:
                 for uid in self._tracked_in(f):
@@ -238,11 +240,12 @@ class CaptureSession:
     # -- the tick ---------------------------------------------------------------------------------
     def step(self, context) -> bool:
         """One UI tick. False once the stream stopped and every frame it delivered was handled."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         try:
             return self._step(context)
         finally:
             self.tick_seconds.append(time.perf_counter() - t0)
+            self.tick_cpu_seconds.append(time.thread_time() - c0)
 
     def _step(self, context) -> bool:
         from ..capture import client as client_module
@@ -262,9 +265,13 @@ class CaptureSession:
             if not driver.calibrated:
                 continue
             if driver.applier is None:
+                # Building an armature needs Blender's edit mode (~10-20 ms, once per performer):
+                # that tick does nothing else, the pose follows on the next.
                 self._attach_armature(driver)
-                if pose is None and driver.last_pose is not None:
-                    pose = driver.last_pose
+                self.armature_ticks.append(len(self.tick_seconds))
+                return True
+            if pose is None and driver.poses_applied == 0:
+                pose = driver.last_pose
             if pose is not None and driver.apply(pose):
                 self.stats.on_applied(driver.last_timestamp_us)
                 if shown is None or uid == self.user:

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..core import pipeline
 
-SOLVE_BUDGET_S = 0.006   # a tick's share for filtering and solving; the rest is posing and drawing
+SOLVE_BUDGET_S = 0.003   # a tick's share for filtering and solving; the rest is posing and drawing
 
 
 class _OneFrame:
@@ -110,11 +110,9 @@ class UserDriver:
 
     def feed(self, frames) -> "pipeline.LivePose | None":
         """Push this user's frames; the newest pose when one was solved this tick, else None."""
-        mine = []
-        for f in frames:
-            arrays = frame_user(f, self.user_id)
-            if arrays is not None:
-                mine.append((f.timestamp_us, arrays))
+        uid = self.user_id
+        # Frames only: their arrays are converted when pushed (a backlog's are mostly skipped).
+        mine = [f for f in frames if any(u.user_id == uid and u.tracked for u in f.users)]
         self.frames_seen += len(mine)
         if self._job is not None:
             self._pending.extend(mine)
@@ -136,20 +134,22 @@ class UserDriver:
         # the budget: they are all recorded already, and only the newest pose is shown.
         k = max(1, int(SOLVE_BUDGET_S / max(self._cost_s, 1e-4)))
         pose = None
-        for ts, (t, p, c, _floor) in mine[-k:]:
+        for f in mine[-k:]:
             t0 = time.perf_counter()
+            t, p, c, _floor = frame_user(f, uid)
             pose = self.live.push(t, p, c) or pose
             self._cost_s = 0.8 * self._cost_s + 0.2 * (time.perf_counter() - t0)
-            self.last_timestamp_us = ts
+            self.last_timestamp_us = f.timestamp_us
         self.last_pose = pose
         return pose
 
     def _start_calibration(self, items) -> None:
         def run():
             try:
-                for _ts, (t, p, c, floor) in items:
+                for f in items:
                     if self.live.calibrated:
                         break
+                    t, p, c, floor = frame_user(f, self.user_id)
                     if floor[0] is not None:
                         self.live.set_floor(floor[0], floor[1])
                     self.live.push(t, p, c)

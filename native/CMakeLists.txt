@@ -30,6 +30,7 @@ add_executable(kinect-mocap-helper
   src/nite_loader.cpp
   src/nite_frame.cpp
   src/preview.cpp
+  src/raw_recorder.cpp
   src/stream_server.cpp)
 target_include_directories(kinect-mocap-helper PRIVATE include src)
 target_compile_options(kinect-mocap-helper PRIVATE ${KM_WARNINGS})

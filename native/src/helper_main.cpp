@@ -31,6 +31,7 @@
 #include "openni_source.h"
 #include "options.h"
 #include "preview.h"
+#include "raw_recorder.h"
 #include "stream_server.h"
 
 namespace km = kinect_mocap;
@@ -325,6 +326,11 @@ int main(int argc, char** argv) {
         return km::kExitOk;
     }
     if (opt.list_devices) return list_devices();
+    if (!opt.record_oni.empty() && access(opt.record_oni.c_str(), F_OK) == 0) {
+        std::fprintf(stderr, "kinect-mocap-helper: error: --record-oni %s: already exists (a recording is never "
+                             "overwritten)\n", opt.record_oni.c_str());
+        return km::kExitUsage;
+    }
 
     struct sigaction sa{};
     sa.sa_handler = on_signal;
@@ -430,7 +436,27 @@ int main(int argc, char** argv) {
                             ",\"preview_width\":" + std::to_string(opt.preview_width) + "}";
         st.send(proto::encode_header(src.source_name(), src.mirrored(), mode.fps > 0 ? mode.fps : 30.0, utc_now(),
                                      extra));
-        end = nite.library ? run_tracking(src, nite, tracker, st) : run_preview_only(src, st);
+        km::RawRecorder raw;
+        if (!opt.record_oni.empty()) {
+            std::string raw_error;
+            bool started;
+            {
+                DriverCall in_driver;
+                started = raw.start(src, opt.record_oni, raw_error);
+            }
+            if (!started) {
+                end = {km::kExitRuntime, raw_error, true};
+            } else {
+                say("recording the raw %s to %s", raw.streams() > 1 ? "depth and colour" : "depth", raw.path());
+            }
+        }
+        if (opt.record_oni.empty() || raw.active())
+            end = nite.library ? run_tracking(src, nite, tracker, st) : run_preview_only(src, st);
+        if (raw.active()) {
+            DriverCall in_driver;   // the watchdog ends a recorder that hangs while closing its file
+            raw.stop();
+            say("raw recording written: %s", opt.record_oni);
+        }
         if (end.send_end) st.send(proto::encode_end(st.skeleton_frames.load()));
         server.close_client();
         if (end.code == km::kExitOk)

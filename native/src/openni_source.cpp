@@ -171,19 +171,22 @@ void OpenNISource::apply_mirror(OniStreamHandle s, const std::string& mirror, co
 }
 
 bool OpenNISource::start_depth(std::string& error) {
+    if (depth_started_) return true;   // --record-oni starts it first
     if (oniStreamStart(depth_) != ONI_STATUS_OK) {
         error = "cannot start the depth stream of " + uri_ + extended_error();
         return false;
     }
+    depth_started_ = true;
     return true;
 }
 
 bool OpenNISource::start_color(std::string& error) {
-    if (color_ == nullptr) return true;
+    if (color_ == nullptr || color_started_) return true;
     if (oniStreamStart(color_) != ONI_STATUS_OK) {
         error = "cannot start the colour stream of " + uri_ + extended_error();
         return false;
     }
+    color_started_ = true;
     return true;
 }
 

@@ -54,6 +54,7 @@ private:
     OniStreamHandle color_ = nullptr;
     OniCallbackHandle callbacks_ = nullptr;
     bool is_file_ = false;
+    bool depth_started_ = false, color_started_ = false;
     std::string source_name_;
     std::string uri_;
     OniVideoMode depth_mode_{};

@@ -10,6 +10,7 @@ const char* usage_text() {
     return "usage: kinect-mocap-helper (--device URI | --oni PATH) --port N [--nite PATH_TO_libNiTE2.so]\n"
            "         [--host 127.0.0.1] [--preview-every K] [--preview-width W] [--mirror on|off]\n"
            "         [--max-frames N] [--smoothing F] [--stall-timeout S] [--speed S] [--parent-pid PID]\n"
+           "         [--record-oni PATH]\n"
            "       kinect-mocap-helper --list-devices\n"
            "\n"
            "Streams NiTE2 skeletons (15 joints per user, floor plane) and downsampled depth/colour previews\n"
@@ -28,6 +29,8 @@ const char* usage_text() {
            "  --stall-timeout S  exit (code 8) when the driver or NiTE2 blocks for S seconds (default 10)\n"
            "  --speed S          --oni only: 0 (default) as fast as the client reads, S > 0 paced at S times\n"
            "                     the recorded rate; every frame is delivered either way\n"
+           "  --record-oni PATH  --device only: also write the raw depth (and colour) to the new .oni PATH\n"
+           "                     with OpenNI2's recorder (lossless); it plays back with --oni\n"
            "  --parent-pid PID   stop cleanly when process PID exits (the launcher died: never hold the sensor)\n"
            "Exit codes: 0 clean end, 2 usage, 3 no device, 4 NiTE2 not found, 5 NiTE2 wrong ABI,\n"
            "            6 bad .oni, 7 port in use, 8 runtime failure.\n";
@@ -130,6 +133,12 @@ bool parse_options(int argc, char** argv, Options& opt, std::string& error, bool
                 return false;
             }
             opt.parent_pid = static_cast<int>(n);
+        } else if (a == "--record-oni") {
+            opt.record_oni = v;
+            if (opt.record_oni.empty()) {
+                error = "--record-oni: expected a file path";
+                return false;
+            }
         } else if (a == "--speed") {
             if (!to_double(v, 0.0, 100.0, d)) {
                 error = std::string("--speed: expected a number 0..100, got '") + v + "'";
@@ -148,6 +157,10 @@ bool parse_options(int argc, char** argv, Options& opt, std::string& error, bool
     }
     if (opt.speed > 0 && opt.oni_path.empty()) {
         error = "--speed applies to --oni recordings only";
+        return false;
+    }
+    if (!opt.record_oni.empty() && opt.device_uri.empty()) {
+        error = "--record-oni applies to --device sources only (a recording is already one)";
         return false;
     }
     if (opt.port < 0) {

@@ -20,6 +20,7 @@ struct Options {
     double stall_seconds = 10.0;
     double speed = 0.0;       // --oni only: 0 as fast as the client reads, S > 0 paced at S x recorded time
     int parent_pid = 0;       // stop cleanly when this process is gone (the launcher died)
+    std::string record_oni;   // --record-oni PATH: live devices, raw depth (+colour) to this new .oni
     bool list_devices = false;
 };
 

@@ -88,9 +88,11 @@ def helper_command(helper: Path, *, device: str | None = None, oni: str | os.Pat
                    preview_every: int | None = None, preview_width: int | None = None, mirror: bool | None = None,
                    max_frames: int | None = None, smoothing: float | None = None,
                    stall_timeout: float | None = None, speed: float | None = None,
-                   parent_pid: int | None = None) -> list[str]:
+                   parent_pid: int | None = None, record_oni: str | os.PathLike | None = None) -> list[str]:
     """The argv that runs ``helper`` with these settings (exactly one of ``device`` / ``oni``).
-    ``parent_pid``: the helper stops when that process is gone (``HelperProcess`` passes its own)."""
+    ``parent_pid``: the helper stops when that process is gone (``HelperProcess`` passes its own).
+    ``record_oni``: device sources only, the raw depth (and colour) also go to that new .oni file
+    through OpenNI2's recorder."""
     if (device is None) == (oni is None):
         raise ValueError("give exactly one of device= (an OpenNI2 URI or 'any') or oni= (a recording path)")
     cmd = [str(helper)]
@@ -105,6 +107,10 @@ def helper_command(helper: Path, *, device: str | None = None, oni: str | os.Pat
             cmd += [flag, str(value)]
     if mirror is not None:
         cmd += ["--mirror", "on" if mirror else "off"]
+    if record_oni is not None:
+        if device is None:
+            raise ValueError("record_oni= needs a device source (a recording already is one)")
+        cmd += ["--record-oni", str(Path(record_oni).expanduser().resolve())]
     return cmd
 
 

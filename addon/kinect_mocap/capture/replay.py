@@ -63,6 +63,12 @@ class ReplayServer:
     def address(self) -> str:
         return f"{self.host}:{self.port}"
 
+    @property
+    def active_clients(self) -> int:
+        """Clients being served right now."""
+        with self._lock:
+            return len(self._clients)
+
     def _accept_loop(self) -> None:
         while not self._stop.is_set():
             try:

@@ -35,14 +35,17 @@ def test_a_live_device_is_recorded_raw_and_plays_back_through_the_helper(helper,
     assert 12 <= depth.frames <= 24 and color.frames >= 1
 
     # Played back, the raw depth is the Dummy driver's, pixel for pixel (every preview, at full rate).
-    back, code, err = run_to_end(helper, "--oni", raw, "--preview-every", 1)
+    previews_path = tmp_path / "previews.kmt"
+    back, code, err = run_to_end(helper, "--oni", raw, "--preview-every", 1, record=previews_path)
     assert code == 0, err
-    previews = [im for im in T.read_take_images(back) if im.kind == "depth"] if hasattr(T, "read_take_images") \
-        else None
-    assert previews is None   # (no such reader: the client's latest image is checked below)
-    latest = back.latest_image("depth")
-    assert latest is not None
-    np.testing.assert_array_equal(latest.pixels, expected_preview(dummy_depth(latest.timestamp_us // 33000), 160))
+    previews = [im for im in T.read_take(previews_path, load_images=True).images if im.kind == "depth"]
+    assert len(previews) == depth.frames
+    # The recorder counts time from its first frame: find each frame's Dummy frame id by content.
+    dummies = {k: expected_preview(dummy_depth(k), 160) for k in range(1, 120)}
+    ids = [next((k for k, want in dummies.items() if np.array_equal(im.pixels, want)), None) for im in previews]
+    assert None not in ids, ids
+    assert np.all(np.diff(ids) == 1), ids                      # consecutive: no frame lost or repeated
+    assert np.all(np.diff([im.timestamp_us for im in previews]) == 33000)
 
     # And tracked again (the test double here), one skeleton frame per recorded depth frame.
     tracked_path = tmp_path / "tracked_again.kmt"

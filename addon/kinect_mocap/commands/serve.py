@@ -72,6 +72,9 @@ def run(args) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        # A second Ctrl-C while the connections close must not turn a clean stop into a traceback.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         server.stop()
     print(f"kinect-mocap serve: {server.connections} clients, {server.frames_sent} frames sent", file=sys.stderr)
     return 0

@@ -87,3 +87,34 @@ def test_record_command_keeps_the_raw_oni_beside_the_take(helper, fake_nite, tmp
     frames = openni.oni_info(raw).stream("depth").frames
     assert f"  depth: DEPTH_1_MM 320x240 at 30 fps, {frames} frames" in lines
     assert any(line.startswith("  color: RGB888 320x240 at 30 fps, ") for line in lines)
+
+
+def test_the_capture_panel_keeps_the_raw_oni_beside_the_take(blender, helper, fake_nite, tmp_path, monkeypatch):
+    """The Session panel's 'Raw depth beside the take' with the Capture helper on a live device
+    (OpenNI2's Dummy; skeletons from the NiTE2 TEST DOUBLE): the take and TAKE.oni side by side."""
+    import time
+
+    import kinect_mocap
+    from kinect_mocap.blender.ops_capture import CaptureSession
+    monkeypatch.setenv("KINECT_MOCAP_HELPER", str(helper))
+    kinect_mocap.register()
+    try:
+        s = blender.context.scene.kinect_mocap
+        s.source, s.device, s.nite_path = 'HELPER', "Dummy", str(fake_nite)
+        s.record_dir = str(tmp_path / "takes")
+        blender.context.scene.kinect_mocap_session.record_raw = True
+        session = CaptureSession(blender.context)
+        deadline = time.monotonic() + 60
+        while session.client.frames_recorded < 20:
+            assert session.step(blender.context), session.client.message
+            assert time.monotonic() < deadline, "no frames from the Dummy device"
+            time.sleep(1 / 60)
+        session.stop()
+        raw = session.record.with_suffix(".oni")
+        assert session.helper.returncode == 0, session.helper.stderr_tail()
+        take = T.read_take(session.record)
+        assert take.complete and len(take.frames) >= 20
+        info = openni.oni_info(raw)
+        assert info.stream("depth").frames >= 15 and info.stream("color") is not None
+    finally:
+        kinect_mocap.unregister()

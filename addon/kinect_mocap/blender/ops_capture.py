@@ -65,15 +65,18 @@ def user_arrays(frame, user_id):  # kept for callers outside the session
         np.asarray(user.confidence, float), user.user_id, floor
 
 
-def start_helper(settings):
-    """Launch the native capture helper for the panel's device (or .oni) and NiTE2 path."""
+def start_helper(settings, record_oni=None):
+    """Launch the native capture helper for the panel's device (or .oni) and NiTE2 path;
+    ``record_oni``: a device's raw depth and colour also go to that .oni (OpenNI2's recorder)."""
     from ..capture.helper_process import HelperProcess
     device = settings.device.strip() or "any"
     source = {"oni": bpy.path.abspath(device)} if device.lower().endswith(".oni") else {"device": device}
     nite = bpy.path.abspath(settings.nite_path) if settings.nite_path else None
     if nite is not None and not Path(nite).is_file():
         raise ValueError(f"NiTE2 library not found: {nite} (set 'NiTE2 library' to your libNiTE2.so)")
-    helper = HelperProcess(nite=nite, port=0, mirror=settings.mirrored if 'device' in source else None, **source)
+    raw = {"record_oni": record_oni} if record_oni is not None and 'device' in source else {}
+    helper = HelperProcess(nite=nite, port=0, mirror=settings.mirrored if 'device' in source else None, **source,
+                           **raw)
     helper.start()
     return helper
 
@@ -106,7 +109,8 @@ class CaptureSession:
         if client is None and s.source == 'HELPER':
             # The sensor is driven by the native helper in its own process: a driver crash or hang
             # ends that process, never Blender.
-            self.helper = start_helper(s)
+            raw = self.record.with_suffix(".oni") if session_panel.record_raw(context.scene) else None
+            self.helper = start_helper(s, record_oni=raw)
             try:
                 client = self.helper.connect(recorder=self.record, on_frame=self.stats.on_frame)
             except Exception:

@@ -55,6 +55,9 @@ class KinectMocapSessionSettings(bpy.types.PropertyGroup):
                ('EACH', "One armature each", "A capture armature per performer, created as they appear; each "
                                              "drives its own character when one is set")),
         default='FOLLOW')
+    record_raw: BoolProperty(name="Raw depth beside the take", default=False,
+                             description="With a sensor (not an .oni), the capture helper also writes the raw depth "
+                                         "and colour to an .oni next to the take, to track it again later")
     users: CollectionProperty(type=KinectMocapUserSlot)
     users_index: IntProperty(default=0)
     takes: CollectionProperty(type=KinectMocapTakeItem)
@@ -68,6 +71,11 @@ def settings(scene):
 def mode_of(scene) -> str:
     ss = getattr(scene, "kinect_mocap_session", None)
     return ss.multi_user if ss is not None else 'FOLLOW'
+
+
+def record_raw(scene) -> bool:
+    ss = getattr(scene, "kinect_mocap_session", None)
+    return bool(ss is not None and ss.record_raw)
 
 
 def user_slot(scene, user_id: int):
@@ -144,6 +152,8 @@ class KINECT_MOCAP_PT_session(_Base, bpy.types.Panel):
         ss = settings(context.scene)
         layout = self.layout
         layout.prop(ss, "multi_user")
+        if context.scene.kinect_mocap.source == 'HELPER':
+            layout.prop(ss, "record_raw")
         session = ops_capture._running["session"]
         if session is not None:
             box = layout.box()

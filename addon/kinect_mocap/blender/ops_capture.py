@@ -6,6 +6,7 @@ The per-tick work lives in :class:`CaptureSession`, which needs no window or eve
 tested headless against a real replay server; the operator only schedules it on a timer.
 """
 import time
+from collections import deque
 from pathlib import Path
 
 import bpy
@@ -16,6 +17,7 @@ from . import session_panel, session_users
 
 TIMER_INTERVAL_S = 1.0 / 60.0   # poll faster than the sensor's 30 Hz so the preview never lags a frame
 PREVIEW_INTERVAL_S = 0.2        # background images are refreshed at 5 Hz: uploading 640x480 is not free
+TICKS_KEPT = 36_000              # ten minutes of tick timings at 60 Hz
 PUBLISH_HZ = 4.0                # panel figures (and so panel redraws) at most this often
 LOST_HANDOVER_S = 1.0           # an automatically followed user gone this long (stream time) hands over
 
@@ -125,9 +127,12 @@ class CaptureSession:
         self.drivers: dict = {}
         self.frames = 0
         self.publishes = 0
-        self.tick_seconds: list[float] = []       # wall clock of each step()
-        self.tick_cpu_seconds: list[float] = []   # this thread's CPU time of each step(): no other process in it
-        self.armature_ticks: list[int] = []       # the ticks that built a capture armature
+        # Each step()'s wall clock and this thread's CPU time (no other process in it), the last ten
+        # minutes of them; the indices of the ticks that built a capture armature.
+        self.tick_seconds: deque = deque(maxlen=TICKS_KEPT)
+        self.tick_cpu_seconds: deque = deque(maxlen=TICKS_KEPT)
+        self.ticks = 0
+        self.armature_ticks: list[int] = []
         self._redraw = redraw or _tag_panel_redraw
         self._last_publish = -1e9
         self._last_preview = 0.0
@@ -207,7 +212,6 @@ class CaptureSession:
     def _attach_armature(self, driver) -> None:
         """The performer is calibrated: their capture armature (built now, fitted to them, unless the
         panel names one to drive), and their character's driver when one is set."""
-        from .apply import PoseApplier
         from .armature import build_armature, is_capture_armature, rest_pose
         s = self.settings
         slot = session_panel.user_slot(self.scene, driver.user_id)
@@ -235,7 +239,7 @@ class CaptureSession:
                 driver.target_rest = rest_pose(arm)
         slot.armature = arm
         driver.armature = arm
-        driver.applier = PoseApplier(arm)
+        driver.applier = session_users.live_applier(arm)
         driver.target = slot.target
         driver.target_driver = None
         if slot.target is not None and slot.target != arm:
@@ -250,6 +254,7 @@ class CaptureSession:
         finally:
             self.tick_seconds.append(time.perf_counter() - t0)
             self.tick_cpu_seconds.append(time.thread_time() - c0)
+            self.ticks += 1
 
     def _step(self, context) -> bool:
         from ..capture import client as client_module
@@ -272,7 +277,7 @@ class CaptureSession:
                 # Building an armature needs Blender's edit mode (~10-20 ms, once per performer):
                 # that tick does nothing else, the pose follows on the next.
                 self._attach_armature(driver)
-                self.armature_ticks.append(len(self.tick_seconds))
+                self.armature_ticks.append(self.ticks)
                 return True
             if pose is None and driver.poses_applied == 0:
                 pose = driver.last_pose

@@ -23,6 +23,34 @@ from ..core import pipeline
 SOLVE_BUDGET_S = 0.003   # a tick's share for filtering and solving; the rest is posing and drawing
 
 
+def live_applier(obj):
+    """A ``PoseApplier`` for the live path: it writes the root's location with ``foreach_set`` too.
+    An RNA assignment (``pose_bone.location = ...``) runs the property's update, whose NC_OBJECT |
+    ND_POSE notifier redraws the sidebar: at 30 poses a second, the panel's redraw storm."""
+    from .apply import PoseApplier
+
+    class LivePoseApplier(PoseApplier):
+        def __init__(self, obj):
+            super().__init__(obj)
+            n = len(obj.pose.bones)
+            self._locations = np.zeros(3 * n, np.float32)
+            obj.pose.bones.foreach_get("location", self._locations)
+            self._locations = self._locations.reshape(n, 3)
+            names = [pb.name for pb in obj.pose.bones]
+            self._root_index = names.index(self._root.name) if self._root is not None else None
+
+        def apply(self, local_quats, root_location=None) -> None:
+            super().apply(local_quats, None)
+            if root_location is None or self._root_index is None:
+                return
+            loc = np.asarray(root_location, np.float64)
+            if np.isfinite(loc).all():
+                self._locations[self._root_index] = loc
+                self.obj.pose.bones.foreach_set("location", self._locations.ravel())
+
+    return LivePoseApplier(obj)
+
+
 class _OneFrame:
     """A one-frame motion for ``pipeline.retarget_motion`` on the live path."""
 
@@ -35,12 +63,11 @@ class SameTreeDriver:
     """A character with the capture bone tree but its own rest pose: each frame retargeted onto it."""
 
     def __init__(self, fit, target):
-        from .apply import PoseApplier
         from .armature import rest_pose
         self.fit = fit
         self.target = target
         self.rest = rest_pose(target)
-        self.applier = PoseApplier(target)
+        self.applier = live_applier(target)
 
     def apply(self, local_quats, root_location) -> None:
         moved = pipeline.retarget_motion(self.fit, _OneFrame(local_quats[None], root_location[None]), *self.rest)

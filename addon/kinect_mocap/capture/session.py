@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from ..core.take import SKELETON_CALIBRATING, SKELETON_NONE, SKELETON_TRACKED
 
 WINDOW_S = 5.0        # "over the last seconds": the window of fps and latency figures
-LOST_AFTER_S = 1.0    # a user absent from the stream this long is shown as lost
+LOST_AFTER_S = 1.0    # a user absent from the stream this long (stream time) is shown as lost
 
 _STATE_NAMES = {SKELETON_NONE: "seen, not tracked", SKELETON_CALIBRATING: "calibrating",
                 SKELETON_TRACKED: "tracked"}
@@ -92,6 +92,7 @@ class SessionStats:
         self.frames_applied = 0
         self._last_index: int | None = None
         self._first_ts: int | None = None
+        self._newest_ts: int | None = None
         self._take_first_ts: int | None = None
         self._take_last_ts: int | None = None
         self._offset_s: float | None = None       # min(arrival - timestamp): the clocks' offset
@@ -118,6 +119,7 @@ class SessionStats:
             if self._last_index is not None and idx > self._last_index + 1:
                 self.frames_dropped += idx - self._last_index - 1
             self._last_index = idx if self._last_index is None else max(idx, self._last_index)
+            self._newest_ts = ts if self._newest_ts is None else max(ts, self._newest_ts)
             offset = now - ts * 1e-6
             if self._offset_s is None or offset < self._offset_s:
                 self._offset_s = offset
@@ -130,7 +132,7 @@ class SessionStats:
                 if rec is None:
                     rec = self._users[u.user_id] = {"tracked": 0, "first_ts": ts}
                 rec["state"] = int(u.state)
-                rec["last_seen"] = now
+                rec["last_ts"] = ts
                 rec["present"] = True
                 rec["tracked"] += u.state == SKELETON_TRACKED
             for uid, rec in self._users.items():
@@ -179,7 +181,7 @@ class SessionStats:
             for uid in sorted(self._users):
                 rec = self._users[uid]
                 state = skeleton_state_name(rec["state"]) if rec["present"] else "lost"
-                if not rec["present"] and now - rec["last_seen"] < LOST_AFTER_S:
+                if not rec["present"] and (self._newest_ts - rec["last_ts"]) * 1e-6 < LOST_AFTER_S:
                     state = f"{skeleton_state_name(rec['state'])} (not in the last frame)"
                 users.append(UserStatus(uid, state, rec["tracked"], (rec["first_ts"] - self._first_ts) * 1e-6,
                                         rec["present"]))

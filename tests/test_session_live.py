@@ -94,8 +94,11 @@ def test_one_armature_each_for_two_performers_entering_and_leaving(addon, tmp_pa
     assert set(arms) == {1, 2} and arms[1] != arms[2]
     assert arms[1].name.startswith("KinectMocap.User1") and arms[2].name.startswith("KinectMocap.User2")
     assert is_posed(arms[1]) and is_posed(arms[2])
-    # User 2 stands 0.9 m to the side of user 1 (sensor +X is Blender +X): their roots say so.
-    r1 = np.array(arms[1].pose.bones["PELVIS"].location)
+    # User 2 stands 0.9 m to the side of and 0.3 m behind user 1 (Blender +X, +Y): their roots say so
+    # (each armature's last pose is from another moment of the same motion, hence the tolerance).
+    bpy.context.view_layer.update()
+    r1, r2 = (np.array(arms[u].matrix_world @ arms[u].pose.bones["PELVIS"].head) for u in (1, 2))
+    assert np.allclose((r2 - r1)[:2], [0.9, 0.3], atol=0.15), r2 - r1
     assert session.drivers[1].poses_applied and session.drivers[2].poses_applied
     status = session.stats.snapshot()
     users = {u.user_id: u for u in status.users}

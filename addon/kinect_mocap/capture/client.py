@@ -22,12 +22,15 @@ from collections import deque
 from dataclasses import replace
 from pathlib import Path
 
-from ..core.take import (EndRecord, ImageRecord, SkeletonFrame, StreamDecoder, TakeFormatError, TakeHeader,
-                         TakeWriter)
+import struct
+
+from ..core.take import (EndRecord, ImageRecord, RECORD_HEADER_SIZE, REC_END, REC_FRAME, REC_HEADER, REC_IMAGE,
+                         SkeletonFrame, StreamDecoder, TakeFormatError, TakeHeader, TakeWriter)
 
 CONNECTING, STREAMING, ENDED, DISCONNECTED, ERROR, CLOSED = (
     "connecting", "streaming", "ended", "disconnected", "error", "closed")
 _RECV = 1 << 16
+_PAYLOAD_LENGTH = struct.Struct("<I")   # a record header's payload length, at byte 4 (docs/take_format.md)
 
 
 class StreamClient:
@@ -177,6 +180,8 @@ class StreamClient:
     def _stream(self) -> tuple[str, str]:
         """Connect and read until the stream stops; returns the final (state, message)."""
         decoder = StreamDecoder(self.name)
+        pending = bytearray()   # received bytes the decoder has not yet passed as whole, sound records
+        self._raw_base = 0
         try:
             sock = self._connect()
         except OSError as exc:
@@ -199,12 +204,13 @@ class StreamClient:
                 return self._end_of_data(decoder)
             self.bytes_received += len(data)
             self._arrival = time.monotonic()
+            pending += data
             try:
                 records = decoder.feed(data)
             except TakeFormatError as exc:
-                self._deliver(exc.partial_records)
+                self._deliver(exc.partial_records, self._sound_bytes(pending, decoder))
                 return ERROR, f"corrupt stream after {self.frames_received} frames: {exc}"
-            self._deliver(records)
+            self._deliver(records, self._sound_bytes(pending, decoder))
             if decoder.ended:
                 return ENDED, f"stream ended after {self.frames_received} frames"
         return CLOSED, f"closed after {self.frames_received} frames"
@@ -248,6 +254,41 @@ class StreamClient:
             return DISCONNECTED, "server closed the connection before sending a stream header"
         return DISCONNECTED, f"server closed the connection after {n} frames (no end-of-stream record)"
 
+    def _sound_bytes(self, pending: bytearray, decoder: StreamDecoder) -> bytes:
+        """The bytes of the records the decoder just passed (checksums verified), out of ``pending``."""
+        n = decoder.offset - self._raw_base
+        raw = bytes(pending[:n])
+        del pending[:n]
+        self._raw_base = decoder.offset
+        return raw
+
+    def _record_raw(self, raw: bytes) -> None:
+        """Append the received records to the take as they came (no re-encoding: half the reader's
+        work at full speed), except the stream's header (the take has its own, naming where it was
+        recorded from), its end record (the take's writer writes its own on close) and, unless
+        ``record_images``, image records."""
+        if self.recorder_error is not None or not raw:
+            return
+        try:
+            if self._recorder is None and self._own_recorder_path is not None and self.header is not None:
+                h = self.header
+                self._recorder = TakeWriter(self._own_recorder_path, replace(
+                    h, extra=dict(h.extra, recorded_from=self.name)))
+            if self._recorder is None:
+                return
+            pos, end = 0, len(raw)
+            while pos + RECORD_HEADER_SIZE <= end:
+                rtype, length = raw[pos + 2], _PAYLOAD_LENGTH.unpack_from(raw, pos + 4)[0]
+                size = RECORD_HEADER_SIZE + length
+                if rtype == REC_FRAME:
+                    self._recorder.append_record(raw[pos:pos + size], _is_frame=True)
+                    self.frames_recorded += 1
+                elif rtype not in (REC_HEADER, REC_END) and (rtype != REC_IMAGE or self.record_images):
+                    self._recorder.append_record(raw[pos:pos + size])
+                pos += size
+        except (OSError, ValueError) as exc:
+            self.recorder_error = str(exc)
+
     def _record(self, rec) -> bool:
         """Append ``rec`` to the take; True if a frame was recorded."""
         if self.recorder_error is not None:
@@ -269,15 +310,29 @@ class StreamClient:
             self.recorder_error = str(exc)
         return False
 
-    def _deliver(self, records) -> None:
+    def _deliver(self, records, raw: bytes | None = None) -> None:
+        """Hand decoded ``records`` on; ``raw``: their bytes, recorded first, as they came (without
+        it, each record is encoded again to be recorded)."""
+        if raw is not None:
+            for rec in records:
+                if isinstance(rec, TakeHeader):
+                    self.header = rec
+            recorded_before = self.frames_recorded
+            self._record_raw(raw)   # first: the recording never depends on the UI keeping up
+            recorded_now = self.frames_recorded - recorded_before
         for rec in records:
             if isinstance(rec, TakeHeader):
                 self.header = rec
-                self._record(rec)
+                if raw is None:
+                    self._record(rec)
                 with self._arrived:
                     self._message = f"streaming from {self.host}:{self.port} ({rec.source or 'unnamed source'})"
             elif isinstance(rec, SkeletonFrame):
-                recorded = self._record(rec)   # first: the recording never depends on the UI keeping up
+                if raw is None:
+                    recorded = self._record(rec)   # first: the recording never depends on the UI keeping up
+                else:
+                    recorded = recorded_now > 0
+                    recorded_now -= 1
                 if self.on_frame is not None:
                     try:
                         self.on_frame(rec, self._arrival, recorded)
@@ -292,7 +347,8 @@ class StreamClient:
                     self.frames_received += 1
                     self._arrived.notify_all()
             elif isinstance(rec, ImageRecord):
-                self._record(rec)
+                if raw is None:
+                    self._record(rec)
                 with self._lock:
                     self._images[rec.kind] = rec
             elif isinstance(rec, EndRecord):

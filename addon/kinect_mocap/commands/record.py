@@ -102,7 +102,7 @@ def run(args) -> int:
     last_report = 0.0
     try:
         while client.running:
-            client.join(0.2)
+            time.sleep(0.2)   # not client.join(): a Ctrl-C inside Thread.join can leave it unjoinable
             client.drain()
             n = client.frames_recorded
             if args.max_frames and n >= args.max_frames and "port" in source:
@@ -115,6 +115,7 @@ def run(args) -> int:
         interrupted = True
     finally:
         client.close()
+        client.join(10)   # the reader closes the take (its end record) as it stops
         if helper is not None:
             helper.stop()
     state, message = client.state, client.message

@@ -118,3 +118,21 @@ def test_the_capture_panel_keeps_the_raw_oni_beside_the_take(blender, helper, fa
         assert info.stream("depth").frames >= 15 and info.stream("color") is not None
     finally:
         kinect_mocap.unregister()
+
+
+def test_record_command_tracks_an_oni_to_its_end(helper, fake_nite, tmp_path):
+    if not CLI.exists():
+        pytest.skip(f"console script not installed at {CLI} (run make setup)")
+    from test_native_helper import depth_frames, write_depth_oni
+    oni = write_depth_oni(tmp_path / "short.oni", depth_frames(13))
+    env = {**os.environ, "KINECT_MOCAP_HELPER": str(helper)}
+    out = tmp_path / "tracked.kmt"
+    run = subprocess.run([str(CLI), "record", str(oni), "--out", str(out), "--nite", str(fake_nite)],
+                         capture_output=True, text=True, timeout=120, env=env)
+    assert run.returncode == 0, run.stderr
+    take = T.read_take(out, strict=True)
+    assert take.complete and len(take.frames) == 13 and take.header.source == f"oni:{oni.resolve()}"
+    assert "13 frames from oni " in run.stderr
+    refused = subprocess.run([str(CLI), "record", str(oni), "--out", str(tmp_path / "x.kmt"), "--raw"],
+                             capture_output=True, text=True, timeout=60, env=env)
+    assert refused.returncode == 2 and refused.stderr.count("\n") == 1 and "--raw needs a device SOURCE" in refused.stderr

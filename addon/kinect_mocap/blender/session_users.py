@@ -116,6 +116,7 @@ class UserDriver:
         self.last_timestamp_us = None
         self.frames_seen = 0
         self._pending: list = []
+        self._leftover: list = []
         self._job: threading.Thread | None = None
         self._job_error: BaseException | None = None
         self._cost_s = 0.002          # running estimate of one filter+solve
@@ -150,7 +151,7 @@ class UserDriver:
             if self._job_error is not None:
                 err, self._job_error = self._job_error, None
                 raise err
-            mine, self._pending = self._pending, []
+            mine, self._pending, self._leftover = self._leftover + self._pending, [], []
         if not self.live.calibrated:
             if mine:
                 self._start_calibration(mine)
@@ -173,13 +174,17 @@ class UserDriver:
     def _start_calibration(self, items) -> None:
         def run():
             try:
-                for f in items:
+                for i, f in enumerate(items):
                     if self.live.calibrated:
+                        # The frames after calibration are the live ones: the next tick shows the newest.
+                        self._leftover = items[i:]
                         break
                     t, p, c, floor = frame_user(f, self.user_id)
                     if floor[0] is not None:
                         self.live.set_floor(floor[0], floor[1])
-                    self.live.push(t, p, c)
+                    pose = self.live.push(t, p, c)
+                    if pose is not None:   # the frame that completed calibration is solved too
+                        self.last_pose, self.last_timestamp_us = pose, f.timestamp_us
             except BaseException as exc:   # re-raised on the UI thread by the next feed()
                 self._job_error = exc
         self._job = threading.Thread(target=run, name=f"calibrate-user-{self.user_id}", daemon=True)

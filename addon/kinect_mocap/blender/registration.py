@@ -7,7 +7,7 @@ import sys
 
 import bpy
 
-from . import ops_bake, ops_capture, panel, props, retarget_ui, viewer
+from . import ops_bake, ops_capture, panel, props, retarget_ui, session_panel, viewer
 
 _registered: list = []
 
@@ -27,6 +27,7 @@ def _rigging_module():
 def classes() -> list:
     found = list(props.CLASSES) + list(ops_bake.CLASSES) + list(ops_capture.CLASSES) + list(panel.CLASSES)
     found += list(retarget_ui.CLASSES)
+    found += list(session_panel.CLASSES)
     rig = _rigging_module()
     if rig is not None:
         found += list(getattr(rig, "CLASSES", ()))
@@ -47,12 +48,14 @@ def register() -> None:
         _registered.append(cls)
     props.register_properties()
     retarget_ui.register_properties()
+    session_panel.register_properties()
     viewer.register()
 
 
 def unregister() -> None:
     viewer.unregister()
     retarget_ui.unregister_properties()
+    session_panel.unregister_properties()
     props.unregister_properties()
     for cls in reversed(_registered):
         bpy.utils.unregister_class(cls)

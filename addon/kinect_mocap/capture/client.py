@@ -22,12 +22,15 @@ from collections import deque
 from dataclasses import replace
 from pathlib import Path
 
-from ..core.take import (EndRecord, ImageRecord, SkeletonFrame, StreamDecoder, TakeFormatError, TakeHeader,
-                         TakeWriter)
+import struct
+
+from ..core.take import (EndRecord, ImageRecord, RECORD_HEADER_SIZE, REC_END, REC_FRAME, REC_HEADER, REC_IMAGE,
+                         SkeletonFrame, StreamDecoder, TakeFormatError, TakeHeader, TakeWriter)
 
 CONNECTING, STREAMING, ENDED, DISCONNECTED, ERROR, CLOSED = (
     "connecting", "streaming", "ended", "disconnected", "error", "closed")
 _RECV = 1 << 16
+_PAYLOAD_LENGTH = struct.Struct("<I")   # a record header's payload length, at byte 4 (docs/take_format.md)
 
 
 class StreamClient:
@@ -36,10 +39,13 @@ class StreamClient:
     ``recorder`` is a ``TakeWriter`` (the caller owns it and closes it) or a path: a new take is
     created there when the stream's header arrives and closed when the stream stops (an existing
     file is refused at once, before connecting). ``record_images`` also stores image records.
+    ``on_frame(frame, arrival, recorded)`` is called on the reader thread for every frame, after it
+    was recorded (``arrival``: ``time.monotonic()`` when its bytes arrived): a session's counts and
+    rates then cover every frame however slowly the UI drains. It must be quick and never raise.
     """
 
     def __init__(self, host: str, port: int, buffer_frames: int = 256, recorder=None, *,
-                 record_images: bool = False, connect_timeout: float = 5.0):
+                 record_images: bool = False, connect_timeout: float = 5.0, on_frame=None):
         if buffer_frames < 1:
             raise ValueError(f"buffer_frames must be >= 1, got {buffer_frames}")
         self.host, self.port = host, int(port)
@@ -47,6 +53,7 @@ class StreamClient:
         self.buffer_frames = int(buffer_frames)
         self.connect_timeout = float(connect_timeout)
         self.record_images = record_images
+        self.on_frame = on_frame
         self._own_recorder_path: Path | None = None
         self._recorder: TakeWriter | None = None
         if isinstance(recorder, TakeWriter):
@@ -71,6 +78,7 @@ class StreamClient:
         self._images: dict[str, ImageRecord] = {}
         self._stop = threading.Event()
         self._sock: socket.socket | None = None
+        self._arrival = time.monotonic()
         self._thread = threading.Thread(target=self._run, name=f"stream-client:{host}:{port}", daemon=True)
         self._thread.start()
 
@@ -174,6 +182,8 @@ class StreamClient:
     def _stream(self) -> tuple[str, str]:
         """Connect and read until the stream stops; returns the final (state, message)."""
         decoder = StreamDecoder(self.name)
+        pending = bytearray()   # received bytes the decoder has not yet passed as whole, sound records
+        self._raw_base = 0
         try:
             sock = self._connect()
         except OSError as exc:
@@ -195,12 +205,14 @@ class StreamClient:
             if not data:
                 return self._end_of_data(decoder)
             self.bytes_received += len(data)
+            self._arrival = time.monotonic()
+            pending += data
             try:
                 records = decoder.feed(data)
             except TakeFormatError as exc:
-                self._deliver(exc.partial_records)
+                self._deliver(exc.partial_records, self._sound_bytes(pending, decoder))
                 return ERROR, f"corrupt stream after {self.frames_received} frames: {exc}"
-            self._deliver(records)
+            self._deliver(records, self._sound_bytes(pending, decoder))
             if decoder.ended:
                 return ENDED, f"stream ended after {self.frames_received} frames"
         return CLOSED, f"closed after {self.frames_received} frames"
@@ -244,8 +256,20 @@ class StreamClient:
             return DISCONNECTED, "server closed the connection before sending a stream header"
         return DISCONNECTED, f"server closed the connection after {n} frames (no end-of-stream record)"
 
-    def _record(self, rec) -> None:
-        if self.recorder_error is not None:
+    def _sound_bytes(self, pending: bytearray, decoder: StreamDecoder) -> bytes:
+        """The bytes of the records the decoder just passed (checksums verified), out of ``pending``."""
+        n = decoder.offset - self._raw_base
+        raw = bytes(pending[:n])
+        del pending[:n]
+        self._raw_base = decoder.offset
+        return raw
+
+    def _record_raw(self, raw: bytes) -> None:
+        """Append the received records to the take as they came (no re-encoding: half the reader's
+        work at full speed), except the stream's header (the take has its own, naming where it was
+        recorded from), its end record (the take's writer writes its own on close) and, unless
+        ``record_images``, image records."""
+        if self.recorder_error is not None or not raw:
             return
         try:
             if self._recorder is None and self._own_recorder_path is not None and self.header is not None:
@@ -254,23 +278,68 @@ class StreamClient:
                     h, extra=dict(h.extra, recorded_from=self.name)))
             if self._recorder is None:
                 return
+            pos, end = 0, len(raw)
+            while pos + RECORD_HEADER_SIZE <= end:
+                rtype, length = raw[pos + 2], _PAYLOAD_LENGTH.unpack_from(raw, pos + 4)[0]
+                size = RECORD_HEADER_SIZE + length
+                if rtype == REC_FRAME:
+                    self._recorder.append_record(raw[pos:pos + size], _is_frame=True)
+                    self.frames_recorded += 1
+                elif rtype not in (REC_HEADER, REC_END) and (rtype != REC_IMAGE or self.record_images):
+                    self._recorder.append_record(raw[pos:pos + size])
+                pos += size
+        except (OSError, ValueError) as exc:
+            self.recorder_error = str(exc)
+
+    def _record(self, rec) -> bool:
+        """Append ``rec`` to the take; True if a frame was recorded."""
+        if self.recorder_error is not None:
+            return False
+        try:
+            if self._recorder is None and self._own_recorder_path is not None and self.header is not None:
+                h = self.header
+                self._recorder = TakeWriter(self._own_recorder_path, replace(
+                    h, extra=dict(h.extra, recorded_from=self.name)))
+            if self._recorder is None:
+                return False
             if isinstance(rec, SkeletonFrame):
                 self._recorder.append(rec)
                 self.frames_recorded += 1
+                return True
             elif isinstance(rec, ImageRecord) and self.record_images:
                 self._recorder.append_image(rec.kind, rec.width, rec.height, rec.timestamp_us, rec.pixels)
         except (OSError, ValueError) as exc:
             self.recorder_error = str(exc)
+        return False
 
-    def _deliver(self, records) -> None:
+    def _deliver(self, records, raw: bytes | None = None) -> None:
+        """Hand decoded ``records`` on; ``raw``: their bytes, recorded first, as they came (without
+        it, each record is encoded again to be recorded)."""
+        if raw is not None:
+            for rec in records:
+                if isinstance(rec, TakeHeader):
+                    self.header = rec
+            recorded_before = self.frames_recorded
+            self._record_raw(raw)   # first: the recording never depends on the UI keeping up
+            recorded_now = self.frames_recorded - recorded_before
         for rec in records:
             if isinstance(rec, TakeHeader):
                 self.header = rec
-                self._record(rec)
+                if raw is None:
+                    self._record(rec)
                 with self._arrived:
                     self._message = f"streaming from {self.host}:{self.port} ({rec.source or 'unnamed source'})"
             elif isinstance(rec, SkeletonFrame):
-                self._record(rec)   # first: the recording never depends on the UI keeping up
+                if raw is None:
+                    recorded = self._record(rec)   # first: the recording never depends on the UI keeping up
+                else:
+                    recorded = recorded_now > 0
+                    recorded_now -= 1
+                if self.on_frame is not None:
+                    try:
+                        self.on_frame(rec, self._arrival, recorded)
+                    except Exception:   # a status figure must never stop the recording
+                        self.on_frame = None
                 with self._arrived:
                     if len(self._frames) >= self.buffer_frames:
                         self._frames.popleft()
@@ -280,7 +349,8 @@ class StreamClient:
                     self.frames_received += 1
                     self._arrived.notify_all()
             elif isinstance(rec, ImageRecord):
-                self._record(rec)
+                if raw is None:
+                    self._record(rec)
                 with self._lock:
                     self._images[rec.kind] = rec
             elif isinstance(rec, EndRecord):

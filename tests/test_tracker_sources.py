@@ -224,3 +224,31 @@ def test_a_bad_frame_part_way_keeps_the_frames_already_tracked(tum, tmp_path, da
     assert says in error_line(err) and "000002.png" in error_line(err)
     take = T.read_take(out)
     assert len(take.frames) == 2 and all(f.users for f in take.frames)
+
+
+def test_a_source_that_blocks_is_given_up_by_the_watchdog_and_the_take_kept(tum, tmp_path):
+    folder = _tum_copy(tum, tmp_path)
+    png = folder / "rgb" / "000002.png"
+    png.unlink()
+    os.mkfifo(png)          # reading it blocks forever, like a hung driver
+    out = tmp_path / "stalled.kmt"
+    t0 = time.monotonic()
+    code, err = track(folder, "--out", out, "--stall-timeout", 2)
+    assert code == S.EXIT_RUNTIME, err
+    assert time.monotonic() - t0 < 60
+    assert "no progress for 2 s" in error_line(err)
+    assert len(T.read_take(out).frames) == 2
+
+
+def test_devices_lists_cameras_and_where_nite2_was_looked_for(tmp_path):
+    nite = tmp_path / "NiTE" / "libNiTE2.so"
+    env = dict(ENV, KINECT_MOCAP_NITE2=str(nite))
+    run = subprocess.run(CLI + ["devices", "--json", "--no-webcams"], capture_output=True, text=True, timeout=60,
+                         env=env)
+    assert run.returncode == 0, run.stderr
+    r = json.loads(run.stdout)
+    assert "devices" in r["openni2"] and r["nite2"]["found"] is None
+    looked = {e["path"]: e for e in r["nite2"]["looked"]}
+    assert looked[str(nite)]["from"] == "$KINECT_MOCAP_NITE2" and not looked[str(nite)]["exists"]
+    text = subprocess.run(CLI + ["devices", "--no-webcams"], capture_output=True, text=True, timeout=60, env=env)
+    assert "NiTE2: not found" in text.stdout and str(nite) in text.stdout

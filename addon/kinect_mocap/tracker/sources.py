@@ -339,7 +339,7 @@ class TumSource(Source):
         depth = _read_list(self.folder / "depth.txt")
         for listing, name in ((rgb, "rgb.txt"), (depth, "depth.txt")):
             for t, f in listing:
-                if not (self.folder / f).is_file():
+                if not (self.folder / f).exists():
                     raise SourceError(f"{self.folder / name}: lists {f} (t = {t}), which is missing",
                                       EXIT_BAD_FOLDER)
         dts = np.array([t for t, _ in depth])

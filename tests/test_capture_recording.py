@@ -26,7 +26,9 @@ def test_a_corrupt_stream_records_only_the_sound_records_before_the_damage(tmp_p
     assert client.join(WAIT)
     assert client.state == "error" and client.frames_recorded == 4
     got = T.read_take(path, strict=True, load_images=True)
-    assert got.complete and [f.frame_index for f in got.frames] == [f.frame_index for f in take.frames[:4]]
+    # The take ends with the client's word that the stream was cut off (not a clean end record).
+    assert not got.complete and got.interrupted
+    assert [f.frame_index for f in got.frames] == [f.frame_index for f in take.frames[:4]]
     for a, b in zip(got.frames, take.frames):
         np.testing.assert_array_equal(a.users[0].positions_mm, b.users[0].positions_mm)
     assert [im.kind for im in got.images] == ["depth", "color"]

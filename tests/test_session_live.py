@@ -114,7 +114,7 @@ def test_one_armature_each_for_two_performers_entering_and_leaving(addon, tmp_pa
     assert len(ss.takes) == 1 and "users 1, 2" in ss.takes[0].users and ss.takes[0].frames == len(take.frames)
     ss.takes_index = 0
     s = bpy.context.scene.kinect_mocap
-    assert s.take_path == str(session.record) and f"{len(take.frames)} frames" in s.status
+    assert s.take_path == str(session.record) and f"{len(take.frames)} samples" in s.status
 
     # A second capture: user 2 has a character of the capture tree (another rest pose, bigger): it is
     # driven live beside that performer's capture armature.

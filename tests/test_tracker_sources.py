@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import socket
 import subprocess
@@ -100,7 +101,8 @@ def test_a_video_is_tracked_monocular_and_baked(tum, tmp_path):
     run = subprocess.run(CLI + ["bake", str(out), "--bvh", str(bvh)], capture_output=True, text=True, timeout=300,
                          env=ENV)
     assert run.returncode == 0, run.stderr
-    assert "Frame Time:\t0.041667" in bvh.read_text() or "Frame Time: 0.041667" in bvh.read_text()
+    frame_time = re.search(r"Frame Time:\s*([\d.]+)", bvh.read_text())
+    assert frame_time and float(frame_time.group(1)) == pytest.approx(1 / 24, abs=1e-6)
 
 
 def test_an_oni_with_colour_and_depth_of_different_sizes(tum, tmp_path):

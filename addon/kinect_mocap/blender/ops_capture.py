@@ -171,6 +171,13 @@ class CaptureSession:
         return sum(d.poses_applied for d in self.drivers.values())
 
     @property
+    def retargeter(self):
+        """The followed performer's retargeter when the panel's Armature is the user's own rig."""
+        from .retarget import Retargeter
+        d = self.followed
+        return d.applier if d is not None and isinstance(d.applier, Retargeter) else None
+
+    @property
     def target_rest(self):
         d = self.followed
         return d.target_rest if d is not None else None

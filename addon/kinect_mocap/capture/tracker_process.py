@@ -235,6 +235,11 @@ class _ClientProxy:
         real = self._owner._real
         return 0 if real is None else real.bytes_received
 
+    @property
+    def frames_received(self) -> int:
+        real = self._owner._real
+        return 0 if real is None else real.frames_received
+
     def drain(self):
         real = self._owner._real
         return [] if real is None else real.drain()

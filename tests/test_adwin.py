@@ -181,3 +181,16 @@ def test_variance_bound_sees_a_small_shift_the_hoeffding_bound_cannot():
 def test_bad_parameters_are_refused(kwargs):
     with pytest.raises(ValueError, match="Adwin"):
         Adwin(**kwargs)
+
+
+def test_a_level_shift_to_a_constant_never_rounds_the_variance_below_zero():
+    """A window emptied of its noisy part leaves a constant: its variance must stay >= 0 (a
+    negative m2 from rounding made the variance bound take the square root of a negative)."""
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        base = rng.uniform(-3000, 3000)
+        adwin = Adwin(delta=0.002)
+        for x in np.concatenate([base + rng.normal(0, 5, 200), np.full(300, base + 400.123456789)]):
+            adwin.update(float(x))
+            assert adwin.variance >= 0.0
+        assert adwin.estimation == pytest.approx(base + 400.123456789)

@@ -156,7 +156,8 @@ class Adwin:
         self._width -= n
         self._total -= u
         d = u / n - self._total / self._width
-        self._m2 -= v + n * self._width * d * d / (n + self._width)
+        # Subtracting a bucket's share can round a constant window's m2 just below zero.
+        self._m2 = max(0.0, self._m2 - (v + n * self._width * d * d / (n + self._width)))
         del totals[top][0], m2s[top][0]
         while len(totals) > 1 and not totals[-1]:
             totals.pop()

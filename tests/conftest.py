@@ -34,7 +34,9 @@ def blender():
 # ----------------------------------------------------------------------------------------------
 # The Blender-facing tests, run on every bpy line `make test` covers (`pytest -m blender`): every test
 # that uses the `blender` fixture, plus these modules, which drive Blender in subprocesses.
-BLENDER_FACING_MODULES = {"test_addon_package", "test_cli_bake", "test_rig_blender", "test_pipeline_blender"}
+# A test elsewhere that runs Blender (e.g. `kinect-mocap bake` in a subprocess) carries @pytest.mark.blender.
+BLENDER_FACING_MODULES = {"test_addon_package", "test_cli_bake", "test_rig_blender", "test_pipeline_blender",
+                          "test_fuzz_cli"}
 
 
 def pytest_collection_modifyitems(config, items):
@@ -42,8 +44,10 @@ def pytest_collection_modifyitems(config, items):
     no_bpy = importlib.util.find_spec("bpy") is None
     for item in items:
         module = item.module.__name__.rsplit(".", 1)[-1] if item.module is not None else ""
-        if module in BLENDER_FACING_MODULES or "blender" in getattr(item, "fixturenames", ()):
-            item.add_marker(pytest.mark.blender)
+        marked = item.get_closest_marker("blender") is not None
+        if marked or module in BLENDER_FACING_MODULES or "blender" in getattr(item, "fixturenames", ()):
+            if not marked:
+                item.add_marker(pytest.mark.blender)
             if no_bpy:  # the CLI and the extension tool run Blender in subprocesses: nothing to run them on
                 item.add_marker(pytest.mark.skip(
                     reason="bpy (Blender as a Python module) is not installed in this environment"))

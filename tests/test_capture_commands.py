@@ -52,6 +52,7 @@ class Serve:
         return self.proc.returncode, err
 
 
+@pytest.mark.blender   # bakes / rigs in Blender through the console script
 def test_serve_record_kill_9_mid_take_then_bake(tmp_path):
     demo = T.read_take(DEMO)
     server = Serve(DEMO, "--speed", "1", "--loop")

@@ -113,6 +113,7 @@ def test_non_bipeds_are_refused_with_one_line(build):
     assert "\n" not in msg and msg.startswith("not a biped") and "nothing was rigged" in msg
 
 
+@pytest.mark.blender   # bakes / rigs in Blender through the console script
 def test_cli_refuses_a_tetrahedron_with_exit_2(tmp_path):
     v, f = M.tetrahedron()
     src = tmp_path / "tetra.obj"

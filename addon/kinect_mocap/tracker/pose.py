@@ -3,8 +3,9 @@
 ``PoseTracker(intrinsics)`` with intrinsics of the colour camera uses the registered depth image;
 ``PoseTracker(None)`` (or a frame without depth) is monocular: MediaPipe's world landmarks give the
 shape in metres, the field of view (``monocular_hfov_deg``, default ``DEFAULT_MONOCULAR_HFOV_DEG``)
-and the 2D landmarks give the placement, and the floor (the lowest foot, once seen standing) fixes the
-scale of the distance. No bpy; MediaPipe is imported when the first tracker is made.
+and the 2D landmarks give the placement (the distance follows from the metric shape's size in the image);
+the floor is fitted under the lowest feet (``floor``) and sent with the frames. Standing the feet on that
+floor was measured and left out: it made the placement worse (see ``_lift_monocular``). No bpy; MediaPipe is imported when the first tracker is made.
 """
 from __future__ import annotations
 
@@ -95,6 +96,17 @@ OCCLUDER_MARGIN_MM = 80.0         # a limb expected this much nearer in front of
 # Limb segments (landmark pairs) that can hide a landmark behind them.
 _SEGMENTS = ((11, 13), (13, 15), (12, 14), (14, 16), (15, 19), (16, 20), (23, 25), (25, 27), (24, 26), (26, 28))
 _SEG_A = np.array([a for a, _ in _SEGMENTS])
+# Each landmark's parent on the body (-1: placed from the torso): shoulders and hips from the torso, then out
+# along the limbs; the face from the shoulders' torso prior.
+_LIFT_PARENT = np.full(LANDMARK_COUNT, -1)
+for _child, _parent in ((13, 11), (14, 12), (15, 13), (16, 14), (17, 15), (19, 15), (21, 15), (18, 16), (20, 16),
+                        (22, 16), (25, 23), (26, 24), (27, 25), (28, 26), (29, 27), (31, 27), (30, 28), (32, 28)):
+    _LIFT_PARENT[_child] = _parent
+_LIFT_ORDER = [11, 12, 23, 24] + list(range(11)) + [13, 14, 25, 26, 15, 16, 27, 28, 17, 18, 19, 20, 21, 22,
+                                                    29, 30, 31, 32]
+assert sorted(_LIFT_ORDER) == list(range(LANDMARK_COUNT))
+MIN_SAMPLE_VISIBILITY = 0.05
+
 _SEG_B = np.array([b for _, b in _SEGMENTS])
 
 
@@ -188,7 +200,6 @@ class PoseTracker:
         self.user_id = 0             # the locked performer's id (0: none yet)
         self._last_centre = None     # (3,) mm, the locked performer's TORSO
         self._last_seen_s = None
-        self._tz_smooth = None       # monocular: the smoothed distance of the hips
         self._floor_feet = []        # monocular: lowest foot points, for the floor
         self.floor = None            # monocular: (point (3,), normal (3,)) fitted from the feet
 
@@ -253,7 +264,6 @@ class PoseTracker:
         intr = self._intrinsics_for(w, h)
         if self._last_seen_s is not None and timestamp_s - self._last_seen_s > self.lost_after_s:
             self._last_centre = self._last_seen_s = None    # released: the next one seen is locked
-            self._tz_smooth = None
         mpr, mask = self._result(self._pose.process(rgb), w, h)
         est = self._estimate(mpr, mask, depth_mm, intr, timestamp_s)
         if est.detected and not self._consistent(est, timestamp_s):
@@ -270,7 +280,10 @@ class PoseTracker:
         info: dict = {}
         shape = mp_world_to_sensor(mpr.world_m)
         hip_px = 0.5 * (mpr.landmarks_px[mapping.L_HIP] + mpr.landmarks_px[mapping.R_HIP])
-        shape = shape @ _ray_rotation(hip_px[0], hip_px[1], intr).T
+        if depth_mm is not None:
+            # With depth the shape fills in landmarks without a sample: posed as seen along the performer's ray.
+            # (Monocular: measured neutral on the tune split, 84.0 vs 83.7 mm aligned, so left out there.)
+            shape = shape @ _ray_rotation(hip_px[0], hip_px[1], intr).T
         if depth_mm is not None:
             points, from_depth = self._lift_with_depth(mpr, shape, mask, np.asarray(depth_mm), intr, info)
         else:
@@ -328,11 +341,19 @@ class PoseTracker:
         z = np.full(LANDMARK_COUNT, np.nan)
         reason = {}
         front = self._occluders(px, expected_surface, r + 0.12 * scale_px, torso_px, torso_surface)
-        for i in range(LANDMARK_COUNT):
+        for i in _LIFT_ORDER:
             u, v = px[i]
-            if not (0 <= u < w and 0 <= v < h) or mpr.visibility[i] < 0.3:
+            # Every landmark in the image is sampled, whatever its visibility (a hand at the face has a low
+            # visibility but a good 2D position); visibility stays the confidence.
+            if not (0 <= u < w and 0 <= v < h) or mpr.visibility[i] < MIN_SAMPLE_VISIBILITY:
                 reason[i] = "unseen"
                 continue
+            # Where to expect this landmark's surface: from its parent's measured depth plus the model's bone
+            # (a short, accurate offset), else from the torso's depth plus the model's whole-body offset.
+            parent = _LIFT_PARENT[i]
+            want = expected_surface[i]
+            if parent >= 0 and np.isfinite(z[parent]):
+                want = z[parent] + (shape[i, 2] - shape[parent, 2]) - SURFACE_TO_CENTRE_MM[i]
             ui, vi = int(round(u)), int(round(v))
             win = (slice(max(vi - r, 0), vi + r + 1), slice(max(ui - r, 0), ui + r + 1))
             vals = body_samples(win)
@@ -350,9 +371,9 @@ class PoseTracker:
                 reason[i] = "occluded"
                 continue
             # nearest to where the model expects this landmark's surface; larger clusters preferred a little
-            score = np.abs(medians - expected_surface[i]) - 0.5 * np.minimum(sizes, 12)
+            score = np.abs(medians - want) - 0.5 * np.minimum(sizes, 12)
             k = int(np.argmin(np.where(usable, score, np.inf)))
-            if abs(medians[k] - expected_surface[i]) > DEPTH_TOLERANCE_MM:
+            if abs(medians[k] - want) > DEPTH_TOLERANCE_MM:
                 reason[i] = "occluded" if np.isfinite(front[i]) else "off the body"
                 continue
             z[i] = medians[k] + SURFACE_TO_CENTRE_MM[i]
@@ -369,7 +390,16 @@ class PoseTracker:
         wts = mpr.visibility[anchor]
         t = np.average(points[anchor] - shape[anchor], axis=0, weights=np.maximum(wts, 1e-3))
         fill = ~ok
-        points[fill] = shape[fill] + t
+        # A landmark without depth: the model's bone from its parent where the parent was placed (parents come
+        # first in _LIFT_ORDER), else the model's shape on the torso.
+        for i in _LIFT_ORDER:
+            if ok[i]:
+                continue
+            parent = _LIFT_PARENT[i]
+            if parent >= 0 and np.isfinite(points[parent]).all():
+                points[i] = points[parent] + (shape[i] - shape[parent])
+            else:
+                points[i] = shape[i] + t
         info["fallback"] = {mapping.LANDMARK_NAMES[i]: reason.get(i, "?") for i in np.nonzero(fill)[0]}
         return points, ok
 
@@ -400,37 +430,23 @@ class PoseTracker:
         return np.where(behind, np.minimum(front, torso_surface), front)
 
     def _lift_monocular(self, mpr, shape, intr, info):
-        """The model's shape (metres -> mm) placed by the translation that fits its 2D landmarks, the distance
-        smoothed over time and put back so that the feet stand on the floor fitted from earlier frames; then
-        every landmark moved along its depth plane onto its own pixel's ray (the 2D landmarks are sharper
-        than the shape's X, Y)."""
+        """The model's shape (metres -> mm) placed by the translation that fits its 2D landmarks, each landmark
+        then on its own pixel's ray at the shape's depth; the floor (``self.floor``, for the take's floor
+        record) fitted from the lowest feet of the frames so far."""
         from . import mapping
         t = place_by_projection(shape, mpr.landmarks_px, mpr.visibility, intr)
         if not np.isfinite(t).all():
             return np.full((LANDMARK_COUNT, 3), np.nan)
-        placed = shape + t
         feet = [mapping.L_HEEL, mapping.R_HEEL, mapping.L_FOOT_INDEX, mapping.R_FOOT_INDEX]
-        # Feet on the floor: the lowest foot point lies on the floor plane, when the floor is known and
-        # that foot is near it (standing, not jumping).
-        if self.floor is not None:
-            p0, n = self.floor
-            lowest = feet[int(np.argmin(placed[feet] @ n))]
-            # moving the placement along its own ray (t -> k t) keeps the 2D fit's direction
-            denom = float(t @ n)
-            if abs(denom) > 1e-6:
-                k = float(p0 @ n - shape[lowest] @ n) / denom
-                if 0.85 < k < 1.15:
-                    t = t * k
-                    info["floor_scale"] = k
-        tz = t[2]
-        self._tz_smooth = tz if self._tz_smooth is None else 0.6 * self._tz_smooth + 0.4 * tz
-        k = self._tz_smooth / max(tz, 1.0)
-        t = t * k
-        placed = shape + t
-        z = placed[:, 2]
-        points = back_project(mpr.landmarks_px, z, intr)
-        bad = ~np.isfinite(points).all(1) | (mpr.visibility < 0.05)
-        points[bad] = placed[bad]
+        # The shape stays metric and rigid in depth; each landmark then moves, in its depth plane, onto its own
+        # pixel's ray (the 2D landmarks are sharper than the shape's X, Y): tune split, 4 clips, against the rigid
+        # shape alone (baseline (a)): aligned 81.7 vs 83.7 mm, bone directions 14.9 vs 16.2 degrees.
+        # Moving the whole placement so that the lowest foot stands on the floor fitted from the feet measured
+        # worse (95.9 mm) and smoothing the translation over time gained 0.4 mm: neither is applied.
+        points = shape + t
+        snapped = back_project(mpr.landmarks_px, points[:, 2], intr)
+        good = np.isfinite(snapped).all(1) & (mpr.visibility >= MIN_SAMPLE_VISIBILITY)
+        points[good] = snapped[good]
         # The floor, from the lowest foot point of the frames so far (refitted every 15 frames).
         lowest = points[feet][np.argmin(points[feet][:, 1])]
         self._floor_feet.append(lowest)
@@ -479,7 +495,6 @@ class PoseTracker:
             self._last_seen_s = t
         elif self._last_seen_s is not None and t - self._last_seen_s > self.lost_after_s:
             self._last_centre = self._last_seen_s = None    # released: the next one seen is locked
-            self._tz_smooth = None
         est.info["user_id"] = self.user_id if est.detected else 0
 
 

@@ -22,7 +22,7 @@ from blender_test_scenes.caricatures import HELD_OUT, TUNE, caricature, load_bas
 from kinect_mocap.rig.embed import DEFAULT_WEIGHTS  # noqa: E402
 from kinect_mocap.rig.pipeline import discretize, embed_discretized  # noqa: E402
 
-GRID = {"short": (0.5, 1.0, 2.0), "orient_bone": (0.5, 1.0, 2.0), "mirror": (1.0, 3.0)}
+GRID = {"short": (0.5, 1.0, 2.0), "orient_bone": (0.5, 1.0, 2.0), "mirror": (1.0, 2.0, 3.0)}
 
 
 def prepare(base, cs):

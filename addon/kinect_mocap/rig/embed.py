@@ -17,7 +17,11 @@ the end, a foot 5% of the height off the ground, ...):
     orientation (outside a 40 degree cone), short chains, tips not at extreme vertices, feet off the
     ground, joints far along the skeleton but near in the graph;
   * symmetric chain lengths get 0.5: real characters are posed asymmetrically and the refinement step
-    evens lengths anyway.
+    evens lengths anyway;
+  * "mirror" (a joint away from its partner's mirror image, on a symmetric character) gets 2.
+"short" was then lowered to 0.5 on the TUNE half of the caricature DEV set (cartoon limbs are short
+by design; ``tools/tune_embedding.py``), with the arms' shoulder placed where the path leaves the trunk
+(``ARM_EXIT_RADIUS``), and the HELD_OUT half reported apart.
 ``bench/bench_embed.py`` measures them: for each term it reports the margin by which the chosen
 embedding beats the best embedding with left and right swapped, and which test characters still
 embed correctly with that weight set to zero (the ablation).
@@ -37,7 +41,7 @@ from .skeleton import EmbeddingSkeleton
 TERMS = ("short", "orient_between", "symmetric", "sharing", "feet", "zero_length", "orient_bone",
          "extreme", "far_close", "mirror")
 DEFAULT_WEIGHTS = {
-    "short": 1.0, "orient_between": 2.0, "symmetric": 0.5, "sharing": 3.0, "feet": 1.0,
+    "short": 0.5, "orient_between": 2.0, "symmetric": 0.5, "sharing": 3.0, "feet": 1.0,
     "zero_length": 3.0, "orient_bone": 1.0, "extreme": 1.0, "far_close": 1.0, "mirror": 2.0,
 }
 # On a mirror-symmetric character (pipeline.SYMMETRIC_VOLUME): centre-line joints are searched
@@ -66,6 +70,9 @@ SHARING_FREE = 0.1
 # the runner-up embedding must move some reduced joint at least this fraction of the height
 RUNNER_UP_APART = 0.15
 GRAPH_SIZE_FOR_FULL_BUDGET = 200
+# arms: the shoulder goes where the neck->hand path's spheres first shrink below this fraction of the
+# neck's (None: rest proportions along the whole chain)
+ARM_EXIT_RADIUS = 0.5
 
 
 class EmbeddingError(ValueError):
@@ -454,6 +461,17 @@ def restore_joints(graph: SphereGraph, sk: EmbeddingSkeleton, verts: np.ndarray)
             out[chain] = pts[0]
             continue
         target = frac * arc[-1]
+        first = sk.names[chain[1]] if len(chain) > 2 else ""
+        if ARM_EXIT_RADIUS and first.endswith("_SHOULDER"):
+            # the shoulder is where the path leaves the trunk (its spheres shrink), wherever the
+            # proportions of a long- or short-armed character put it; the rest of the arm splits in
+            # the rest proportions from there
+            rad = graph.radii[path]
+            out_of_trunk = np.flatnonzero(rad < ARM_EXIT_RADIUS * rad[0])
+            if len(out_of_trunk) and 0 < arc[out_of_trunk[0]] < arc[-1]:
+                a0 = arc[out_of_trunk[0]]
+                sub = np.concatenate([[0.0], np.cumsum(rest_seg[1:])]) / max(rest_seg[1:].sum(), 1e-12)
+                target = np.concatenate([[0.0], a0 + sub * (arc[-1] - a0)])
         for k in range(3):
             out[chain, k] = np.interp(target, arc, pts[:, k])
     return out

@@ -148,3 +148,21 @@ def test_caricatures_find_their_limbs(makehuman_base, name):
     for j in (J.L_HAND, J.R_HAND, J.L_FOOT, J.R_FOOT):
         assert err[j] < 0.15, (J.JOINTS[j], err[j])
     assert res.diagnostics["pieces"] == 1 + 2 * (c.ears > 0) + (c.tail > 0)
+
+
+@pytest.mark.slow
+def test_pinocchio_test_obj_rigs_with_symmetric_hips_and_an_upright_head():
+    from bench.bench_embed import load_obj
+    v, f = load_obj(shared_path("meshes", "pinocchio", "test.obj"))     # Y up, facing +Z
+    res = _embed(v, f)
+    p = res.joint_positions
+    height = np.ptp(v[:, 1])
+    assert res.diagnostics["orientation"]["up"] == "+Y"
+    mid = 0.5 * (p[J.L_HIP, 0] + p[J.R_HIP, 0])
+    assert abs(p[J.NECK, 0] - mid) < 0.01 * height and abs(p[J.HEAD, 0] - mid) < 0.01 * height
+    assert abs(p[J.L_HIP, 1] - p[J.R_HIP, 1]) < 1e-6 * height                # hips level
+    top = res.skeleton_joints[SKELETON.index("HEAD_TOP")]
+    assert top[1] > p[J.HEAD, 1] and np.allclose(top[[0, 2]], p[J.HEAD, [0, 2]])   # head upright
+    for side, hand in ((1, J.L_HAND), (-1, J.R_HAND)):                      # hands out at the arm ends
+        assert side * (p[hand, 0] - mid) > 0.2 * height
+    assert p[J.HEAD, 1] > p[J.NECK, 1] > p[J.TORSO, 1] > res.pelvis[1] > p[J.L_KNEE, 1] > p[J.L_FOOT, 1]

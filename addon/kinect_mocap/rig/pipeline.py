@@ -28,7 +28,7 @@ from .volume import VoxelField, guess_orientation, mirror_plane, voxelize
 
 # a volume whose mirror image overlaps itself this well (share of voxels that miss) is taken as
 # mirror-symmetric: the embedding keeps the centre-line joints on its mid-plane and pairs mirrored
-SYMMETRIC_VOLUME = 0.2
+SYMMETRIC_VOLUME = 0.3
 
 
 class RigError(ValueError):
@@ -238,7 +238,7 @@ def discretize(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", tau:
 
 
 def embed_discretized(disc: Discretization, *, weights: dict | None = None, refine: bool = True,
-                      progress=None, cancel=None) -> EmbeddedSkeleton:
+                      progress=None, cancel=None, max_expansions: int = 20000) -> EmbeddedSkeleton:
     """Discrete embedding (A*) and refinement on a discretization (Pinocchio sec. 4)."""
     def report(frac, msg):
         if progress is not None:
@@ -254,6 +254,7 @@ def embed_discretized(disc: Discretization, *, weights: dict | None = None, refi
     try:
         emb: DiscreteEmbedding = discrete_embedding(disc.graph, SKELETON, disc.height, disc.ground,
                                                     weights=weights, cancel=cancel,
+                                                    max_expansions=max_expansions,
                                                     mid_plane=disc.diagnostics.get("mid_plane"))
     except EmbeddingCancelled as exc:
         raise RigCancelled(str(exc)) from None
@@ -310,7 +311,38 @@ def embed_skeleton(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", 
     disc = discretize(vertices, faces, up_axis=up_axis, forward=forward, tau=tau, max_depth=max_depth,
                       max_faces=max_faces, method=method, resolution=resolution, progress=progress,
                       cancel=cancel)
-    res = embed_discretized(disc, weights=weights, refine=refine, progress=progress, cancel=cancel)
+    orient = disc.diagnostics.get("orientation")
+    alt = orient.get("alternative_lateral") if orient and orient["auto_up"] and orient["auto_forward"] else None
+    # when two readings are tried, each search gets a quarter of the budget: the right one ends well
+    # within it, the wrong one (limbs that are not there) would use all of it
+    budget = 20000 if alt is None else 5000
+    try:
+        res = embed_discretized(disc, weights=weights, refine=refine, progress=progress, cancel=cancel,
+                                max_expansions=budget)
+    except NotBipedError:
+        if alt is None:
+            raise
+        res = None
+    if alt is not None:
+        # two mirror axes nearly as good: embed the other reading too and keep the cheaper
+        a_up, a_fw, _ = guess_orientation(disc.field, lateral=alt)
+        other = reorient(disc, a_up, a_fw)
+        other.diagnostics["orientation"] = {**orient, "up": a_up, "forward": a_fw, "lateral": "XYZ"[alt]}
+        try:
+            res2 = embed_discretized(other, weights=weights, refine=refine, progress=progress, cancel=cancel,
+                                     max_expansions=budget)
+        except NotBipedError:
+            if res is None:
+                raise
+            res2 = None
+        if res is None or (res2 is not None and res2.diagnostics["penalty"] < res.diagnostics["penalty"]):
+            if res is not None:
+                for stage in ("embedding", "refinement"):
+                    res2.stage_times[stage] += res.stage_times[stage]
+            res, disc = res2, other
+        else:
+            for stage in ("embedding", "refinement"):
+                res.stage_times[stage] += res2.stage_times[stage] if res2 is not None else 0.0
     orient = disc.diagnostics.get("orientation")
     if orient and orient["auto_forward"] and res.diagnostics["facing_check"].startswith("feet point backwards"):
         # the guessed forward was the back: the same volume, turned about the up axis

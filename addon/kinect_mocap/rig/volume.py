@@ -29,6 +29,9 @@ from .distance import Normalization
 from .mesh import islands
 
 MEDIAL_ANGLE_DEG = 100.0
+# the best mirror axis must be this many times more symmetric than the next to be taken without trying
+# the other (see guess_orientation)
+AMBIGUOUS_MIRROR_RATIO = 3.0
 # columns are offset from the voxel centres by this fraction of a voxel so no column runs exactly
 # through a vertex or along an edge of a mesh built on round coordinates
 _COLUMN_JITTER = np.array([1.37e-4, 2.71e-4, 1.83e-4])
@@ -294,7 +297,7 @@ def _axis_symmetry_error(field: VoxelField, axis: int, far_fraction: float = 0.1
     return float(1.0 - hit.mean())
 
 
-def guess_orientation(field: VoxelField) -> tuple[str, str, dict]:
+def guess_orientation(field: VoxelField, lateral: int | None = None) -> tuple[str, str, dict]:
     """(up axis, forward axis, evidence) of a biped in mesh axes, from its volume alone: the mirror
     axis is its left-right, the longer of the two others is up (a body is taller than it is deep),
     up points to the side the volume's centroid leans to (trunk and head above the legs). Forward is
@@ -302,7 +305,9 @@ def guess_orientation(field: VoxelField) -> tuple[str, str, dict]:
     errors = [_axis_symmetry_error(field, a) for a in range(3)]
     idx = np.argwhere(field.inside)
     ext = np.ptp(idx, axis=0) if len(idx) else np.ones(3)
-    lateral = int(np.argmin(errors))
+    ranked = [int(a) for a in np.argsort(errors)]
+    if lateral is None:
+        lateral = ranked[0]
     rest = [a for a in range(3) if a != lateral]
     up = max(rest, key=lambda a: ext[a])
     depth = [a for a in rest if a != up][0]
@@ -312,4 +317,8 @@ def guess_orientation(field: VoxelField) -> tuple[str, str, dict]:
     # until the feet say otherwise, the convention of the usual files: Blender's Z up facing -Y, an
     # OBJ's or glTF's Y up facing +Z
     fw_sign = "-" if (names[up], names[depth]) == ("Z", "Y") else "+"
-    return sign + names[up], fw_sign + names[depth], {"axis_symmetry_errors": errors}
+    # two axes nearly as symmetric (a thin, hand-modelled body): the embedding decides between them
+    ambiguous = errors[ranked[1]] < AMBIGUOUS_MIRROR_RATIO * max(errors[ranked[0]], 1e-3)
+    return sign + names[up], fw_sign + names[depth], {
+        "axis_symmetry_errors": errors, "lateral": names[lateral],
+        "alternative_lateral": ranked[1] if ambiguous and lateral == ranked[0] else None}

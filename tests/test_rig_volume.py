@@ -166,3 +166,83 @@ def test_pinocchio_test_obj_rigs_with_symmetric_hips_and_an_upright_head():
     for side, hand in ((1, J.L_HAND), (-1, J.R_HAND)):                      # hands out at the arm ends
         assert side * (p[hand, 0] - mid) > 0.2 * height
     assert p[J.HEAD, 1] > p[J.NECK, 1] > p[J.TORSO, 1] > res.pelvis[1] > p[J.L_KNEE, 1] > p[J.L_FOOT, 1]
+
+
+def test_auto_rig_operator_joins_selected_pieces_and_reports(blender):
+    """Body and eyes as two selected objects: one embedding over both, both weighted, the pieces and
+    the penalty/runner-up in the stored summary, and the panel's embedding line."""
+    bpy = blender
+    from kinect_mocap.blender import ops_rig
+    for cls in ops_rig.CLASSES:
+        if not hasattr(bpy.types, cls.__name__):
+            bpy.utils.register_class(cls)
+    v, f, truth, pieces = M.with_eyes()
+    (b0, b1), eyes = pieces[0], pieces[1:]
+    objs = []
+    for name, lo, hi in (("body", b0, b1), ("eyes", eyes[0][0], eyes[-1][1])):
+        keep = np.all((f >= lo) & (f < hi), axis=1)
+        me = bpy.data.meshes.new(name)
+        me.from_pydata(v[lo:hi].tolist(), [], (f[keep] - lo).tolist())
+        obj = bpy.data.objects.new(name, me)
+        bpy.context.scene.collection.objects.link(obj)
+        objs.append(obj)
+    for o in objs:
+        o.select_set(True)
+    bpy.context.view_layer.objects.active = objs[0]
+    assert bpy.ops.kinect_mocap.auto_rig() == {'FINISHED'}
+    names = [b.name for b in J.BONES]
+    for o in objs:
+        w = ops_rig.rig_io.read_weights(o, names)
+        assert np.allclose(w.sum(1), 1, atol=1e-4), o.name
+    eye_w = ops_rig.rig_io.read_weights(objs[1], names)
+    assert np.array(names)[np.bincount(eye_w.argmax(1)).argmax()] in ("HEAD", "NECK")
+    summary = objs[0][ops_rig.RIG_PREFIX + "embedding"]
+    assert "3 piece(s) joined" in summary and "runner-up" in summary and "symmetry error" in summary
+    arm = objs[0].parent
+    p = np.array([arm.matrix_world @ arm.data.bones[n].head_local for n in ("LEFT_HIP", "RIGHT_HIP")])
+    assert abs(p[0, 0] + p[1, 0]) < 0.02                                  # hips about the mid-plane
+
+    class Layout:
+        def __init__(self):
+            self.calls = []
+
+        def __getattr__(self, name):
+            def call(*a, **k):
+                self.calls.append((name, a, k))
+                return self
+            return call
+
+    bpy.context.view_layer.objects.active = objs[0]
+    layout = Layout()
+    ops_rig.draw_panel(layout, bpy.context)
+    labels = [(k.get("text", ""), k.get("icon")) for n, a, k in layout.calls if n == "label"]
+    doubtful = bool(objs[0][ops_rig.RIG_PREFIX + "doubtful"])
+    assert any(t.startswith("Embedding doubtful" if doubtful else "Embedding looks sound") and
+               icon == ("ERROR" if doubtful else "CHECKMARK") for t, icon in labels), labels
+
+
+def test_assessment_flags_a_near_tie_and_a_high_penalty():
+    from kinect_mocap.rig.pipeline import assess
+    clear = assess({"penalty": 0.8, "runner_up_penalty": 1.5, "pieces": 1, "joint_asymmetry": 0.01})
+    assert not clear["doubtful"] and "DOUBTFUL" not in clear["summary"]
+    tie = assess({"penalty": 3.5, "runner_up_penalty": 3.6, "pieces": 4, "joint_asymmetry": 0.01})
+    assert tie["doubtful"] and "check the arms" in tie["doubts"] and "4 piece(s) joined" in tie["summary"]
+    assert assess({"penalty": 9.0, "runner_up_penalty": 20.0})["doubtful"]
+
+
+def test_cli_report_states_pieces_penalty_runner_up_and_symmetry(tmp_path):
+    v, f, _, pieces = M.with_eyes()
+    src = tmp_path / "eyes.obj"
+    # Blender's OBJ importer takes Y up: written as (x, z, -y), it imports back to these Blender axes
+    src.write_text("".join(f"v {x:.5f} {z:.5f} {-y:.5f}\n" for x, y, z in v)
+                   + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f))
+    out, report = tmp_path / "eyes.blend", tmp_path / "eyes.json"
+    exe = Path(sys.executable).with_name("kinect-mocap")
+    run = subprocess.run([str(exe), "rig", str(src), "--out", str(out), "--report", str(report)],
+                         capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert run.returncode == 0, run.stderr
+    e = json.loads(report.read_text())["embedding"]
+    assert e["pieces"] == len(pieces) and e["runner_up_penalty"] > e["penalty"] > 0
+    assert 0 <= e["symmetry_error"] < 0.05 and isinstance(e["doubtful"], bool)
+    assert set(e["stage_seconds"]) == {"discretization", "embedding", "refinement"}
+    assert "runner-up" in run.stderr and "piece(s) joined" in run.stderr

@@ -132,17 +132,20 @@ def rig_end_to_end(report, label, v, faces, truth=None, height_axis=1, baseline=
     against ``truth`` and Blender's Automatic Weights time on the same skeleton (the ratio)."""
     from kinect_mocap.rig import attach
     from kinect_mocap.rig.distance import triangulate
-    from kinect_mocap.rig.pipeline import discretize, embed_discretized
+    from kinect_mocap.rig.pipeline import embed_skeleton
     tris = triangulate(faces)
-    disc, w_d, c_d = _cpu_wall(lambda: discretize(v, tris, up_axis="auto", forward="auto"))
-    res, w_e, c_e = _cpu_wall(lambda: embed_discretized(disc))
+    # what the operator and the command run: auto orientation (both readings when ambiguous)
+    res, w_de, c_de = _cpu_wall(lambda: embed_skeleton(v, tris, up_axis="auto", forward="auto"))
     _, w_a, c_a = _cpu_wall(lambda: attach.attach(v, tris, res.bone_heads, res.bone_tails, res.bone_names))
-    total_w, total_c = w_d + w_e + w_a, c_d + c_e + c_a
+    total_w, total_c = w_de + w_a, c_de + c_a
     d = res.diagnostics
+    st = res.stage_times
     out = {"label": label, "vertices": len(v), "wall": total_w, "cpu": total_c,
-           "stages": {"discretize": (w_d, c_d), "embed+refine": (w_e, c_e), "attach": (w_a, c_a)}}
+           "stages": {"discretize": st["discretization"], "embed": st["embedding"],
+                      "refine": st["refinement"], "attach": w_a}}
     note = (f"{len(v)} v, {d['pieces']} piece(s), grid {'x'.join(map(str, d['grid']))}, {d['spheres']} spheres; "
-            + "; ".join(f"{k} {a:.2f} s wall / {b:.2f} s CPU" for k, (a, b) in out["stages"].items())
+            + "; ".join(f"{k} {a:.2f} s" for k, a in out["stages"].items())
+            + f" wall; CPU discretize+embed+refine {c_de:.2f} s, attach {c_a:.2f} s"
             + f"; penalty {d['penalty']:.2f}, runner-up {d['runner_up_penalty']:.2f}"
             + (" DOUBTFUL" if d["assessment_doubtful"] else ""))
     base = _blender_baseline(v, tris, res) if baseline else None

@@ -73,9 +73,10 @@ def pytest_sessionfinish(session, exitstatus):
 
 @pytest.hookimpl(trylast=True)
 def pytest_unconfigure(config):
-    """bpy-as-a-module workaround: Blender 4.2 segfaults and 4.5 deadlocks while the interpreter shuts
-    down once Python operator classes or property groups with Python callbacks were ever registered,
-    even after they are unregistered (5.0 exits cleanly). pytest has finished, printed its summary and
+    """bpy-as-a-module workaround: bpy 4.2 segfaults while the interpreter shuts down once Python operator
+    classes or property groups with Python callbacks were ever registered, even after they are
+    unregistered (exit status 139 though every test passed); 4.5 was seen to deadlock there with classes
+    left registered (pytest_sessionfinish now unregisters them; 4.5 and 5.0 then exit cleanly). pytest has finished, printed its summary and
     decided its exit status by now, so when bpy was imported in this process, leave with that status
     (streams flushed) instead of going through the interpreter's teardown.
     KINECT_MOCAP_NO_EXIT_WORKAROUND=1 turns it off (to see whether a bpy line still needs it)."""

@@ -65,14 +65,15 @@ test: setup
 	echo "== numpy 2, no bpy: everything else"; .venv-numpy2/bin/python -m pytest -q -m "not blender" $(PYTEST_ARGS) || status=1; \
 	exit $$status
 
-test-main: setup
+test-main: $(STAMP)
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
-demo: setup addon
+# demo, addon, bench, validate and native need only the main venv (the extra lines are for `make test`).
+demo: $(STAMP) addon
 	$(PY) -m kinect_mocap.demo --out out
 
 # The wheels the extension bundles: addon/extension_wheels.txt, one pin a line, for every platform and Python.
-wheels: setup
+wheels: $(STAMP)
 	$(PY) tools/extension_wheels.py
 
 # One zip per platform (linux-x64, windows-x64, macos-arm64, macos-x64), each validated by Blender's own tool.
@@ -83,18 +84,18 @@ addon: wheels
 	for z in dist/kinect_mocap-*.zip; do $(PY) $(BLENDER_EXT) validate "$$z" || exit 1; done
 	@ls -l dist/kinect_mocap-*.zip
 
-bench: setup
+bench: $(STAMP)
 	$(PY) -m bench --out out/bench
 
-validate: setup
+validate: $(STAMP)
 	$(PY) -m kinect_mocap.validation --out out/validate
 
 # The open tracker on rendered people (rendered frames cached in out/validate_tracker/frames/).
 .PHONY: validate-tracker
-validate-tracker: setup
+validate-tracker: $(STAMP)
 	$(PY) -m kinect_mocap.validation.tracker_validation --out out/validate_tracker
 
-native: setup
+native: $(STAMP)
 	cmake -S native -B native/build -DCMAKE_BUILD_TYPE=Release
 	cmake --build native/build -j2
 

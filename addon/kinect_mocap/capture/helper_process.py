@@ -225,10 +225,12 @@ class HelperProcess:
         except subprocess.TimeoutExpired:
             return None
         self._join_readers()
+        # The message reads stderr under the lock itself: made before the lock is taken.
+        message = self._exit_message(self._proc.returncode)
         with self._lock:
             if self.state != KILLED:
                 self.state = EXITED
-                self.message = self._exit_message(self._proc.returncode)
+                self.message = message
         return self._proc.returncode
 
     def __enter__(self) -> "HelperProcess":

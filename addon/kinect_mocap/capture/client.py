@@ -272,10 +272,7 @@ class StreamClient:
         if self.recorder_error is not None or not raw:
             return
         try:
-            if self._recorder is None and self._own_recorder_path is not None and self.header is not None:
-                h = self.header
-                self._recorder = TakeWriter(self._own_recorder_path, replace(
-                    h, extra=dict(h.extra, recorded_from=self.name)))
+            self._open_recorder()
             if self._recorder is None:
                 return
             pos, end = 0, len(raw)
@@ -291,15 +288,19 @@ class StreamClient:
         except (OSError, ValueError) as exc:
             self.recorder_error = str(exc)
 
+    def _open_recorder(self) -> None:
+        """The take is opened once the stream's header is known (it names where it was recorded from)."""
+        if self._recorder is None and self._own_recorder_path is not None and self.header is not None:
+            h = self.header
+            self._recorder = TakeWriter(self._own_recorder_path, replace(
+                h, extra=dict(h.extra, recorded_from=self.name)))
+
     def _record(self, rec) -> bool:
         """Append ``rec`` to the take; True if a frame was recorded."""
         if self.recorder_error is not None:
             return False
         try:
-            if self._recorder is None and self._own_recorder_path is not None and self.header is not None:
-                h = self.header
-                self._recorder = TakeWriter(self._own_recorder_path, replace(
-                    h, extra=dict(h.extra, recorded_from=self.name)))
+            self._open_recorder()
             if self._recorder is None:
                 return False
             if isinstance(rec, SkeletonFrame):

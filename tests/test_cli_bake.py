@@ -240,7 +240,18 @@ def test_a_full_disk_is_one_line_and_leaves_nothing(small_disk, tmp_path):
 def test_interrupting_an_export_is_one_line_and_leaves_no_temporary(tmp_path, sig):
     if not CLI.exists():
         pytest.skip(f"console script not installed at {CLI}")
-    proc = subprocess.Popen([str(CLI), "bake", DEMO_TAKE, "--bvh", tmp_path / "i.bvh", "--fbx", tmp_path / "i.fbx",
+    # A long take (the bundled one 40 times over, ~6 minutes) so the writers run for seconds: the signal
+    # lands inside them however fast the machine is.
+    from dataclasses import replace
+    from kinect_mocap.core import take as T
+    demo = T.read_take(DEMO_TAKE)
+    period = demo.frames[1].timestamp_us - demo.frames[0].timestamp_us
+    span = demo.frames[-1].timestamp_us - demo.frames[0].timestamp_us + period
+    long_take = tmp_path.parent / f"{tmp_path.name}-long.kmt"
+    T.write_take(long_take, [replace(f, timestamp_us=f.timestamp_us + k * span,
+                                     frame_index=f.frame_index + k * len(demo.frames))
+                             for k in range(40) for f in demo.frames], demo.header)
+    proc = subprocess.Popen([str(CLI), "bake", long_take, "--bvh", tmp_path / "i.bvh", "--fbx", tmp_path / "i.fbx",
                              "--blend", tmp_path / "i.blend"], stderr=subprocess.PIPE, stdout=subprocess.PIPE,
                             text=True)
     seen = []

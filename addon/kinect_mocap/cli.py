@@ -38,6 +38,19 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"kinect-mocap {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        _ignore_late_signals()
+
+
+def _ignore_late_signals() -> None:
+    """The outcome is decided (outputs written or refused): a Ctrl-C or SIGTERM now would only break
+    the interpreter's teardown (bpy unregisters its classes at exit) with a traceback."""
+    import signal
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            signal.signal(sig, signal.SIG_IGN)
+        except (ValueError, OSError):   # not the main thread
+            pass
 
 
 if __name__ == "__main__":

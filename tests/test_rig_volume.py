@@ -231,6 +231,7 @@ def test_assessment_flags_a_near_tie_and_a_high_penalty():
     assert assess({"penalty": 9.0, "runner_up_penalty": 20.0})["doubtful"]
 
 
+@pytest.mark.blender   # rigs in Blender through the console script
 def test_cli_report_states_pieces_penalty_runner_up_and_symmetry(tmp_path):
     v, f, _, pieces = M.with_eyes()
     src = tmp_path / "eyes.obj"

@@ -38,6 +38,7 @@ EXIT_MEANINGS = {
 }
 
 STARTING, RUNNING, EXITED, KILLED = "starting", "running", "exited", "killed"
+RAW_RECORDING_CLOSE_SECONDS = 30.0
 
 
 class HelperError(RuntimeError):
@@ -130,6 +131,10 @@ class HelperProcess:
         self.port: int | None = None
         self.startup_timeout = float(startup_timeout)
         self.no_data_seconds = float(no_data_seconds)
+        if settings.get("record_oni"):
+            # The helper closes its raw .oni (OpenNI2's recorder, then its in-place fix-up) before its end record:
+            # seconds on a busy disk, with no data on the socket. Its own watchdog guards that call.
+            self.no_data_seconds = max(self.no_data_seconds, RAW_RECORDING_CLOSE_SECONDS)
         self.state = STARTING
         self.message = "not started"
         self.killed_reason: str | None = None

@@ -95,11 +95,11 @@ def set_scene_timing(scene, fps: float, frame_start: int, frame_end: int) -> Non
 
 
 def bake_motion(arm_obj, motion, fps: float, frame_start: int = 1, action_name: str | None = None,
-                frame_numbers=None, set_scene: bool = True, progress=None) -> bpy.types.Action:
+                set_scene: bool = True, progress=None) -> bpy.types.Action:
     """Write ``motion`` (local quaternions per bone, root location) into a NEW action on ``arm_obj``.
 
-    Frames go to ``frame_start + i``, or to ``frame_numbers`` (see :func:`key_frames`) so a source
-    with dropped frames or an irregular rate keeps its timing. The armature's previous action is left
+    Frame ``i`` goes to scene frame ``frame_start + i``: the motion is already resampled onto whole
+    frames (``core/timing.py``, the one frame rule). The armature's previous action is left
     untouched in ``bpy.data`` (undo and comparison stay possible). ``progress(fraction)`` is called
     per bone.
     """
@@ -108,12 +108,7 @@ def bake_motion(arm_obj, motion, fps: float, frame_start: int = 1, action_name: 
     n_frames = quats.shape[0]
     if n_frames == 0:
         raise ValueError("nothing to bake: the motion has no frames")
-    if frame_numbers is None:
-        frames = frame_start + np.arange(n_frames, dtype=np.float64)
-    else:
-        frames = np.asarray(frame_numbers, dtype=np.float64)
-        if frames.shape != (n_frames,) or not np.all(np.diff(frames) > 0):
-            raise ValueError("frame_numbers must be one strictly increasing number per motion frame")
+    frames = frame_start + np.arange(n_frames, dtype=np.float64)
     quats = continuous_quaternions(_hold_invalid(quats))
     roots = _hold_invalid(roots)
 
@@ -149,14 +144,6 @@ def bake_motion(arm_obj, motion, fps: float, frame_start: int = 1, action_name: 
 def action_fcurves(action, obj=None):
     """The F-curves of an action on either API (the slot the object uses, else every slot's)."""
     return compat.action_fcurves(action, obj)
-
-
-def key_frames(time_s, fps: float, frame_start: int = 1) -> np.ndarray:
-    """Scene frame of each sample: real timing kept, snapped to whole frames when it already is."""
-    t = np.asarray(time_s, dtype=np.float64)
-    frames = frame_start + (t - t[0]) * fps
-    snapped = np.round(frames)
-    return snapped if np.allclose(frames, snapped, atol=1e-3) else frames
 
 
 def build_and_bake(processed, name: str = "KinectMocap", fps: float | None = None,

@@ -3,23 +3,15 @@ character (UE5 mannequin names with fingers) posed, with the depsgraph update, a
 1.5 ms and against posing the capture armature itself (same process, same frames)."""
 from __future__ import annotations
 
-import time
 
 import numpy as np
+
+from .bench_live import _per_frame_ms
 
 CLIP = ("bvh", "bandai_namco", "dataset-1_kick_normal_001.bvh")
 TARGET_MS = 1.5
 FRAMES = 300
 BONES = 60
-
-
-def _per_frame_ms(fn, n: int) -> float:
-    times = np.empty(n)
-    for i in range(n):
-        t0 = time.perf_counter()
-        fn(i)
-        times[i] = time.perf_counter() - t0
-    return float(np.median(times) * 1000.0)
 
 
 def sixty_bone_rows(preset):

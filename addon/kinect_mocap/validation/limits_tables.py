@@ -52,14 +52,13 @@ def part_of(clip_path) -> str:
 
 
 def measure_clip(path, index: int, truth, noise: KinectNoise, seed: int, stages, results: dict,
-                 live: str, bake: str, sweep: bool = True, split: bool = True) -> None:
+                 live: str, bake: str, sweep: bool = True, split: bool = True, clean_table: bool = True) -> None:
     """Every figure of this module for one BVH clip, into ``results['limits']``."""
-    from ..core.joints import blender_to_nite  # noqa: F401  (kept: the stages do the mapping)
     out = results.setdefault("limits", {"clean": [], "sweep": [], "split": []})
     t_mm = truth.positions_mm
     clean = {"clip": path.name, "part": part_of(path)}
     solved = {}
-    for preset in PRESETS:
+    for preset in (PRESETS if clean_table else ()):
         try:
             solved[preset] = stages.solved_positions_mm(stages.process_track(truth, filter_name="none",
                                                                               limits=preset))
@@ -72,7 +71,8 @@ def measure_clip(path, index: int, truth, noise: KinectNoise, seed: int, stages,
         if preset in solved and "off" in solved:
             clean[preset]["vs_off_deg"] = metrics.bone_direction_error_deg(solved[preset], solved["off"],
                                                                            align=False)
-    out["clean"].append(clean)
+    if clean_table:
+        out["clean"].append(clean)
 
     if sweep:
         for level in NOISE_LEVELS:
@@ -380,3 +380,70 @@ def render(results: dict) -> list[str]:
             lines += _table(["part", "live dir./raw", "live p99.9/raw", "live lag", "bake+solver dir./raw",
                              "bake+solver p99.9/raw"], rows)
     return lines
+
+
+# -- running only these tables ----------------------------------------------------------------
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m kinect_mocap.validation.limits_tables``: only the issue-8 tables, on all or some
+    DEV clips (``--clips``, ``--part``), to iterate on filters and limits without the whole report."""
+    import argparse
+    import json
+    import sys
+    import time
+    from pathlib import Path
+
+    from . import __main__ as v
+
+    p = argparse.ArgumentParser(prog="python -m kinect_mocap.validation.limits_tables",
+                                description="the joint-limit / noise-sweep / cross-dataset tables only")
+    p.add_argument("--clips", nargs="*", help="BVH names / globs under ../shared/data/bvh (default: all)")
+    p.add_argument("--part", choices=("bandai", "cmu"), nargs="*", help="only the clips of these parts")
+    p.add_argument("--tables", nargs="*", choices=("clean", "sweep", "split"), default=["clean", "sweep", "split"])
+    p.add_argument("--no-kinect", dest="kinect", action="store_false", help="skip the real Kinect recordings")
+    p.add_argument("--live", help="live filter (default: the registry's)")
+    p.add_argument("--bake", help="bake filter (default: the registry's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rate", type=float, default=30.0)
+    p.add_argument("--data", type=Path, default=None)
+    p.add_argument("--json", type=Path, help="also write the figures here")
+    args = p.parse_args(argv)
+    data = args.data or v.shared_data_dir()
+    if not (data / "bvh").is_dir():
+        print(f"limits_tables: no BVH clips: {data / 'bvh'} does not exist", file=sys.stderr)
+        return 2
+    results: dict = {"notes": []}
+    stages = v.Stages(results["notes"])
+    live, bake = args.live or stages.default_live, args.bake or stages.default_bake
+    every = v.discover_clips(data, None, False)
+    clips = v.discover_clips(data, args.clips, False) if args.clips else every
+    if args.part:
+        clips = [c for c in clips if part_of(c) in args.part]
+    noise = KinectNoise()
+    for path in clips:
+        t0 = time.perf_counter()
+        from .bvh import load_bvh
+        truth = v.placed_truth(path, load_bvh(path), args.rate)
+        # The clip's index in the full run, so every clip sees the noise `make validate` gives it.
+        measure_clip(path, every.index(path) if path in every else 0, truth, noise, args.seed, stages, results,
+                     live, bake, sweep="sweep" in args.tables, split="split" in args.tables,
+                     clean_table="clean" in args.tables)
+        print(f"limits_tables: {path.name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+    if args.kinect and "split" in args.tables:
+        for path in v.discover_recordings(data):
+            try:
+                track = stages.load_input(path)
+            except Exception as exc:
+                results["notes"].append(f"{path.name}: {exc}")
+                continue
+            measure_recording(f"{path.parent.name}/{path.name}", track, stages, results, live, bake)
+    print("\n".join(render(results)))
+    for note in results["notes"]:
+        print("note:", note)
+    if args.json:
+        args.json.write_text(json.dumps(results.get("limits", {}), default=float, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

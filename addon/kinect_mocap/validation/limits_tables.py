@@ -384,6 +384,19 @@ def render(results: dict) -> list[str]:
 
 # -- running only these tables ----------------------------------------------------------------
 
+def _params(pairs: list[str]) -> dict:
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep:
+            raise SystemExit(f"limits_tables: expected NAME=VALUE, got {pair!r}")
+        try:
+            out[name] = int(value)
+        except ValueError:
+            out[name] = float(value)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m kinect_mocap.validation.limits_tables``: only the issue-8 tables, on all or some
     DEV clips (``--clips``, ``--part``), to iterate on filters and limits without the whole report."""
@@ -403,6 +416,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-kinect", dest="kinect", action="store_false", help="skip the real Kinect recordings")
     p.add_argument("--live", help="live filter (default: the registry's)")
     p.add_argument("--bake", help="bake filter (default: the registry's)")
+    p.add_argument("--live-param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a parameter of the live filter (repeatable), e.g. confirm_frames=2")
+    p.add_argument("--bake-param", action="append", default=[], metavar="NAME=VALUE")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rate", type=float, default=30.0)
     p.add_argument("--data", type=Path, default=None)
@@ -415,6 +431,14 @@ def main(argv: list[str] | None = None) -> int:
     results: dict = {"notes": []}
     stages = v.Stages(results["notes"])
     live, bake = args.live or stages.default_live, args.bake or stages.default_bake
+    params = {"live": _params(args.live_param), "bake": _params(args.bake_param)}
+    if params["live"] or params["bake"]:
+        plain = stages.filter_track
+
+        def filter_track(track, name, **kw):
+            extra = params["live"] if name == live else params["bake"] if name == bake else {}
+            return plain(track, name, **{**extra, **kw})
+        stages.filter_track = filter_track
     every = v.discover_clips(data, None, False)
     clips = v.discover_clips(data, args.clips, False) if args.clips else every
     if args.part:

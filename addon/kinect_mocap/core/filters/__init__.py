@@ -18,6 +18,7 @@ from .butterworth import ButterworthFilter
 from .holt import HoltFilter
 from .one_euro import OneEuroFilter
 from .passthrough import NoFilter
+from .robust_zero_phase import RobustZeroPhaseFilter
 from .skeletal import SkeletalFilter
 from .skeletal_zero_phase import SkeletalZeroPhaseFilter
 
@@ -74,6 +75,19 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
           "samples and gaps bridged, then a zero-phase Butterworth low-pass; missing frames stay missing.",
           {"cutoff_hz": "low-pass cutoff, Hz (3)", "order": "Butterworth order (2)",
            "accel_mm_s2": "motion model of the glitch test, as skeletal (6000)"}),
+    _spec(RobustZeroPhaseFilter,
+          "Offline: a whole-take glitch test (Hampel test on a running median, bone lengths against "
+          "the take's fitted lengths, and the skeletal test forward and backward), outliers bridged, "
+          "then a zero-phase Butterworth low-pass; missing frames stay missing.",
+          {"cutoff_hz": "low-pass cutoff, Hz (3)", "order": "Butterworth order (2)",
+           "accel_mm_s2": "motion model of the skeletal test (6000)",
+           "window": "frames of the running median, odd (11)",
+           "hampel_sigma": "a sample this many robust scales off its running median is an outlier (4)",
+           "bone_hampel_sigma": "... or this many when it also breaks a bone (2.5)",
+           "min_jump_mm": "smallest distance from the running median ever flagged, mm (60)",
+           "bone_sigma": "a segment this many spreads off its take length is broken (3)",
+           "bone_floor_mm": "smallest bone-length tolerance, mm (25)",
+           "depth_factor": "depth-axis noise multiplier (1.5)"}),
 )}
 
 DEFAULT_LIVE_FILTER = "skeletal"

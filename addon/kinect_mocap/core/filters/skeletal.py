@@ -76,6 +76,7 @@ _LENGTH_REFRESH = 8          # frames between refreshes of the running medians
 _INNOVATION_MEMORY = 0.05    # weight of a new accepted innovation in the running scale
 _SCALE_CLIP = 3.0            # an innovation feeds the scale clipped at this many scales
 _NORM_TO_SIGMA = 1.5958      # mean length of a 3-D standard normal vector: sqrt(8 / pi)
+_MEDIAN_NORM_TO_SIGMA = 1.5382   # its median length (chi, 3 degrees of freedom)
 _MIN_SCALE2 = 0.25           # mm^2 added to every squared scale
 _ONES3 = np.ones(3)
 _NOMINAL_RATE_HZ = 30.0      # NiTE's frame rate: the gate widens for longer steps than this
@@ -156,6 +157,13 @@ class SkeletalFilter(JointFilter):
         # glitch that slips through (or the larger noise far from the camera) cannot widen the
         # gate beyond the noise it has actually seen; a real speed-up still raises it within frames.
         self._scale = np.full(n, float(self.noise_mm))
+        # The body's noise level: a running mean of the median, over the tracked joints, of every
+        # innovation (accepted or not). A glitch moves one joint of fifteen, never the median; a
+        # far or noisy performer moves them all. No joint's scale is below it: fed only with
+        # accepted innovations, a joint's own scale could not learn a noise level whose samples the
+        # gate, still at the smaller one, held back (the gate then held back most of the noise).
+        self._body_scale = float(self.noise_mm)
+        self._body_frames = 0
         # The jump being held back: frames so far, when it began, its latest sample, bones broken.
         self._held_frames = np.zeros(n, np.int64)
         self._held_t = np.zeros(n)
@@ -222,7 +230,8 @@ class SkeletalFilter(JointFilter):
         # A body is left-right symmetric: a segment unlike its mirror image, both measured now,
         # is strained too. This needs no history, so it also holds in the first frames.
         i, j = MIRROR_PAIRS[:, 0], MIRROR_PAIRS[:, 1]
-        ends2 = self._scale * self._scale * self._mean_axis_gain2
+        gate_scale = np.maximum(self._scale, self._body_scale)
+        ends2 = gate_scale * gate_scale * self._mean_axis_gain2
         spread2 = self._ends @ ends2                      # per segment: both ends' noise
         tol = self.bone_tolerance * np.sqrt(spread2[i] + spread2[j]) + self.bone_floor \
             + _SYMMETRY_SLACK * np.maximum(length[i], length[j])
@@ -266,7 +275,8 @@ class SkeletalFilter(JointFilter):
         widen = stretch / trust
         limit2 = (self.gate_sigma * widen) ** 2          # in robust scales, summed over the axes
         radius2 = (self.min_jump * widen) ** 2           # and never a jump smaller than this, mm
-        scale2 = self._scale * self._scale + _MIN_SCALE2    # noise-free input: no zero scale
+        gate_scale = np.maximum(self._scale, self._body_scale)
+        scale2 = gate_scale * gate_scale + _MIN_SCALE2    # noise-free input: no zero scale
         weights = self._jump_weights
 
         def outside(diff):
@@ -275,7 +285,7 @@ class SkeletalFilter(JointFilter):
 
         innov = z - x_pred
         both = (innov * innov) @ weights
-        suspect = track & (both[:, 0] > radius2)         # most frames: no jump that big at all
+        suspect = track & (self._warming == 0) & (both[:, 0] > radius2)         # most frames: no jump that big at all
         if suspect.any():
             dist2 = both[:, 1] / scale2
             big = suspect
@@ -426,6 +436,12 @@ class SkeletalFilter(JointFilter):
         np.minimum(sample, self._scale * (_SCALE_CLIP * _NORM_TO_SIGMA), out=sample)
         scale = self._scale * (1.0 - _INNOVATION_MEMORY) + sample * (_INNOVATION_MEMORY / _NORM_TO_SIGMA)
         self._scale = scale if accept.all() else np.where(accept, scale, self._scale)
+        if track.sum() > JOINT_COUNT // 2:
+            every_sample = np.sqrt(both[track, 1])
+            body = float(np.partition(every_sample, len(every_sample) // 2)[len(every_sample) // 2])
+            memory = max(_INNOVATION_MEMORY, 1.0 / (self._body_frames + 2))
+            self._body_scale += memory * (body / _MEDIAN_NORM_TO_SIGMA - self._body_scale)
+            self._body_frames += 1
         live = track | fresh
         np.copyto(self._t, t, where=live)
         self.held_back = reject

@@ -54,5 +54,7 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
         measured = measured_mask(p, c)
         usable = measured & ~self.outliers(t, p, c)
         out = zero_phase_lowpass(t, p, usable, self.cutoff_hz, self.order, keep_bridged=True)
+        from .robust_zero_phase import hold_span_ends
+        hold_span_ends(out, measured)
         out[~measured] = np.nan
         return out

@@ -1,0 +1,133 @@
+"""Issue 8's glitch tests: the live filter's gate learns the noise level of the whole body (a far,
+noisy performer is not held back as a stream of glitches), takes a limb already moving when
+tracking starts, and the offline filters give every measured sample an output, even a take that
+starts or ends on a glitch; the whole-take glitch test of ``robust_zero_phase``."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import shared_path
+from kinect_mocap.core.filters import FILTERS, make_filter
+from kinect_mocap.core.filters.robust_zero_phase import bone_culprits, hold_span_ends, hampel_scores
+from kinect_mocap.core.joints import JOINT_INDEX
+from test_filters import _depth_noise_track, moving_skeleton, run_live
+
+
+def _err(out, track):
+    return np.linalg.norm(out - track.meta["truth"], axis=-1)
+
+
+def test_live_filter_learns_the_noise_of_a_far_noisy_performer():
+    """Twice the documented noise at 4 m (~50 mm a frame per axis, depth 1.5x), no glitches at all:
+    the gate must grow to the body's noise. A gate fed only with the innovations it accepted stayed
+    at its start value and held back about half the samples, coasting them hundreds of mm off."""
+    track = _depth_noise_track(45.0, frames=240, seed=31)
+    out, held = run_live("skeletal", track)
+    raw = _err(track.positions_mm, track)
+    err = _err(out, track)
+    assert held[30:].mean() < 0.02
+    assert np.percentile(err[30:], 99.9) < np.percentile(raw[30:], 99.9)
+    assert err[30:].mean() < raw[30:].mean()
+
+
+def test_live_filter_keeps_glitches_out_while_learning_a_large_noise():
+    """The body scale is a median over joints: one joint's glitches do not widen every gate. At the
+    noise of a near performer, 300 mm jumps on one hand every 10 frames are still held back."""
+    track = _depth_noise_track(12.0, frames=240, seed=32)
+    hand = JOINT_INDEX["RIGHT_HAND"]
+    frames = list(range(40, 230, 10))
+    for f in frames:
+        track.positions_mm[f, hand] += (0.0, 0.0, 300.0)
+    out, held = run_live("skeletal", track)
+    assert all(held[f, hand] for f in frames)
+    assert _err(out, track)[frames, hand].max() < 120.0
+
+
+def test_live_filter_takes_a_body_already_moving_fast_on_the_first_frames():
+    """Tracking starts on a performer moving 360 mm a frame (the sensor sees them mid-dash, or
+    reacquires them after a swing): the velocity is unknown on the first frames, so their big
+    innovations are motion, not glitches. Held back, every joint fell 380 mm behind on frame 1."""
+    track = moving_skeleton(40, seed=33, noise_mm=10.0)
+    moved = np.arange(40)[:, None] * np.array([216.0, 0.0, 288.0])
+    track.meta["truth"] = track.meta["truth"] + moved[:, None]
+    track.positions_mm = track.positions_mm + moved[:, None]
+    out, held = run_live("skeletal", track)
+    assert not held[:8].any()
+    assert _err(out, track)[:8].max() < 150.0
+
+
+@pytest.mark.parametrize("name", ["skeletal_zero_phase", "robust_zero_phase"])
+def test_offline_filters_give_a_take_that_starts_and_ends_on_a_glitch_an_output(name):
+    """Outliers are bridged by interpolation, which cannot reach past the take's first or last
+    usable sample: those measured samples take the nearest smoothed value, never NaN (the solver
+    read a NaN there as an unseen joint and solved the whole limb from nothing: 900 mm off)."""
+    track = moving_skeleton(90, seed=34)
+    hand, foot = JOINT_INDEX["LEFT_HAND"], JOINT_INDEX["RIGHT_FOOT"]
+    track.positions_mm[:3, hand] += (0.0, 300.0, 0.0)
+    track.positions_mm[-2:, foot] += (250.0, 0.0, 0.0)
+    flt = make_filter(name)
+    out = flt.filter_arrays(track.time_s, track.positions_mm, track.confidence)
+    assert np.isfinite(out).all()
+    err = _err(out, track)
+    assert err[:3, hand].max() < 60.0 and err[-2:, foot].max() < 60.0
+
+
+def test_hold_span_ends_fills_only_measured_samples_outside_the_span():
+    out = np.full((6, 15, 3), np.nan)
+    out[2:4, 0] = [[1.0, 1.0, 1.0], [2.0, 2.0, 2.0]]
+    measured = np.ones((6, 15), bool)
+    measured[5, 0] = False
+    hold_span_ends(out, measured)
+    assert np.allclose(out[:2, 0], 1.0) and np.allclose(out[4, 0], 2.0)
+    assert np.isnan(out[5, 0]).all()          # not measured: stays missing
+    assert np.isnan(out[:, 1]).all()          # a joint with no smoothed value at all: left alone
+
+
+def test_robust_zero_phase_flags_a_glitch_the_bones_and_the_median_see():
+    """A 5-frame, 250 mm glitch on the left elbow: flagged on every frame, and nowhere else on the
+    elbow; the bone test names the elbow, not its neighbours, as the culprit."""
+    track = moving_skeleton(120, seed=35)
+    elbow = JOINT_INDEX["LEFT_ELBOW"]
+    track.positions_mm[60:65, elbow] += (0.0, 0.0, -250.0)
+    flt = make_filter("robust_zero_phase")
+    flagged = flt.outliers(track.time_s, track.positions_mm, track.confidence)
+    assert flagged[60:65, elbow].all()
+    assert not np.delete(flagged[:, elbow], range(58, 67)).any()
+    seen = np.ones(track.confidence.shape, bool)
+    from kinect_mocap.core.filters.robust_zero_phase import running_median
+    ref = running_median(track.positions_mm, seen, 11)
+    _, score = hampel_scores(track.positions_mm, ref, seen, 1.5)
+    culprit = bone_culprits(track.positions_mm, seen, score, 3.0, 25.0)
+    assert culprit[60:65, elbow].all()
+    assert not culprit[60:65, JOINT_INDEX["LEFT_SHOULDER"]].any()
+    assert not culprit[60:65, JOINT_INDEX["LEFT_HAND"]].any()
+    out = flt.filter_arrays(track.time_s, track.positions_mm, track.confidence)
+    assert _err(out, track)[55:70, elbow].max() < 40.0
+
+
+def test_robust_zero_phase_is_registered_offline_and_checks_its_parameters():
+    assert not FILTERS["robust_zero_phase"].causal
+    with pytest.raises(ValueError, match="window"):
+        make_filter("robust_zero_phase", window=10)
+    with pytest.raises(ValueError, match="reference"):
+        make_filter("robust_zero_phase", reference="mean")
+    with pytest.raises(TypeError, match="offline"):
+        make_filter("robust_zero_phase").update(0.0, np.zeros((15, 3)), np.ones(15))
+
+
+def test_limits_tables_run_alone_on_one_clip():
+    """`python -m kinect_mocap.validation.limits_tables` prints the sweep table for the clips asked."""
+    clip = shared_path("bvh", "bandai_namco", "dataset-1_walk_normal_002.bvh")
+    r = subprocess.run([sys.executable, "-m", "kinect_mocap.validation.limits_tables", "--clips", clip.name,
+                        "--tables", "sweep", "--no-kinect", "--live-param", "gate_sigma=4.5"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "## Noise sweep" in r.stdout and "| 2× | 1 |" in r.stdout
+    assert "Cross-dataset" not in r.stdout
+    bad = subprocess.run([sys.executable, "-m", "kinect_mocap.validation.limits_tables", "--clips", clip.name,
+                          "--tables", "sweep", "--live-param", "gate_sigma"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "NAME=VALUE" in bad.stderr

@@ -131,3 +131,23 @@ def test_limits_tables_run_alone_on_one_clip():
     bad = subprocess.run([sys.executable, "-m", "kinect_mocap.validation.limits_tables", "--clips", clip.name,
                           "--tables", "sweep", "--live-param", "gate_sigma"], capture_output=True, text=True)
     assert bad.returncode != 0 and "NAME=VALUE" in bad.stderr
+
+
+def test_bake_filter_smooths_the_trunk_more_than_the_limbs():
+    """The same 2.5 Hz wobble on the torso and on a hand: the trunk's lower cutoff takes more of it
+    off the torso; with trunk_cutoff_ratio=1 both come out the same."""
+    track = moving_skeleton(150, seed=36, noise_mm=0.0)
+    torso, hand = JOINT_INDEX["TORSO"], JOINT_INDEX["LEFT_HAND"]
+    wobble = 40.0 * np.sin(2 * np.pi * 2.5 * track.time_s)
+    for j in (torso, hand):
+        track.positions_mm[:, j, 0] += wobble
+
+    def left(**kw):
+        out = make_filter("skeletal_zero_phase", **kw).filter_arrays(track.time_s, track.positions_mm,
+                                                                      track.confidence)
+        base = track.meta["truth"]
+        return [np.std((out - base)[30:-30, j, 0]) for j in (torso, hand)]
+    t_default, h_default = left()
+    t_same, h_same = left(trunk_cutoff_ratio=1.0)
+    assert t_default < 0.5 * h_default
+    assert abs(t_same - h_same) < 0.1 * h_same

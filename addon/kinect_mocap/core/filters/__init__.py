@@ -72,9 +72,12 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
           {"cutoff_hz": "(6)", "order": "(2)"}),
     _spec(SkeletalZeroPhaseFilter,
           "Bake default (offline): the skeletal glitch test run forward and backward in time, held-back "
-          "samples and gaps bridged, then a zero-phase Butterworth low-pass; missing frames stay missing.",
+          "samples and gaps bridged, then a zero-phase Butterworth low-pass (the trunk at half the "
+          "cutoff); missing frames stay missing.",
           {"cutoff_hz": "low-pass cutoff, Hz (3)", "order": "Butterworth order (2)",
-           "accel_mm_s2": "motion model of the glitch test, as skeletal (6000)"}),
+           "accel_mm_s2": "motion model of the glitch test, as skeletal (6000)",
+           "depth_cutoff_ratio": "the depth axis's cutoff as a share of cutoff_hz (1)",
+           "trunk_cutoff_ratio": "the trunk's (head, neck, shoulders, torso, hips) cutoff as a share (0.5)"}),
     _spec(RobustZeroPhaseFilter,
           "Offline: a whole-take glitch test (Hampel test on a running median, bone lengths against "
           "the take's fitted lengths, and the skeletal test forward and backward), outliers bridged, "
@@ -87,7 +90,10 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
            "min_jump_mm": "smallest distance from the running median ever flagged, mm (60)",
            "bone_sigma": "a segment this many spreads off its take length is broken (3)",
            "bone_floor_mm": "smallest bone-length tolerance, mm (25)",
-           "depth_factor": "depth-axis noise multiplier (1.5)"}),
+           "depth_factor": "depth-axis noise multiplier (1.5)",
+           "reference": "'smooth' (the skeletal test's smoothed take) or 'median' (running median)",
+           "depth_cutoff_ratio": "the depth axis's cutoff as a share of cutoff_hz (1)",
+           "trunk_cutoff_ratio": "the trunk's cutoff as a share of cutoff_hz (0.5)"}),
 )}
 
 DEFAULT_LIVE_FILTER = "skeletal"

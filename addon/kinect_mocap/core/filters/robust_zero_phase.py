@@ -31,7 +31,7 @@ import numpy as np
 from .base import check_track_arrays, measured_mask
 from .butterworth import zero_phase_lowpass
 from .skeletal import LENGTH_PAIRS
-from .skeletal_zero_phase import SkeletalZeroPhaseFilter
+from .skeletal_zero_phase import SkeletalZeroPhaseFilter, hold_span_ends, smooth_bridged  # noqa: F401
 
 _MEDIAN_NORM_TO_SIGMA = 1.5382   # median length of a 3-D standard normal vector
 _MAD_TO_SIGMA = 1.4826
@@ -96,8 +96,9 @@ class RobustZeroPhaseFilter(SkeletalZeroPhaseFilter):
     def __init__(self, cutoff_hz: float = 3.0, order: int = 2, accel_mm_s2: float = 6000.0,
                  window: int = 11, hampel_sigma: float = 4.0, bone_hampel_sigma: float = 2.5,
                  min_jump_mm: float = 60.0, bone_sigma: float = 3.0, bone_floor_mm: float = 25.0,
-                 depth_factor: float = 1.5, reference: str = "smooth") -> None:
-        super().__init__(cutoff_hz, order, accel_mm_s2)
+                 depth_factor: float = 1.5, reference: str = "smooth", depth_cutoff_ratio: float = 1.0,
+                 trunk_cutoff_ratio: float = 0.5) -> None:
+        super().__init__(cutoff_hz, order, accel_mm_s2, depth_cutoff_ratio, trunk_cutoff_ratio)
         if int(window) < 3 or int(window) % 2 == 0:
             raise ValueError(f"robust_zero_phase: window must be an odd number of frames >= 3, got {window}")
         if not (hampel_sigma > 0 and bone_hampel_sigma > 0 and bone_sigma > 0 and depth_factor > 0
@@ -133,23 +134,6 @@ class RobustZeroPhaseFilter(SkeletalZeroPhaseFilter):
         t, p, c = check_track_arrays(time_s, positions_mm, confidence)
         measured = measured_mask(p, c)
         usable = measured & ~self.outliers(t, p, c)
-        out = zero_phase_lowpass(t, p, usable, self.cutoff_hz, self.order, keep_bridged=True)
-        hold_span_ends(out, measured)
-        out[~measured] = np.nan
-        return out
+        return smooth_bridged(t, p, usable, measured, self.cutoff_hz, self.order, self.depth_cutoff_ratio,
+                              self.trunk_cutoff_ratio)
 
-
-def hold_span_ends(out: np.ndarray, measured: np.ndarray) -> None:
-    """In place: measured samples outside the smoothed span (outliers at a take's start or end,
-    which interpolation cannot bridge) take the span's nearest smoothed value. Left NaN, the solver
-    would see a joint it was given as missing."""
-    hole = measured & ~np.isfinite(out).all(axis=-1)
-    for j in np.flatnonzero(hole.any(axis=0)):
-        ok = np.flatnonzero(np.isfinite(out[:, j]).all(axis=-1))
-        if not len(ok):
-            continue
-        rows = np.flatnonzero(hole[:, j])
-        nearest = ok[np.clip(np.searchsorted(ok, rows), 0, len(ok) - 1)]
-        before = ok[np.clip(np.searchsorted(ok, rows) - 1, 0, len(ok) - 1)]
-        nearest = np.where(np.abs(before - rows) < np.abs(nearest - rows), before, nearest)
-        out[rows, j] = out[nearest, j]

@@ -285,7 +285,8 @@ class SkeletalFilter(JointFilter):
 
         innov = z - x_pred
         both = (innov * innov) @ weights
-        suspect = track & (self._warming == 0) & (both[:, 0] > radius2)         # most frames: no jump that big at all
+        settled = track & (self._warming == 0)           # velocity known: its innovation means something
+        suspect = settled & (both[:, 0] > radius2)         # most frames: no jump that big at all
         if suspect.any():
             dist2 = both[:, 1] / scale2
             big = suspect
@@ -436,8 +437,8 @@ class SkeletalFilter(JointFilter):
         np.minimum(sample, self._scale * (_SCALE_CLIP * _NORM_TO_SIGMA), out=sample)
         scale = self._scale * (1.0 - _INNOVATION_MEMORY) + sample * (_INNOVATION_MEMORY / _NORM_TO_SIGMA)
         self._scale = scale if accept.all() else np.where(accept, scale, self._scale)
-        if track.sum() > JOINT_COUNT // 2:
-            every_sample = np.sqrt(both[track, 1])
+        if settled.sum() > JOINT_COUNT // 2:
+            every_sample = np.sqrt(both[settled, 1])
             body = float(np.partition(every_sample, len(every_sample) // 2)[len(every_sample) // 2])
             memory = max(_INNOVATION_MEMORY, 1.0 / (self._body_frames + 2))
             self._body_scale += memory * (body / _MEDIAN_NORM_TO_SIGMA - self._body_scale)

@@ -4,7 +4,11 @@
    in and a jump out, so whichever end one pass confirms too early the other pass still holds back.
    A sample either pass held back is an outlier.
 2. Outliers and gaps are bridged by linear interpolation in time.
-3. A zero-phase Butterworth low-pass (filtfilt) smooths the bridged signal: no lag at all.
+3. A zero-phase Butterworth low-pass (filtfilt) smooths the bridged signal: no lag at all. The
+   trunk's joints (head, neck, shoulders, torso, hips) at ``trunk_cutoff_ratio`` x the cutoff
+   (0.5): they move slower than the limbs' ends, and their short bones turn most per mm of noise.
+   Measured samples outside the bridged span (a take that starts or ends on an outlier) take the
+   span's nearest value.
 4. Frames where a joint was not measured at all stay missing (NaN, confidence untouched), like the
    ``butterworth`` filter; bridged outliers get the smoothed value, since they were measured.
 """
@@ -14,7 +18,7 @@ import numpy as np
 
 from .base import OfflineJointFilter, check_track_arrays, measured_mask
 from .butterworth import zero_phase_lowpass
-from .skeletal import SkeletalFilter
+from .skeletal import MOBILITY, SkeletalFilter
 
 
 def held_back_mask(time_s: np.ndarray, positions_mm: np.ndarray, confidence: np.ndarray,
@@ -35,10 +39,17 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
 
     # 3 Hz (was 4): the cutoff chosen on two of Bandai / CMU / the real Kinect recordings and held
     # out on the third, in every split (make validate, "Cross-dataset split").
-    def __init__(self, cutoff_hz: float = 3.0, order: int = 2, accel_mm_s2: float = 6000.0) -> None:
-        if not cutoff_hz > 0 or int(order) < 1:
-            raise ValueError(f"skeletal_zero_phase: cutoff_hz > 0 and order >= 1 required, got {cutoff_hz}, {order}")
+    # The trunk (head, neck, shoulders, torso, hips) at half of it: it moves slower than the limbs,
+    # and its short bones (clavicles, pelvis, neck) turn most per mm of noise. Chosen on the Bandai
+    # clips (0.4 / 0.5 / 0.67 / 1), held out on CMU: bone direction after the solver 0.61 -> 0.58
+    # of raw at 1x, 0.62 -> 0.57 at 2x (python -m kinect_mocap.validation.limits_tables --part cmu).
+    def __init__(self, cutoff_hz: float = 3.0, order: int = 2, accel_mm_s2: float = 6000.0,
+                 depth_cutoff_ratio: float = 1.0, trunk_cutoff_ratio: float = 0.5) -> None:
+        if not cutoff_hz > 0 or int(order) < 1 or not depth_cutoff_ratio > 0:
+            raise ValueError(f"skeletal_zero_phase: cutoff_hz > 0, order >= 1 and depth_cutoff_ratio > 0 "
+                             f"required, got {cutoff_hz}, {order}, {depth_cutoff_ratio}")
         self.cutoff_hz, self.order = float(cutoff_hz), int(order)
+        self.depth_cutoff_ratio, self.trunk_cutoff_ratio = float(depth_cutoff_ratio), float(trunk_cutoff_ratio)
         self.glitch_params = dict(accel_mm_s2=accel_mm_s2)
         SkeletalFilter(**self.glitch_params)  # validate now, not on the first track
 
@@ -53,8 +64,40 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
         t, p, c = check_track_arrays(time_s, positions_mm, confidence)
         measured = measured_mask(p, c)
         usable = measured & ~self.outliers(t, p, c)
-        out = zero_phase_lowpass(t, p, usable, self.cutoff_hz, self.order, keep_bridged=True)
-        from .robust_zero_phase import hold_span_ends
-        hold_span_ends(out, measured)
-        out[~measured] = np.nan
-        return out
+        return smooth_bridged(t, p, usable, measured, self.cutoff_hz, self.order, self.depth_cutoff_ratio,
+                              self.trunk_cutoff_ratio)
+
+
+def smooth_bridged(t, p, usable, measured, cutoff_hz: float, order: int, depth_cutoff_ratio: float = 1.0,
+                   trunk_cutoff_ratio: float = 1.0):
+    """The zero-phase low-pass of the usable samples, outliers and gaps bridged; the sensor's depth
+    axis (Z, its noisiest: a depth camera is least sure along its rays) at ``depth_cutoff_ratio`` x
+    the cutoff. Measured samples outside the bridged span take its nearest value (left NaN, the
+    solver would read a joint it was given as unseen); unmeasured ones stay missing."""
+    out = zero_phase_lowpass(t, p, usable, cutoff_hz, order, keep_bridged=True)
+    if depth_cutoff_ratio != 1.0:
+        out[..., 2] = zero_phase_lowpass(t, p, usable, cutoff_hz * depth_cutoff_ratio, order,
+                                         keep_bridged=True)[..., 2]
+    if trunk_cutoff_ratio != 1.0:
+        trunk = MOBILITY <= 1.5
+        slow = smooth_bridged(t, p[:, trunk], usable[:, trunk], measured[:, trunk], cutoff_hz * trunk_cutoff_ratio,
+                              order, depth_cutoff_ratio)
+        out[:, trunk] = slow
+    hold_span_ends(out, measured)
+    out[~measured] = np.nan
+    return out
+
+
+def hold_span_ends(out: np.ndarray, measured: np.ndarray) -> None:
+    """In place: measured samples outside the smoothed span (outliers at a take's start or end,
+    which interpolation cannot bridge) take the span's nearest smoothed value."""
+    hole = measured & ~np.isfinite(out).all(axis=-1)
+    for j in np.flatnonzero(hole.any(axis=0)):
+        ok = np.flatnonzero(np.isfinite(out[:, j]).all(axis=-1))
+        if not len(ok):
+            continue
+        rows = np.flatnonzero(hole[:, j])
+        after = ok[np.clip(np.searchsorted(ok, rows), 0, len(ok) - 1)]
+        before = ok[np.clip(np.searchsorted(ok, rows) - 1, 0, len(ok) - 1)]
+        nearest = np.where(np.abs(before - rows) < np.abs(after - rows), before, after)
+        out[rows, j] = out[nearest, j]

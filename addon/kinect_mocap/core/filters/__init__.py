@@ -93,7 +93,8 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
            "depth_factor": "depth-axis noise multiplier (1.5)",
            "reference": "'smooth' (the skeletal test's smoothed take) or 'median' (running median)",
            "depth_cutoff_ratio": "the depth axis's cutoff as a share of cutoff_hz (1)",
-           "trunk_cutoff_ratio": "the trunk's cutoff as a share of cutoff_hz (0.5)"}),
+           "trunk_cutoff_ratio": "the trunk's cutoff as a share of cutoff_hz (0.5)",
+           "passes": "Hampel passes, each against the take smoothed without the outliers so far (1)"}),
 )}
 
 DEFAULT_LIVE_FILTER = "skeletal"

@@ -97,7 +97,7 @@ class RobustZeroPhaseFilter(SkeletalZeroPhaseFilter):
                  window: int = 11, hampel_sigma: float = 4.0, bone_hampel_sigma: float = 2.5,
                  min_jump_mm: float = 60.0, bone_sigma: float = 3.0, bone_floor_mm: float = 25.0,
                  depth_factor: float = 1.5, reference: str = "smooth", depth_cutoff_ratio: float = 1.0,
-                 trunk_cutoff_ratio: float = 0.5) -> None:
+                 trunk_cutoff_ratio: float = 0.5, passes: int = 1) -> None:
         super().__init__(cutoff_hz, order, accel_mm_s2, depth_cutoff_ratio, trunk_cutoff_ratio)
         if int(window) < 3 or int(window) % 2 == 0:
             raise ValueError(f"robust_zero_phase: window must be an odd number of frames >= 3, got {window}")
@@ -107,7 +107,9 @@ class RobustZeroPhaseFilter(SkeletalZeroPhaseFilter):
                              "min_jump_mm and bone_floor_mm >= 0")
         if reference not in ("smooth", "median"):
             raise ValueError(f"robust_zero_phase: reference must be 'smooth' or 'median', got {reference!r}")
-        self.window, self.reference = int(window), reference
+        if int(passes) < 1:
+            raise ValueError(f"robust_zero_phase: passes must be >= 1, got {passes}")
+        self.window, self.reference, self.passes = int(window), reference, int(passes)
         self.hampel_sigma, self.bone_hampel_sigma = float(hampel_sigma), float(bone_hampel_sigma)
         self.min_jump_mm, self.bone_sigma = float(min_jump_mm), float(bone_sigma)
         self.bone_floor_mm, self.depth_factor = float(bone_floor_mm), float(depth_factor)
@@ -117,18 +119,20 @@ class RobustZeroPhaseFilter(SkeletalZeroPhaseFilter):
         t, p, c = check_track_arrays(time_s, positions_mm, confidence)
         seen = measured_mask(p, c)
         values = np.where(seen[..., None], p, 0.0)
-        skeletal = super().outliers(t, p, c)
-        if self.reference == "median":
-            reference = running_median(values, seen, self.window)
-        else:   # the skeletal test's own smoothed take: it follows fast limbs a median clips
-            reference = zero_phase_lowpass(t, values, seen & ~skeletal, self.cutoff_hz, self.order,
-                                           keep_bridged=True)
-        dist, score = hampel_scores(values, reference, seen, self.depth_factor)
-        big = dist > self.min_jump_mm
-        hampel = big & (score > self.hampel_sigma)
-        bones = big & (score > self.bone_hampel_sigma) & bone_culprits(
-            values, seen, score, self.bone_sigma, self.bone_floor_mm)
-        return (skeletal | hampel | bones) & seen
+        flagged = skeletal = super().outliers(t, p, c)
+        for _ in range(self.passes if self.reference == "smooth" else 1):
+            if self.reference == "median":
+                reference = running_median(values, seen, self.window)
+            else:   # the take smoothed without the outliers so far: it follows fast limbs a median clips
+                reference = zero_phase_lowpass(t, values, seen & ~flagged, self.cutoff_hz, self.order,
+                                               keep_bridged=True)
+            dist, score = hampel_scores(values, reference, seen, self.depth_factor)
+            big = dist > self.min_jump_mm
+            hampel = big & (score > self.hampel_sigma)
+            bones = big & (score > self.bone_hampel_sigma) & bone_culprits(
+                values, seen, score, self.bone_sigma, self.bone_floor_mm)
+            flagged = skeletal | hampel | bones
+        return flagged & seen
 
     def filter_arrays(self, time_s, positions_mm, confidence) -> np.ndarray:
         t, p, c = check_track_arrays(time_s, positions_mm, confidence)

@@ -151,3 +151,30 @@ def test_bake_filter_smooths_the_trunk_more_than_the_limbs():
     t_same, h_same = left(trunk_cutoff_ratio=1.0)
     assert t_default < 0.5 * h_default
     assert abs(t_same - h_same) < 0.1 * h_same
+
+
+def test_take_ends_on_outliers_continue_the_motion_instead_of_stopping():
+    """A hand moving 25 mm a frame, thrown 300 mm off on the take's first frames: the filled-in
+    start keeps (half) the motion of the smoothed span it joins, nearer the truth than holding the
+    span's first value."""
+    from kinect_mocap.core.filters.base import measured_mask
+    from kinect_mocap.core.filters.butterworth import zero_phase_lowpass
+    track = moving_skeleton(90, seed=37)
+    hand = JOINT_INDEX["LEFT_HAND"]
+    ramp = np.arange(90)[:, None] * np.array([0.0, 0.0, -25.0])
+    track.meta["truth"][:, hand] += ramp
+    track.positions_mm[:, hand] += ramp
+    track.positions_mm[:3, hand] += (0.0, 300.0, 0.0)
+    flt = make_filter("skeletal_zero_phase", trunk_cutoff_ratio=1.0)
+    t, p, c = track.time_s, track.positions_mm, track.confidence
+    measured = measured_mask(p, c)
+    usable = measured & ~flt.outliers(t, p, c)
+    assert not usable[:3, hand].any()
+    smoothed = zero_phase_lowpass(t, p, usable, 3.0, 2, keep_bridged=True)
+    held, continued = smoothed.copy(), smoothed.copy()
+    hold_span_ends(held, measured)
+    hold_span_ends(continued, measured, t)
+    e_held, e_cont = _err(held, track)[:3, hand], _err(continued, track)[:3, hand]
+    assert (e_cont < e_held).all() and e_cont[0] < 0.7 * e_held[0]
+    out = flt.filter_arrays(t, p, c)
+    assert np.allclose(out[:3, hand], continued[:3, hand])

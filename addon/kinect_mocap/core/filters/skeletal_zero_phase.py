@@ -83,14 +83,20 @@ def smooth_bridged(t, p, usable, measured, cutoff_hz: float, order: int, depth_c
         slow = smooth_bridged(t, p[:, trunk], usable[:, trunk], measured[:, trunk], cutoff_hz * trunk_cutoff_ratio,
                               order, depth_cutoff_ratio)
         out[:, trunk] = slow
-    hold_span_ends(out, measured)
+    hold_span_ends(out, measured, t)
     out[~measured] = np.nan
     return out
 
 
-def hold_span_ends(out: np.ndarray, measured: np.ndarray) -> None:
+def hold_span_ends(out: np.ndarray, measured: np.ndarray, t: np.ndarray | None = None,
+                   extrapolate_s: float = 0.1) -> None:
     """In place: measured samples outside the smoothed span (outliers at a take's start or end,
-    which interpolation cannot bridge) take the span's nearest smoothed value."""
+    which interpolation cannot bridge) continue the span's end at half its end velocity (over its
+    outermost three frames; up to ``extrapolate_s`` seconds out, then held): a fast limb keeps
+    moving where a held value stays behind, and half is what the noisy ends of a zero-phase
+    filter's output bear (the full velocity was worse at 2x the noise; on the Bandai clips half
+    took the bake's p99.9 from 0.28 / 0.36 / 0.40 of raw at 1x / 1.5x / 2x to 0.24 / 0.34 / 0.41).
+    Without times, the nearest value is held."""
     hole = measured & ~np.isfinite(out).all(axis=-1)
     for j in np.flatnonzero(hole.any(axis=0)):
         ok = np.flatnonzero(np.isfinite(out[:, j]).all(axis=-1))
@@ -101,3 +107,13 @@ def hold_span_ends(out: np.ndarray, measured: np.ndarray) -> None:
         before = ok[np.clip(np.searchsorted(ok, rows) - 1, 0, len(ok) - 1)]
         nearest = np.where(np.abs(before - rows) < np.abs(after - rows), before, after)
         out[rows, j] = out[nearest, j]
+        if t is None or len(ok) < 2:
+            continue
+        k = min(3, len(ok) - 1)
+        for edge, inner, side in ((ok[0], ok[k], rows < ok[0]), (ok[-1], ok[-1 - k], rows > ok[-1])):
+            if not side.any() or t[edge] == t[inner]:
+                continue
+            r = rows[side]
+            velocity = (out[edge, j] - out[inner, j]) / (t[edge] - t[inner])
+            reach = np.clip(t[r] - t[edge], -extrapolate_s, extrapolate_s)
+            out[r, j] = out[edge, j] + 0.5 * reach[:, None] * velocity

@@ -45,7 +45,7 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
           {"accel_mm_s2": "trunk acceleration scale of the motion model, mm/s^2 (6000; limbs more)",
            "noise_mm": "measurement noise per axis of a confident joint, mm (15)",
            "depth_factor": "depth-axis noise multiplier (1.5)",
-           "gate_sigma": "gate in robust innovation scales (4.5)",
+           "gate_sigma": "gate in robust innovation scales, never below the body's noise (4.5)",
            "bone_gate_sigma": "jumps past this many scales that break a bone are held back (3)",
            "min_jump_mm": "smallest jump ever held back, mm (110)",
            "bone_tolerance": "bone-length tolerance in robust sigmas of the fitted length (3)",

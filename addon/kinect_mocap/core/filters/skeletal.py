@@ -10,6 +10,13 @@
   until 150-400 mm glitches fit inside the gate; the robust scale follows the noise, not the jumps.
   A jump past ``bone_gate_sigma`` scales (and ``min_jump_mm``) but inside the gate is held back too
   when it breaks a bone: far away a glitch can hide in the noise, not from the bone lengths.
+  No joint's scale is below the body's: a running mean of the median, over the joints whose
+  velocity is known, of every innovation, accepted or not. A glitch moves one joint of fifteen,
+  never that median; a far or noisy performer moves them all. (Fed only with what it accepted, a
+  joint's own scale could not learn a noise level the gate at its start value held back: at twice
+  the documented noise most samples were held and coasted hundreds of mm off.) While a joint's
+  velocity is unknown (its first frames after a (re)start) nothing is held back: a big innovation
+  there is the motion the model does not know yet.
 * **A jump the next frames do not confirm is a glitch.** A held-back jump is taken as a real move
   once it persists: on its ``confirm_frames + 1``-th frame if it kept the joint's bones well inside
   their tolerance (within half of it) on every frame held, one frame later if it kept them within

@@ -117,7 +117,7 @@ def test_solver_output_respects_the_limits_and_counts_violations(preset):
     rel = quat_to_matrix(motion.local_quats)
     rel = fit.rest_frames[None] @ rel @ np.swapaxes(fit.rest_frames, -1, -2)[None]   # basis -> Q
     for b, jl in solver.limits.joints.items():
-        lo, hi = jl.bounds()
+        lo, hi = jl.outer_bounds()   # a soft limit (the clavicles) approaches its bound + soft
         ang = solver.limits.angles(b, rel[:, b])
         assert (ang >= lo - 1e-6).all() and (ang <= hi + 1e-6).all(), \
             (jl.bone, np.degrees(ang.min(0)), np.degrees(ang.max(0)))
@@ -298,4 +298,70 @@ def test_anatomical_clavicle_zero_is_the_fitted_skeletons_droop():
     motion = PoseSolver(fit, limits="anatomical").solve_track(pos, np.ones((n, 15), bool))
     err = np.linalg.norm(forward_kinematics(fit, motion.local_quats, motion.root_location) - pos, axis=-1)
     assert err[:2].max() < 1e-9 and err[2, J.L_SHOULDER] > 0.01
+    assert motion.limit_violations["LEFT_CLAVICLE"]["rz"] == 1
+
+
+def test_clavicle_limit_is_soft_past_its_bound():
+    """Past the clavicle's bound an angle bends smoothly toward bound + soft (no kink where a
+    trajectory crosses it, so a clamped take gains no jitter there); inside it is untouched."""
+    from kinect_mocap.core.limits import CLAVICLE_SOFT_DEG, anatomical_limits
+    lim = anatomical_limits(make_fit())
+    b = BI["LEFT_CLAVICLE"]
+    jl = lim.joints[b]
+    assert np.isclose(jl.soft, np.radians(CLAVICLE_SOFT_DEG))
+    lo, hi = jl.bounds()
+    rz = np.linspace(hi[2] - np.radians(10), hi[2] + np.radians(120), 400)
+    q = np.stack([jl.frame @ euler_to_matrix(np.array([0.0, 0.0, a])) @ jl.frame.T for a in rz])
+    out = lim.angles(b, lim.clamp(b, q))[:, 2]
+    inside = rz <= hi[2]
+    np.testing.assert_allclose(out[inside], rz[inside], atol=1e-9)
+    assert (np.diff(out) > 0).all() and out.max() < hi[2] + jl.soft
+    slope = np.diff(out) / np.diff(rz)
+    assert np.abs(np.diff(slope)).max() < 0.05          # C1 through the bound: no kink
+    assert out[-1] > hi[2] + 0.9 * jl.soft               # far past: caught at bound + soft
+    _, outer_hi = jl.outer_bounds()
+    assert np.isclose(outer_hi[2], hi[2] + jl.soft) and np.isclose(outer_hi[0], hi[0])   # rx stays locked
+    # The thesis's table clamps hard, as before.
+    assert all(j.soft == 0.0 for j in LIM.joints.values())
+
+
+def test_clavicle_range_holds_the_takes_own_noise():
+    """The clavicle's range is widened by CLAVICLE_NOISE_SIGMAS of the angle noise the fitted take
+    shows (its length's spread over its length): a noisy but real shoulder is not moved; clean
+    motion (no spread) keeps the published range; a garbage take keeps a capped limit."""
+    from kinect_mocap.core.limits import (CLAVICLE_MAX_ALLOWANCE_DEG, CLAVICLE_NOISE_SIGMAS, anatomical_limits,
+                                          clavicle_noise_allowance)
+    fit = make_fit()
+    fit.stats = {}
+    clean = anatomical_limits(fit).joints[BI["LEFT_CLAVICLE"]]
+    length = fit.lengths[BI["LEFT_CLAVICLE"]]
+    fit.stats = {"LEFT_CLAVICLE": {"spread_m": 0.01}, "RIGHT_CLAVICLE": {"spread_m": 0.01}}
+    noisy = anatomical_limits(fit).joints[BI["LEFT_CLAVICLE"]]
+    want = CLAVICLE_NOISE_SIGMAS * np.arctan2(0.01, length)
+    assert np.isclose(clavicle_noise_allowance(fit, "LEFT_CLAVICLE"), want)
+    for a in (1, 2):
+        assert np.isclose(noisy.bounds()[1][a] - clean.bounds()[1][a], want)
+        assert np.isclose(clean.bounds()[0][a] - noisy.bounds()[0][a], want)
+    fit.stats = {"LEFT_CLAVICLE": {"spread_m": 10.0}}
+    assert np.isclose(clavicle_noise_allowance(fit, "LEFT_CLAVICLE"), np.radians(CLAVICLE_MAX_ALLOWANCE_DEG))
+    assert clavicle_noise_allowance(fit, "RIGHT_CLAVICLE") == 0.0
+
+
+def test_a_real_shrug_in_a_noisy_take_is_untouched_and_an_impossible_one_caught():
+    """A shrug 50 degrees up from the droop (inside elevation 40 + margin 15) on a take whose
+    clavicle length spreads by 1 cm comes out exactly; 95 degrees up (no shoulder does that) is
+    pulled back and counted."""
+    fit = make_fit()
+    length = fit.lengths[BI["LEFT_CLAVICLE"]]
+    fit.shoulder_half_width = length * np.cos(np.radians(30.0))
+    fit.stats = {"LEFT_CLAVICLE": {"spread_m": 0.01}, "RIGHT_CLAVICLE": {"spread_m": 0.01}}
+    n = 2
+    q = np.tile(np.eye(3), (n, J.BONE_COUNT, 1, 1))
+    jl = LIM.joints[BI["LEFT_CLAVICLE"]]
+    for k, rz in enumerate((-30.0 + 50.0, -30.0 + 95.0)):
+        q[k, BI["LEFT_CLAVICLE"]] = jl.frame @ euler_to_matrix(np.radians([0, 0, rz])) @ jl.frame.T
+    pos = forward_kinematics(fit, to_basis(fit, q), np.zeros((n, 3)))
+    motion = PoseSolver(fit, limits="anatomical").solve_track(pos, np.ones((n, 15), bool))
+    err = np.linalg.norm(forward_kinematics(fit, motion.local_quats, motion.root_location) - pos, axis=-1)
+    assert err[0].max() < 1e-9 and err[1, J.L_SHOULDER] > 0.02
     assert motion.limit_violations["LEFT_CLAVICLE"]["rz"] == 1

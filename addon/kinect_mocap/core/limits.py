@@ -168,6 +168,9 @@ class JointLimit:
     # TWIST_FIRST_ROWS applies (the thesis's table); the anatomical preset clamps plainly, since a
     # searched twist changes frame to frame and a child hinge then cannot reach its far joint.
     twist_first: bool = True
+    # Radians: 0 clamps at the bounds; > 0 lets an angle past a bound approach bound + soft along
+    # soft * tanh(excess / soft) (slope 1 at the bound, so a trajectory crossing it has no kink).
+    soft: float = 0.0
 
     def bounds(self, with_neutral: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """(lo, hi) radians per angle, -inf/inf where free, lo = hi where locked."""
@@ -180,6 +183,13 @@ class JointLimit:
             elif r != FREE:
                 lo[i], hi[i] = r[0] + n[i], r[1] + n[i]
         return lo, hi
+
+
+    def outer_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) radians no output angle passes: ``bounds`` widened by ``soft`` on the ranged angles."""
+        lo, hi = self.bounds()
+        w = np.array([0.0 if r in (FREE, LOCKED) else self.soft for r in self.ranges])
+        return lo - w, hi + w
 
 
 def _ranges_from_table(row: str, use_ry: bool) -> list:
@@ -227,11 +237,13 @@ class Limits:
             plan = self._plans[key] = self._plan(key)
         if plan is None:
             return q
-        limited, rows, order, a, a_t, lo, hi, everyone, twist = plan
+        limited, rows, order, a, a_t, lo, hi, everyone, twist, soft = plan
         sub = q if everyone else q[:, limited]
         e = a_t @ sub @ a
         ang = matrix_to_euler(e, order)
         clamped = np.minimum(np.maximum(ang, lo), hi)
+        if soft is not None:
+            clamped = self._soften(ang, clamped, lo, hi, soft)
         excess = np.abs(clamped - ang)
         out_of_range = excess > self.tolerance
         if count is not None:
@@ -249,6 +261,8 @@ class Limits:
             sub = a @ e @ a_t
             ang = matrix_to_euler(e, order)
             clamped = np.minimum(np.maximum(ang, lo), hi)
+            if soft is not None:
+                clamped = self._soften(ang, clamped, lo, hi, soft)
             changed = np.any(np.abs(clamped - ang) > 1e-12, axis=-1)
         fixed = sub
         if changed.any():
@@ -282,8 +296,23 @@ class Limits:
             fine = axis_angle_to_matrix(np.broadcast_to(axes, (len(lims), len(_FINE), 3)),
                                         np.broadcast_to(_FINE, (len(lims), len(_FINE))))
             twist = (has, coarse, fine)
+        soft = np.array([[0.0 if r in (FREE, LOCKED) else lim.soft for r in lim.ranges] for lim in lims], float)
+        soft = soft if (soft > 0).any() else None
         return (np.array(limited), rows, order, a, np.swapaxes(a, -1, -2).copy(), lo, hi,
-                len(limited) == len(bones), twist)
+                len(limited) == len(bones), twist, soft)
+
+    @staticmethod
+    def _soften(ang, clamped, lo, hi, soft) -> np.ndarray:
+        """Past a bound, ``bound +- soft * tanh(excess / soft)`` where ``soft`` > 0 (JointLimit.soft)."""
+        w = np.maximum(soft, 1e-12)
+        past_hi, past_lo = ang > hi, ang < lo
+        if not (past_hi.any() or past_lo.any()):
+            return clamped
+        with np.errstate(invalid="ignore"):
+            up = hi + w * np.tanh((ang - hi) / w)
+            down = lo - w * np.tanh((lo - ang) / w)
+        out = np.where(past_hi, up, np.where(past_lo, down, clamped))
+        return np.where(soft > 0, out, clamped)
 
     @staticmethod
     def _twist_into_range(e, rows, twist, order, lo, hi) -> np.ndarray:
@@ -486,6 +515,33 @@ def _clavicle_neutral(fit, lim: JointLimit) -> np.ndarray | None:
     return matrix_to_euler(lim.frame.T @ q @ lim.frame, lim.order)
 
 
+# The clavicle's range also holds what the sensor's noise adds to a real shoulder's angle: a short
+# clavicle (NiTE's NECK to shoulder, 10-18 cm) between two joints each off by 1-4 cm measures a
+# still shoulder 5-20 degrees off, so a range of motion alone, clamped, moved noisy but real
+# shoulders (walk-back at 1.5x noise, bake filter: jitter +9.5 % against off) instead of catching
+# only what no shoulder does. The allowance is CLAVICLE_NOISE_SIGMAS of the angle's noise on the
+# fitted take, the clavicle length's spread over its length (for isotropic noise the across-bone
+# noise equals the along-bone one), capped at CLAVICLE_MAX_ALLOWANCE_DEG so a garbage take keeps a limit;
+# clean motion leaves it near 0 (its spread is the pose's own, a few millimetres).
+CLAVICLE_NOISE_SIGMAS = 3.0
+CLAVICLE_MAX_ALLOWANCE_DEG = 30.0
+CLAVICLE_SOFT_DEG = 25.0
+
+
+def clavicle_noise_allowance(fit, bone: str) -> float:
+    """Radians added to both ends of ``bone``'s (a clavicle's) range: see ``CLAVICLE_NOISE_SIGMAS``."""
+    stats = getattr(fit, "stats", None) or {}
+    spread = float((stats.get(bone) or {}).get("spread_m", 0.0) or 0.0)
+    length = float(fit.lengths[J.BONE_INDEX[bone]])
+    if not (np.isfinite(spread) and spread > 0 and length > 0):
+        return 0.0
+    return float(min(CLAVICLE_NOISE_SIGMAS * np.arctan2(spread, length), np.radians(CLAVICLE_MAX_ALLOWANCE_DEG)))
+
+
+def _widened(ranges: tuple, by: float) -> tuple:
+    return tuple(r if r in (FREE, LOCKED) else (r[0] - by, r[1] + by) for r in ranges)
+
+
 def anatomical_limits(fit=None) -> Limits:
     """Published normal ranges of motion with a margin (``ANATOMICAL_TABLE``), zero at the fitted
     skeleton's anatomy (the clavicles' droop, ``_clavicle_neutral``) when ``fit`` is given."""
@@ -497,11 +553,16 @@ def anatomical_limits(fit=None) -> Limits:
         # Hinges: flexion after the side angle (R = Rx Rz), as the solver composes them.
         order = "YXZ" if row == "hip" else "ZYX" if row in HINGE_ROWS else "XYZ"
         frame = _BODY if row in ("spine", "neck") else _LEFT_FRAMES[row]
-        out[J.BONE_INDEX[left_name]] = JointLimit(left_name, row, frame, order, tuple(ranges))
+        soft = np.radians(CLAVICLE_SOFT_DEG) if row == "clavicle" else 0.0
+        out[J.BONE_INDEX[left_name]] = JointLimit(left_name, row, frame, order, tuple(ranges), soft=soft)
         if left_name.startswith("LEFT_"):
             right = left_name.replace("LEFT_", "RIGHT_")
             out[J.BONE_INDEX[right]] = JointLimit(right, row, mirror_frame(frame), order,
-                                                  _mirror_ranges(ranges))
+                                                  _mirror_ranges(ranges), soft=soft)
+    if fit is not None:
+        for b, jl in out.items():
+            if jl.table_row == "clavicle":
+                out[b] = replace(jl, ranges=_widened(jl.ranges, clavicle_noise_allowance(fit, jl.bone)))
     lim = Limits(out)
     if fit is not None:
         neutrals = {}

@@ -203,7 +203,8 @@ def sweep_summary(sweep: list[dict]) -> dict:
                 o = np.array([r[f"solve:{label}:off"][k] for r in rows])
                 lim[k] = {"anatomical": float(a.mean()), "off": float(o.mean()),
                           "change": float(a.mean() / o.mean() - 1.0),
-                          "worst_clip_change": float(np.max(a / o - 1.0))}
+                          "worst_clip_change": float(np.max(a / o - 1.0)),
+                          "worst_clip": rows[int(np.argmax(a / o - 1.0))]["clip"]}
             entry["limits"][label] = lim
         out[level] = entry
     return out
@@ -335,6 +336,7 @@ def render(results: dict) -> list[str]:
                   f"{100 * WORSE_TOLERANCE:g} % worse.", ""]
         rows = []
         worst_all = -np.inf
+        worst_clip = (-np.inf, "", "")
         for level, e in s.items():
             for label in ("none", "bake"):
                 lim = e["limits"][label]
@@ -342,11 +344,16 @@ def render(results: dict) -> list[str]:
                 for k in SWEEP_METRICS:
                     c = lim[k]
                     worst_all = max(worst_all, c["change"])
+                    if c["worst_clip_change"] > worst_clip[0]:
+                        worst_clip = (c["worst_clip_change"], c.get("worst_clip", "?"),
+                                      f"{k}, {level:g}×, {'no filter' if label == 'none' else 'bake default'}")
                     cells.append(f"{100 * c['change']:+.1f} % ({100 * c['worst_clip_change']:+.1f} %)")
                 rows.append(cells)
         lines += _table(["noise", "input"] + ["pos.", "dir.", "p99.9", "jitter"], rows)
         lines.append(f"Limits never more than {100 * WORSE_TOLERANCE:g} % worse than off (means over clips): "
                      f"{_ok(worst_all <= WORSE_TOLERANCE)} (largest change {100 * worst_all:+.1f} %).")
+        lines.append(f"Per clip: {_ok(worst_clip[0] <= WORSE_TOLERANCE)} (worst single clip "
+                     f"{100 * worst_clip[0]:+.1f} %: {worst_clip[1]}, {worst_clip[2]}).")
         lines.append("")
 
     split = data.get("split") or []

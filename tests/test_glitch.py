@@ -178,3 +178,31 @@ def test_take_ends_on_outliers_continue_the_motion_instead_of_stopping():
     assert (e_cont < e_held).all() and e_cont[0] < 0.7 * e_held[0]
     out = flt.filter_arrays(t, p, c)
     assert np.allclose(out[:3, hand], continued[:3, hand])
+
+
+def test_limits_table_names_the_worst_single_clip():
+    """The limits-vs-off table judges the mean over clips and, beside it, the worst single clip,
+    named: a clip 5 % worse fails the per-clip verdict even when the mean holds."""
+    from kinect_mocap.validation.limits_tables import NOISE_LEVELS, SWEEP_METRICS, render, sweep_summary
+
+    def fig(scale=1.0):
+        return {"position_mm": 10.0 * scale, "direction_deg": 2.0 * scale, "p999_mm": 50.0 * scale,
+                "jitter": 3.0 * scale, "lag_frames": 0.5}
+
+    rows = []
+    for level in NOISE_LEVELS:
+        for k, clip in enumerate(("a.bvh", "b.bvh", "c.bvh", "d.bvh")):
+            bad = 1.05 if (clip == "c.bvh" and level == 1.5) else 1.0
+            rows.append({"clip": clip, "part": "bandai", "level": level, "raw": fig(2.0), "live_filter": fig(),
+                         "solve:none:anatomical": fig(bad), "solve:none:off": fig(),
+                         "solve:bake:anatomical": fig(0.99), "solve:bake:off": fig()})
+    s = sweep_summary(rows)
+    lim = s[1.5]["limits"]["none"]
+    assert all(lim[k]["worst_clip"] == "c.bvh" and abs(lim[k]["worst_clip_change"] - 0.05) < 1e-9
+               for k in SWEEP_METRICS)
+    assert lim["jitter"]["change"] < 0.02            # the mean over four clips holds
+    text = "\n".join(render({"limits": {"sweep": rows}}))
+    assert "(means over clips): ✓" in text
+    assert "Per clip: ✗ (worst single clip +5.0 %: c.bvh" in text
+    ok = [dict(r, **{"solve:none:anatomical": fig()}) for r in rows]
+    assert "Per clip: ✓" in "\n".join(render({"limits": {"sweep": ok}}))

@@ -200,7 +200,8 @@ class PoseTracker:
         self.user_id = 0             # the locked performer's id (0: none yet)
         self._last_centre = None     # (3,) mm, the locked performer's TORSO
         self._last_seen_s = None
-        self._floor_feet = []        # monocular: lowest foot points, for the floor
+        from .monocular import MonocularLifter
+        self._monocular = MonocularLifter()   # monocular: bone lengths and the floor, over the frames so far
         self.floor = None            # monocular: (point (3,), normal (3,)) fitted from the feet
 
     def _new_pose(self, static: bool):
@@ -430,28 +431,12 @@ class PoseTracker:
         return np.where(behind, np.minimum(front, torso_surface), front)
 
     def _lift_monocular(self, mpr, shape, intr, info):
-        """The model's shape (metres -> mm) placed by the translation that fits its 2D landmarks, each landmark
-        then on its own pixel's ray at the shape's depth; the floor (``self.floor``, for the take's floor
-        record) fitted from the lowest feet of the frames so far."""
-        from . import mapping
-        t = place_by_projection(shape, mpr.landmarks_px, mpr.visibility, intr)
-        if not np.isfinite(t).all():
-            return np.full((LANDMARK_COUNT, 3), np.nan)
-        feet = [mapping.L_HEEL, mapping.R_HEEL, mapping.L_FOOT_INDEX, mapping.R_FOOT_INDEX]
-        # The shape stays metric and rigid in depth; each landmark then moves, in its depth plane, onto its own
-        # pixel's ray (the 2D landmarks are sharper than the shape's X, Y): tune split, 4 clips, against the rigid
-        # shape alone (baseline (a)): aligned 81.7 vs 83.7 mm, bone directions 14.9 vs 16.2 degrees.
-        # Moving the whole placement so that the lowest foot stands on the floor fitted from the feet measured
-        # worse (95.9 mm) and smoothing the translation over time gained 0.4 mm: neither is applied.
-        points = shape + t
-        snapped = back_project(mpr.landmarks_px, points[:, 2], intr)
-        good = np.isfinite(snapped).all(1) & (mpr.visibility >= MIN_SAMPLE_VISIBILITY)
-        points[good] = snapped[good]
-        # The floor, from the lowest foot point of the frames so far (refitted every 15 frames).
-        lowest = points[feet][np.argmin(points[feet][:, 1])]
-        self._floor_feet.append(lowest)
-        if len(self._floor_feet) >= 30 and len(self._floor_feet) % 15 == 0:
-            self.floor = fit_floor_from_feet(np.array(self._floor_feet[-600:]))
+        """``tracker.monocular.MonocularLifter``: the 2D landmarks' rays, the world landmarks' bone lengths held
+        over time and their offsets, feet on the floor fitted from the frames so far (``self.floor``)."""
+        if self._last_seen_s is None:      # nobody locked: whoever this is starts afresh
+            self._monocular.reset()
+        points = self._monocular.lift(mpr, shape, intr, info)
+        self.floor = self._monocular.floor
         return points
 
     # ------------------------------------------------------------------------------------------

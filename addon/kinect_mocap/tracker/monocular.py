@@ -1,0 +1,311 @@
+"""Monocular lifting: MediaPipe's 2D landmarks and world landmarks -> metric 3D landmarks in sensor mm,
+from colour alone (webcams, videos, depth cameras without a depth frame). No bpy, no MediaPipe import.
+
+What each source of information is trusted for (measured on rendered people, ``validation.tracker_eval``):
+
+* the 2D landmarks are sharp: put on the true depth, they would place the joints within ~20 mm, so every
+  solved landmark stays near its pixel's ray (``pixel_sigma`` px);
+* the world landmarks' *lengths* are steady but their relative *depths* are not: a bone's length is
+  estimated over time (a running median of each frame's world landmarks, left and right sides pooled) and
+  held, so the body keeps one size and the distance to the camera follows from it;
+* their relative depth still decides which way a bone points (towards or away from the camera): it is a
+  soft prior on each bone's offset (``depth_sigma_mm``; sideways and vertical offsets ``offset_sigma_mm``);
+* feet on the floor: the floor under the ankles is fitted causally from the lowest ankle of the frames
+  so far (camera height and pitch in one plane); an ankle at the floor in a frame is held on it
+  (``floor_sigma_mm``), which fixes the foot's depth along its ray and, through the legs, the body's.
+
+The lift is one small least-squares problem per frame over 14 landmarks (ears, shoulders, elbows,
+wrists, hips, knees, ankles): linear terms (rays, offsets, floor) plus the bone lengths, a few Gauss-Newton
+steps from the world landmarks placed by their 2D fit (``pose.place_by_projection``). The other
+landmarks (face, hands, heels, toes) follow the nearest solved one with the world landmarks' offset.
+
+Last, ``MONOCULAR_MAPPING_MM``: where the rig's torso joints (skull base, neck base, shoulder and hip
+joints) sit relative to MediaPipe's world landmarks, in the body's own frame, fitted on the tune split's
+rendered clips (see the constant). The depth mode needs none of it: there the body's surface is measured.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import mapping
+
+# The landmarks solved for (the ones the 15 joints are made of).
+SOLVED = np.array([7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28])
+_POS = {lm: k for k, lm in enumerate(SOLVED)}
+# Edges between solved landmarks; the edges of one group share a length (left and right sides).
+EDGE_GROUPS = (
+    ((11, 12),), ((23, 24),), ((11, 23), (12, 24)), ((11, 24), (12, 23)),     # the torso
+    ((11, 13), (12, 14)), ((13, 15), (14, 16)),                               # arms
+    ((23, 25), (24, 26)), ((25, 27), (26, 28)),                               # legs
+    ((7, 8),), ((7, 11), (8, 12)), ((7, 12), (8, 11)),                        # the head on the shoulders
+)
+EDGES = np.array([e for g in EDGE_GROUPS for e in g])
+EDGE_GROUP = np.array([k for k, g in enumerate(EDGE_GROUPS) for _ in g])
+_EI = np.array([_POS[a] for a, _ in EDGES])
+_EJ = np.array([_POS[b] for _, b in EDGES])
+_ANKLES = np.array([_POS[mapping.L_ANKLE], _POS[mapping.R_ANKLE]])
+# Every landmark follows one solved landmark (itself if solved); -1: the ears' midpoint (the face).
+_FOLLOW = np.full(len(mapping.LANDMARK_NAMES), -1)
+for _k, _lm in enumerate(SOLVED):
+    _FOLLOW[_lm] = _k
+for _lms, _to in (((17, 19, 21), 15), ((18, 20, 22), 16), ((29, 31), 27), ((30, 32), 28)):
+    _FOLLOW[list(_lms)] = _POS[_to]
+_FACE = np.flatnonzero(_FOLLOW < 0)
+
+# The rig's torso joints relative to MediaPipe's world landmarks, in the body frame (x the performer's left,
+# y up along the spine, z = x cross y: out of the performer's back), mm: offsets of the ears (both), the
+# shoulders and the hips (x mirrored on the right side). A least-squares fit of the 15 joints after the one
+# similarity alignment per take, on the tune split (the 4 Bandai Namco clips of
+# ``validation.tracker_validation.TUNE``, this lift without the offsets); leave-one-clip-out it lowered the
+# aligned error 76.2 -> 71.4 mm and the bone direction error 14.2 -> 13.1 degrees. MediaPipe's shoulders sit
+# behind the rig's shoulder joints, its ears in front of the skull base.
+MONOCULAR_MAPPING_MM = {"ears": (0.0, 0.0, 104.0), "shoulders": (13.0, -11.0, -28.0), "hips": (-6.0, -8.0, 22.0)}
+
+
+def _mapping_offsets(table: dict) -> np.ndarray:
+    off = np.zeros((33, 3))
+    for name, (left, right) in (("ears", (7, 8)), ("shoulders", (11, 12)), ("hips", (23, 24))):
+        v = np.asarray(table.get(name, (0.0, 0.0, 0.0)), float)
+        off[left] = v
+        off[right] = v * (-1.0, 1.0, 1.0)
+    return off
+
+
+def body_frame(points: np.ndarray) -> np.ndarray | None:
+    """(3, 3) rows x (performer's left), y (up the spine), z (x cross y) from landmarks (33, 3); None if degenerate."""
+    x = (points[11] - points[12]) + (points[23] - points[24])
+    y = 0.5 * (points[11] + points[12] - points[23] - points[24])
+    nx = np.linalg.norm(x)
+    if not np.isfinite(nx) or nx < 1e-6:
+        return None
+    x = x / nx
+    y = y - (y @ x) * x
+    ny = np.linalg.norm(y)
+    if ny < 1e-6:
+        return None
+    y = y / ny
+    return np.stack([x, y, np.cross(x, y)])
+
+
+def fit_plane(points: np.ndarray, keep_mm: float = 40.0, level_prior_mm: float = 300.0):
+    """A plane ``y = a x + b z + c`` (camera axes, Y up) through points (n, 3), trimmed twice to those
+    within ``keep_mm`` of it. ``level_prior_mm``: the slopes are pulled towards 0 (a level camera) as if
+    the points spanned this much ground beside the real ones, so a performer who stays on one spot gets
+    the floor's height there and a level plane. Returns (a, b, c) or None."""
+    p = points[np.isfinite(points).all(1)]
+    if len(p) < 5:
+        return None
+    keep = np.ones(len(p), bool)
+    coef = None
+    for _ in range(3):
+        q = p[keep]
+        mx, mz = q[:, 0].mean(), q[:, 2].mean()
+        a = np.c_[q[:, 0] - mx, q[:, 2] - mz, np.ones(len(q))]
+        reg = np.diag([1.0, 1.0, 0.0]) * len(q) * level_prior_mm ** 2
+        ab = np.linalg.solve(a.T @ a + reg + 1e-9 * np.eye(3), a.T @ q[:, 1])
+        coef = np.array([ab[0], ab[1], ab[2] - ab[0] * mx - ab[1] * mz])
+        resid = p[:, 1] - np.c_[p[:, 0], p[:, 2], np.ones(len(p))] @ coef
+        new = np.abs(resid) < keep_mm
+        if new.sum() < 5:
+            break
+        keep = new
+    return coef
+
+
+class MonocularLifter:
+    """One performer's monocular lift, frame by frame (causal: only the frames so far are used).
+
+    Options (defaults tuned on the tune split, ``validation.tracker_validation.TUNE``): ``length_window``
+    (frames of the running bone-length median, 300), ``pixel_sigma`` (px, 2; hips ``hip_pixel_sigma`` 6:
+    MediaPipe's 2D hips are its least sharp), ``offset_sigma_mm`` (sideways and vertical bone offsets, 40),
+    ``depth_sigma_mm`` (bone offsets in depth, 100), ``length_sigma_mm`` (10), ``iterations`` (Gauss-Newton,
+    5), ``floor`` (True: feet on the floor), ``floor_after`` (frames of ankles before a floor is fitted, 30),
+    ``contact_mm`` (an ankle hung from the hips within this of the floor is on it, 60), ``floor_sigma_mm``
+    (15), ``level_prior_mm`` (see ``fit_plane``, 300), ``min_visibility`` (a landmark's ray is held with its
+    MediaPipe visibility as weight, at least this, 0.05; an ankle below visibility 0.5 is never held on the
+    floor), ``mapping_offsets`` (``MONOCULAR_MAPPING_MM``, or
+    None for MediaPipe's own landmarks).
+    ``floor``: after ``floor_after`` frames, the ground plane (point (3,), upward unit normal (3,)) for the
+    take's floor record: the ankles' plane moved down by the world landmarks' ankle height above the heels
+    and toes. ``reset()`` forgets the performer (lengths, floor): a new performer starts afresh.
+    """
+
+    def __init__(self, *, length_window: int = 300, pixel_sigma: float = 2.0, hip_pixel_sigma: float = 6.0,
+                 offset_sigma_mm: float = 40.0, depth_sigma_mm: float = 100.0, length_sigma_mm: float = 10.0,
+                 iterations: int = 5, floor: bool = True, floor_after: int = 30, contact_mm: float = 60.0,
+                 floor_sigma_mm: float = 15.0, floor_window: int = 900, level_prior_mm: float = 300.0,
+                 floor_percentile: float = 80.0, floor_keep_mm: float = 40.0, floor_every: int = 5,
+                 floor_iterations: int = 3, min_visibility: float = 0.05,
+                 mapping_offsets: dict | None = MONOCULAR_MAPPING_MM):
+        self.length_window = int(length_window)
+        sig = np.full(len(SOLVED), float(pixel_sigma))
+        sig[[_POS[23], _POS[24]]] = float(hip_pixel_sigma)
+        self.pixel_sigma = sig
+        self.offset_sigma = np.array([offset_sigma_mm, offset_sigma_mm, depth_sigma_mm], float)
+        self.length_sigma = float(length_sigma_mm)
+        self.iterations = int(iterations)
+        self.use_floor = bool(floor)
+        self.floor_after = int(floor_after)
+        self.contact_mm = float(contact_mm)
+        self.floor_sigma = float(floor_sigma_mm)
+        self.floor_window = int(floor_window)
+        self.level_prior_mm = float(level_prior_mm)
+        self.floor_percentile = float(floor_percentile)
+        self.floor_keep_mm = float(floor_keep_mm)
+        self.floor_every = int(floor_every)
+        self.floor_iterations = int(floor_iterations)
+        self._mapping_table = None if mapping_offsets is None else dict(mapping_offsets)
+        self.mapping_offsets = None if mapping_offsets is None else _mapping_offsets(mapping_offsets)
+        self.min_visibility = float(min_visibility)
+        self.reset()
+
+    def reset(self) -> None:
+        self._lengths = np.full((self.length_window, len(EDGES)), np.nan)
+        self._n_lengths = 0
+        self._ankles = np.full((self.floor_window, 3), np.nan)
+        self._n_ankles = 0
+        self._ankle_drop = []          # the model's ankle height above its heels/toes, mm
+        self.ankle_plane = None        # (a, b, c): ankle height y = a x + b z + c
+        self.floor = None
+        self._since_fit = 0
+
+    def settings(self) -> dict:
+        return {"length_window": self.length_window, "pixel_sigma": float(self.pixel_sigma[0]),
+                "hip_pixel_sigma": float(self.pixel_sigma[_POS[23]]), "offset_sigma_mm": float(self.offset_sigma[0]),
+                "depth_sigma_mm": float(self.offset_sigma[2]), "length_sigma_mm": self.length_sigma,
+                "iterations": self.iterations, "floor": self.use_floor, "floor_after": self.floor_after,
+                "contact_mm": self.contact_mm, "floor_sigma_mm": self.floor_sigma,
+                "level_prior_mm": self.level_prior_mm,
+                "min_visibility": self.min_visibility, "mapping_offsets": self._mapping_table}
+
+    # ------------------------------------------------------------------------------------------
+    def _bone_lengths(self, shape: np.ndarray) -> np.ndarray:
+        """(E,) each edge's length: this frame's world-landmark lengths into the running window, the window's
+        median, left and right pooled."""
+        lengths = np.linalg.norm(shape[EDGES[:, 0]] - shape[EDGES[:, 1]], axis=1)
+        if np.isfinite(lengths).all():
+            self._lengths[self._n_lengths % self.length_window] = lengths
+            self._n_lengths += 1
+        filled = self._lengths[:min(self._n_lengths, self.length_window)]
+        if not len(filled):
+            return lengths
+        med = np.median(filled, axis=0)
+        return (np.bincount(EDGE_GROUP, med) / np.bincount(EDGE_GROUP))[EDGE_GROUP]
+
+    def lift(self, mpr, shape: np.ndarray, intr, info: dict | None = None) -> np.ndarray:
+        """(33, 3) landmarks in sensor mm (NaN rows if the frame cannot be placed). ``shape``: the world
+        landmarks in sensor axes, mm (``pose.mp_world_to_sensor``)."""
+        from .pose import place_by_projection
+        info = {} if info is None else info
+        px = np.asarray(mpr.landmarks_px, float)
+        lengths = self._bone_lengths(shape)
+        t = place_by_projection(shape, px, np.asarray(mpr.visibility, float), intr)
+        if not np.isfinite(t).all() or not np.isfinite(shape[SOLVED]).all() or not np.isfinite(px[SOLVED]).all():
+            return np.full((33, 3), np.nan)
+        init = shape + t
+        vis = np.clip(np.nan_to_num(np.asarray(mpr.visibility, float)[SOLVED]), self.min_visibility, 1.0)
+        h_lin, g_lin = self._linear_terms(init, shape, px[SOLVED], vis, intr)
+        x = self._gauss_newton(init[SOLVED].ravel(), h_lin, g_lin, lengths, self.iterations)
+        # The ankles as the world landmarks hang them from the solved hips: their height does not depend on
+        # the depth along their rays, which the world landmarks get least right (a stride towards the camera).
+        hips = 0.5 * (x[_POS[23]] + x[_POS[24]])
+        free_ankles = hips + shape[[mapping.L_ANKLE, mapping.R_ANKLE]] - 0.5 * (shape[23] + shape[24])
+        contact = []
+        if self.use_floor and self.ankle_plane is not None:
+            # An ankle at the floor (as solved without it) is held on it; a second, short solve.
+            a, b, c = self.ankle_plane
+            nrm = np.array([-a, 1.0, -b]) / np.sqrt(a * a + b * b + 1.0)
+            off = c / np.sqrt(a * a + b * b + 1.0)
+            heights = free_ankles @ nrm - off
+            for k, height in zip(_ANKLES, heights):
+                if height < self.contact_mm and vis[k] >= 0.5:
+                    row = np.zeros(3 * len(SOLVED))
+                    row[3 * k:3 * k + 3] = nrm / self.floor_sigma
+                    h_lin = h_lin + np.outer(row, row)
+                    g_lin = g_lin + row * (off / self.floor_sigma)
+                    contact.append(int(SOLVED[k]))
+            if contact:
+                x = self._gauss_newton(x.ravel(), h_lin, g_lin, lengths, self.floor_iterations)
+        delta = np.zeros((len(SOLVED) + 1, 3))
+        delta[:-1] = x - init[SOLVED]
+        delta[-1] = 0.5 * (delta[0] + delta[1])           # the face follows the ears' midpoint
+        points = init + delta[_FOLLOW]
+        self._update_floor(free_ankles, shape)
+        if self.mapping_offsets is not None:
+            frame = body_frame(points)
+            if frame is not None:
+                points = points + self.mapping_offsets @ frame
+        info["monocular"] = {"distance_mm": float(np.mean(x[[2, 3, 8, 9], 2])), "contact": contact,
+                             "floor": self.ankle_plane is not None}
+        return points
+
+    def _linear_terms(self, init, shape, px, vis, intr):
+        """The normal equations (H, g) of the linear residuals: each landmark on its pixel's ray, each edge's
+        offset as the world landmarks have it."""
+        n, e = len(SOLVED), len(EDGES)
+        x0 = init[SOLVED]
+        du, dv = px[:, 0] - intr.cx, -(px[:, 1] - intr.cy)
+        # in pixels, (fx X - du Z) / (Z sigma); a landmark MediaPipe sees poorly is held to its ray less
+        w = vis / (np.maximum(x0[:, 2], 100.0) * self.pixel_sigma)
+        ii = np.arange(n)
+        a_ray = np.zeros((2 * n, 3 * n))
+        a_ray[2 * ii, 3 * ii] = intr.fx * w
+        a_ray[2 * ii, 3 * ii + 2] = -du * w
+        a_ray[2 * ii + 1, 3 * ii + 1] = intr.fy * w
+        a_ray[2 * ii + 1, 3 * ii + 2] = -dv * w
+        off = shape[SOLVED[_EJ]] - shape[SOLVED[_EI]]
+        a_off = np.zeros((3 * e, 3 * n))
+        rows = 3 * np.arange(e)[:, None] + np.arange(3)
+        a_off[rows, 3 * _EJ[:, None] + np.arange(3)] = 1.0 / self.offset_sigma
+        a_off[rows, 3 * _EI[:, None] + np.arange(3)] = -1.0 / self.offset_sigma
+        b_off = (off / self.offset_sigma).ravel()
+        h = a_ray.T @ a_ray + a_off.T @ a_off
+        return h, a_off.T @ b_off
+
+    def _gauss_newton(self, xs, h_lin, g_lin, lengths, iterations) -> np.ndarray:
+        """Minimise the linear terms plus each edge's length against ``lengths`` (sigma ``length_sigma_mm``)."""
+        n, e = len(SOLVED), len(EDGES)
+        ee = np.arange(e)[:, None]
+        cols_i = 3 * _EI[:, None] + np.arange(3)
+        cols_j = 3 * _EJ[:, None] + np.arange(3)
+        jl = np.zeros((e, 3 * n))
+        for _ in range(iterations):
+            xm = xs.reshape(n, 3)
+            d = xm[_EJ] - xm[_EI]
+            dl = np.linalg.norm(d, axis=1)
+            u = d / (np.maximum(dl, 1e-6)[:, None] * self.length_sigma)
+            jl[ee, cols_j] = u
+            jl[ee, cols_i] = -u
+            rl = (dl - lengths) / self.length_sigma
+            h = h_lin + jl.T @ jl
+            h[np.diag_indices_from(h)] += 1e-9
+            xs = xs - np.linalg.solve(h, h_lin @ xs - g_lin + jl.T @ rl)
+        return xs.reshape(n, 3)
+
+    def _update_floor(self, ankles, shape) -> None:
+        """The ankles' plane, from the lowest ankle (solved without the floor) of the frames so far."""
+        if not self.use_floor:
+            return
+        lowest = ankles[np.argmin(ankles[:, 1])]
+        if np.isfinite(lowest).all():
+            self._ankles[self._n_ankles % self.floor_window] = lowest
+            self._n_ankles += 1
+            feet = shape[[mapping.L_HEEL, mapping.R_HEEL, mapping.L_FOOT_INDEX, mapping.R_FOOT_INDEX]]
+            self._ankle_drop.append(float(np.min(shape[[mapping.L_ANKLE, mapping.R_ANKLE], 1]) - feet[:, 1].min()))
+            del self._ankle_drop[:-self.floor_window]
+        self._since_fit += 1
+        if self._n_ankles >= self.floor_after and (self.ankle_plane is None or self._since_fit >= self.floor_every):
+            self._since_fit = 0
+            pts = self._ankles[:min(self._n_ankles, self.floor_window)]
+            # ankles in the air are above the floor: fitted on the lower part
+            low = pts[pts[:, 1] <= np.percentile(pts[:, 1], self.floor_percentile)]
+            plane = fit_plane(low, keep_mm=self.floor_keep_mm, level_prior_mm=self.level_prior_mm)
+            if plane is not None:
+                self.ankle_plane = plane
+                a, b, c = plane
+                nrm = np.array([-a, 1.0, -b])
+                nrm /= np.linalg.norm(nrm)
+                drop = float(np.median(self._ankle_drop)) if self._ankle_drop else 0.0
+                centre = np.median(low, axis=0)
+                on = np.array([centre[0], a * centre[0] + b * centre[2] + c, centre[2]])
+                self.floor = (on - drop * nrm, nrm)

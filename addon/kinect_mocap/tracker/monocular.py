@@ -56,9 +56,9 @@ _FACE = np.flatnonzero(_FOLLOW < 0)
 # y up along the spine, z = x cross y: out of the performer's back), mm: offsets of the ears (both), the
 # shoulders and the hips (x mirrored on the right side). A least-squares fit of the 15 joints after the one
 # similarity alignment per take, on the tune split (the 4 Bandai Namco clips of
-# ``validation.tracker_validation.TUNE``, this lift without the offsets); leave-one-clip-out it lowered the
-# aligned error 76.2 -> 71.4 mm and the bone direction error 14.2 -> 13.1 degrees. MediaPipe's shoulders sit
-# behind the rig's shoulder joints, its ears in front of the skull base.
+# ``validation.tracker_validation.TUNE``, this lift without the offsets); fitted on three clips and measured on
+# the fourth, in turn, it lowered the aligned error 75.2 -> 70.3 mm and the bone direction error 14.0 -> 13.0
+# degrees. MediaPipe's shoulders sit behind the rig's shoulder joints, its ears in front of the skull base.
 MONOCULAR_MAPPING_MM = {"ears": (0.0, 0.0, 104.0), "shoulders": (13.0, -11.0, -28.0), "hips": (-6.0, -8.0, 22.0)}
 
 
@@ -87,25 +87,44 @@ def body_frame(points: np.ndarray) -> np.ndarray | None:
     return np.stack([x, y, np.cross(x, y)])
 
 
-def fit_plane(points: np.ndarray, keep_mm: float = 40.0, level_prior_mm: float = 300.0):
-    """A plane ``y = a x + b z + c`` (camera axes, Y up) through points (n, 3), trimmed twice to those
-    within ``keep_mm`` of it. ``level_prior_mm``: the slopes are pulled towards 0 (a level camera) as if
-    the points spanned this much ground beside the real ones, so a performer who stays on one spot gets
-    the floor's height there and a level plane. Returns (a, b, c) or None."""
-    p = points[np.isfinite(points).all(1)]
+def fit_plane(points: np.ndarray, keep_mm: float = 40.0, level_prior_mm: float = 100.0,
+              roll_prior_mm: float = 300.0):
+    """A plane ``y = a x + b z + c`` (camera axes, Y up) through points (n, 3) seen by the camera at the origin,
+    whose depths along their rays are the uncertain part: fitted to each point's depth against where its ray
+    meets the plane (Gauss-Newton), so points smeared along one ray (a performer on one spot, placed at a
+    wobbling distance) leave the slope to the prior instead of tilting the plane to contain that ray. ``level_prior_mm``: the
+    slopes are pulled towards 0 (a level camera) as if the points spanned this much ground beside the real
+    ones (``roll_prior_mm`` sideways: cameras are pitched more often than rolled): a performer on one spot gets
+    the floor's height there and a level plane, one who walks about the floor's own slope (a camera pitched
+    down). Trimmed to the points near the plane, the margin narrowing to ``keep_mm`` (height): ankles in the
+    air are left out. Returns (a, b, c) or None."""
+    p = points[np.isfinite(points).all(1) & (points[:, 2] > 1.0)] if len(points) else points
     if len(p) < 5:
         return None
+    rx, ry, depth = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2], p[:, 2]
     keep = np.ones(len(p), bool)
-    coef = None
-    for _ in range(3):
-        q = p[keep]
-        mx, mz = q[:, 0].mean(), q[:, 2].mean()
-        a = np.c_[q[:, 0] - mx, q[:, 2] - mz, np.ones(len(q))]
-        reg = np.diag([1.0, 1.0, 0.0]) * len(q) * level_prior_mm ** 2
-        ab = np.linalg.solve(a.T @ a + reg + 1e-9 * np.eye(3), a.T @ q[:, 1])
-        coef = np.array([ab[0], ab[1], ab[2] - ab[0] * mx - ab[1] * mz])
-        resid = p[:, 1] - np.c_[p[:, 0], p[:, 2], np.ones(len(p))] @ coef
-        new = np.abs(resid) < keep_mm
+    # a first plane by least squares on the heights (with the prior), then refined on the rays
+    q = p - np.median(p, axis=0)
+    prior = np.array([roll_prior_mm, level_prior_mm])
+    lhs = np.c_[q[:, 0], q[:, 2], np.ones(len(q))]
+    ab = np.linalg.solve(lhs.T @ lhs + np.diag(np.r_[prior ** 2, 0.0]) * len(q), lhs.T @ q[:, 1])
+    med = np.median(p, axis=0)
+    coef = np.array([ab[0], ab[1], ab[2] + med[1] - ab[0] * med[0] - ab[1] * med[2]])
+    for trim in (4.0, 2.0, 1.0, 1.0):
+        # each point's depth against where its ray meets the plane, s* = c / (ry - a rx - b), in height units
+        # (times the ray's slope g to the plane): one Gauss-Newton step
+        a, b, c = coef
+        g = ry - a * rx - b
+        k = np.flatnonzero(keep & (np.abs(g) > 0.02) & (c / np.where(g == 0, 1, g) > 0))
+        if len(k) >= 5:
+            g = g[k]
+            res = g * depth[k] - c
+            jac = np.c_[-c * rx[k] / g, -c / g, -np.ones(len(k))]
+            sq = np.sqrt(len(k)) * prior
+            jj = np.vstack([jac, np.c_[np.diag(sq), np.zeros(2)]])
+            coef = coef - np.linalg.lstsq(jj, np.concatenate([res, sq * coef[:2]]), rcond=None)[0]
+        # ankles in the air are above the floor: trimmed out, the margin narrowing to keep_mm
+        new = np.abs(p[:, 1] - np.c_[p[:, 0], p[:, 2], np.ones(len(p))] @ coef) < trim * keep_mm
         if new.sum() < 5:
             break
         keep = new
@@ -121,7 +140,7 @@ class MonocularLifter:
     ``depth_sigma_mm`` (bone offsets in depth, 100), ``length_sigma_mm`` (10), ``iterations`` (Gauss-Newton,
     5), ``floor`` (True: feet on the floor), ``floor_after`` (frames of ankles before a floor is fitted, 30),
     ``contact_mm`` (an ankle hung from the hips within this of the floor is on it, 60), ``floor_sigma_mm``
-    (15), ``level_prior_mm`` (see ``fit_plane``, 300), ``min_visibility`` (a landmark's ray is held with its
+    (15), ``level_prior_mm`` and ``roll_prior_mm`` (see ``fit_plane``, 100 and 300), ``min_visibility`` (a landmark's ray is held with its
     MediaPipe visibility as weight, at least this, 0.05; an ankle below visibility 0.5 is never held on the
     floor), ``mapping_offsets`` (``MONOCULAR_MAPPING_MM``, or
     None for MediaPipe's own landmarks).
@@ -133,8 +152,8 @@ class MonocularLifter:
     def __init__(self, *, length_window: int = 300, pixel_sigma: float = 2.0, hip_pixel_sigma: float = 6.0,
                  offset_sigma_mm: float = 40.0, depth_sigma_mm: float = 100.0, length_sigma_mm: float = 10.0,
                  iterations: int = 5, floor: bool = True, floor_after: int = 30, contact_mm: float = 60.0,
-                 floor_sigma_mm: float = 15.0, floor_window: int = 900, level_prior_mm: float = 300.0,
-                 floor_percentile: float = 80.0, floor_keep_mm: float = 40.0, floor_every: int = 5,
+                 floor_sigma_mm: float = 15.0, floor_window: int = 900, level_prior_mm: float = 100.0,
+                 roll_prior_mm: float = 300.0, floor_keep_mm: float = 40.0, floor_every: int = 5,
                  floor_iterations: int = 3, min_visibility: float = 0.05,
                  mapping_offsets: dict | None = MONOCULAR_MAPPING_MM):
         self.length_window = int(length_window)
@@ -150,7 +169,7 @@ class MonocularLifter:
         self.floor_sigma = float(floor_sigma_mm)
         self.floor_window = int(floor_window)
         self.level_prior_mm = float(level_prior_mm)
-        self.floor_percentile = float(floor_percentile)
+        self.roll_prior_mm = float(roll_prior_mm)
         self.floor_keep_mm = float(floor_keep_mm)
         self.floor_every = int(floor_every)
         self.floor_iterations = int(floor_iterations)
@@ -175,7 +194,7 @@ class MonocularLifter:
                 "depth_sigma_mm": float(self.offset_sigma[2]), "length_sigma_mm": self.length_sigma,
                 "iterations": self.iterations, "floor": self.use_floor, "floor_after": self.floor_after,
                 "contact_mm": self.contact_mm, "floor_sigma_mm": self.floor_sigma,
-                "level_prior_mm": self.level_prior_mm,
+                "floor_level_prior_mm": self.level_prior_mm, "floor_roll_prior_mm": self.roll_prior_mm,
                 "min_visibility": self.min_visibility, "mapping_offsets": self._mapping_table}
 
     # ------------------------------------------------------------------------------------------
@@ -286,7 +305,8 @@ class MonocularLifter:
         """The ankles' plane, from the lowest ankle (solved without the floor) of the frames so far."""
         if not self.use_floor:
             return
-        lowest = ankles[np.argmin(ankles[:, 1])]
+        up = np.array([0.0, 1.0, 0.0]) if self.floor is None else self.floor[1]
+        lowest = ankles[np.argmin(ankles @ up)]         # lower along the floor's normal (a pitched camera)
         if np.isfinite(lowest).all():
             self._ankles[self._n_ankles % self.floor_window] = lowest
             self._n_ankles += 1
@@ -297,15 +317,14 @@ class MonocularLifter:
         if self._n_ankles >= self.floor_after and (self.ankle_plane is None or self._since_fit >= self.floor_every):
             self._since_fit = 0
             pts = self._ankles[:min(self._n_ankles, self.floor_window)]
-            # ankles in the air are above the floor: fitted on the lower part
-            low = pts[pts[:, 1] <= np.percentile(pts[:, 1], self.floor_percentile)]
-            plane = fit_plane(low, keep_mm=self.floor_keep_mm, level_prior_mm=self.level_prior_mm)
+            plane = fit_plane(pts, keep_mm=self.floor_keep_mm, level_prior_mm=self.level_prior_mm,
+                              roll_prior_mm=self.roll_prior_mm)
             if plane is not None:
                 self.ankle_plane = plane
                 a, b, c = plane
                 nrm = np.array([-a, 1.0, -b])
                 nrm /= np.linalg.norm(nrm)
                 drop = float(np.median(self._ankle_drop)) if self._ankle_drop else 0.0
-                centre = np.median(low, axis=0)
+                centre = np.median(pts, axis=0)
                 on = np.array([centre[0], a * centre[0] + b * centre[2] + c, centre[2]])
                 self.floor = (on - drop * nrm, nrm)

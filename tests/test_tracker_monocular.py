@@ -216,3 +216,65 @@ def test_the_mapping_offsets_move_the_torso_joints_in_the_body_frame():
         # facing the camera the body's back is +Z (away): ears move away; turned round, towards the camera
         assert d[7, 2] == pytest.approx(ears_z if yaw == 0 else -ears_z, abs=10)
         assert np.allclose(d[[13, 14, 15, 16, 25, 26, 27, 28]], 0.0)
+
+
+# -- real MediaPipe on rendered frames -----------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def walk_frames(tmp_path_factory):
+    """16 frames of the MakeHuman body rendered by real Blender (colour only), the DEV clip "bye": standing."""
+    import json
+
+    import cv2
+    from tracker_fixtures import render_folder
+    folder = render_folder(tmp_path_factory, "mono", frames=16, depth=False, every=4)
+    rows = [ln.split() for ln in (folder / "rgb.txt").read_text().splitlines() if ln and not ln.startswith("#")]
+    rgb = [np.ascontiguousarray(cv2.imread(str(folder / f), cv2.IMREAD_COLOR)[..., ::-1]) for _, f in rows]
+    truth = json.loads((folder / "truth.json").read_text())
+    cam = json.loads((folder / "camera.json").read_text())
+    return rgb, [float(t) for t, _ in rows], truth, cam
+
+
+def test_real_mediapipe_monocular_beats_the_world_landmarks_placed_by_their_2d_fit(walk_frames):
+    """The tracker in monocular mode on rendered frames against baseline (a) of the validation on the same
+    MediaPipe results: a lower aligned error and bone direction error, lengths held, each solved landmark
+    on its pixel's ray, and a floor under the feet where the rendered floor is."""
+    pytest.importorskip("mediapipe")
+    from kinect_mocap.tracker.pose import PoseTracker
+    rgb, times, truth, cam = walk_frames
+    hfov = math.degrees(2 * math.atan(cam["width"] / 2 / cam["fx"]))
+    ests, base = [], []
+    with PoseTracker(None, monocular_hfov_deg=hfov) as tr:
+        tr._monocular = mono.MonocularLifter(floor_after=8)      # a floor within this short clip
+        for frame, t in zip(rgb, times):
+            e = tr.process(frame, None, t)
+            ests.append(e)
+            base.append(te.baselines(e.mediapipe, None, cam, tr.weights)["world_2d"])
+        floor = tr.floor
+    assert all(e.detected for e in ests)
+    pos = np.asarray(truth["positions_mm"], float)
+    ours = np.array([e.joints_mm for e in ests])
+    iv = np.ones(len(pos), bool)
+    f_ours, f_base = te.take_figures(ours, pos, iv), te.take_figures(np.array(base), pos, iv)
+    assert f_ours["aligned_mm"] < 0.9 * f_base["aligned_mm"], (f_ours["aligned_mm"], f_base["aligned_mm"])
+    assert f_ours["direction_deg"] < 0.9 * f_base["direction_deg"]
+    # lengths held: forearms and shins (no mapping offsets there) steadier than the world landmarks' own
+    lm = np.array([e.landmarks_mm for e in ests])
+    world = np.array([mp_world_to_sensor(e.mediapipe.world_m) for e in ests])
+    for a, b in ((13, 15), (14, 16), (25, 27), (26, 28)):
+        ours_len, world_len = (np.linalg.norm(x[4:, a] - x[4:, b], axis=1) for x in (lm, world))
+        assert np.std(ours_len) < 0.75 * np.std(world_len)        # measured 0.2 (forearms) to 0.6 (shins)
+    # on the rays: solved landmarks (before the torso's mapping offsets: elbows, wrists, knees, ankles)
+    for e in ests:
+        k = np.array([13, 14, 15, 16, 25, 26, 27, 28])
+        p = e.landmarks_mm[k]
+        proj = np.stack([cam["cx"] + cam["fx"] * p[:, 0] / p[:, 2], cam["cy"] - cam["fy"] * p[:, 1] / p[:, 2]], 1)
+        seen = e.mediapipe.visibility[k] > 0.5
+        assert np.abs(proj - e.mediapipe.landmarks_px[k])[seen].max() < 6.0
+    # the floor: level (the render's camera is) and at the rendered floor's height, within the scale error
+    assert floor is not None
+    point, normal = floor
+    assert math.degrees(math.acos(np.clip(normal[1], -1, 1))) < 8.0
+    true_h = np.dot(truth["floor_point_mm"], truth["floor_normal"])
+    assert point @ normal == pytest.approx(true_h, abs=0.1 * abs(true_h))
+    assert any(e.info["monocular"]["contact"] for e in ests[8:])

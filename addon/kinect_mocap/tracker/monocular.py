@@ -54,12 +54,13 @@ _FACE = np.flatnonzero(_FOLLOW < 0)
 
 # The rig's torso joints relative to MediaPipe's world landmarks, in the body frame (x the performer's left,
 # y up along the spine, z = x cross y: out of the performer's back), mm: offsets of the ears (both), the
-# shoulders and the hips (x mirrored on the right side). A least-squares fit of the 15 joints after the one
-# similarity alignment per take, on the tune split (the 4 Bandai Namco clips of
-# ``validation.tracker_validation.TUNE``, this lift without the offsets); fitted on three clips and measured on
-# the fourth, in turn, it lowered the aligned error 75.2 -> 70.3 mm and the bone direction error 14.0 -> 13.0
-# degrees. MediaPipe's shoulders sit behind the rig's shoulder joints, its ears in front of the skull base.
-MONOCULAR_MAPPING_MM = {"ears": (0.0, 0.0, 104.0), "shoulders": (13.0, -11.0, -28.0), "hips": (-6.0, -8.0, 22.0)}
+# shoulders and the hips (x mirrored on the right side). A least-squares fit of the 15 joints and of the
+# bones' vectors (each over its length, x 300 mm) after the one similarity alignment per take, on the tune
+# split (the 4 Bandai Namco clips of ``validation.tracker_validation.TUNE``, this lift without the offsets);
+# fitted on three clips and measured on the fourth, in turn, it lowered the aligned error 73.7 -> 68.9 mm and
+# the bone direction error 14.1 -> 12.6 degrees. MediaPipe's ears sit in front of the rig's skull base. (Only
+# the ears' midpoint enters HEAD and NECK, so the two cannot both be placed exactly: the fit weighs them.)
+MONOCULAR_MAPPING_MM = {"ears": (0.0, -2.0, 93.0), "shoulders": (10.0, -17.0, -6.0), "hips": (-8.0, -8.0, 19.0)}
 
 
 def _mapping_offsets(table: dict) -> np.ndarray:
@@ -149,7 +150,7 @@ class MonocularLifter:
     and toes. ``reset()`` forgets the performer (lengths, floor): a new performer starts afresh.
     """
 
-    def __init__(self, *, length_window: int = 300, pixel_sigma: float = 2.0, hip_pixel_sigma: float = 6.0,
+    def __init__(self, *, length_window: int = 300, length_percentile: float = 70.0, pixel_sigma: float = 2.0, hip_pixel_sigma: float = 6.0,
                  offset_sigma_mm: float = 40.0, depth_sigma_mm: float = 100.0, length_sigma_mm: float = 10.0,
                  iterations: int = 5, floor: bool = True, floor_after: int = 30, contact_mm: float = 60.0,
                  floor_sigma_mm: float = 15.0, floor_window: int = 900, level_prior_mm: float = 100.0,
@@ -157,6 +158,7 @@ class MonocularLifter:
                  floor_iterations: int = 3, min_visibility: float = 0.05,
                  mapping_offsets: dict | None = MONOCULAR_MAPPING_MM):
         self.length_window = int(length_window)
+        self.length_percentile = float(length_percentile)
         sig = np.full(len(SOLVED), float(pixel_sigma))
         sig[[_POS[23], _POS[24]]] = float(hip_pixel_sigma)
         self.pixel_sigma = sig
@@ -208,7 +210,7 @@ class MonocularLifter:
         filled = self._lengths[:min(self._n_lengths, self.length_window)]
         if not len(filled):
             return lengths
-        med = np.median(filled, axis=0)
+        med = np.percentile(filled, self.length_percentile, axis=0)
         return (np.bincount(EDGE_GROUP, med) / np.bincount(EDGE_GROUP))[EDGE_GROUP]
 
     def lift(self, mpr, shape: np.ndarray, intr, info: dict | None = None) -> np.ndarray:

@@ -89,9 +89,10 @@ def _lift(lifter, mp):
 
 def test_lengths_are_held_so_the_distance_does_not_wobble_with_the_model_size():
     """World landmarks whose size wobbles +-8% frame to frame: baseline (a) moves the body along the rays by the
-    same share of the distance, the lift keeps the lengths (running median) and the distance."""
+    same share of the distance, the lift keeps the lengths (running median: this model's errors are symmetric,
+    MediaPipe's are not, hence the default 70th percentile) and the distance."""
     rng = np.random.default_rng(0)
-    lifter = mono.MonocularLifter(mapping_offsets=None, floor=False)
+    lifter = mono.MonocularLifter(mapping_offsets=None, floor=False, length_percentile=50.0)
     err_lift, err_a, arm = [], [], []
     for i in range(60):
         truth = _camera_view(_body(0.3 * i), (100.0, 3000.0))
@@ -114,7 +115,7 @@ def test_the_rays_carry_the_2d_and_the_lengths_fix_the_depth_that_the_model_gets
     """Relative depths that are noisy (40 mm) give a worse skeleton placed rigidly (a) than on the rays at the
     held lengths; every solved landmark stays on its pixel's ray."""
     rng = np.random.default_rng(1)
-    lifter = mono.MonocularLifter(mapping_offsets=None, floor=False)
+    lifter = mono.MonocularLifter(mapping_offsets=None, floor=False, length_percentile=50.0)
     e_lift, e_a = [], []
     for i in range(40):
         truth = _camera_view(_body(0.4 * i), (-200.0, 2600.0))
@@ -128,6 +129,26 @@ def test_the_rays_carry_the_2d_and_the_lengths_fix_the_depth_that_the_model_gets
         e_lift.append(np.linalg.norm(lj - tj, axis=1).mean())
         e_a.append(np.linalg.norm(aj - tj, axis=1).mean())
     assert np.mean(e_lift) < 0.85 * np.mean(e_a), (np.mean(e_lift), np.mean(e_a))
+
+
+def test_lengths_are_held_above_the_median_as_a_model_that_flattens_depth_shortens_bones():
+    """MediaPipe's world landmarks flatten depth: a bone pointing at the camera comes out short. A model whose
+    relative depths are 0.6 of the truth: the held upper-arm length (70th percentile) is nearer the true one
+    than the median of the model's lengths."""
+    rng = np.random.default_rng(6)
+    lifter = mono.MonocularLifter(mapping_offsets=None, floor=False)
+    for i in range(60):
+        truth = _camera_view(_body(0.25 * i), (0.0, 3000.0))
+        rel = truth - 0.5 * (truth[23] + truth[24])
+        flat = 0.5 * (truth[23] + truth[24]) + rel * [1.0, 1.0, 0.6]
+        mp = _mediapipe(flat, rng)
+        mp.landmarks_px = _mediapipe(truth, rng).landmarks_px
+        _lift(lifter, mp)
+    model = lifter._lengths[:lifter._n_lengths]
+    k = [n for n, e in enumerate(mono.EDGES) if tuple(e) == (11, 13)][0]
+    held = np.percentile(model[:, k], lifter.length_percentile)
+    assert abs(held - 290.0) < abs(np.median(model[:, k]) - 290.0)
+    assert held == pytest.approx(290.0, rel=0.03)
 
 
 def test_fit_plane_recovers_a_pitched_floor_under_feet_in_the_air_and_a_level_one_on_the_spot():

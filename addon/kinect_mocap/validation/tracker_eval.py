@@ -539,6 +539,17 @@ def per_joint_table(methods: dict, from_depth: dict | None = None) -> str:
     return "\n".join(rows)
 
 
+def per_bone_table(methods: dict) -> str:
+    """Each bone's direction error for the tracker and baseline (a), in both modes."""
+    cols = [(m, k) for m in MODES for k in ("tracker", "world_2d")]
+    rows = ["| bone | " + " | ".join(f"{m} {k}" for m, k in cols) + " |", "|" + "---|" * (len(cols) + 1)]
+    names = list(methods.get("monocular", {}).get("tracker", {}).get("per_bone_deg", {}))
+    for b in names:
+        cells = [_f(methods.get(m, {}).get(k, {}).get("per_bone_deg", {}).get(b), "{:.2f}") for m, k in cols]
+        rows.append(f"| {b} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 def pipeline_table(pipe: dict) -> str:
     rows = ["| mode | stage | aligned (mm) | absolute (mm) | bone dir. (°) | p99.9 (mm) | jitter (mm/f²) |",
             "|---|---|---|---|---|---|---|"]
@@ -588,6 +599,7 @@ def write_tracker_report(results: dict, out_dir) -> Path:
                   f"Tracker time per frame (mean over clips): depth {_f(sp['process_ms']['depth'])} ms, monocular "
                   f"{_f(sp['process_ms']['monocular'])} ms (MediaPipe included, under load).", "",
                   "### Per joint (aligned error, mm)", "", per_joint_table(sp["methods"], sp.get("from_depth")), "",
+                  "### Per bone (direction error, degrees)", "", per_bone_table(sp["methods"]), "",
                   "### Through filter + solve (the tracker's joints)", "", pipeline_table(sp["pipeline"]), ""]
     lines += ["## Per take", "", "| take | split | mode | method | detection | aligned | absolute | bone dir. | p99.9 |",
               "|---|---|---|---|---|---|---|---|---|"]

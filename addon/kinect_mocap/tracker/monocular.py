@@ -6,13 +6,21 @@ What each source of information is trusted for (measured on rendered people, ``v
 * the 2D landmarks are sharp: put on the true depth, they would place the joints within ~20 mm, so every
   solved landmark stays near its pixel's ray (``pixel_sigma`` px);
 * the world landmarks' *lengths* are steady but their relative *depths* are not: a bone's length is
-  estimated over time (a running median of each frame's world landmarks, left and right sides pooled) and
-  held, so the body keeps one size and the distance to the camera follows from it;
+  estimated over time (a running 70th percentile of each frame's world-landmark lengths, left and right
+  pooled: MediaPipe shortens a bone that points at the camera) and held, so the body keeps one size and the
+  distance to the camera follows from it;
 * their relative depth still decides which way a bone points (towards or away from the camera): it is a
   soft prior on each bone's offset (``depth_sigma_mm``; sideways and vertical offsets ``offset_sigma_mm``);
-* feet on the floor: the floor under the ankles is fitted causally from the lowest ankle of the frames
-  so far (camera height and pitch in one plane); an ankle at the floor in a frame is held on it
-  (``floor_sigma_mm``), which fixes the foot's depth along its ray and, through the legs, the body's.
+* feet on the floor: the floor under the ankles is fitted causally (camera height and pitch in one plane,
+  ``fit_plane``) from the lower ankle of each frame so far, as the world landmarks hang it from the solved
+  hips (its height then does not depend on its depth, which the world landmarks get least right: a stride
+  towards the camera); an ankle at the floor in a frame is held on it (``floor_sigma_mm``), which fixes the
+  foot's depth along its ray and, through the legs, the body's.
+
+Measured on the tune split (4 clips, 300 frames; ``make validate-tracker`` figures, the rigid world
+landmarks placed by their 2D fit, baseline (a), in brackets): aligned error 67.0 mm (83.7), absolute 78.1
+(100.5), bone direction 12.2 degrees (16.2). Without the floor: 67.4, 79.4, 12.1; without the mapping
+offsets below: 73.7, 85.2, 14.1. Held-out figures: the README's tracker section.
 
 The lift is one small least-squares problem per frame over 14 landmarks (ears, shoulders, elbows,
 wrists, hips, knees, ankles): linear terms (rays, offsets, floor) plus the bone lengths, a few Gauss-Newton
@@ -90,15 +98,15 @@ def body_frame(points: np.ndarray) -> np.ndarray | None:
 
 def fit_plane(points: np.ndarray, keep_mm: float = 40.0, level_prior_mm: float = 100.0,
               roll_prior_mm: float = 300.0):
-    """A plane ``y = a x + b z + c`` (camera axes, Y up) through points (n, 3) seen by the camera at the origin,
-    whose depths along their rays are the uncertain part: fitted to each point's depth against where its ray
-    meets the plane (Gauss-Newton), so points smeared along one ray (a performer on one spot, placed at a
-    wobbling distance) leave the slope to the prior instead of tilting the plane to contain that ray. ``level_prior_mm``: the
-    slopes are pulled towards 0 (a level camera) as if the points spanned this much ground beside the real
-    ones (``roll_prior_mm`` sideways: cameras are pitched more often than rolled): a performer on one spot gets
-    the floor's height there and a level plane, one who walks about the floor's own slope (a camera pitched
-    down). Trimmed to the points near the plane, the margin narrowing to ``keep_mm`` (height): ankles in the
-    air are left out. Returns (a, b, c) or None."""
+    """A plane ``y = a x + b z + c`` (camera axes, Y up) through points (n, 3) seen by the camera at the
+    origin, whose depths along their rays are the uncertain part: fitted to each point's depth against where
+    its ray meets the plane (Gauss-Newton), so points smeared along one ray (a performer on one spot, placed
+    at a wobbling distance) leave the slope to the prior instead of tilting the plane to contain that ray.
+    ``level_prior_mm``: the slopes are pulled towards 0 (a level camera) as if the points spanned this much
+    ground beside the real ones (``roll_prior_mm`` sideways: cameras are pitched more often than rolled): a
+    performer on one spot gets the floor's height there and a level plane, one who walks about the floor's
+    own slope (a camera pitched down). Trimmed to the points near the plane, the margin narrowing to
+    ``keep_mm`` (height): ankles in the air are left out. Returns (a, b, c) or None."""
     p = points[np.isfinite(points).all(1) & (points[:, 2] > 1.0)] if len(points) else points
     if len(p) < 5:
         return None
@@ -136,21 +144,22 @@ class MonocularLifter:
     """One performer's monocular lift, frame by frame (causal: only the frames so far are used).
 
     Options (defaults tuned on the tune split, ``validation.tracker_validation.TUNE``): ``length_window``
-    (frames of the running bone-length median, 300), ``pixel_sigma`` (px, 2; hips ``hip_pixel_sigma`` 6:
-    MediaPipe's 2D hips are its least sharp), ``offset_sigma_mm`` (sideways and vertical bone offsets, 40),
-    ``depth_sigma_mm`` (bone offsets in depth, 100), ``length_sigma_mm`` (10), ``iterations`` (Gauss-Newton,
-    5), ``floor`` (True: feet on the floor), ``floor_after`` (frames of ankles before a floor is fitted, 30),
-    ``contact_mm`` (an ankle hung from the hips within this of the floor is on it, 60), ``floor_sigma_mm``
-    (15), ``level_prior_mm`` and ``roll_prior_mm`` (see ``fit_plane``, 100 and 300), ``min_visibility`` (a landmark's ray is held with its
-    MediaPipe visibility as weight, at least this, 0.05; an ankle below visibility 0.5 is never held on the
-    floor), ``mapping_offsets`` (``MONOCULAR_MAPPING_MM``, or
-    None for MediaPipe's own landmarks).
+    (frames of the running bone-length window, 300), ``length_percentile`` (70), ``pixel_sigma`` (px, 2;
+    hips ``hip_pixel_sigma`` 6: MediaPipe's 2D hips are its least sharp), ``offset_sigma_mm`` (sideways and
+    vertical bone offsets, 40), ``depth_sigma_mm`` (bone offsets in depth, 100), ``length_sigma_mm`` (10),
+    ``iterations`` (Gauss-Newton, 5), ``floor`` (True: feet on the floor), ``floor_after`` (frames of ankles
+    before a floor is fitted, 30), ``contact_mm`` (an ankle hung from the hips within this of the floor is on
+    it, 60), ``floor_sigma_mm`` (15), ``level_prior_mm`` and ``roll_prior_mm`` (see ``fit_plane``, 100 and
+    300), ``min_visibility`` (a landmark's ray is held with its MediaPipe visibility as weight, at least
+    this, 0.05; an ankle below visibility 0.5 is never held on the floor), ``mapping_offsets``
+    (``MONOCULAR_MAPPING_MM``, or None for MediaPipe's own landmarks).
     ``floor``: after ``floor_after`` frames, the ground plane (point (3,), upward unit normal (3,)) for the
     take's floor record: the ankles' plane moved down by the world landmarks' ankle height above the heels
     and toes. ``reset()`` forgets the performer (lengths, floor): a new performer starts afresh.
     """
 
-    def __init__(self, *, length_window: int = 300, length_percentile: float = 70.0, pixel_sigma: float = 2.0, hip_pixel_sigma: float = 6.0,
+    def __init__(self, *, length_window: int = 300, length_percentile: float = 70.0, pixel_sigma: float = 2.0,
+                 hip_pixel_sigma: float = 6.0,
                  offset_sigma_mm: float = 40.0, depth_sigma_mm: float = 100.0, length_sigma_mm: float = 10.0,
                  iterations: int = 5, floor: bool = True, floor_after: int = 30, contact_mm: float = 60.0,
                  floor_sigma_mm: float = 15.0, floor_window: int = 900, level_prior_mm: float = 100.0,

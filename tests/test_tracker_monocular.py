@@ -239,6 +239,41 @@ def test_the_mapping_offsets_move_the_torso_joints_in_the_body_frame():
         assert np.allclose(d[[13, 14, 15, 16, 25, 26, 27, 28]], 0.0)
 
 
+def test_the_monocular_neck_leans_back_from_the_nose_and_keeps_the_rows_translation_invariant():
+    """NECK in the monocular weights: the shoulders' and ears' midpoints and the nose, summing to 1 (a moved
+    body moves its joints with it); a head nodding forward (the nose down and towards the camera) moves NECK
+    the other way, where mapping.py's fixed row (ears and shoulders only) does not move it at all; every other
+    row but TORSO (halfway to NECK) is mapping.py's; NECK's confidence is still the ears' and shoulders'."""
+    w = mono.MONOCULAR_WEIGHTS
+    assert np.allclose(w.sum(1), 1.0)
+    others = [j for j in range(J.JOINT_COUNT) if j not in (J.NECK, J.TORSO)]
+    assert np.array_equal(w[others], mapping.WEIGHTS[others])
+    body = _camera_view(_body(0.0), (0.0, 3000.0))
+    shifted = body + [100.0, -50.0, 400.0]
+    assert np.allclose(mapping.map_points(shifted, w), mapping.map_points(body, w) + [100.0, -50.0, 400.0])
+    nod = body.copy()
+    nod[mapping.NOSE] += [0.0, -40.0, -60.0]           # the nose down and towards the camera (-Z)
+    moved = mapping.map_points(nod, w)[J.NECK] - mapping.map_points(body, w)[J.NECK]
+    assert moved[1] > 0 and moved[2] > 0                # NECK up and back (away from the camera)
+    fixed = mapping.WEIGHTS
+    assert np.allclose(mapping.map_points(nod, fixed)[J.NECK], mapping.map_points(body, fixed)[J.NECK])
+    vis = np.ones(33)
+    vis[mapping.NOSE] = 0.1
+    assert mapping.map_confidence(vis, w)[J.NECK] == 1.0
+    vis[mapping.L_EAR] = 0.2
+    assert mapping.map_confidence(vis, w)[J.NECK] == pytest.approx(0.2)
+
+
+def test_only_a_colour_only_tracker_takes_the_monocular_weights():
+    pytest.importorskip("mediapipe")
+    from kinect_mocap.tracker.pose import PoseTracker
+    with PoseTracker(None) as mono_tr, PoseTracker(INTR) as depth_tr, \
+            PoseTracker(None, weights=mapping.WEIGHTS) as chosen:
+        assert mono_tr.weights is mono.MONOCULAR_WEIGHTS
+        assert depth_tr.weights is mapping.WEIGHTS
+        assert np.array_equal(chosen.weights, mapping.WEIGHTS)
+
+
 # -- real MediaPipe on rendered frames -----------------------------------------------------------
 
 @pytest.fixture(scope="module")
@@ -270,7 +305,7 @@ def test_real_mediapipe_monocular_beats_the_world_landmarks_placed_by_their_2d_f
         for frame, t in zip(rgb, times):
             e = tr.process(frame, None, t)
             ests.append(e)
-            base.append(te.baselines(e.mediapipe, None, cam, tr.weights)["world_2d"])
+            base.append(te.baselines(e.mediapipe, None, cam, mapping.WEIGHTS)["world_2d"])   # as validated
         floor = tr.floor
     assert all(e.detected for e in ests)
     pos = np.asarray(truth["positions_mm"], float)
@@ -299,3 +334,19 @@ def test_real_mediapipe_monocular_beats_the_world_landmarks_placed_by_their_2d_f
     true_h = np.dot(truth["floor_point_mm"], truth["floor_normal"])
     assert point @ normal == pytest.approx(true_h, abs=0.1 * abs(true_h))
     assert any(e.info["monocular"]["contact"] for e in ests[8:])
+    # the monocular NECK row: the bones through NECK (spine, neck, collar bones) point closer to the rendered
+    # body's than with mapping.py's fixed fractions on the same landmarks
+    assert tr.weights is mono.MONOCULAR_WEIGHTS
+    fixed = mapping.map_points(lm, mapping.WEIGHTS)
+    assert np.allclose(np.delete(ours, [J.NECK, J.TORSO], 1), np.delete(fixed, [J.NECK, J.TORSO], 1))
+
+    def neck_bones_deg(pred):
+        s, r, t = te.similarity_align(pred, pos)
+        a = te.apply_similarity(pred, s, r, t)
+        errs = []
+        for j in (J.HEAD, J.TORSO, J.L_SHOULDER, J.R_SHOULDER):
+            u, v = a[:, j] - a[:, J.NECK], pos[:, j] - pos[:, J.NECK]
+            cos = np.sum(u * v, 1) / (np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1))
+            errs.append(np.degrees(np.arccos(np.clip(cos, -1, 1))).mean())
+        return float(np.mean(errs))
+    assert neck_bones_deg(ours) < neck_bones_deg(fixed)

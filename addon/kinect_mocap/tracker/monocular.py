@@ -71,6 +71,36 @@ _FACE = np.flatnonzero(_FOLLOW < 0)
 MONOCULAR_MAPPING_MM = {"ears": (0.0, -2.0, 93.0), "shoulders": (10.0, -17.0, -6.0), "hips": (-8.0, -8.0, 19.0)}
 
 
+# The NECK row of the joint mapping for monocular trackers (``PoseTracker(None)``): mapping.py's fixed
+# fractions put HEAD and NECK both on the line from the shoulders' to the ears' midpoint, so a head nodding
+# forward tilts the neck with it. Here NECK also leans back from the nose: NECK = shoulders' midpoint
+# + NECK_EARS (ears' midpoint - it) + NECK_NOSE (nose - it). A least-squares fit of NECK on this lift's
+# landmarks (after the one similarity alignment per take) on the tune split's 4 clips, measured on each
+# clip with the fit of the other three: aligned error 67.0 -> 66.2 mm, bone direction 12.17 -> 11.13
+# degrees (NECK enters the spine, neck and both collar bones). Refitting HEAD (ears and shoulders, with
+# or without the nose and eyes) gave the fractions mapping.py already has, so HEAD keeps them.
+NECK_EARS = 0.516
+NECK_NOSE = -0.168
+
+
+def monocular_weights(neck_ears: float = NECK_EARS, neck_nose: float = NECK_NOSE,
+                      weights: np.ndarray | None = None) -> np.ndarray:
+    """(15, 33) ``mapping.WEIGHTS`` with the NECK row above (TORSO follows it). Rows sum to 1."""
+    from ..core import joints as J
+    w = np.array(mapping.WEIGHTS if weights is None else weights, float)
+    neck = np.zeros(len(mapping.LANDMARK_NAMES))
+    neck[[mapping.L_SHOULDER, mapping.R_SHOULDER]] = 0.5 * (1.0 - neck_ears - neck_nose)
+    neck[[mapping.L_EAR, mapping.R_EAR]] = 0.5 * neck_ears
+    neck[mapping.NOSE] = neck_nose
+    hips = np.zeros(len(mapping.LANDMARK_NAMES))
+    hips[[mapping.L_HIP, mapping.R_HIP]] = 0.5
+    w[J.NECK] = neck
+    w[J.TORSO] = 0.5 * (neck + hips)
+    return w
+
+
+MONOCULAR_WEIGHTS = monocular_weights()
+
 def _mapping_offsets(table: dict) -> np.ndarray:
     off = np.zeros((33, 3))
     for name, (left, right) in (("ears", (7, 8)), ("shoulders", (11, 12)), ("hips", (23, 24))):

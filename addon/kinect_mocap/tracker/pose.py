@@ -200,8 +200,10 @@ class PoseTracker:
         self.user_id = 0             # the locked performer's id (0: none yet)
         self._last_centre = None     # (3,) mm, the locked performer's TORSO
         self._last_seen_s = None
-        from .monocular import MonocularLifter
+        from .monocular import MONOCULAR_WEIGHTS, MonocularLifter
         self._monocular = MonocularLifter()   # monocular: bone lengths and the floor, over the frames so far
+        if weights is None and intrinsics is None:   # colour only: the NECK row measured on the monocular lift
+            self.weights = MONOCULAR_WEIGHTS
         self.floor = None            # monocular: (point (3,), normal (3,)) fitted from the feet
 
     def _new_pose(self, static: bool):

@@ -20,7 +20,8 @@ What each source of information is trusted for (measured on rendered people, ``v
 Measured on the tune split (4 clips, 300 frames; ``make validate-tracker`` figures, the rigid world
 landmarks placed by their 2D fit, baseline (a), in brackets): aligned error 67.0 mm (83.7), absolute 78.1
 (100.5), bone direction 12.2 degrees (16.2). Without the floor: 67.4, 79.4, 12.1; without the mapping
-offsets below: 73.7, 85.2, 14.1. Held-out figures: the README's tracker section.
+offsets below: 73.7, 85.2, 14.1. With the monocular NECK row (``MONOCULAR_WEIGHTS``): 65.8, 77.2, 11.0.
+Held-out figures: the README's tracker section.
 
 The lift is one small least-squares problem per frame over 14 landmarks (ears, shoulders, elbows,
 wrists, hips, knees, ankles): linear terms (rays, offsets, floor) plus the bone lengths, a few Gauss-Newton

@@ -19,6 +19,7 @@ from ..core import joints as J
 from .distance import DistanceField, build_distance_field, triangulate
 from .embed import DiscreteEmbedding, EmbeddingCancelled, EmbeddingError, discrete_embedding
 from .graph import SphereGraph, build_graph, components, restrict
+from .landmarks import place_centre_line
 from .medial import medial_points
 from .refine import refine_joints
 from .skeleton import PELVIS, SKELETON
@@ -238,7 +239,8 @@ def discretize(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", tau:
 
 
 def embed_discretized(disc: Discretization, *, weights: dict | None = None, refine: bool = True,
-                      progress=None, cancel=None, max_expansions: int = 20000) -> EmbeddedSkeleton:
+                      progress=None, cancel=None, max_expansions: int = 20000,
+                      centre_line: bool = True) -> EmbeddedSkeleton:
     """Discrete embedding (A*) and refinement on a discretization (Pinocchio sec. 4)."""
     def report(frac, msg):
         if progress is not None:
@@ -273,6 +275,10 @@ def embed_discretized(disc: Discretization, *, weights: dict | None = None, refi
         joints = ref.joints
         diag.update(refine_energy=(ref.energy_before, ref.energy_after), refine_rounds=ref.rounds,
                     refine_evaluations=ref.evaluations)
+    mid = disc.diagnostics.get("mid_plane")
+    if centre_line:
+        joints, found = place_centre_line(df, R, joints, disc.height, disc.ground, mid)
+        diag.update(found)
     times["refinement"] = time.perf_counter() - t2
 
     gaps = _biped_gaps(df, R, joints)
@@ -283,7 +289,6 @@ def embed_discretized(disc: Discretization, *, weights: dict | None = None, refi
             "not a biped: found one solid body ({} piece(s), width:depth:height {:.2f}:{:.2f}:1) with no "
             "gap between the legs and none between the arms and the trunk; nothing was rigged".format(
                 diag.get("pieces", 1), ext[0] / ext[2], ext[1] / ext[2]))
-    mid = disc.diagnostics.get("mid_plane")
     diag["joint_asymmetry"] = joint_asymmetry(joints, disc.height,
                                               mid if mid is not None else float(joints[:, 0].mean()))
     if mid is not None:

@@ -1,4 +1,6 @@
-"""Embedding, step 3: the centre-line joints (neck base, skull base, head top, torso) from the volume.
+"""Embedding, step 3: the joints the sphere graph is too coarse for, from the volume: the hips, knees
+and ankles (``place_hips``) and the centre line (``place_centre_line``: neck base, skull base, head
+top, torso). Run after the refinement, before the joints are symmetrized.
 
 The discrete embedding puts the NECK on a sphere of the sphere graph big enough for a branching joint,
 which on a realistic body is the top of the chest, not the base of the neck (the neck is thin), and
@@ -14,6 +16,12 @@ point of each horizontal line), narrows from the chest to the neck and widens ag
 * HEAD (the skull base): the rest skeleton's fraction of the way from the neck to the head top (a
   caricature's head is scaled about its neck base, so the fraction holds for big heads too);
 * TORSO: half-way between the hips' mid-point and the neck, as in the rest skeleton.
+
+Likewise the PELVIS, a branching joint, sits on a big sphere: on a wide or short-legged body the
+belly, and the hips split off it come out high and close together. The crotch (where the mid-plane
+line leaves the volume going down) fixes the hips' height, the legs' cross-sections their spread,
+and the knee and ankle go at the rest skeleton's fractions of the hip height (every figure in
+``docs/rigging.md``).
 """
 from __future__ import annotations
 
@@ -75,4 +83,97 @@ def place_centre_line(field, rotation, joints: np.ndarray, height: float, ground
     # the skull base sits above the neck's axis (the depth peaks forward there, in the jaw)
     out[J.HEAD] = [x0, out[J.NECK, 1], z_head]
     out[J.TORSO] = 0.5 * (0.5 * (out[J.L_HIP] + out[J.R_HIP]) + out[J.NECK])
+    hips_z = 0.5 * (out[J.L_HIP, 2] + out[J.R_HIP, 2])
+    trunk = (zs >= hips_z) & (zs <= out[J.NECK, 2])
+    info["chest_depth"] = float(prof[trunk].max() / height) if trunk.any() else float("nan")
+    info["neck_depth"] = float(np.interp(out[J.NECK, 2], zs, prof) / height)
+    return out, info
+
+
+
+# the hip joints sit this fraction of their height above the crotch (MakeHuman 0.106, the TUNE
+# caricatures 0.102-0.117: the ratio survives any scaling of the legs about the hips)
+HIP_ABOVE_CROTCH = 0.107
+# the crotch is looked for on the mid-plane within this front-back distance of the pelvis (over the
+# height): wider, a tail from the lower back hides the gap between the legs
+CROTCH_HALF_DEPTH = 0.06
+# the legs' cross-section is measured this far below the crotch (over the height)
+LEG_SECTION_BELOW = 0.02
+
+
+def _deepest_along(field, rotation, fixed_axis, fixed, line_axis, line, y_centre, half, step):
+    ys = np.arange(y_centre - half, y_centre + half + step, step)
+    A, Y = np.meshgrid(line, ys, indexing="ij")
+    pts = np.zeros((A.size, 3))
+    pts[:, fixed_axis] = fixed
+    pts[:, line_axis] = A.ravel()
+    pts[:, 1] = Y.ravel()
+    return (-field.evaluate(pts @ rotation)).reshape(A.shape).max(1)
+
+
+def place_hips(field, rotation, joints: np.ndarray, height: float, ground: float,
+               mid: float | None = None, graph=None, resplit_legs: bool = True) -> tuple[np.ndarray, dict]:
+    """The hips from the crotch: going down the mid-plane from the pelvis, the first point outside
+    the volume is the crotch (the top of the gap between the legs); the hips sit ``HIP_ABOVE_CROTCH``
+    of their height above it, each over the middle of its leg's cross-section just below the crotch.
+    With ``graph``, each leg is then re-split from its new hip to the embedded toe along the graph's
+    shortest path in the rest proportions. The discrete embedding puts the pelvis on a sphere big
+    enough for a branching joint: on a wide or short-legged body that is the belly, far above the
+    legs' true top, and the hips come out high and close together."""
+    from .skeleton import PELVIS
+    out = joints.copy()
+    info = {}
+    pel = joints[PELVIS]
+    x0 = float(mid) if mid is not None else float(pel[0])
+    step = max(float(getattr(field, "h", 0.0)) * 0.5, 0.002 * height)
+    zs = np.arange(pel[2], ground - step, -step)
+    depth = _deepest_along(field, rotation, 0, x0, 2, zs, float(pel[1]), CROTCH_HALF_DEPTH * height, step)
+    if not len(depth) or depth[0] <= 0:
+        return out, info
+    gap = np.flatnonzero(depth <= 0)
+    if not len(gap):
+        return out, info
+    z_crotch = float(zs[gap[0]])
+    z_hip = ground + (z_crotch - ground) / (1.0 - HIP_ABOVE_CROTCH)
+    z_sec = z_crotch - LEG_SECTION_BELOW * height
+    if z_sec <= ground or z_hip >= pel[2] + 0.1 * height:
+        return out, info
+    info["crotch_height"] = float((z_crotch - ground) / height)
+    for hip, sign in ((J.L_HIP, 1.0), (J.R_HIP, -1.0)):
+        xs = x0 + sign * np.arange(0.0, 0.4 * height, step)
+        d = _deepest_along(field, rotation, 2, z_sec, 0, xs, float(pel[1]), CROTCH_HALF_DEPTH * height, step)
+        inside = np.flatnonzero(d > 0)
+        if not len(inside):
+            return joints.copy(), {}
+        a = inside[0]
+        b = a
+        while b + 1 < len(d) and d[b + 1] > 0:
+            b += 1
+        out[hip] = [0.5 * (xs[a] + xs[b]), joints[hip, 1], z_hip]
+    if graph is not None and resplit_legs:
+        rest = SKELETON.rest
+        for side in ("LEFT", "RIGHT"):
+            chain = [SKELETON.index(f"{side}_{n}") for n in ("HIP", "KNEE", "FOOT", "TOE")]
+            start = int(np.argmin(np.linalg.norm(graph.centers - out[chain[0]], axis=1)))
+            tip = int(np.argmin(np.linalg.norm(graph.centers - joints[chain[-1]], axis=1)))
+            try:
+                path = graph.path(start, tip)
+            except ValueError:
+                continue
+            pts = np.concatenate([out[chain[0]][None], graph.centers[path[1:]]])
+            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+            if arc[-1] <= 0:
+                continue
+            # knee and ankle at the rest skeleton's heights over the hip's (the ratio a scaling of
+            # the legs about the hips keeps), where the path down the leg first reaches them
+            z_hip_leg = out[chain[0], 2] - ground
+            for j in chain[1:-1]:
+                z = ground + rest[j, 2] / rest[chain[0], 2] * z_hip_leg
+                below = np.flatnonzero(pts[:, 2] <= z)
+                if not len(below) or below[0] == 0:
+                    continue
+                i = below[0]
+                t = (pts[i - 1, 2] - z) / max(pts[i - 1, 2] - pts[i, 2], 1e-12)
+                out[j] = pts[i - 1] + t * (pts[i] - pts[i - 1])
+    out[PELVIS] = 0.5 * (out[J.L_HIP] + out[J.R_HIP])
     return out, info

@@ -19,7 +19,7 @@ from ..core import joints as J
 from .distance import DistanceField, build_distance_field, triangulate
 from .embed import DiscreteEmbedding, EmbeddingCancelled, EmbeddingError, discrete_embedding
 from .graph import SphereGraph, build_graph, components, restrict
-from .landmarks import place_centre_line
+from .landmarks import place_centre_line, place_hips
 from .medial import medial_points
 from .refine import refine_joints
 from .skeleton import PELVIS, SKELETON
@@ -240,7 +240,7 @@ def discretize(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", tau:
 
 def embed_discretized(disc: Discretization, *, weights: dict | None = None, refine: bool = True,
                       progress=None, cancel=None, max_expansions: int = 20000,
-                      centre_line: bool = True) -> EmbeddedSkeleton:
+                      landmarks: bool = True) -> EmbeddedSkeleton:
     """Discrete embedding (A*) and refinement on a discretization (Pinocchio sec. 4)."""
     def report(frac, msg):
         if progress is not None:
@@ -276,7 +276,10 @@ def embed_discretized(disc: Discretization, *, weights: dict | None = None, refi
         diag.update(refine_energy=(ref.energy_before, ref.energy_after), refine_rounds=ref.rounds,
                     refine_evaluations=ref.evaluations)
     mid = disc.diagnostics.get("mid_plane")
-    if centre_line:
+    if landmarks:
+        # the joints the graph is too coarse for, from the volume (rig/landmarks.py)
+        joints, found = place_hips(df, R, joints, disc.height, disc.ground, mid, disc.graph)
+        diag.update(found)
         joints, found = place_centre_line(df, R, joints, disc.height, disc.ground, mid)
         diag.update(found)
     times["refinement"] = time.perf_counter() - t2

@@ -1,5 +1,5 @@
 """Characters as people actually have them, built from the capsule figure (no third-party asset):
-separate eyes, a jacket shell, an open neck hole with a separate head, inner faces; and things that
+separate eyes, buttons, a jacket shell, an open neck hole with a separate head, inner faces; and things that
 are not bipeds (a tetrahedron, an open cube).
 
 Every builder returns ``(vertices (V,3), triangles (T,3), joints (15,3))`` in Blender axes (Z up,
@@ -92,6 +92,16 @@ def with_eyes():
     head = j[0]
     eyes = [uv_sphere(head + [s * 0.045, -0.10, 0.02], 0.03) for s in (1, -1)]
     vv, ff, ranges = join((v, f), *eyes)
+    return vv, ff, j, ranges
+
+
+def with_buttons():
+    """The figure with a row of buttons down the front of its trunk (and a belt buckle), small
+    closed spheres half sunk into it, each a separate piece."""
+    v, f, j = body()
+    studs = [uv_sphere(np.array([0.0, -0.142, z]), 0.022, 10, 6) for z in (1.02, 1.14, 1.26, 1.38)]
+    buckle = uv_sphere(np.array([0.0, -0.142, 0.92]), 0.03, 10, 6)
+    vv, ff, ranges = join((v, f), *studs, buckle)
     return vv, ff, j, ranges
 
 

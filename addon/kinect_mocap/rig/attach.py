@@ -22,6 +22,9 @@ Beyond the paper, so every vertex of any mesh gets weights:
   (a prop floating outside the body) is attached to its nearest bones by distance, ignoring
   visibility, so no block is singular;
 * a vertex in no usable face is bound to its nearest bone(s) directly;
+* a separate small piece (an eye, a button: ``SMALL_PIECE``) takes, as one, the mean weights of the
+  body's skin under it, so it moves rigidly with the skin it sits on (measured best of five ways,
+  ``SMALL_PIECE_MODES``, by bench/bench_pieces.py);
 * positions are normalised into the unit cube and duplicate (seam) vertices welded first, so the
   result does not depend on units, scale, normal orientation or how an exporter split the mesh.
 """
@@ -57,6 +60,20 @@ ALLOWED_CROSSINGS = 1
 # units) do not hide a bone: eyelids, lips, the slits between toes and fingers.
 FOLD_TOLERANCE = 0.003
 BLENDER_PRUNE = "blender"  # Blender's ramp: < 0.025 dropped, 0.025..0.05 ramped to 0..0.05
+# Separate small pieces (eyes, buttons, teeth: a connected piece spanning less than this fraction of
+# the character's largest extent, never the biggest piece) and how they are weighted:
+#   "heat"     heat diffusion on the piece's own surface, sources its visible nearest bones;
+#   "nearest"  each vertex bound to its nearest bone(s) by distance;
+#   "rigid"    the whole piece bound to the bone(s) nearest its centre (it moves rigidly);
+#   "body"     each vertex takes the weights of the nearest vertex of the big pieces, i.e. the heat
+#              solution of the body's surface where the piece sits (the repaired volume's surface
+#              there): the piece follows the skin it is stuck on;
+#   "body_rigid" the whole piece takes, as one, the mean of those weights over its vertices.
+# Measured by bench/bench_pieces.py (docs/rigging.md): posed with the skeleton, how far each piece's
+# vertices drift from the skin they sat on and how much the piece is stretched.
+SMALL_PIECE = 0.1
+SMALL_PIECE_MODES = ("heat", "nearest", "rigid", "body", "body_rigid")
+DEFAULT_SMALL_PIECES = "body_rigid"
 
 
 class Cancelled(Exception):
@@ -206,6 +223,7 @@ def _prune(w: np.ndarray, prune) -> np.ndarray:
 
 def attach(vertices, faces, bone_heads, bone_tails, bone_names, *, c: float = DEFAULT_C,
            prune=0.01, simplify_to: int | None = None, search_visible: bool = False,
+           small_pieces: str = DEFAULT_SMALL_PIECES,
            progress: Callable[[float, str], None] | None = None,
            cancel: Callable[[], bool] | None = None) -> Weights:
     """Heat-equilibrium skin weights of every vertex for every bone.
@@ -213,12 +231,15 @@ def attach(vertices, faces, bone_heads, bone_tails, bone_names, *, c: float = DE
     ``faces`` are triangles (T,3) or polygons (see :func:`mesh.triangulate`); ``prune`` drops weights
     below it and renormalises (``"blender"`` for Blender's ramp, 0/None to keep all); with
     ``simplify_to`` a mesh with more (welded) vertices is attached on a clustered copy of about that
-    many vertices and the weights transferred. Raises :class:`mesh.MeshError` naming the problem for
+    many vertices and the weights transferred; ``small_pieces`` says how separate small pieces are
+    weighted (``SMALL_PIECE_MODES``). Raises :class:`mesh.MeshError` naming the problem for
     a mesh with no interior, :class:`Cancelled` when ``cancel()`` turns true.
     """
     t_start = time.perf_counter()
     stats: dict = {}
     report = progress or (lambda f, m: None)
+    if small_pieces not in SMALL_PIECE_MODES:
+        raise ValueError(f"small_pieces: expected one of {', '.join(SMALL_PIECE_MODES)}, got {small_pieces!r}")
 
     def check():
         if cancel is not None and cancel():
@@ -263,7 +284,7 @@ def attach(vertices, faces, bone_heads, bone_tails, bone_names, *, c: float = DE
         sv, sf, cluster = meshlib.cluster_simplify(wv, wfaces, labels, simplify_to)
         report(0.05, f"attaching on a simplified copy ({len(sv)} of {n} vertices)")
         inner = attach(sv, sf, h_unit, t_unit, names, c=c, prune=prune, simplify_to=None,
-                       progress=lambda f, m: report(0.05 + 0.9 * f, m), cancel=cancel)
+                       small_pieces=small_pieces, progress=lambda f, m: report(0.05 + 0.9 * f, m), cancel=cancel)
         m = inner.matrix[cluster][welded_of].tocsr()
         stats.update({f"simplified_{k}": v for k, v in inner.stats.items()})
         stats["simplified_to"] = len(sv)
@@ -365,10 +386,63 @@ def attach(vertices, faces, bone_heads, bone_tails, bone_names, *, c: float = DE
     pruned.data = _prune(pruned.data, prune).astype(np.float32)
     pruned.eliminate_zeros()
     matrix = _normalise_rows(pruned, fallback=raw)
+    if small_pieces != "heat":
+        matrix = _reweight_small_pieces(matrix, wv, wfaces, h_unit, t_unit, small_pieces, stats)
     matrix = matrix[welded_of].tocsr()
     stats["seconds"] = time.perf_counter() - t_start
     report(1.0, "skin attached")
     return Weights(names, matrix, stats)
+
+
+def small_piece_labels(vertices, faces) -> np.ndarray:
+    """Per vertex, True when it belongs to a separate small piece (``SMALL_PIECE``)."""
+    v = np.asarray(vertices, float)
+    n_isl, labels = meshlib.islands(len(v), faces)
+    size = np.bincount(labels, minlength=n_isl)
+    lo = np.full((n_isl, 3), np.inf)
+    hi = np.full((n_isl, 3), -np.inf)
+    np.minimum.at(lo, labels, v)
+    np.maximum.at(hi, labels, v)
+    extent = np.where(size > 0, (hi - lo).max(1), np.inf)
+    small = extent < SMALL_PIECE * float(np.ptp(v, axis=0).max())
+    small[int(np.argmax(size))] = False
+    return small[labels]
+
+
+def _reweight_small_pieces(matrix, v, faces, heads, tails, mode, stats):
+    small = small_piece_labels(v, faces)
+    stats["small_piece_vertices"] = int(small.sum())
+    stats["small_pieces"] = mode
+    if not small.any() or small.all():
+        return matrix
+    idx = np.flatnonzero(small)
+    n_b = len(heads)
+    if mode in ("body", "body_rigid"):
+        from scipy.spatial import cKDTree
+        big = np.flatnonzero(~small)
+        _, near = cKDTree(v[big]).query(v[idx])
+        rows = matrix[big[near]]
+        if mode == "body_rigid":
+            _, labels = meshlib.islands(len(v), faces)
+            piece = np.unique(labels[idx], return_inverse=True)[1].ravel()
+            count = np.bincount(piece).astype(np.float32)
+            member = sp.csr_matrix((1.0 / count[piece], (piece, np.arange(len(idx)))),
+                                   shape=(len(count), len(idx)), dtype=np.float32)
+            rows = (member @ rows)[piece]
+    else:
+        if mode == "rigid":
+            n_isl, labels = meshlib.islands(len(v), faces)
+            centre = np.stack([np.bincount(labels, weights=v[:, k], minlength=n_isl) for k in range(3)], 1)
+            centre /= np.maximum(np.bincount(labels, minlength=n_isl), 1)[:, None]
+            points = centre[labels[idx]]
+        else:
+            points = v[idx]
+        _, d = closest_on_segments(points, heads, tails)
+        near = d <= d.min(1, keepdims=True) * (1 + TIE) + 1e-12
+        rows = sp.csr_matrix(near / near.sum(1, keepdims=True), dtype=np.float32)
+    keep = sp.diags((~small).astype(np.float32)) @ matrix
+    put = sp.csr_matrix((np.ones(len(idx), np.float32), (idx, np.arange(len(idx)))), shape=(len(v), len(idx)))
+    return (keep + put @ rows).tocsr().astype(np.float32)
 
 
 def _normalise_rows(m: sp.csr_matrix, fallback: sp.csr_matrix | None = None) -> sp.csr_matrix:

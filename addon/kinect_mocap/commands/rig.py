@@ -6,18 +6,30 @@ pose) is kept and only the weights are replaced. ``--compare`` also runs Blender
 on a copy and records the difference; ``--report`` writes every figure as JSON. The .blend is
 written to a temporary file beside OUT and renamed, so OUT is either the old file or the whole new
 one.
+
+The job runs in a worker process (this command again, with ``KINECT_MOCAP_RIG_WORKER=1``): Blender's
+importers can crash in-process on a damaged file that the capped preflight reader
+(``blender/mesh_import.py``) read cleanly, and a crash must still end in one line and exit status 2,
+not a silently dead command. The worker's progress and messages pass through; Ctrl-C reaches both
+(the worker decides the outcome), SIGTERM is forwarded.
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
 import json
+import os
+import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 from ..cli import UserError
-from ..core.atomic import OutputError, atomic_path, check_writable
+from ..core.atomic import OutputError, atomic_path, check_writable, remove_stale_temporaries
+
+WORKER_ENV = "KINECT_MOCAP_RIG_WORKER"
+_OWN_LINE = "kinect-mocap"
 
 HELP = "auto-rig a character (OBJ, glTF/GLB, FBX, .blend) and save it as a .blend"
 
@@ -119,8 +131,85 @@ def _save_outputs(out: Path, report_path: Path | None, figures: dict) -> None:
         raise UserError(f"--report {exc}") from None
 
 
+def _worker_command(args, src: Path, out: Path, report: Path | None) -> list[str]:
+    # not ``-m kinect_mocap.cli``: as __main__ it would be a second module beside kinect_mocap.cli,
+    # and the UserError the commands raise would not be the one main() catches
+    cmd = [sys.executable, "-c", "import sys; from kinect_mocap.cli import main; sys.exit(main(sys.argv[1:]))",
+           "rig", str(src), "--out", str(out)]
+    if args.keep_armature:
+        cmd.append("--keep-armature")
+    if args.compare:
+        cmd.append("--compare")
+    if report is not None:
+        cmd += ["--report", str(report)]
+    if args.quiet:
+        cmd.append("-q")
+    return cmd
+
+
+def _die_with_parent():
+    """Linux: the worker gets SIGTERM if this process dies (a kill -9 leaves no orphan rigging on)."""
+    with contextlib.suppress(Exception):
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)     # PR_SET_PDEATHSIG
+
+
+def _stat(path: Path | None):
+    with contextlib.suppress(OSError):
+        st = path.stat()
+        return st.st_size, st.st_mtime_ns
+    return None
+
+
+def run_in_worker(args, src: Path, out: Path, report: Path | None) -> int:
+    """The whole job in a worker process; its exit status, or one line for a worker that died."""
+    env = dict(os.environ)
+    env[WORKER_ENV] = "1"
+    env.pop("PYTHONFAULTHANDLER", None)        # a crash is reported here, in one line
+    package_root = str(Path(__file__).resolve().parents[2])
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
+    before = {p: _stat(p) for p in (out, report) if p is not None}
+    proc = subprocess.Popen(_worker_command(args, src, out, report), env=env, stderr=subprocess.PIPE,
+                            text=True, errors="replace", bufsize=1, preexec_fn=_die_with_parent)
+    # from here the worker decides the outcome: Ctrl-C reaches it (same process group) and is ignored
+    # here, SIGTERM is passed on to it
+    previous = {signal.SIGINT: signal.signal(signal.SIGINT, signal.SIG_IGN),
+                signal.SIGTERM: signal.signal(signal.SIGTERM, lambda signum, frame: proc.send_signal(signum))}
+    held = []                  # other output (Blender's own): shown after a normal end, dropped after a crash
+    try:
+        for line in proc.stderr:
+            if line.startswith(_OWN_LINE):
+                sys.stderr.write(line)
+                sys.stderr.flush()
+            else:
+                held.append(line)
+        code = proc.wait()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        proc.stderr.close()
+    if code >= 0:
+        sys.stderr.writelines(held)
+        return code
+    for path in before:
+        remove_stale_temporaries(path)
+    if -code in (signal.SIGINT, signal.SIGTERM):
+        print("kinect-mocap rig: interrupted", file=sys.stderr)
+        return 130
+    try:
+        name = signal.Signals(-code).name
+    except ValueError:
+        name = "unknown signal"
+    kept = all(_stat(p) == st for p, st in before.items())
+    raise UserError(f"{src}: Blender crashed while rigging it (signal {-code}, {name}); the file is "
+                    f"probably damaged in a way its reader does not check"
+                    + ("; nothing was written" if kept else ""))
+
+
 def run(args) -> int:
     src, out, report_path = _check_paths(args)
+    if os.environ.get(WORKER_ENV) != "1":
+        return run_in_worker(args, src, out, report_path)
     progress = Progress(args.quiet)
     import bpy
     from ..blender import ops_rig

@@ -38,6 +38,8 @@ from scipy.spatial.distance import cdist
 from .graph import SphereGraph
 from .skeleton import EmbeddingSkeleton
 
+NECK = 1   # core.joints.NECK (the capture joints come first in the embedding skeleton)
+
 TERMS = ("short", "orient_between", "symmetric", "sharing", "feet", "zero_length", "orient_bone",
          "extreme", "far_close", "mirror")
 DEFAULT_WEIGHTS = {
@@ -91,7 +93,7 @@ class DiscreteEmbedding:
 
 class _Problem:
     def __init__(self, graph: SphereGraph, sk: EmbeddingSkeleton, height: float, ground: float,
-                 weights: dict, mid_plane: float | None = None):
+                 weights: dict, mid_plane: float | None = None, neck_below: float | None = None):
         self.g, self.sk, self.h, self.ground = graph, sk, height, ground
         self.mid = mid_plane
         self._sharing_cache = {}
@@ -129,6 +131,9 @@ class _Problem:
                 tol = np.maximum(MIDPLANE_TOLERANCE * height, 0.5 * graph.radii[cand])
                 near = cand[np.abs(self.c[cand, 0] - self.mid) <= tol]
                 cand = near if len(near) else cand
+            if neck_below is not None and red.joints[r] == NECK:
+                low = cand[self.c[cand, 2] <= neck_below]
+                cand = low if len(low) else cand
             self.candidates.append(cand)
         # skeleton distance between reduced joints (sum of chain lengths on the reduced tree path)
         self.skel_dist = self._reduced_tree_distances()
@@ -339,7 +344,7 @@ def _accumulate_to_root(mark, pred, root):
 def discrete_embedding(graph: SphereGraph, sk: EmbeddingSkeleton, height: float, ground: float,
                        weights: dict | None = None, max_expansions: int = 20000, branch: int = 24,
                        cancel=None, mid_plane: float | None = None,
-                       runner_up_expansions: int = 3000) -> DiscreteEmbedding:
+                       runner_up_expansions: int = 3000, neck_below: float | None = None) -> DiscreteEmbedding:
     """A* over partial embeddings: the queue holds (lower bound, partial assignment); expanding one adds
     the next reduced joint at each of its ``branch`` best vertices (the rest have a higher bound and are
     dropped, as the paper drops partial embeddings with very high bounds).
@@ -351,7 +356,7 @@ def discrete_embedding(graph: SphereGraph, sk: EmbeddingSkeleton, height: float,
     if len(graph.centers) < 2:
         raise EmbeddingError("the sphere graph has fewer than 2 vertices: the character's interior is too "
                              "thin for tau (limbs thinner than 2 tau?)")
-    prob = _Problem(graph, sk, height, ground, weights, mid_plane)
+    prob = _Problem(graph, sk, height, ground, weights, mid_plane, neck_below)
     R = prob.R
     counter = itertools.count()
     heap = []

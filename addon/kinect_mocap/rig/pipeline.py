@@ -48,6 +48,9 @@ class NotBipedError(RigError):
 # embedding costs less than this much more than the best (relative to max(penalty, 1)): another
 # reading of the limbs is nearly as good; or when the penalty itself is this high
 NEAR_TIE = 0.05
+# the embedded neck (where arms and head branch) this far above the neck's waist (over the height)
+# means it went into the head: searched again below the waist
+NECK_IN_HEAD = 0.04
 DOUBTFUL_PENALTY = 6.0
 
 
@@ -251,38 +254,57 @@ def embed_discretized(disc: Discretization, *, weights: dict | None = None, refi
     times = {"discretization": disc.seconds}
     diag = dict(disc.diagnostics)
     df, R = disc.field, disc.rotation
+    mid = disc.diagnostics.get("mid_plane")
+
+    def search(neck_below=None):
+        try:
+            return discrete_embedding(disc.graph, SKELETON, disc.height, disc.ground, weights=weights,
+                                      cancel=cancel, max_expansions=max_expansions, mid_plane=mid,
+                                      neck_below=neck_below)
+        except EmbeddingCancelled as exc:
+            raise RigCancelled(str(exc)) from None
+        except EmbeddingError as exc:
+            raise RigError(f"embedding: {exc}") from None
+
+    def continuous(emb):
+        joints, found = emb.joints, {}
+        if refine:
+            report(0.8, "embedding: refinement")
+            ref = refine_joints(df, R, SKELETON, joints, cancel=cancel)
+            joints = ref.joints
+            found.update(refine_energy=(ref.energy_before, ref.energy_after), refine_rounds=ref.rounds,
+                         refine_evaluations=ref.evaluations)
+        if landmarks:
+            # the joints the graph is too coarse for, from the volume (rig/landmarks.py)
+            joints, more = place_hips(df, R, joints, disc.height, disc.ground, mid, disc.graph)
+            found.update(more)
+            joints, more = place_centre_line(df, R, joints, disc.height, disc.ground, mid)
+            found.update(more)
+        return joints, found
+
     t1 = time.perf_counter()
     report(0.5, "embedding: discrete search")
-    try:
-        emb: DiscreteEmbedding = discrete_embedding(disc.graph, SKELETON, disc.height, disc.ground,
-                                                    weights=weights, cancel=cancel,
-                                                    max_expansions=max_expansions,
-                                                    mid_plane=disc.diagnostics.get("mid_plane"))
-    except EmbeddingCancelled as exc:
-        raise RigCancelled(str(exc)) from None
-    except EmbeddingError as exc:
-        raise RigError(f"embedding: {exc}") from None
+    emb: DiscreteEmbedding = search()
     times["embedding"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    joints, found = continuous(emb)
+    times["refinement"] = time.perf_counter() - t2
+    if "neck_moved" in found and emb.joints[J.NECK, 2] > joints[J.NECK, 2] + NECK_IN_HEAD * disc.height:
+        # the arms and head branch off far above the neck's waist: the branching sphere is the head
+        # (a head bigger than the chest); searched again with the neck below the waist
+        t1 = time.perf_counter()
+        emb2 = search(neck_below=joints[J.NECK, 2] + 0.01 * disc.height)
+        times["embedding"] += time.perf_counter() - t1
+        t2 = time.perf_counter()
+        joints2, found2 = continuous(emb2)
+        times["refinement"] += time.perf_counter() - t2
+        if "neck_moved" in found2:
+            emb, joints, found = emb2, joints2, found2
+            found["neck_searched_below_the_waist"] = 1
     diag.update(penalty=emb.penalty, penalty_terms=emb.terms, search_expansions=emb.expansions,
                 search_exhausted=emb.stats["search_exhausted"], reduced_vertices=emb.vertices,
                 runner_up_penalty=emb.stats["runner_up_penalty"])
-
-    t2 = time.perf_counter()
-    joints = emb.joints
-    if refine:
-        report(0.8, "embedding: refinement")
-        ref = refine_joints(df, R, SKELETON, joints, cancel=cancel)
-        joints = ref.joints
-        diag.update(refine_energy=(ref.energy_before, ref.energy_after), refine_rounds=ref.rounds,
-                    refine_evaluations=ref.evaluations)
-    mid = disc.diagnostics.get("mid_plane")
-    if landmarks:
-        # the joints the graph is too coarse for, from the volume (rig/landmarks.py)
-        joints, found = place_hips(df, R, joints, disc.height, disc.ground, mid, disc.graph)
-        diag.update(found)
-        joints, found = place_centre_line(df, R, joints, disc.height, disc.ground, mid)
-        diag.update(found)
-    times["refinement"] = time.perf_counter() - t2
+    diag.update(found)
 
     gaps = _biped_gaps(df, R, joints)
     diag.update({f"gap_{k}": v for k, v in gaps.items()})

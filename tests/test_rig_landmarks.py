@@ -122,3 +122,18 @@ def test_unknown_small_piece_mode_is_refused():
     v, f, _, _ = M.with_eyes()
     with pytest.raises(ValueError, match="small_pieces: expected one of heat, nearest"):
         attach.attach(v, f, np.zeros((1, 3)), np.ones((1, 3)), ["B"], small_pieces="glue")
+
+
+@pytest.mark.slow
+def test_a_head_bigger_than_the_chest_does_not_take_the_arms(makehuman_base):
+    """giant_head_short (head x2.5, arms x0.65, width 1.5): the biggest sphere is the head, so the
+    arms' and head's branching joint went into it and the arms were split from there (shoulders and
+    elbows 12-13% of the height off); the neck's waist sends the search below it."""
+    from blender_test_scenes.caricatures import HELD_OUT, caricature
+    c = next(x for x in HELD_OUT if x.name == "giant_head_short")
+    v, f, truth = caricature(*makehuman_base, c)
+    (err, graph_only), res = _errors(v, f, truth)
+    arms = [J.L_SHOULDER, J.R_SHOULDER, J.L_ELBOW, J.R_ELBOW]
+    assert graph_only[arms].min() > 10.0
+    assert res.diagnostics.get("neck_searched_below_the_waist") == 1
+    assert err[arms].max() < 8.0 and err.mean() < 3.5, err.round(1)

@@ -137,3 +137,28 @@ def test_a_head_bigger_than_the_chest_does_not_take_the_arms(makehuman_base):
     assert graph_only[arms].min() > 10.0
     assert res.diagnostics.get("neck_searched_below_the_waist") == 1
     assert err[arms].max() < 8.0 and err.mean() < 3.5, err.round(1)
+
+
+def test_eyes_as_objects_of_their_own_follow_the_skin_like_eyes_in_the_body_mesh():
+    """The operator weights each selected object apart; eyes given as their own object are small
+    against the whole character and take the same weights as eyes inside the body's mesh."""
+    from kinect_mocap.rig.pipeline import embed_skeleton
+    v, f, _, ranges = M.with_eyes()
+    res = embed_skeleton(v, f, up_axis="auto", forward="auto")
+    bones = (res.bone_heads, res.bone_tails, res.bone_names)
+    together = attach.attach(v, f, *bones).dense()
+    (b0, b1), e0, e1 = ranges[0], ranges[1][0], ranges[-1][1]
+    parts = []
+    for lo, hi in ((b0, b1), (e0, e1)):
+        keep = np.all((f >= lo) & (f < hi), axis=1)
+        parts.append((v[lo:hi], f[keep] - lo))
+    apart = [attach.attach(pv, pf, *bones) for pv, pf in parts]
+    assert not np.allclose(apart[1].dense(), together[e0:e1], atol=1e-3)     # heat on the eyes alone
+    across = attach.reweight_small_pieces_across(parts, apart, res.bone_heads, res.bone_tails)
+    assert np.allclose(across[0].dense(), apart[0].dense())                  # the body as it was
+    # the same up to the body's own weights, which the eyes' faces shade a little in the joint solve
+    assert np.abs(across[1].dense() - together[e0:e1]).max() < 0.02
+    for lo, hi in ranges[1:]:
+        rows = across[1].dense()[lo - e0:hi - e0]
+        assert np.allclose(rows, rows[0], atol=1e-6)
+    assert across[1].stats["small_piece_vertices"] == e1 - e0 and across[0].stats["small_piece_vertices"] == 0

@@ -197,6 +197,9 @@ def test_auto_rig_operator_joins_selected_pieces_and_reports(blender):
         assert np.allclose(w.sum(1), 1, atol=1e-4), o.name
     eye_w = ops_rig.rig_io.read_weights(objs[1], names)
     assert np.array(names)[np.bincount(eye_w.argmax(1)).argmax()] in ("HEAD", "NECK")
+    for lo, hi in eyes:                         # each eye, an object's island, moves as one
+        rows = eye_w[lo - eyes[0][0]:hi - eyes[0][0]]
+        assert np.allclose(rows, rows[0], atol=1e-3)
     summary = objs[0][ops_rig.RIG_PREFIX + "embedding"]
     assert "3 piece(s) joined" in summary and "runner-up" in summary and "symmetry error" in summary
     arm = objs[0].parent

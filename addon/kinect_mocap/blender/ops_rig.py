@@ -154,6 +154,13 @@ def compute_weights(meshes, names, heads, tails, settings: Settings, progress, c
             raise RigError(f"mesh {m.obj_name!r}: {exc}") from exc
         result.weights[m.obj_name] = w
         result.timings[f"attach {m.obj_name}"] = time.perf_counter() - t0
+    if len(meshes) > 1:
+        # eyes, buttons as objects of their own: small against the whole character, they follow
+        # the skin they sit on (attach.SMALL_PIECE_MODES)
+        new = attach_mod.reweight_small_pieces_across([(m.vertices, m.triangles) for m in meshes],
+                                                      [result.weights[m.obj_name] for m in meshes], heads, tails)
+        for m, w in zip(meshes, new):
+            result.weights[m.obj_name] = w
     result.bone_names = tuple(names)
 
 

@@ -409,6 +409,38 @@ def small_piece_labels(vertices, faces) -> np.ndarray:
     return small[labels]
 
 
+def reweight_small_pieces_across(meshes, weights, bone_heads, bone_tails,
+                                 mode: str = DEFAULT_SMALL_PIECES) -> list:
+    """The small-piece rule over a character made of several mesh objects (eyes as objects of their
+    own), which :func:`attach` weights one at a time: ``meshes`` are (vertices, triangles) in one
+    space, ``weights`` their :class:`Weights`; returns new ``Weights``, the pieces small against the
+    whole character re-weighted by ``mode`` from the big pieces of all of them."""
+    if mode not in SMALL_PIECE_MODES:
+        raise ValueError(f"small_pieces: expected one of {', '.join(SMALL_PIECE_MODES)}, got {mode!r}")
+    if mode == "heat" or len(meshes) < 2:
+        return list(weights)
+    sizes = [len(np.asarray(v)) for v, _ in meshes]
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    v = np.concatenate([np.asarray(m[0], float) for m in meshes])
+    tris = np.concatenate([meshlib.triangulate(m[1])[0] + o for m, o in zip(meshes, offsets)])
+    unit = meshlib.unit_cube_transform(v)
+    vu = unit.apply(v)
+    welded_of, wfaces = meshlib.weld(vu, tris)
+    rep = meshlib.first_original(welded_of)
+    stacked = sp.vstack([w.matrix for w in weights]).tocsr()
+    stats: dict = {}
+    new = _reweight_small_pieces(stacked[rep], vu[rep], wfaces, unit.apply(np.asarray(bone_heads, float)),
+                                 unit.apply(np.asarray(bone_tails, float)), mode, stats)
+    new = new[welded_of].tocsr()
+    small = small_piece_labels(vu[rep], wfaces)[welded_of]
+    out = []
+    for k, w in enumerate(weights):
+        lo, hi = offsets[k], offsets[k + 1]
+        st = dict(w.stats, small_piece_vertices=int(small[lo:hi].sum()), small_pieces=mode)
+        out.append(Weights(w.names, new[lo:hi].astype(np.float32), st))
+    return out
+
+
 def _reweight_small_pieces(matrix, v, faces, heads, tails, mode, stats):
     small = small_piece_labels(v, faces)
     stats["small_piece_vertices"] = int(small.sum())

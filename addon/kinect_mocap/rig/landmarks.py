@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core import joints as J
-from .skeleton import SKELETON
+from .skeleton import PELVIS, SKELETON
 
 # the head must be at least this much deeper than the neck's waist for the waist to count as the neck
 NECK_WAIST_CONTRAST = 0.85
@@ -83,12 +83,7 @@ def place_centre_line(field, rotation, joints: np.ndarray, height: float, ground
     # the skull base sits above the neck's axis (the depth peaks forward there, in the jaw)
     out[J.HEAD] = [x0, out[J.NECK, 1], z_head]
     out[J.TORSO] = 0.5 * (0.5 * (out[J.L_HIP] + out[J.R_HIP]) + out[J.NECK])
-    hips_z = 0.5 * (out[J.L_HIP, 2] + out[J.R_HIP, 2])
-    trunk = (zs >= hips_z) & (zs <= out[J.NECK, 2])
-    info["chest_depth"] = float(prof[trunk].max() / height) if trunk.any() else float("nan")
-    info["neck_depth"] = float(np.interp(out[J.NECK, 2], zs, prof) / height)
     return out, info
-
 
 
 # the hip joints sit this fraction of their height above the crotch (MakeHuman 0.106, the TUNE
@@ -120,7 +115,6 @@ def place_hips(field, rotation, joints: np.ndarray, height: float, ground: float
     shortest path in the rest proportions. The discrete embedding puts the pelvis on a sphere big
     enough for a branching joint: on a wide or short-legged body that is the belly, far above the
     legs' true top, and the hips come out high and close together."""
-    from .skeleton import PELVIS
     out = joints.copy()
     info = {}
     pel = joints[PELVIS]

@@ -181,6 +181,13 @@ def helper_geometry(report) -> None:
                + (f"; Blender: {error}" if error else ""))
     report.add("robustness, whole base.obj: attachment time", ours_s, "s", "Blender Automatic Weights",
                blender_s, "lower", "Blender's time is to its failure" if error else "")
+    # its eyes, teeth, tongue and marker cubes are separate small pieces: the default rule for them
+    # against heat diffusion on each piece's own surface (bench_pieces measures the choice)
+    heat = accuracy.weight_errors(attach.attach(v, tris, heads, tails, names, small_pieces="heat").dense(), truth)
+    report.add(f"whole base.obj: small pieces {attach.DEFAULT_SMALL_PIECES} (mean L1)", e_o["mean_l1"], "",
+               "heat on each piece's own surface", heat["mean_l1"], "lower",
+               f"{st.get('small_piece_vertices', 0)} vertices in small pieces; dominant bone "
+               f"{100 * e_o['dominant_agreement']:.1f}% vs {100 * heat['dominant_agreement']:.1f}%")
 
 
 def _subdivided(bpy, obj, levels):

@@ -60,6 +60,64 @@ def test_short_legged_wide_caricatures_get_their_hips_at_the_legs(makehuman_base
     assert p[J.L_HIP, 0] > p[J.R_HIP, 0] and p[J.TORSO, 1] > 0.5 * (p[J.L_HIP, 1] + p[J.NECK, 1]) - 1e-9
 
 
+# MakeHuman's OBJ axes (Y up, facing +Z) to Blender's after its OBJ import (Z up, facing -Y)
+_TO_BLENDER = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("axes", ["obj", "blender"])
+def test_makehuman_shoulders_at_the_armpit_in_both_axes(makehuman_base, axes):
+    v, f, truth, _ = makehuman_base
+    up = 1
+    if axes == "blender":
+        v, truth, up = v @ _TO_BLENDER.T, truth @ _TO_BLENDER.T, 2
+    (err, graph_only), res = _errors(v, f, truth, up=up)
+    shoulders, elbows = [J.L_SHOULDER, J.R_SHOULDER], [J.L_ELBOW, J.R_ELBOW]
+    # before: where the neck->hand path's spheres shrink, out on the arm and low (3.7% and 4.6%)
+    assert graph_only[shoulders].max() > 3.0, graph_only.round(1)
+    assert err[shoulders].max() < 2.0 and err[elbows].max() < 2.5, err.round(1)
+    assert err.max() < 4.3 and err.mean() < 1.9, err.round(1)
+    d = res.diagnostics
+    assert d["shoulder_moved_left"] > 0.02 and d["shoulder_moved_right"] > 0.02
+    p = res.joint_positions
+    assert p[J.L_SHOULDER, 0] > p[J.NECK, 0] > p[J.R_SHOULDER, 0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["longlimbs", "thin"])
+def test_long_armed_caricatures_get_their_shoulders_in_from_the_arm(makehuman_base, name):
+    from blender_test_scenes.caricatures import TUNE, caricature
+    c = next(x for x in TUNE if x.name == name)
+    v, f, truth = caricature(*makehuman_base, c)
+    (err, graph_only), _ = _errors(v, f, truth)
+    shoulders, elbows = [J.L_SHOULDER, J.R_SHOULDER], [J.L_ELBOW, J.R_ELBOW]
+    assert graph_only[shoulders].max() > 5.0          # the arm's exit sphere: 5.6-5.8% off
+    assert err[shoulders].max() < 2.0 and err[elbows].max() < 3.5, err.round(1)
+
+
+def test_capsule_figure_shoulders_where_the_arm_meets_the_trunk():
+    """The capsule figure's trunk (radius 0.15 m) meets its arm (radius 0.06 m at 1.43 m) at
+    |x| = 0.15 m: the shoulder goes SHOULDER_IN_FROM_ARMPIT of the height inside that, at the arm's
+    middle height, the same on both sides; an arm with no section to measure keeps its shoulder."""
+    from blender_test_scenes.capsule_figure import capsule_figure
+    from kinect_mocap.rig import landmarks
+    v, f, _ = capsule_figure()
+    disc = discretize(v, f, up_axis="auto", forward="auto")
+    res = embed_discretized(disc)
+    h = float(np.ptp(v[:, 2]))
+    p = res.joint_positions
+    expect = 0.15 - landmarks.SHOULDER_IN_FROM_ARMPIT * h
+    for sh, sign in ((J.L_SHOULDER, 1), (J.R_SHOULDER, -1)):
+        assert abs(sign * p[sh, 0] - expect) < 0.015 * h, p[sh]     # before: 0.17 m, 3.6% out
+        assert abs(p[sh, 2] - 1.43) < 0.02 * h, p[sh]
+    assert "shoulder_moved_left" in res.diagnostics and "shoulder_moved_right" in res.diagnostics
+    # the hand put in the trunk (no forearm to measure): the shoulder stays
+    joints = disc.field.normalization.to_unit(res.skeleton_joints) @ disc.rotation.T
+    joints[J.L_HAND] = joints[J.NECK]
+    out, info = landmarks.place_shoulders(disc.field, disc.rotation, joints, disc.height)
+    assert "shoulder_moved_left" not in info and "shoulder_moved_right" in info and np.allclose(out[J.L_SHOULDER], joints[J.L_SHOULDER])
+
+
 def test_a_character_without_a_neck_waist_keeps_the_embedded_neck():
     """The capsule figure without its head ball: the profile narrows into the neck and never widens
     again, so no 'waist' is invented; the head top still goes to the top of the volume."""

@@ -171,3 +171,119 @@ def place_hips(field, rotation, joints: np.ndarray, height: float, ground: float
                 out[j] = pts[i - 1] + t * (pts[i] - pts[i - 1])
     out[PELVIS] = 0.5 * (out[J.L_HIP] + out[J.R_HIP])
     return out, info
+
+
+# the arm's cross-section is measured perpendicular to the arm (in the frontal plane), scanning from
+# the wrist towards the mid-plane; the armpit is where the section's lower half first grows past
+# ARMPIT_JUMP times the forearm's (the trunk's side below the arm)
+ARMPIT_JUMP = 3.0
+# the shoulder joint lies this far (over the height) inwards of the armpit along the arm, and this
+# fraction of the arm's thickness there up from its lower side (the truth's: MakeHuman 0.031 / 0.58,
+# the TUNE caricatures 0.027-0.034 / 0.49-0.62, the arm's length and the trunk's width change
+# neither; 0.020-0.030 / 0.50-0.65 scored within 0.05% on TUNE, 0.025 / 0.57 best)
+SHOULDER_IN_FROM_ARMPIT = 0.025
+SHOULDER_UP_IN_ARM = 0.57
+# a forearm thicker than this below its axis (over the height) is not an arm (the embedding's hand is
+# in the trunk; MakeHuman and the caricatures: 0.015-0.025)
+FOREARM_MAX_HALF = 0.035
+# the sampled reach of the section above the arm's axis and front-back, over the height (below it:
+# just past ARMPIT_JUMP times the thickest forearm)
+ARM_SECTION_ABOVE = 0.06
+ARM_SECTION_HALF_DEPTH = 0.05
+# the found shoulder may move at most this far (over the height) from the embedded one
+SHOULDER_MAX_MOVE = 0.12
+
+
+def _arm_shoulder(field, rotation, shoulder, hand, height, x_mid, step):
+    """The shoulder of one arm from its cross-sections, or None (see ``place_shoulders``)."""
+    u = hand - shoulder
+    u[1] = 0.0
+    n_u = np.linalg.norm(u)
+    if n_u <= 1e-9 or abs(u[0]) <= 1e-9:
+        return None
+    u /= n_u
+    up = np.array([-u[2], 0.0, u[0]])
+    up *= np.sign(up[2]) or 1.0
+    # s: along the arm from the wrist inwards to the mid-plane; t: across it in the frontal plane
+    ss = np.arange(0.0, abs(hand[0] - x_mid) / abs(u[0]), step)
+    ts = np.arange(-(ARMPIT_JUMP * FOREARM_MAX_HALF * height + 2 * step), ARM_SECTION_ABOVE * height + step, step)
+    # front-back only finds the arm wherever it lies: sampled at twice the step
+    ys = np.arange(-ARM_SECTION_HALF_DEPTH * height, ARM_SECTION_HALF_DEPTH * height + step, 2 * step)
+    i0 = int(np.argmin(np.abs(ts)))
+    ts = ts - ts[i0]
+    pts = (hand[None, None, None, :] - ss[:, None, None, None] * u + ts[None, :, None, None] * up
+           + ys[None, None, :, None] * np.array([0.0, 1.0, 0.0]))
+    depth = -field.evaluate(pts.reshape(-1, 3) @ rotation).reshape(len(ss), len(ts), len(ys))
+    depth = depth.max(2)
+    inside_axis = depth[:, i0] > 0
+    # the first sample outside going down (up) from the axis, per section; the reach when none
+    down = depth[:, i0::-1] <= 0
+    below = np.where(down.any(1), down.argmax(1), down.shape[1]) * step
+    upw = depth[:, i0:] <= 0
+    above = np.where(upw.any(1), upw.argmax(1), upw.shape[1]) * step
+    arm = np.flatnonzero(inside_axis)
+    if len(arm) < 4:
+        return None
+    ref = float(np.median(below[arm[:max(4, len(arm) // 8)]]))
+    if ref <= 0 or ref > FOREARM_MAX_HALF * height:
+        return None
+    jump = np.flatnonzero(inside_axis & (below > ARMPIT_JUMP * ref))
+    if not len(jump) or jump[0] < 2:
+        return None
+    k = int(jump[0]) - 1            # the last section of the arm alone, at the armpit
+    if not inside_axis[k]:
+        return None
+    s = ss[k] + SHOULDER_IN_FROM_ARMPIT * height
+    t = -below[k] + SHOULDER_UP_IN_ARM * (below[k] + above[k])
+    p = hand - s * u + t * up
+    p[1] = shoulder[1]     # front-back: the refined joint's (the sections' deepest point is forward)
+    return p
+
+
+def place_shoulders(field, rotation, joints: np.ndarray, height: float, mid: float | None = None,
+                    graph=None, resplit_arms: bool = True) -> tuple[np.ndarray, dict]:
+    """The shoulders from the arms' cross-sections: scanning each arm (perpendicular to it, in the
+    frontal plane) from the wrist towards the mid-plane, the armpit is the first section whose lower
+    side drops far below the forearm's (the trunk's flank under the arm); the shoulder joint sits
+    ``SHOULDER_IN_FROM_ARMPIT`` of the height further in, ``SHOULDER_UP_IN_ARM`` of the arm's
+    thickness there up from its lower side. An arm where this finds nothing takes the other's mirror
+    image (on a symmetric character) or keeps the embedding's shoulder. With ``graph``, each elbow
+    is then re-split at the rest proportions along the graph path from the new shoulder to the hand.
+    The embedding puts the shoulder where the neck->hand path's spheres first shrink, which on long
+    arms and wide trunks lies out on the arm and low."""
+    out = joints.copy()
+    info = {}
+    x_mid = float(mid) if mid is not None else float(joints[J.NECK, 0])
+    step = max(float(getattr(field, "h", 0.0)) * 0.5, 0.004 * height)
+    found = {}
+    for side, sh, hand in (("LEFT", J.L_SHOULDER, J.L_HAND), ("RIGHT", J.R_SHOULDER, J.R_HAND)):
+        p = _arm_shoulder(field, rotation, joints[sh].copy(), joints[hand].copy(), height, x_mid, step)
+        if p is not None and np.linalg.norm(p - joints[sh]) <= SHOULDER_MAX_MOVE * height:
+            found[side] = p
+    if mid is not None and len(found) == 1:
+        (side, p), = found.items()
+        q = p.copy()
+        q[0] = 2 * x_mid - p[0]
+        found["RIGHT" if side == "LEFT" else "LEFT"] = q
+    for side, p in found.items():
+        sh = J.L_SHOULDER if side == "LEFT" else J.R_SHOULDER
+        info[f"shoulder_moved_{side.lower()}"] = float(np.linalg.norm(p - joints[sh]) / height)
+        out[sh] = p
+        if graph is None or not resplit_arms:
+            continue
+        chain = [SKELETON.index(f"{side}_{n}") for n in ("SHOULDER", "ELBOW", "HAND")]
+        start = int(np.argmin(np.linalg.norm(graph.centers - p, axis=1)))
+        tip = int(np.argmin(np.linalg.norm(graph.centers - joints[chain[-1]], axis=1)))
+        try:
+            path = graph.path(start, tip)
+        except ValueError:
+            continue
+        pts = np.concatenate([p[None], graph.centers[path[1:-1]], joints[chain[-1]][None]])
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        if arc[-1] <= 0:
+            continue
+        rest = SKELETON.rest[chain]
+        seg = np.linalg.norm(np.diff(rest, axis=0), axis=1)
+        target = seg[0] / seg.sum() * arc[-1]
+        out[chain[1]] = [np.interp(target, arc, pts[:, k]) for k in range(3)]
+    return out, info

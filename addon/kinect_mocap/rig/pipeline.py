@@ -19,7 +19,7 @@ from ..core import joints as J
 from .distance import DistanceField, build_distance_field, triangulate
 from .embed import DiscreteEmbedding, EmbeddingCancelled, EmbeddingError, discrete_embedding
 from .graph import SphereGraph, build_graph, components, restrict
-from .landmarks import place_centre_line, place_hips
+from .landmarks import place_centre_line, place_hips, place_shoulders
 from .medial import medial_points
 from .refine import refine_joints
 from .skeleton import PELVIS, SKELETON
@@ -279,6 +279,8 @@ def embed_discretized(disc: Discretization, *, weights: dict | None = None, refi
             joints, more = place_hips(df, R, joints, disc.height, disc.ground, mid, disc.graph)
             found.update(more)
             joints, more = place_centre_line(df, R, joints, disc.height, disc.ground, mid)
+            found.update(more)
+            joints, more = place_shoulders(df, R, joints, disc.height, mid, disc.graph)
             found.update(more)
         return joints, found
 

@@ -1,6 +1,7 @@
 """Embedding, step 3: the joints the sphere graph is too coarse for, from the volume: the hips, knees
-and ankles (``place_hips``) and the centre line (``place_centre_line``: neck base, skull base, head
-top, torso). Run after the refinement, before the joints are symmetrized.
+and ankles (``place_hips``), the centre line (``place_centre_line``: neck base, skull base, head
+top, torso) and the shoulders and elbows (``place_shoulders``: from the armpit). Run after the
+refinement, before the joints are symmetrized.
 
 The discrete embedding puts the NECK on a sphere of the sphere graph big enough for a branching joint,
 which on a realistic body is the top of the chest, not the base of the neck (the neck is thin), and

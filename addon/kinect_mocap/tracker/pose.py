@@ -13,7 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..core import joints as J
 from ..core.joints import JOINT_COUNT
+from . import depth_lift
 
 DEFAULT_MONOCULAR_HFOV_DEG = 60.0   # a typical webcam / phone main camera (Kinect v1 colour: 62.7)
 MEDIAPIPE_MODEL = "mediapipe.solutions.pose, model_complexity=1 (pose_landmark_full, bundled in the wheel)"
@@ -106,6 +108,15 @@ _LIFT_ORDER = [11, 12, 23, 24] + list(range(11)) + [13, 14, 25, 26, 15, 16, 27, 
                                                     29, 30, 31, 32]
 assert sorted(_LIFT_ORDER) == list(range(LANDMARK_COUNT))
 MIN_SAMPLE_VISIBILITY = 0.05
+# Depth mode: the torso joints' offsets (mm) in the body frame (lateral: towards the performer's left for the
+# left joints, mirrored for the right; up: hips -> neck; back: lateral x up), from where the depth-lifted
+# landmarks put them to the rig's joints: ``depth_lift.measure_body_offsets`` on the tune split (4 clips, 300
+# frames; the median, left and right pooled, HEAD/NECK/TORSO on the midline).
+BODY_OFFSETS_MM = {
+    J.HEAD: (0.0, -21.4, 20.0), J.NECK: (0.0, -19.9, 40.9), J.TORSO: (0.0, -19.5, 30.4),
+    J.L_SHOULDER: (16.9, -12.2, -11.0), J.R_SHOULDER: (-16.9, -12.2, -11.0),
+    J.L_HIP: (19.5, -26.1, 19.7), J.R_HIP: (-19.5, -26.1, 19.7),
+}
 
 _SEG_B = np.array([b for _, b in _SEGMENTS])
 
@@ -202,6 +213,8 @@ class PoseTracker:
         self._last_seen_s = None
         self._floor_feet = []        # monocular: lowest foot points, for the floor
         self.floor = None            # monocular: (point (3,), normal (3,)) fitted from the feet
+        self.limb_rays = True        # depth: limbs on their rays at the running bone lengths (depth_lift)
+        self._bones = depth_lift.BoneLengths()
 
     def _new_pose(self, static: bool):
         return self._mp_pose.Pose(static_image_mode=static, model_complexity=1, smooth_landmarks=not static,
@@ -292,6 +305,8 @@ class PoseTracker:
             points = self._lift_monocular(mpr, shape, intr, info)
             from_depth = np.zeros(LANDMARK_COUNT, bool)
         joints = mapping.map_points(points, self.weights)
+        if depth_mm is not None and from_depth.any() and BODY_OFFSETS_MM:
+            joints = depth_lift.apply_body_offsets(joints, BODY_OFFSETS_MM)
         conf = mapping.map_confidence(mpr.visibility, self.weights)
         jd = (self.weights > 0) @ from_depth.astype(float) >= (self.weights > 0).sum(1) - 0.5
         bad = ~np.isfinite(joints).all(1)
@@ -389,11 +404,14 @@ class PoseTracker:
             return None, None
         wts = mpr.visibility[anchor]
         t = np.average(points[anchor] - shape[anchor], axis=0, weights=np.maximum(wts, 1e-3))
+        if self.limb_rays:
+            # Elbows, knees, wrists, ankles: on their pixels' rays at the running bone lengths (depth_lift).
+            points, ok, _ = depth_lift.place_limbs(points, ok, px, mpr.visibility, shape, intr, self._bones, info)
         fill = ~ok
         # A landmark without depth: the model's bone from its parent where the parent was placed (parents come
         # first in _LIFT_ORDER), else the model's shape on the torso.
         for i in _LIFT_ORDER:
-            if ok[i]:
+            if ok[i] or np.isfinite(points[i]).all():
                 continue
             parent = _LIFT_PARENT[i]
             if parent >= 0 and np.isfinite(points[parent]).all():

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core import joints as J
-from ..core.joints import JOINT_COUNT
+from ..core.joints import JOINT_COUNT, JOINTS as JOINT_NAMES
 from . import depth_lift
 
 DEFAULT_MONOCULAR_HFOV_DEG = 60.0   # a typical webcam / phone main camera (Kinect v1 colour: 62.7)
@@ -93,6 +93,8 @@ SURFACE_TO_CENTRE_MM = np.array(
 TORSO_SURFACE_TO_CENTRE_MM = 100.0
 DEPTH_TOLERANCE_MM = 220.0        # a depth sample this far from where the model expects the body is not the body
 CLUSTER_GAP_MM = 50.0             # depth samples further apart than this belong to different surfaces
+UNSEEN_GUESS_CONFIDENCE = 0.5    # depth mode: a joint without depth and less visible than this is not reported
+FACE_REACH_MM = 200.0            # the face's depth from the shoulders' is at most this far off
 OCCLUDER_MARGIN_MM = 80.0         # a limb expected this much nearer in front of a landmark hides it
 
 # Limb segments (landmark pairs) that can hide a landmark behind them.
@@ -213,7 +215,7 @@ class PoseTracker:
         self._last_seen_s = None
         self._floor_feet = []        # monocular: lowest foot points, for the floor
         self.floor = None            # monocular: (point (3,), normal (3,)) fitted from the feet
-        self.limb_rays = True        # depth: limbs on their rays at the running bone lengths (depth_lift)
+        self.limb_rays = False       # depth: limbs on their rays at the running bone lengths (depth_lift)
         self._bones = depth_lift.BoneLengths()
 
     def _new_pose(self, static: bool):
@@ -310,6 +312,13 @@ class PoseTracker:
         conf = mapping.map_confidence(mpr.visibility, self.weights)
         jd = (self.weights > 0) @ from_depth.astype(float) >= (self.weights > 0).sum(1) - 0.5
         bad = ~np.isfinite(joints).all(1)
+        if depth_mm is not None and from_depth.any():
+            # Honest confidence: a joint neither measured in the depth image nor clearly seen by the model is the
+            # model's guess; it is not reported (NaN, confidence 0) rather than sent as if tracked.
+            guessed = ~jd & (conf < UNSEEN_GUESS_CONFIDENCE) & ~bad
+            if guessed.any():
+                info["not_reported"] = [JOINT_NAMES[k] for k in np.nonzero(guessed)[0]]
+                bad |= guessed
         joints[bad] = np.nan
         conf[bad] = 0.0
         return PoseEstimate(t, bool(np.isfinite(joints).all(1).any()), joints, conf, jd & ~bad, mpr, info, points)
@@ -369,6 +378,12 @@ class PoseTracker:
             want = expected_surface[i]
             if parent >= 0 and np.isfinite(z[parent]):
                 want = z[parent] + (shape[i, 2] - shape[parent, 2]) - SURFACE_TO_CENTRE_MM[i]
+            elif i in mapping.FACE and np.isfinite(z[[mapping.L_SHOULDER, mapping.R_SHOULDER]]).all():
+                # The face from the shoulders' measured depth: the model's head-forward offset, capped (it
+                # bows a still-settling model's head 300 mm forward: tune clip "bye", its first frames)
+                sh = [mapping.L_SHOULDER, mapping.R_SHOULDER]
+                ahead = np.clip(shape[i, 2] - shape[sh, 2].mean(), -FACE_REACH_MM, FACE_REACH_MM)
+                want = z[sh].mean() + ahead - SURFACE_TO_CENTRE_MM[i]
             ui, vi = int(round(u)), int(round(v))
             win = (slice(max(vi - r, 0), vi + r + 1), slice(max(ui - r, 0), ui + r + 1))
             vals = body_samples(win)

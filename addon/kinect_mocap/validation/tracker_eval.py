@@ -231,7 +231,8 @@ def take_figures(pred, truth, in_view, detected=None) -> dict:
     iv = np.asarray(in_view, bool)
     out = {"frames": int(len(p)), "in_view_frames": int(iv.sum()),
            "detection": float(frame_ok[iv].mean()) if iv.any() else float("nan"),
-           "coverage": float(have.mean())}
+           "coverage": float(have.mean()),
+           "per_joint_coverage": {j: float(have[:, k].mean()) for k, j in enumerate(JOINTS)}}
     if have.sum() < 3:
         out.update({k: float("nan") for k in ("aligned_mm", "absolute_mm", "direction_deg", "p999_mm", "jitter")})
         out["errors_aligned"] = np.zeros(0)
@@ -280,7 +281,7 @@ def pooled(takes: list[dict]) -> dict:
            "truth_jitter": float(np.mean(tj)) if tj else float("nan"),
            "coverage": float(np.mean([t["coverage"] for t in takes])) if takes else float("nan")}
     per = {}
-    for key in ("per_joint_aligned_mm", "per_joint_absolute_mm", "per_bone_deg"):
+    for key in ("per_joint_aligned_mm", "per_joint_absolute_mm", "per_bone_deg", "per_joint_coverage"):
         names = takes[0].get(key, {}).keys() if takes else []
         per[key] = {n: float(np.nanmean([t[key][n] for t in takes if key in t])) for n in names}
     out.update(per)
@@ -525,7 +526,7 @@ def bars_table(b: dict) -> str:
 
 def per_joint_table(methods: dict, from_depth: dict | None = None) -> str:
     head = "| joint | " + " | ".join(f"{m} {k}" for m in MODES for k in ("tracker", "world_2d")) + \
-           " | depth depth_5x5 | depth world_on_depth | tracker 3D from depth |"
+           " | depth depth_5x5 | depth world_on_depth | tracker 3D from depth | depth tracker reported |"
     rows = [head, "|" + "---|" * (len(head.split("|")) - 2)]
     for j in JOINTS:
         cells = []
@@ -535,6 +536,8 @@ def per_joint_table(methods: dict, from_depth: dict | None = None) -> str:
         for k in ("depth_5x5", "world_on_depth"):
             cells.append(_f(methods.get("depth", {}).get(k, {}).get("per_joint_aligned_mm", {}).get(j)))
         cells.append(_f(100 * (from_depth or {}).get(j, float("nan")), "{:.0f}%"))
+        cells.append(_f(100 * methods.get("depth", {}).get("tracker", {}).get("per_joint_coverage", {}).get(j, float("nan")),
+                        "{:.1f}%"))
         rows.append(f"| {j} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
@@ -587,7 +590,10 @@ def write_tracker_report(results: dict, out_dir) -> Path:
                   "it is hardest to beat (the largest ratio) is the one judged.", "", bars_table(sp["bars"]), "",
                   f"Tracker time per frame (mean over clips): depth {_f(sp['process_ms']['depth'])} ms, monocular "
                   f"{_f(sp['process_ms']['monocular'])} ms (MediaPipe included, under load).", "",
-                  "### Per joint (aligned error, mm)", "", per_joint_table(sp["methods"], sp.get("from_depth")), "",
+                  "### Per joint (aligned error, mm)", "",
+                  "*reported*: the share of the joint-frames the depth tracker reported (a joint it neither measured "
+                  "in depth nor saw clearly is sent as not tracked, NaN with confidence 0); the error figures cover "
+                  "those.", "", per_joint_table(sp["methods"], sp.get("from_depth")), "",
                   "### Through filter + solve (the tracker's joints)", "", pipeline_table(sp["pipeline"]), ""]
     lines += ["## Per take", "", "| take | split | mode | method | detection | aligned | absolute | bone dir. | p99.9 |",
               "|---|---|---|---|---|---|---|---|---|"]

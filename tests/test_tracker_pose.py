@@ -78,8 +78,9 @@ def test_background_and_an_object_in_front_are_not_taken_for_the_body(rendered, 
         hip = _disk(d.shape, px[mapping.L_HIP], 12)
         d[hip] = np.maximum(d[hip].astype(int) - 300, 1).astype(np.uint16)
         est = tr.process(f.rgb, d, 0.1)
-    assert not est.from_depth[J.L_HAND] and not est.from_depth[J.L_HIP]
-    assert "left_wrist" in est.info["fallback"] and "left_hip" in est.info["fallback"]
+    assert not est.from_depth[J.L_HIP] and "left_hip" in est.info["fallback"]
+    # the wrist: the model's fallback, or the forearm's surface just before it (tracker.pose._SEGMENT_T)
+    assert "left_wrist" in est.info["fallback"] or "left_wrist" in est.info.get("from_segment", [])
     for j in (J.L_HAND, J.L_HIP):
         # the fallback (model geometry on the visible torso) stays near the truth; the corrupted sample would
         # have been ~1 m (wall) or 300 mm (box) off

@@ -94,7 +94,7 @@ TORSO_SURFACE_TO_CENTRE_MM = 100.0
 DEPTH_TOLERANCE_MM = 220.0        # a depth sample this far from where the model expects the body is not the body
 CLUSTER_GAP_MM = 50.0             # depth samples further apart than this belong to different surfaces
 UNSEEN_GUESS_CONFIDENCE = 0.5    # depth mode: a joint without depth and less visible than this is not reported
-FACE_REACH_MM = 200.0            # the face's depth from the shoulders' is at most this far off
+FACE_REACH_MM = 120.0            # the face's depth from the shoulders' is at most this far off
 OCCLUDER_MARGIN_MM = 80.0         # a limb expected this much nearer in front of a landmark hides it
 
 # Limb segments (landmark pairs) that can hide a landmark behind them.
@@ -110,6 +110,12 @@ _LIFT_ORDER = [11, 12, 23, 24] + list(range(11)) + [13, 14, 25, 26, 15, 16, 27, 
                                                     29, 30, 31, 32]
 assert sorted(_LIFT_ORDER) == list(range(LANDMARK_COUNT))
 MIN_SAMPLE_VISIBILITY = 0.05
+WINDOW_FRACTION = 0.06          # depth window half-size per landmark, as a share of the torso's size in pixels
+LIMB_WINDOW_FRACTION = 0.03     # elbows, wrists, knees, ankles: smaller (thin limbs; tune split: 26.3 -> 25.8 mm)
+_LIMB_ENDS = frozenset((13, 14, 15, 16, 25, 26, 27, 28))
+_SEGMENT_ENDS = frozenset((15, 16, 27, 28))    # wrists, ankles
+_SEGMENT_T = np.array([0.6, 0.7, 0.8, 0.9])       # where along the forearm / shin they are sampled without their own
+SEGMENT_SAMPLES = True
 # Depth mode: the torso joints' offsets (mm) in the body frame (lateral: towards the performer's left for the
 # left joints, mirrored for the right; up: hips -> neck; back: lateral x up), from where the depth-lifted
 # landmarks put them to the rig's joints: ``depth_lift.measure_body_offsets`` on the tune split (4 clips, 300
@@ -361,7 +367,7 @@ class PoseTracker:
         torso_centre_z = torso_surface + TORSO_SURFACE_TO_CENTRE_MM
         expected = torso_centre_z + (shape[:, 2] - torso_shape[2])           # joint-centre depth per landmark
         expected_surface = expected - SURFACE_TO_CENTRE_MM
-        r = int(np.clip(round(0.06 * scale_px), 2, 10))
+        r = int(np.clip(round(WINDOW_FRACTION * scale_px), 2, 10))
         z = np.full(LANDMARK_COUNT, np.nan)
         reason = {}
         front = self._occluders(px, expected_surface, r + 0.12 * scale_px, torso_px, torso_surface)
@@ -385,28 +391,31 @@ class PoseTracker:
                 ahead = np.clip(shape[i, 2] - shape[sh, 2].mean(), -FACE_REACH_MM, FACE_REACH_MM)
                 want = z[sh].mean() + ahead - SURFACE_TO_CENTRE_MM[i]
             ui, vi = int(round(u)), int(round(v))
-            win = (slice(max(vi - r, 0), vi + r + 1), slice(max(ui - r, 0), ui + r + 1))
-            vals = body_samples(win)
-            if len(vals) < 3:
-                reason[i] = "no depth"
+            ri = int(np.clip(round(LIMB_WINDOW_FRACTION * scale_px), 2, r)) if i in _LIMB_ENDS else r
+            win = (slice(max(vi - ri, 0), vi + ri + 1), slice(max(ui - ri, 0), ui + ri + 1))
+            surface, why = self._pick_surface(body_samples(win), want, front[i])
+            if surface is None and i in _SEGMENT_ENDS and parent >= 0 and np.isfinite(z[parent]) and SEGMENT_SAMPLES:
+                # A wrist or ankle without its own sample (thin, at a silhouette edge): the forearm's or shin's
+                # surface just before it, on the segment from the parent, extrapolated to the end.
+                parent_surface = z[parent] - SURFACE_TO_CENTRE_MM[parent]
+                seg = px[parent][None] + _SEGMENT_T[:, None] * (px[i] - px[parent])[None]
+                seg = np.round(seg).astype(int)
+                inb = (seg[:, 0] >= ri) & (seg[:, 0] < w - ri) & (seg[:, 1] >= ri) & (seg[:, 1] < h - ri)
+                if inb.any():
+                    offs = np.arange(-ri, ri + 1)
+                    yy = (seg[inb, 1][:, None, None] + offs[None, :, None]).repeat(len(offs), 2).ravel()
+                    xx = (seg[inb, 0][:, None, None] + offs[None, None, :]).repeat(len(offs), 1).ravel()
+                    t_mean = float(_SEGMENT_T[inb].mean())
+                    seg_want = parent_surface + t_mean * (want - parent_surface)
+                    seg_surface, _ = self._pick_surface(body_samples((yy, xx)), seg_want, front[i])
+                    if seg_surface is not None:
+                        surface = parent_surface + (seg_surface - parent_surface) / t_mean
+                        why = None
+                        info.setdefault("from_segment", []).append(mapping.LANDMARK_NAMES[i])
+            if surface is None:
+                reason[i] = why
                 continue
-            vals = np.sort(vals.astype(np.float64))
-            cuts = np.flatnonzero(np.diff(vals) > CLUSTER_GAP_MM) + 1
-            starts = np.concatenate(([0], cuts))
-            ends = np.concatenate((cuts, [len(vals)]))
-            medians = vals[(starts + ends - 1) // 2]
-            sizes = ends - starts
-            usable = ~(np.isfinite(front[i]) & (medians < front[i] + 0.5 * OCCLUDER_MARGIN_MM))  # not the limb in front
-            if not usable.any():
-                reason[i] = "occluded"
-                continue
-            # nearest to where the model expects this landmark's surface; larger clusters preferred a little
-            score = np.abs(medians - want) - 0.5 * np.minimum(sizes, 12)
-            k = int(np.argmin(np.where(usable, score, np.inf)))
-            if abs(medians[k] - want) > DEPTH_TOLERANCE_MM:
-                reason[i] = "occluded" if np.isfinite(front[i]) else "off the body"
-                continue
-            z[i] = medians[k] + SURFACE_TO_CENTRE_MM[i]
+            z[i] = surface + SURFACE_TO_CENTRE_MM[i]
         ok = np.isfinite(z)
         points = np.full((LANDMARK_COUNT, 3), np.nan)
         points[ok] = back_project(px[ok], z[ok], intr)
@@ -435,6 +444,28 @@ class PoseTracker:
                 points[i] = shape[i] + t
         info["fallback"] = {mapping.LANDMARK_NAMES[i]: reason.get(i, "?") for i in np.nonzero(fill)[0]}
         return points, ok
+
+    @staticmethod
+    def _pick_surface(vals, want, front_i):
+        """The depth of the surface (a cluster's median, mm) among the samples ``vals`` nearest where the model
+        expects it (``want``), not a limb in front (``front_i``), within DEPTH_TOLERANCE_MM; else (None, why)."""
+        if len(vals) < 3:
+            return None, "no depth"
+        vals = np.sort(vals.astype(np.float64))
+        cuts = np.flatnonzero(np.diff(vals) > CLUSTER_GAP_MM) + 1
+        starts = np.concatenate(([0], cuts))
+        ends = np.concatenate((cuts, [len(vals)]))
+        medians = vals[(starts + ends - 1) // 2]
+        sizes = ends - starts
+        usable = ~(np.isfinite(front_i) & (medians < front_i + 0.5 * OCCLUDER_MARGIN_MM))  # not the limb in front
+        if not usable.any():
+            return None, "occluded"
+        # nearest to where the model expects this landmark's surface; larger clusters preferred a little
+        score = np.abs(medians - want) - 0.5 * np.minimum(sizes, 12)
+        k = int(np.argmin(np.where(usable, score, np.inf)))
+        if abs(medians[k] - want) > DEPTH_TOLERANCE_MM:
+            return None, "occluded" if np.isfinite(front_i) else "off the body"
+        return float(medians[k]), None
 
     @staticmethod
     def _occluders(px, expected_surface, reach_px, torso_px, torso_surface):

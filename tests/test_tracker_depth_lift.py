@@ -1,0 +1,191 @@
+"""Depth mode's lifting refinements: the torso joints' body-frame offsets, the face's depth from the shoulders,
+joints neither measured nor seen not reported, and the ray geometry of ``tracker.depth_lift``. Real MediaPipe on
+frames of the MakeHuman body rendered by real Blender (the model's output is corrupted in place where a test needs
+the model to be wrong)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kinect_mocap.core import joints as J
+from kinect_mocap.tracker import depth_lift, mapping
+from tracker_fixtures import load_frames, render_folder
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    return load_frames(render_folder(tmp_path_factory, "depth_lift", frames=3))
+
+
+@pytest.fixture(scope="module")
+def pose():
+    pytest.importorskip("mediapipe")
+    from kinect_mocap.tracker import pose
+    return pose
+
+
+def _corrupting(tracker, edit):
+    """Wrap the tracker's MediaPipe result parsing so that ``edit(MediaPipeResult)`` changes it in place."""
+    parse = tracker._result
+
+    def result(res, w, h):
+        mpr, mask = parse(res, w, h)
+        if mpr.detected:
+            edit(mpr)
+        return mpr, mask
+    tracker._result = result
+    return tracker
+
+
+# -- pure geometry -----------------------------------------------------------------------------------------
+
+def test_a_joint_on_its_ray_at_the_bone_length_is_found_on_either_side():
+    intr = type("I", (), {"fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5})()
+    parent = np.array([[100.0, 200.0, 2500.0], [-50.0, 0.0, 3000.0]])
+    child = np.array([[300.0, 50.0, 2350.0], [-60.0, -250.0, 3100.0]])
+    px = np.stack([intr.fx * child[:, 0] / child[:, 2] + intr.cx, -intr.fy * child[:, 1] / child[:, 2] + intr.cy], 1)
+    d = depth_lift.rays(px, intr)
+    length = np.linalg.norm(child - parent, axis=1)
+    s_near, s_far, disc = depth_lift.solve_on_ray(parent, d, length)
+    assert (disc > 0).all()
+    got = np.where((np.abs(s_near * d[:, 2] - child[:, 2]) < np.abs(s_far * d[:, 2] - child[:, 2]))[:, None],
+                   s_near[:, None] * d, s_far[:, None] * d)
+    assert np.allclose(got, child, atol=1e-6)
+    # both solutions are at the bone length; a bone too short to reach the ray takes the closest point
+    for s in (s_near, s_far):
+        assert np.allclose(np.linalg.norm(s[:, None] * d - parent, axis=1), length)
+    s_near, s_far, disc = depth_lift.solve_on_ray(parent, d, np.full(2, 1.0))
+    assert (disc < 0).all() and np.allclose(s_near, s_far)
+
+
+def test_bone_lengths_are_a_running_median_that_ignores_outliers():
+    bl = depth_lift.BoneLengths(history=50)
+    assert np.isnan(bl.get([0])).all()            # too few samples: the caller uses the model's length
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        bl.add([0, 0, 2], [rng.normal(300, 5), 900.0 if rng.random() < 0.2 else rng.normal(300, 5), 260.0])
+    assert bl.get([0])[0] == pytest.approx(300, abs=6)       # 900 mm glitches are refused, the median holds
+    assert bl.get([2])[0] == pytest.approx(260)
+    assert np.isnan(bl.get([1])).all()
+
+
+def test_body_offsets_are_measured_in_the_body_frame_and_applied_back():
+    rng = np.random.default_rng(3)
+    truth = rng.normal(scale=300.0, size=(40, 15, 3)) * 0.05
+    base = np.zeros((15, 3))
+    base[[J.L_SHOULDER, J.R_SHOULDER, J.L_HIP, J.R_HIP, J.NECK]] = [[180, 0, 0], [-180, 0, 0], [100, -500, 0],
+                                                                   [-100, -500, 0], [0, 50, 0]]
+    truth = truth + base
+    # rotate each frame about the vertical axis: the offsets must follow the body, not the camera
+    planted = {j: np.zeros(3) for j in depth_lift.TORSO_JOINTS}
+    planted[J.L_SHOULDER] = np.array([15.0, -10.0, -12.0])
+    planted[J.R_SHOULDER] = np.array([-15.0, -10.0, -12.0])
+    planted[J.NECK] = np.array([0.0, -20.0, 40.0])
+    pred = truth.copy()
+    for n in range(len(truth)):
+        a = rng.uniform(-1.0, 1.0)
+        r = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        truth[n] = truth[n] @ r.T
+        pred[n] = truth[n].copy()
+        f = depth_lift.body_frames(truth[n])
+        for j, o in planted.items():
+            pred[n, j] -= o @ f
+    got = depth_lift.measure_body_offsets(pred, truth)
+    for j, o in planted.items():
+        assert np.allclose(got[j], o, atol=6.0), (J.JOINTS[j], got[j], o)
+    fixed = np.array([depth_lift.apply_body_offsets(p, got) for p in pred])
+    before = np.linalg.norm(pred - truth, axis=-1)[:, list(planted)].mean()
+    after = np.linalg.norm(fixed - truth, axis=-1)[:, list(planted)].mean()
+    assert after < 0.3 * before
+
+
+# -- real MediaPipe on rendered frames ---------------------------------------------------------------------
+
+def test_the_torso_offsets_bring_the_torso_joints_to_the_rigs(rendered, pose, monkeypatch):
+    src, frames, truth = rendered
+    torso = [J.HEAD, J.NECK, J.TORSO, J.L_SHOULDER, J.R_SHOULDER, J.L_HIP, J.R_HIP]
+
+    def run():
+        with pose.PoseTracker(src.intrinsics, static_image_mode=True) as tr:
+            ests = [tr.process(f.rgb, f.depth_mm, f.timestamp_s) for f in frames]
+        return np.array([np.linalg.norm(e.joints_mm - t, axis=1) for e, t in zip(ests, truth)])
+    with_offsets = run()
+    monkeypatch.setattr(pose, "BODY_OFFSETS_MM", {})
+    without = run()
+    # measured on this clip's frames: torso joints 34 -> 16 mm (the offsets were fitted on the tune split's
+    # 300 frames, these are 3 of its first clip's)
+    assert np.nanmean(with_offsets[:, torso]) < 0.8 * np.nanmean(without[:, torso])
+    assert np.nanmean(with_offsets) < np.nanmean(without)
+
+
+def test_a_face_the_model_bows_forward_still_takes_its_depth(rendered, pose):
+    src, frames, truth = rendered
+    f, t = frames[0], truth[0]
+
+    def bow(mpr):
+        # the model's world landmarks put the face 300 mm nearer than its shoulders (as a still-settling
+        # model does on a clip's first frames)
+        mpr.world_m[list(mapping.FACE), 2] -= 0.3
+    with pose.PoseTracker(src.intrinsics, static_image_mode=True) as tr:
+        clean = tr.process(f.rgb, f.depth_mm, 0.0)
+        _corrupting(tr, bow)
+        est = tr.process(f.rgb, f.depth_mm, 0.1)
+    assert est.from_depth[J.HEAD] and est.from_depth[J.NECK]
+    assert "left_ear" not in est.info.get("fallback", {})
+    assert np.linalg.norm(est.joints_mm[J.HEAD] - clean.joints_mm[J.HEAD]) < 30.0
+    assert np.linalg.norm(est.joints_mm[J.HEAD] - t[J.HEAD]) < 80.0
+
+
+def _disk(shape, centre, r):
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]]
+    return (xx - centre[0]) ** 2 + (yy - centre[1]) ** 2 <= r * r
+
+
+def test_a_joint_neither_measured_nor_seen_is_not_reported(rendered, pose):
+    src, frames, truth = rendered
+    f, t = frames[0], truth[0]
+    wrist, elbow = mapping.LM["left_wrist"], mapping.LM["left_elbow"]
+    with pose.PoseTracker(src.intrinsics, static_image_mode=True) as tr:
+        px = tr.process(f.rgb, f.depth_mm, 0.0).mediapipe.landmarks_px
+        d = f.depth_mm.copy()
+        # no depth reading at the left wrist, nor on the forearm's last 70%
+        for a in np.linspace(0.3, 1.0, 15):
+            d[_disk(d.shape, px[elbow] + a * (px[wrist] - px[elbow]), 14)] = 0
+        seen = tr.process(f.rgb, d, 0.1)
+
+        def hide(mpr):
+            mpr.visibility[wrist] = 0.2                      # ... and the model barely sees it
+        _corrupting(tr, hide)
+        unseen = tr.process(f.rgb, d, 0.2)
+    # well seen, without depth: the model's bone from the elbow, reported, near the truth
+    assert not seen.from_depth[J.L_HAND] and seen.confidence[J.L_HAND] > 0.5
+    assert np.linalg.norm(seen.joints_mm[J.L_HAND] - t[J.L_HAND]) < 120.0
+    # barely seen and without depth: a guess, not reported; every other joint still is
+    assert np.isnan(unseen.joints_mm[J.L_HAND]).all() and unseen.confidence[J.L_HAND] == 0.0
+    assert unseen.info["not_reported"] == ["LEFT_HAND"]
+    others = [j for j in range(J.JOINT_COUNT) if j != J.L_HAND]
+    assert np.isfinite(unseen.joints_mm[others]).all() and unseen.detected
+
+
+def test_a_wrist_without_its_own_depth_takes_the_forearms(rendered, pose, monkeypatch):
+    src, frames, truth = rendered
+    wrist = mapping.LM["left_wrist"]
+
+    def run(segments):
+        monkeypatch.setattr(pose, "SEGMENT_SAMPLES", segments)
+        out = []
+        with pose.PoseTracker(src.intrinsics, static_image_mode=True) as tr:
+            for f in frames:
+                px = tr.process(f.rgb, f.depth_mm, f.timestamp_s).mediapipe.landmarks_px
+                d = f.depth_mm.copy()
+                d[_disk(d.shape, px[wrist], 8)] = 0          # a dropout at the wrist (thin, at an edge)
+                out.append(tr.process(f.rgb, d, f.timestamp_s + 0.01))
+        return out
+    with_segments, without = run(True), run(False)
+    assert all("left_wrist" in e.info.get("from_segment", []) and e.from_depth[J.L_HAND] for e in with_segments)
+    assert not any(e.from_depth[J.L_HAND] for e in without)
+    err = [np.linalg.norm(e.joints_mm[J.L_HAND] - t[J.L_HAND]) for e, t in zip(with_segments, truth)]
+    err_without = [np.linalg.norm(e.joints_mm[J.L_HAND] - t[J.L_HAND]) for e, t in zip(without, truth)]
+    # measured: 9-20 mm from the forearm, 65-88 mm from the model's bone
+    assert max(err) < 50.0, err
+    assert np.mean(err) < 0.6 * np.mean(err_without), (err, err_without)

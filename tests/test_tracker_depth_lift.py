@@ -189,3 +189,33 @@ def test_a_wrist_without_its_own_depth_takes_the_forearms(rendered, pose, monkey
     # measured: 9-20 mm from the forearm, 65-88 mm from the model's bone
     assert max(err) < 50.0, err
     assert np.mean(err) < 0.6 * np.mean(err_without), (err, err_without)
+
+
+def test_with_limb_rays_a_hand_without_depth_is_on_its_ray_at_the_forearms_length(rendered, pose):
+    src, frames, truth = rendered
+    f, t = frames[0], truth[0]
+    wrist, elbow = mapping.LM["left_wrist"], mapping.LM["left_elbow"]
+    with pose.PoseTracker(src.intrinsics, static_image_mode=True) as tr:
+        tr.limb_rays = True
+        assert tr.settings()["depth_lifting"]["limb_rays"]
+        est = tr.process(f.rgb, f.depth_mm, 0.0)
+        px = est.mediapipe.landmarks_px
+        d = f.depth_mm.copy()
+        for a in np.linspace(0.3, 1.0, 15):
+            d[_disk(d.shape, px[elbow] + a * (px[wrist] - px[elbow]), 14)] = 0
+        est = tr.process(f.rgb, d, 0.1)
+    lm = est.landmarks_mm
+    assert not est.from_depth[J.L_HAND]
+    # on the ray through its pixel ...
+    intr = src.intrinsics
+    u = intr.fx * lm[wrist, 0] / lm[wrist, 2] + intr.cx
+    v = -intr.fy * lm[wrist, 1] / lm[wrist, 2] + intr.cy
+    assert np.hypot(u - px[wrist, 0], v - px[wrist, 1]) < 0.5
+    # ... at the model's forearm length from the elbow (too few frames yet for a running length)
+    from kinect_mocap.tracker.pose import mp_world_to_sensor
+    model = mp_world_to_sensor(est.mediapipe.world_m)
+    want = np.linalg.norm(model[wrist] - model[elbow])
+    got = np.linalg.norm(lm[wrist] - lm[elbow])
+    assert got == pytest.approx(want, rel=0.01)
+    assert np.linalg.norm(est.joints_mm[J.L_HAND] - t[J.L_HAND]) < 150.0
+    assert est.info["bone_lengths_mm"]["forearm"] is None

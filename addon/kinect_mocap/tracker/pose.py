@@ -221,7 +221,10 @@ class PoseTracker:
         self._last_seen_s = None
         self._floor_feet = []        # monocular: lowest foot points, for the floor
         self.floor = None            # monocular: (point (3,), normal (3,)) fitted from the feet
-        self.limb_rays = False       # depth: limbs on their rays at the running bone lengths (depth_lift)
+        # Depth: limbs on their pixels' rays at running bone lengths (depth_lift.place_limbs). Off: on the tune split
+        # neutral (aligned 36.4 vs 36.4 mm, p99.9 466 vs 454 mm); with every wrist and ankle sample knocked out
+        # it beat the model's bone (hands 68/56 vs 82/93 mm) but not the forearm / shin samples (36/40 mm) used now.
+        self.limb_rays = False
         self._bones = depth_lift.BoneLengths()
 
     def _new_pose(self, static: bool):
@@ -240,6 +243,9 @@ class PoseTracker:
                 "min_tracking_confidence": self.min_tracking_confidence,
                 "lock_jump_mm": self.lock_jump_mm, "lost_after_s": self.lost_after_s,
                 "segmentation": self.segmentation,
+                "depth_lifting": {"body_offsets_mm": {J.JOINTS[k]: list(v) for k, v in BODY_OFFSETS_MM.items()},
+                                  "segment_samples": bool(SEGMENT_SAMPLES), "limb_rays": bool(self.limb_rays),
+                                  "unseen_guess_confidence": UNSEEN_GUESS_CONFIDENCE},
                 "mapping": {"head_toward_shoulders": mapping.HEAD_TOWARD_SHOULDERS,
                             "neck_toward_ears": mapping.NECK_TOWARD_EARS}}
 

@@ -219,3 +219,25 @@ def test_with_limb_rays_a_hand_without_depth_is_on_its_ray_at_the_forearms_lengt
     assert got == pytest.approx(want, rel=0.01)
     assert np.linalg.norm(est.joints_mm[J.L_HAND] - t[J.L_HAND]) < 150.0
     assert est.info["bone_lengths_mm"]["forearm"] is None
+
+
+def test_a_limb_sample_the_model_misjudges_is_taken_within_the_bones_reach(rendered, pose, monkeypatch):
+    src, frames, truth = rendered
+    f, t = frames[0], truth[0]
+    hand = [mapping.LM[n] for n in ("left_wrist", "left_pinky", "left_index", "left_thumb")]
+
+    def forward(mpr):
+        # the model puts the left hand 450 mm nearer than it is (a hand behind the body guessed in front of it)
+        mpr.world_m[hand, 2] -= 0.45
+
+    def run(reach):
+        monkeypatch.setattr(pose, "REACH_FALLBACK", reach)
+        with pose.PoseTracker(src.intrinsics, static_image_mode=True) as tr:
+            _corrupting(tr, forward)
+            return tr.process(f.rgb, f.depth_mm, 0.0)
+    taken, refused = run(True), run(False)
+    assert "left_wrist" in taken.info.get("by_reach", []) and taken.from_depth[J.L_HAND]
+    assert not refused.from_depth[J.L_HAND] and "left_wrist" in refused.info["fallback"]
+    err = np.linalg.norm(taken.joints_mm[J.L_HAND] - t[J.L_HAND])
+    assert err < 60.0
+    assert err < 0.5 * np.linalg.norm(refused.joints_mm[J.L_HAND] - t[J.L_HAND])

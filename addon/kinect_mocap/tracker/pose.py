@@ -93,6 +93,8 @@ SURFACE_TO_CENTRE_MM = np.array(
 TORSO_SURFACE_TO_CENTRE_MM = 100.0
 DEPTH_TOLERANCE_MM = 220.0        # a depth sample this far from where the model expects the body is not the body
 CLUSTER_GAP_MM = 50.0             # depth samples further apart than this belong to different surfaces
+REACH_FALLBACK = True            # a limb sample far from the model's depth guess, within its bone's reach, is taken
+REACH_FACTOR, REACH_MARGIN_MM = 1.3, 50.0    # the reach: the model's bone length x 1.3 + 50 mm
 UNSEEN_GUESS_CONFIDENCE = 0.5    # depth mode: a joint without depth and less visible than this is not reported
 FACE_REACH_MM = 120.0            # the face's depth from the shoulders' is at most this far off
 OCCLUDER_MARGIN_MM = 80.0         # a limb expected this much nearer in front of a landmark hides it
@@ -399,7 +401,19 @@ class PoseTracker:
             ui, vi = int(round(u)), int(round(v))
             ri = int(np.clip(round(LIMB_WINDOW_FRACTION * scale_px), 2, r)) if i in _LIMB_ENDS else r
             win = (slice(max(vi - ri, 0), vi + ri + 1), slice(max(ui - ri, 0), ui + ri + 1))
-            surface, why = self._pick_surface(body_samples(win), want, front[i])
+            reachable = None
+            if parent >= 0 and np.isfinite(z[parent]):
+                reach = REACH_FACTOR * float(np.linalg.norm(shape[i] - shape[parent])) + REACH_MARGIN_MM
+                p_xyz = back_project(px[parent][None], z[parent:parent + 1], intr)[0]
+
+                def reachable(surfaces, i=i, reach=reach, p_xyz=p_xyz):
+                    c = back_project(np.repeat(px[i][None], len(surfaces), 0), surfaces + SURFACE_TO_CENTRE_MM[i],
+                                     intr)
+                    return np.linalg.norm(c - p_xyz, axis=1) <= reach
+            surface, why = self._pick_surface(body_samples(win), want, front[i], reachable)
+            if why == "reach":
+                info.setdefault("by_reach", []).append(mapping.LANDMARK_NAMES[i])
+                why = None
             if surface is None and i in _SEGMENT_ENDS and parent >= 0 and np.isfinite(z[parent]) and SEGMENT_SAMPLES:
                 # A wrist or ankle without its own sample (thin, at a silhouette edge): the forearm's or shin's
                 # surface just before it, on the segment from the parent, extrapolated to the end.
@@ -414,6 +428,7 @@ class PoseTracker:
                     t_mean = float(_SEGMENT_T[inb].mean())
                     seg_want = parent_surface + t_mean * (want - parent_surface)
                     seg_surface, _ = self._pick_surface(body_samples((yy, xx)), seg_want, front[i])
+                    seg_surface = None if seg_surface is None or _ == "reach" else seg_surface
                     if seg_surface is not None:
                         surface = parent_surface + (seg_surface - parent_surface) / t_mean
                         why = None
@@ -452,9 +467,12 @@ class PoseTracker:
         return points, ok
 
     @staticmethod
-    def _pick_surface(vals, want, front_i):
+    def _pick_surface(vals, want, front_i, reachable=None):
         """The depth of the surface (a cluster's median, mm) among the samples ``vals`` nearest where the model
-        expects it (``want``), not a limb in front (``front_i``), within DEPTH_TOLERANCE_MM; else (None, why)."""
+        expects it (``want``), not a limb in front (``front_i``), within DEPTH_TOLERANCE_MM; else, with
+        ``reachable`` (surface depths (k,) -> bool (k,): within the bone's reach of the measured parent), the
+        nearest one the bone can reach (the model's own depth guess for a limb is the least reliable part of it);
+        else (None, why)."""
         if len(vals) < 3:
             return None, "no depth"
         vals = np.sort(vals.astype(np.float64))
@@ -470,6 +488,11 @@ class PoseTracker:
         score = np.abs(medians - want) - 0.5 * np.minimum(sizes, 12)
         k = int(np.argmin(np.where(usable, score, np.inf)))
         if abs(medians[k] - want) > DEPTH_TOLERANCE_MM:
+            if reachable is not None and REACH_FALLBACK:
+                ok = usable & reachable(medians)
+                if ok.any():
+                    k = int(np.argmin(np.where(ok, np.abs(medians - want), np.inf)))
+                    return float(medians[k]), "reach"
             return None, "occluded" if np.isfinite(front_i) else "off the body"
         return float(medians[k]), None
 

@@ -24,6 +24,14 @@ def pose():
     return pose
 
 
+@pytest.fixture(autouse=True)
+def _lifting_only(monkeypatch):
+    """These tests check the depth lifting itself; the plausibility gate after it (which, among others, does not
+    report a limb without depth) is tested in test_tracker_depth_gate.py."""
+    from kinect_mocap.tracker import pose
+    monkeypatch.setattr(pose, "PLAUSIBILITY_GATE", False)
+
+
 def _corrupting(tracker, edit):
     """Wrap the tracker's MediaPipe result parsing so that ``edit(MediaPipeResult)`` changes it in place."""
     parse = tracker._result

@@ -48,6 +48,7 @@ def test_mapping_rows_are_affine_and_follow_the_documented_definitions():
 def test_depth_lifting_puts_the_joints_where_the_rendered_body_has_them(rendered, tracker_cls):
     src, frames, truth = rendered
     with tracker_cls(src.intrinsics, static_image_mode=True) as tr:
+        tr.plausibility_gate = False     # the lifting itself (the gate after it: test_tracker_depth_gate.py)
         ests = [tr.process(f.rgb, f.depth_mm, f.timestamp_s) for f in frames]
     assert all(e.detected for e in ests)
     err = np.array([np.linalg.norm(e.joints_mm - t, axis=1) for e, t in zip(ests, truth)])
@@ -69,6 +70,7 @@ def test_background_and_an_object_in_front_are_not_taken_for_the_body(rendered, 
     src, frames, truth = rendered
     f, t = frames[0], truth[0]
     with tracker_cls(src.intrinsics, static_image_mode=True) as tr:
+        tr.plausibility_gate = False     # the lifting itself (the gate after it: test_tracker_depth_gate.py)
         clean = tr.process(f.rgb, f.depth_mm, 0.0)
         px = clean.mediapipe.landmarks_px
         d = f.depth_mm.copy()

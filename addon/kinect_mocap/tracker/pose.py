@@ -15,7 +15,7 @@ import numpy as np
 
 from ..core import joints as J
 from ..core.joints import JOINT_COUNT, JOINTS as JOINT_NAMES
-from . import depth_lift
+from . import depth_lift, plausibility
 
 DEFAULT_MONOCULAR_HFOV_DEG = 60.0   # a typical webcam / phone main camera (Kinect v1 colour: 62.7)
 MEDIAPIPE_MODEL = "mediapipe.solutions.pose, model_complexity=1 (pose_landmark_full, bundled in the wheel)"
@@ -68,6 +68,7 @@ class PoseEstimate:
     mediapipe: MediaPipeResult
     info: dict = field(default_factory=dict)   # diagnostics: lock decisions, scale, etc.
     landmarks_mm: np.ndarray | None = None     # (33, 3) the lifted landmarks, sensor mm (before the mapping)
+    model_joints_mm: np.ndarray | None = None  # (15, 3) the model's own 3D joints (its bone lengths), sensor axes
 
 
 def mp_world_to_sensor(world_m: np.ndarray) -> np.ndarray:
@@ -97,6 +98,7 @@ REACH_FALLBACK = True            # a limb sample far from the model's depth gues
 REACH_FACTOR, REACH_MARGIN_MM = 1.3, 50.0    # the reach: the model's bone length x 1.3 + 50 mm
 UNSEEN_GUESS_CONFIDENCE = 0.5    # depth mode: a joint without depth and less visible than this is not reported
 FACE_REACH_MM = 120.0            # the face's depth from the shoulders' is at most this far off
+PLAUSIBILITY_GATE = True         # depth mode: implausible joints not reported (plausibility.JointGate)
 OCCLUDER_MARGIN_MM = 80.0         # a limb expected this much nearer in front of a landmark hides it
 
 # Limb segments (landmark pairs) that can hide a landmark behind them.
@@ -228,6 +230,10 @@ class PoseTracker:
         # it beat the model's bone (hands 68/56 vs 82/93 mm) but not the forearm / shin samples (36/40 mm) used now.
         self.limb_rays = False
         self._bones = depth_lift.BoneLengths()
+        # Depth mode: joints that cannot be right (a limb without depth, a bone of impossible length, an
+        # impossible jump) are sent as not tracked (plausibility.JointGate). Tune split: p99.9 430 -> 181 mm, coverage 99.8 -> 96.0%.
+        self.plausibility_gate = PLAUSIBILITY_GATE
+        self._gate = plausibility.JointGate()
 
     def _new_pose(self, static: bool):
         return self._mp_pose.Pose(static_image_mode=static, model_complexity=1, smooth_landmarks=not static,
@@ -248,6 +254,7 @@ class PoseTracker:
                 "depth_lifting": {"body_offsets_mm": {J.JOINTS[k]: list(v) for k, v in BODY_OFFSETS_MM.items()},
                                   "segment_samples": bool(SEGMENT_SAMPLES), "limb_rays": bool(self.limb_rays),
                                   "unseen_guess_confidence": UNSEEN_GUESS_CONFIDENCE},
+                "plausibility_gate": plausibility.settings() if self.plausibility_gate else None,
                 "mapping": {"head_toward_shoulders": mapping.HEAD_TOWARD_SHOULDERS,
                             "neck_toward_ears": mapping.NECK_TOWARD_EARS}}
 
@@ -297,8 +304,23 @@ class PoseTracker:
         est = self._estimate(mpr, mask, depth_mm, intr, timestamp_s)
         if est.detected and not self._consistent(est, timestamp_s):
             est = self._search_locked(rgb, mpr, depth_mm, intr, timestamp_s)
+        if depth_mm is not None and self.intrinsics is not None and self.plausibility_gate and est.detected:
+            self._apply_gate(est, timestamp_s)
         self._update_lock(est, timestamp_s)
         return est
+
+    def _apply_gate(self, est: PoseEstimate, t: float) -> None:
+        rejected = self._gate.check(est.joints_mm, est.from_depth, est.model_joints_mm, t)
+        bad = np.zeros(JOINT_COUNT, bool)
+        for why, r in rejected.items():
+            if r.any():
+                est.info.setdefault("implausible", {})[why] = [JOINT_NAMES[k] for k in np.nonzero(r)[0]]
+                bad |= r
+        if bad.any():
+            est.joints_mm[bad] = np.nan
+            est.confidence[bad] = 0.0
+            est.from_depth[bad] = False
+            est.detected = bool(np.isfinite(est.joints_mm).all(1).any())
 
     # ------------------------------------------------------------------------------------------
     def _estimate(self, mpr, mask, depth_mm, intr, t) -> PoseEstimate:
@@ -335,7 +357,8 @@ class PoseTracker:
                 bad |= guessed
         joints[bad] = np.nan
         conf[bad] = 0.0
-        return PoseEstimate(t, bool(np.isfinite(joints).all(1).any()), joints, conf, jd & ~bad, mpr, info, points)
+        return PoseEstimate(t, bool(np.isfinite(joints).all(1).any()), joints, conf, jd & ~bad, mpr, info, points,
+                            mapping.map_points(shape, self.weights))
 
     def _lift_with_depth(self, mpr, shape, mask, depth, intr, info):
         """Landmarks in sensor mm from the registered depth, where it shows that landmark's own surface;

@@ -29,9 +29,9 @@ def _skeleton(x_mm: float = 0.0) -> np.ndarray:
     return s + np.array([x_mm, 0.0, 2500.0])
 
 
-def _run(gate, joints, t, from_depth=None, model=None):
+def _run(gate, joints, t, from_depth=None, model=None, new_track=False):
     fd = np.ones(J.JOINT_COUNT, bool) if from_depth is None else from_depth
-    out = gate.check(joints, fd, _skeleton() if model is None else model, t)
+    out = gate.check(joints, fd, _skeleton() if model is None else model, t, new_track=new_track)
     return {k: sorted(J.JOINTS[i] for i in np.nonzero(v)[0]) for k, v in out.items() if v.any()}
 
 
@@ -40,10 +40,13 @@ LIMBS = sorted(J.JOINTS[k] for k in plausibility.LIMB_JOINTS)
 
 def test_a_steady_performer_loses_only_the_limbs_of_the_tracks_first_frame():
     gate = plausibility.JointGate()
-    assert _run(gate, _skeleton(), 0.0) == {"settling": LIMBS}
+    assert _run(gate, _skeleton(), 0.0, new_track=True) == {"settling": LIMBS}
     # walking sideways at 1.5 m/s: nothing is rejected afterwards
     for k in range(1, 20):
         assert _run(gate, _skeleton(50.0 * k), k * DT) == {}
+    # frames far apart (a sparse source, --every K) are not each a new track
+    assert _run(gate, _skeleton(), 5.0) == {}
+    assert _run(gate, _skeleton(), 6.0, new_track=True) == {"settling": LIMBS}
 
 
 def test_a_one_frame_spike_is_dropped_and_the_joint_comes_back():
@@ -67,7 +70,11 @@ def test_a_torso_joint_has_a_lower_speed_limit_than_a_hand():
     s = _skeleton()
     s[J.L_SHOULDER] += (0, 0, -200)           # 6 m/s: a hand can, a shoulder cannot
     s[J.L_HAND] += (0, 0, -200)
-    assert _run(gate, s, 3 * DT) == {"jump": ["LEFT_SHOULDER"]}
+    assert _run(gate, s, 3 * DT, model=s) == {"jump": ["LEFT_SHOULDER"]}
+    # the hips (the solver's root: core.solve holds a rest pelvis until they are seen) are never dropped
+    s = _skeleton()
+    s[[J.L_HIP, J.R_HIP]] += (0, 0, -300)
+    assert _run(gate, s, 4 * DT, model=s) == {}
 
 
 def test_a_persistent_far_guess_is_dropped_until_its_reference_grows_old():

@@ -112,7 +112,10 @@ def test_tracker_and_baselines_on_rendered_frames(blender, tmp_path):
     truth = run["truth"]["positions_mm"]
     res = run["results"]
     assert run["detected"]["depth"].all() and run["detected"]["monocular"].all()
-    figs = {k: te.take_figures(res["depth"][k], truth, run["truth"]["in_view"]) for k in te.METHODS}
+    # the tracker's detection is its own flag, as in the validation (a track's first frame has no limbs:
+    # tracker.plausibility's settling)
+    figs = {k: te.take_figures(res["depth"][k], truth, run["truth"]["in_view"],
+                               run["detected"]["depth"] if k == "tracker" else None) for k in te.METHODS}
     assert figs["tracker"]["detection"] == 1.0
     assert figs["tracker"]["absolute_mm"] < 150
     assert figs["world_on_depth"]["absolute_mm"] < 200

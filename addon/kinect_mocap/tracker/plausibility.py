@@ -15,11 +15,11 @@ Causal tests on each frame's 15 joints (sensor mm), nothing from future frames (
   foot, moved at most 206 mm in 1/30 s, the allowance is 250 mm; the torso's joints TORSO_MAX_SPEED_MM_S). The
   reference is the last *accepted* position, so a lone spike is dropped and the joint comes back as the
   allowance grows with the time since; a reference older than REFERENCE_MAX_AGE_S is dropped;
-* **settling**: on a track's first SETTLE_FRAMES frames (no joint with a recent reference) the limbs are not
-  reported (MediaPipe's first frame after a detection is its least accurate: tune clip "kick", frame 0).
+* **settling**: on a track's first SETTLE_FRAMES frames (the first detection after none: MediaPipe's own
+  track starts from its detector's crop) the limbs are not reported (MediaPipe's first frame after a detection is its least accurate: tune clip "kick", frame 0).
 
-Measured on the tune split (4 clips, cached MediaPipe results): p99.9 430 -> 181 mm, aligned 26.3 -> 21.0 mm,
-coverage 99.8 -> 96.0%. The neck, torso, shoulders and hips are never removed by the depth test: a frame
+Measured on the tune split (4 clips, cached MediaPipe results): p99.9 430 -> 190 mm, aligned 26.3 -> 21.4 mm,
+coverage 99.8 -> 96.2%. The neck, torso, shoulders and hips are never removed by the depth test: a frame
 keeps its body (detection). No bpy.
 """
 from __future__ import annotations
@@ -44,7 +44,13 @@ _PARENT = np.array([LIMB_PARENT[c] for c in _CHILD])
 _SPEED = np.full(JOINT_COUNT, TORSO_MAX_SPEED_MM_S)
 _SPEED[LIMB_JOINTS] = MAX_SPEED_MM_S
 NO_DEPTH_JOINTS = (J.HEAD,) + tuple(int(k) for k in LIMB_JOINTS)
-WIDTH_PAIRS = ((J.L_SHOULDER, J.R_SHOULDER), (J.L_HIP, J.R_HIP))
+# Shoulders only: the hips are the solver's root (core.solve holds the rest pose's pelvis until the hips are
+# seen), so they are never dropped, neither by this test nor by the jump test (tune clip "kick": the default
+# bake filter's solve 112 mm with the hips dropped, 38 mm with them kept).
+WIDTH_PAIRS = ((J.L_SHOULDER, J.R_SHOULDER),)
+KEEP_JOINTS = (J.L_HIP, J.R_HIP)
+_KEEP = np.zeros(JOINT_COUNT, bool)
+_KEEP[list(KEEP_JOINTS)] = True
 
 
 def settings() -> dict:
@@ -67,15 +73,18 @@ class JointGate:
         self._settle = 0
 
     def check(self, joints_mm: np.ndarray, from_depth: np.ndarray, model_joints_mm: np.ndarray | None,
-              t: float) -> dict[str, np.ndarray]:
+              t: float, new_track: bool = False) -> dict[str, np.ndarray]:
         """(15, 3) joints, (15,) bool measured in depth, (15, 3) the model's joints (any placement; only bone
-        lengths are used; None: no bone test), time in s -> {test name: (15,) bool rejected}. Updates the
-        accepted positions with the joints that pass every test."""
+        lengths are used; None: no bone test), time in s, whether the model's track starts on this frame (the
+        previous frame had no detection) -> {test name: (15,) bool rejected}. Updates the accepted positions
+        with the joints that pass every test."""
+        if new_track:
+            self.reset()
         j = np.asarray(joints_mm, float)
         have = np.isfinite(j).all(1)
         out = {}
         no_depth = np.zeros(JOINT_COUNT, bool)
-        nd = np.asarray(NO_DEPTH_JOINTS)
+        nd = np.asarray(NO_DEPTH_JOINTS, dtype=int)
         no_depth[nd] = ~np.asarray(from_depth, bool)[nd]
         out["limb without depth"] = no_depth & have
         bone = np.zeros(JOINT_COUNT, bool)
@@ -96,7 +105,7 @@ class JointGate:
         out["bone length"] = bone & have
         age = t - self._last_t
         fresh = np.isfinite(age) & (age >= 0) & (age <= REFERENCE_MAX_AGE_S)
-        if not fresh.any():
+        if new_track:
             self._settle = SETTLE_FRAMES
         settling = np.zeros(JOINT_COUNT, bool)
         if self._settle > 0:
@@ -105,7 +114,7 @@ class JointGate:
         out["settling"] = settling & have
         dist = np.linalg.norm(j - self._last, axis=1)
         allowance = JUMP_MARGIN_MM + _SPEED * np.where(fresh, age, 0.0)
-        out["jump"] = have & fresh & (dist > allowance)
+        out["jump"] = have & fresh & (dist > allowance) & ~_KEEP
         rejected = out["limb without depth"] | out["bone length"] | out["jump"] | out["settling"]
         accept = have & ~rejected
         self._last[accept] = j[accept]

@@ -231,9 +231,11 @@ class PoseTracker:
         self.limb_rays = False
         self._bones = depth_lift.BoneLengths()
         # Depth mode: joints that cannot be right (a limb without depth, a bone of impossible length, an
-        # impossible jump) are sent as not tracked (plausibility.JointGate). Tune split: p99.9 430 -> 181 mm, coverage 99.8 -> 96.0%.
+        # impossible jump, a track's first frame's limbs) are sent as not tracked (plausibility.JointGate).
+        # Tune split: p99.9 430 -> 190 mm, coverage 99.8 -> 96.2%.
         self.plausibility_gate = PLAUSIBILITY_GATE
         self._gate = plausibility.JointGate()
+        self._prev_detected = False
 
     def _new_pose(self, static: bool):
         return self._mp_pose.Pose(static_image_mode=static, model_complexity=1, smooth_landmarks=not static,
@@ -306,11 +308,13 @@ class PoseTracker:
             est = self._search_locked(rgb, mpr, depth_mm, intr, timestamp_s)
         if depth_mm is not None and self.intrinsics is not None and self.plausibility_gate and est.detected:
             self._apply_gate(est, timestamp_s)
+        self._prev_detected = bool(mpr.detected)
         self._update_lock(est, timestamp_s)
         return est
 
     def _apply_gate(self, est: PoseEstimate, t: float) -> None:
-        rejected = self._gate.check(est.joints_mm, est.from_depth, est.model_joints_mm, t)
+        rejected = self._gate.check(est.joints_mm, est.from_depth, est.model_joints_mm, t,
+                                    new_track=not self._prev_detected)
         bad = np.zeros(JOINT_COUNT, bool)
         for why, r in rejected.items():
             if r.any():

@@ -38,6 +38,34 @@ def _run(gate, joints, t, from_depth=None, model=None, new_track=False):
 LIMBS = sorted(J.JOINTS[k] for k in plausibility.LIMB_JOINTS)
 
 
+@pytest.fixture(autouse=True)
+def every_rule_on(monkeypatch):
+    """The gate's tests exercise every rule: the default turns some off (measured: see the module's docstring)."""
+    for k in plausibility.RULES:
+        monkeypatch.setitem(plausibility.RULES, k, True)
+
+
+def test_the_default_rules_are_the_jump_and_the_settling():
+    # measured on the tune split through filter + solve (tracker/plausibility.py's docstring): the other rules
+    # made the solved skeleton worse than no gate
+    assert {k for k, on in plausibility.DEFAULT_RULES.items() if on} == {"jump", "settling"}
+    assert set(plausibility.RULES) == set(plausibility.DEFAULT_RULES)
+
+
+def test_the_gate_is_off_by_default():
+    # measured through filter + solve (tracker/plausibility.py's docstring): the solved skeleton was worse
+    from kinect_mocap.tracker import pose
+    assert pose.PLAUSIBILITY_GATE is False
+
+
+def test_a_rule_switched_off_rejects_nothing(monkeypatch):
+    monkeypatch.setitem(plausibility.RULES, "no_depth", False)
+    gate = plausibility.JointGate()
+    fd = np.ones(J.JOINT_COUNT, bool)
+    fd[J.L_HAND] = False
+    assert _run(gate, _skeleton(), 0.0, from_depth=fd) == {}
+
+
 def test_a_steady_performer_loses_only_the_limbs_of_the_tracks_first_frame():
     gate = plausibility.JointGate()
     assert _run(gate, _skeleton(), 0.0, new_track=True) == {"settling": LIMBS}
@@ -162,7 +190,7 @@ def test_the_tracker_drops_a_first_frame_a_spike_and_limbs_beyond_the_depth_rang
         if spike["on"]:       # the model's left hand 90 px off, on the background or the other arm
             mpr.landmarks_px[hand] += (90.0, 60.0)
     with pose.PoseTracker(src.intrinsics, static_image_mode=True) as tr:
-        assert tr.plausibility_gate
+        tr.plausibility_gate = True       # off by default (measured: plausibility's docstring)
         _corrupting(tr, jump)
         first = tr.process(f.rgb, f.depth_mm, 0.0)
         steady = tr.process(f.rgb, f.depth_mm, DT)

@@ -18,9 +18,38 @@ Causal tests on each frame's 15 joints (sensor mm), nothing from future frames (
 * **settling**: on a track's first SETTLE_FRAMES frames (the first detection after none: MediaPipe's own
   track starts from its detector's crop) the limbs are not reported (MediaPipe's first frame after a detection is its least accurate: tune clip "kick", frame 0).
 
-Measured on the tune split (4 clips, cached MediaPipe results): p99.9 430 -> 190 mm, aligned 26.3 -> 21.4 mm,
-coverage 99.8 -> 96.2%. The neck, torso, shoulders and hips are never removed by the depth test: a frame
-keeps its body (detection). No bpy.
+The neck, torso, shoulders and hips are never removed by the depth test: a frame keeps its body (detection).
+
+**Off by default** (``tracker.pose.PLAUSIBILITY_GATE = False``): it improves the raw tracker's figures but makes
+what the user gets, the tracker's joints through filter + solve, worse. Each rule has a switch (``RULES``: verdicts
+count only when on); ``DEFAULT_RULES`` (used when the gate is turned on) are the jump and the settling, the rules
+chosen on the tune split. Measured with cached MediaPipe results (replay of the validation's tracker, filter and
+solve; 4 tune clips; raw = the tracker's figures; zp = solve:skeletal_zero_phase, the bake default; sk =
+solve:skeletal, the live default; aligned mm / bone direction deg / p99.9 mm / jitter mm/f²)::
+
+    rules (tune)              coverage | raw al  dir  p99.9 | zp al  dir  p99.9 jit  | sk al  dir  p99.9 jit
+    off                        99.8%   | 26.3 4.89  430     | 27.6 5.05  530 18.3    | 31.2 5.68  461 29.0
+    all five                   96.2%   | 21.4 4.08  190     | 26.4 5.03  498 19.4    | 30.5 5.62  427 28.9
+    no depth only              97.4%   | 22.8 4.47  325     | 26.7 5.16  342 22.5    | 30.3 5.67  463 31.0
+    bone only                  99.3%   | 25.7 4.67  427     | 27.5 5.00  396 21.2    | 31.3 5.67  432 32.1
+    width only                 99.8%   | 26.1 4.84  430     | 30.2 5.69  788 24.5    | 31.2 5.68  431 27.2
+    jump only                  99.3%   | 25.1 4.71  391     | 26.8 4.90  362 21.7    | 32.3 5.89  517 27.8
+    settling only              99.1%   | 26.0 4.79  426     | 26.0 4.86  306 15.2    | 31.0 5.60  405 26.9
+    all but the width          96.2%   | 21.4 4.10  193     | 25.4 4.79  390 21.1    | 30.4 5.51  348 33.6
+    no depth + settling        96.9%   | 22.6 4.38  290     | 25.8 4.92  302 16.1    | 30.3 5.62  368 29.1
+    jump + settling            98.7%   | 24.7 4.60  327     | 25.5 4.83  314 14.8    | 31.2 5.59  407 27.4
+
+Every rule with no depth, bone or width raised a solve row's jitter (or p99.9) above the gate off on tune; jump +
+settling was the one set no worse than off on every raw and solve figure there. Held out (5 clips, measured once):
+
+    rules (held out)          coverage | raw al  dir  p99.9 | zp al  dir  p99.9 jit  | sk al  dir  p99.9 jit
+    off                        99.2%   | 29.5 7.56  377     | 31.6 7.74  392  8.6    | 36.5 8.15  421 19.6
+    jump + settling            98.4%   | 28.8 7.41  361     | 32.7 7.97  408 12.1    | 37.3 8.33  423 23.9
+    all five                   96.2%   | 26.5 6.58  353     | 33.1 8.22  494 18.0    | 36.5 8.38  515 26.5
+
+so even the tune split's choice made both solve rows worse held out (a joint sent as not tracked is a hole the
+filter and solver bridge less well than the tracker's own, noisier, estimate), and the raw p99.9 bar (<= 0.5x the
+hardest baseline) is not met with or without it (off 0.81x, jump + settling 0.84x, all five 0.83x). No bpy.
 """
 from __future__ import annotations
 
@@ -36,6 +65,10 @@ JUMP_MARGIN_MM = 50.0
 REFERENCE_MAX_AGE_S = 0.25
 BONE_RATIO = 1.5
 WIDTH_TEST = True
+# Per-rule switches (the tests run, their verdicts count only when on): "no_depth", "bone", "width" (squashed
+# shoulders), "jump", "settling".
+DEFAULT_RULES = {"no_depth": False, "bone": False, "width": False, "jump": True, "settling": True}
+RULES = dict(DEFAULT_RULES)
 LIMB_PARENT = {J.L_ELBOW: J.L_SHOULDER, J.R_ELBOW: J.R_SHOULDER, J.L_HAND: J.L_ELBOW, J.R_HAND: J.R_ELBOW,
                J.L_KNEE: J.L_HIP, J.R_KNEE: J.R_HIP, J.L_FOOT: J.L_KNEE, J.R_FOOT: J.R_KNEE}
 LIMB_JOINTS = np.array(sorted(LIMB_PARENT))
@@ -58,6 +91,7 @@ def settings() -> dict:
     return {"max_speed_mm_s": MAX_SPEED_MM_S, "torso_max_speed_mm_s": TORSO_MAX_SPEED_MM_S,
             "jump_margin_mm": JUMP_MARGIN_MM, "reference_max_age_s": REFERENCE_MAX_AGE_S, "bone_ratio": BONE_RATIO,
             "width_test": bool(WIDTH_TEST), "settle_frames": int(SETTLE_FRAMES),
+            "rules": [k for k, on in RULES.items() if on],
             "no_depth_joints": [J.JOINTS[k] for k in NO_DEPTH_JOINTS]}
 
 
@@ -86,7 +120,7 @@ class JointGate:
         no_depth = np.zeros(JOINT_COUNT, bool)
         nd = np.asarray(NO_DEPTH_JOINTS, dtype=int)
         no_depth[nd] = ~np.asarray(from_depth, bool)[nd]
-        out["limb without depth"] = no_depth & have
+        out["limb without depth"] = no_depth & have & RULES.get("no_depth", True)
         bone = np.zeros(JOINT_COUNT, bool)
         if model_joints_mm is not None:
             m = np.asarray(model_joints_mm, float)
@@ -95,7 +129,8 @@ class JointGate:
             with np.errstate(invalid="ignore", divide="ignore"):
                 ratio = length / model
             bone[_CHILD] = np.isfinite(ratio) & ((ratio > BONE_RATIO) | (ratio < 1.0 / BONE_RATIO))
-            if WIDTH_TEST:
+            bone &= bool(RULES.get("bone", True))
+            if WIDTH_TEST and RULES.get("width", True):
                 for a, b in WIDTH_PAIRS:
                     wm = np.linalg.norm(m[a] - m[b])
                     w = np.linalg.norm(j[a] - j[b])
@@ -108,13 +143,13 @@ class JointGate:
         if new_track:
             self._settle = SETTLE_FRAMES
         settling = np.zeros(JOINT_COUNT, bool)
-        if self._settle > 0:
+        if self._settle > 0 and RULES.get("settling", True):
             settling[LIMB_JOINTS] = True
             self._settle -= 1
         out["settling"] = settling & have
         dist = np.linalg.norm(j - self._last, axis=1)
         allowance = JUMP_MARGIN_MM + _SPEED * np.where(fresh, age, 0.0)
-        out["jump"] = have & fresh & (dist > allowance) & ~_KEEP
+        out["jump"] = have & fresh & (dist > allowance) & ~_KEEP & bool(RULES.get("jump", True))
         rejected = out["limb without depth"] | out["bone length"] | out["jump"] | out["settling"]
         accept = have & ~rejected
         self._last[accept] = j[accept]

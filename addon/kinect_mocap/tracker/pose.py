@@ -98,7 +98,8 @@ REACH_FALLBACK = True            # a limb sample far from the model's depth gues
 REACH_FACTOR, REACH_MARGIN_MM = 1.3, 50.0    # the reach: the model's bone length x 1.3 + 50 mm
 UNSEEN_GUESS_CONFIDENCE = 0.5    # depth mode: a joint without depth and less visible than this is not reported
 FACE_REACH_MM = 120.0            # the face's depth from the shoulders' is at most this far off
-PLAUSIBILITY_GATE = True         # depth mode: implausible joints not reported (plausibility.JointGate)
+PLAUSIBILITY_GATE = False        # depth mode: implausible joints not reported (plausibility.JointGate); off:
+                                 # it made the solved skeleton worse (held out), see plausibility's docstring
 OCCLUDER_MARGIN_MM = 80.0         # a limb expected this much nearer in front of a landmark hides it
 
 # Limb segments (landmark pairs) that can hide a landmark behind them.
@@ -232,7 +233,7 @@ class PoseTracker:
         self._bones = depth_lift.BoneLengths()
         # Depth mode: joints that cannot be right (a limb without depth, a bone of impossible length, an
         # impossible jump, a track's first frame's limbs) are sent as not tracked (plausibility.JointGate).
-        # Tune split: p99.9 430 -> 190 mm, coverage 99.8 -> 96.2%.
+        # Off by default: raw p99.9 better, but the joints through filter + solve worse (plausibility's docstring).
         self.plausibility_gate = PLAUSIBILITY_GATE
         self._gate = plausibility.JointGate()
         self._prev_detected = False

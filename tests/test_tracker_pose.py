@@ -48,6 +48,7 @@ def test_mapping_rows_are_affine_and_follow_the_documented_definitions():
 def test_depth_lifting_puts_the_joints_where_the_rendered_body_has_them(rendered, tracker_cls):
     src, frames, truth = rendered
     with tracker_cls(src.intrinsics, static_image_mode=True) as tr:
+        tr.plausibility_gate = False     # the lifting itself (the gate after it: test_tracker_depth_gate.py)
         ests = [tr.process(f.rgb, f.depth_mm, f.timestamp_s) for f in frames]
     assert all(e.detected for e in ests)
     err = np.array([np.linalg.norm(e.joints_mm - t, axis=1) for e, t in zip(ests, truth)])
@@ -69,6 +70,7 @@ def test_background_and_an_object_in_front_are_not_taken_for_the_body(rendered, 
     src, frames, truth = rendered
     f, t = frames[0], truth[0]
     with tracker_cls(src.intrinsics, static_image_mode=True) as tr:
+        tr.plausibility_gate = False     # the lifting itself (the gate after it: test_tracker_depth_gate.py)
         clean = tr.process(f.rgb, f.depth_mm, 0.0)
         px = clean.mediapipe.landmarks_px
         d = f.depth_mm.copy()
@@ -78,8 +80,9 @@ def test_background_and_an_object_in_front_are_not_taken_for_the_body(rendered, 
         hip = _disk(d.shape, px[mapping.L_HIP], 12)
         d[hip] = np.maximum(d[hip].astype(int) - 300, 1).astype(np.uint16)
         est = tr.process(f.rgb, d, 0.1)
-    assert not est.from_depth[J.L_HAND] and not est.from_depth[J.L_HIP]
-    assert "left_wrist" in est.info["fallback"] and "left_hip" in est.info["fallback"]
+    assert not est.from_depth[J.L_HIP] and "left_hip" in est.info["fallback"]
+    # the wrist: the model's fallback, or the forearm's surface just before it (tracker.pose._SEGMENT_T)
+    assert "left_wrist" in est.info["fallback"] or "left_wrist" in est.info.get("from_segment", [])
     for j in (J.L_HAND, J.L_HIP):
         # the fallback (model geometry on the visible torso) stays near the truth; the corrupted sample would
         # have been ~1 m (wall) or 300 mm (box) off

@@ -13,7 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.joints import JOINT_COUNT
+from ..core import joints as J
+from ..core.joints import JOINT_COUNT, JOINTS as JOINT_NAMES
+from . import depth_lift, plausibility
 
 DEFAULT_MONOCULAR_HFOV_DEG = 60.0   # a typical webcam / phone main camera (Kinect v1 colour: 62.7)
 MEDIAPIPE_MODEL = "mediapipe.solutions.pose, model_complexity=1 (pose_landmark_full, bundled in the wheel)"
@@ -66,6 +68,7 @@ class PoseEstimate:
     mediapipe: MediaPipeResult
     info: dict = field(default_factory=dict)   # diagnostics: lock decisions, scale, etc.
     landmarks_mm: np.ndarray | None = None     # (33, 3) the lifted landmarks, sensor mm (before the mapping)
+    model_joints_mm: np.ndarray | None = None  # (15, 3) the model's own 3D joints (its bone lengths), sensor axes
 
 
 def mp_world_to_sensor(world_m: np.ndarray) -> np.ndarray:
@@ -91,6 +94,12 @@ SURFACE_TO_CENTRE_MM = np.array(
 TORSO_SURFACE_TO_CENTRE_MM = 100.0
 DEPTH_TOLERANCE_MM = 220.0        # a depth sample this far from where the model expects the body is not the body
 CLUSTER_GAP_MM = 50.0             # depth samples further apart than this belong to different surfaces
+REACH_FALLBACK = True            # a limb sample far from the model's depth guess, within its bone's reach, is taken
+REACH_FACTOR, REACH_MARGIN_MM = 1.3, 50.0    # the reach: the model's bone length x 1.3 + 50 mm
+UNSEEN_GUESS_CONFIDENCE = 0.5    # depth mode: a joint without depth and less visible than this is not reported
+FACE_REACH_MM = 120.0            # the face's depth from the shoulders' is at most this far off
+PLAUSIBILITY_GATE = False        # depth mode: implausible joints not reported (plausibility.JointGate); off:
+                                 # it made the solved skeleton worse (held out), see plausibility's docstring
 OCCLUDER_MARGIN_MM = 80.0         # a limb expected this much nearer in front of a landmark hides it
 
 # Limb segments (landmark pairs) that can hide a landmark behind them.
@@ -106,6 +115,21 @@ _LIFT_ORDER = [11, 12, 23, 24] + list(range(11)) + [13, 14, 25, 26, 15, 16, 27, 
                                                     29, 30, 31, 32]
 assert sorted(_LIFT_ORDER) == list(range(LANDMARK_COUNT))
 MIN_SAMPLE_VISIBILITY = 0.05
+WINDOW_FRACTION = 0.06          # depth window half-size per landmark, as a share of the torso's size in pixels
+LIMB_WINDOW_FRACTION = 0.03     # elbows, wrists, knees, ankles: smaller (thin limbs; tune split: 26.3 -> 25.8 mm)
+_LIMB_ENDS = frozenset((13, 14, 15, 16, 25, 26, 27, 28))
+_SEGMENT_ENDS = frozenset((15, 16, 27, 28))    # wrists, ankles
+_SEGMENT_T = np.array([0.6, 0.7, 0.8, 0.9])       # where along the forearm / shin they are sampled without their own
+SEGMENT_SAMPLES = True
+# Depth mode: the torso joints' offsets (mm) in the body frame (lateral: towards the performer's left for the
+# left joints, mirrored for the right; up: hips -> neck; back: lateral x up), from where the depth-lifted
+# landmarks put them to the rig's joints: ``depth_lift.measure_body_offsets`` on the tune split (4 clips, 300
+# frames; the median, left and right pooled, HEAD/NECK/TORSO on the midline).
+BODY_OFFSETS_MM = {
+    J.HEAD: (0.0, -21.4, 20.0), J.NECK: (0.0, -19.9, 40.9), J.TORSO: (0.0, -19.5, 30.4),
+    J.L_SHOULDER: (16.9, -12.2, -11.0), J.R_SHOULDER: (-16.9, -12.2, -11.0),
+    J.L_HIP: (19.5, -26.1, 19.7), J.R_HIP: (-19.5, -26.1, 19.7),
+}
 
 _SEG_B = np.array([b for _, b in _SEGMENTS])
 
@@ -205,6 +229,17 @@ class PoseTracker:
         if weights is None and intrinsics is None:   # colour only: the NECK row measured on the monocular lift
             self.weights = MONOCULAR_WEIGHTS
         self.floor = None            # monocular: (point (3,), normal (3,)) fitted from the feet
+        # Depth: limbs on their pixels' rays at running bone lengths (depth_lift.place_limbs). Off: on the tune split
+        # neutral (aligned 36.4 vs 36.4 mm, p99.9 466 vs 454 mm); with every wrist and ankle sample knocked out
+        # it beat the model's bone (hands 68/56 vs 82/93 mm) but not the forearm / shin samples (36/40 mm) used now.
+        self.limb_rays = False
+        self._bones = depth_lift.BoneLengths()
+        # Depth mode: joints that cannot be right (a limb without depth, a bone of impossible length, an
+        # impossible jump, a track's first frame's limbs) are sent as not tracked (plausibility.JointGate).
+        # Off by default: raw p99.9 better, but the joints through filter + solve worse (plausibility's docstring).
+        self.plausibility_gate = PLAUSIBILITY_GATE
+        self._gate = plausibility.JointGate()
+        self._prev_detected = False
 
     def _new_pose(self, static: bool):
         return self._mp_pose.Pose(static_image_mode=static, model_complexity=1, smooth_landmarks=not static,
@@ -222,6 +257,10 @@ class PoseTracker:
                 "min_tracking_confidence": self.min_tracking_confidence,
                 "lock_jump_mm": self.lock_jump_mm, "lost_after_s": self.lost_after_s,
                 "segmentation": self.segmentation,
+                "depth_lifting": {"body_offsets_mm": {J.JOINTS[k]: list(v) for k, v in BODY_OFFSETS_MM.items()},
+                                  "segment_samples": bool(SEGMENT_SAMPLES), "limb_rays": bool(self.limb_rays),
+                                  "unseen_guess_confidence": UNSEEN_GUESS_CONFIDENCE},
+                "plausibility_gate": plausibility.settings() if self.plausibility_gate else None,
                 "mapping": {"head_toward_shoulders": mapping.HEAD_TOWARD_SHOULDERS,
                             "neck_toward_ears": mapping.NECK_TOWARD_EARS}}
 
@@ -271,8 +310,25 @@ class PoseTracker:
         est = self._estimate(mpr, mask, depth_mm, intr, timestamp_s)
         if est.detected and not self._consistent(est, timestamp_s):
             est = self._search_locked(rgb, mpr, depth_mm, intr, timestamp_s)
+        if depth_mm is not None and self.intrinsics is not None and self.plausibility_gate and est.detected:
+            self._apply_gate(est, timestamp_s)
+        self._prev_detected = bool(mpr.detected)
         self._update_lock(est, timestamp_s)
         return est
+
+    def _apply_gate(self, est: PoseEstimate, t: float) -> None:
+        rejected = self._gate.check(est.joints_mm, est.from_depth, est.model_joints_mm, t,
+                                    new_track=not self._prev_detected)
+        bad = np.zeros(JOINT_COUNT, bool)
+        for why, r in rejected.items():
+            if r.any():
+                est.info.setdefault("implausible", {})[why] = [JOINT_NAMES[k] for k in np.nonzero(r)[0]]
+                bad |= r
+        if bad.any():
+            est.joints_mm[bad] = np.nan
+            est.confidence[bad] = 0.0
+            est.from_depth[bad] = False
+            est.detected = bool(np.isfinite(est.joints_mm).all(1).any())
 
     # ------------------------------------------------------------------------------------------
     def _estimate(self, mpr, mask, depth_mm, intr, t) -> PoseEstimate:
@@ -295,12 +351,22 @@ class PoseTracker:
             points = self._lift_monocular(mpr, shape, intr, info)
             from_depth = np.zeros(LANDMARK_COUNT, bool)
         joints = mapping.map_points(points, self.weights)
+        if depth_mm is not None and from_depth.any() and BODY_OFFSETS_MM:
+            joints = depth_lift.apply_body_offsets(joints, BODY_OFFSETS_MM)
         conf = mapping.map_confidence(mpr.visibility, self.weights)
         jd = (self.weights > 0) @ from_depth.astype(float) >= (self.weights > 0).sum(1) - 0.5
         bad = ~np.isfinite(joints).all(1)
+        if depth_mm is not None and from_depth.any():
+            # Honest confidence: a joint neither measured in the depth image nor clearly seen by the model is the
+            # model's guess; it is not reported (NaN, confidence 0) rather than sent as if tracked.
+            guessed = ~jd & (conf < UNSEEN_GUESS_CONFIDENCE) & ~bad
+            if guessed.any():
+                info["not_reported"] = [JOINT_NAMES[k] for k in np.nonzero(guessed)[0]]
+                bad |= guessed
         joints[bad] = np.nan
         conf[bad] = 0.0
-        return PoseEstimate(t, bool(np.isfinite(joints).all(1).any()), joints, conf, jd & ~bad, mpr, info, points)
+        return PoseEstimate(t, bool(np.isfinite(joints).all(1).any()), joints, conf, jd & ~bad, mpr, info, points,
+                            mapping.map_points(shape, self.weights))
 
     def _lift_with_depth(self, mpr, shape, mask, depth, intr, info):
         """Landmarks in sensor mm from the registered depth, where it shows that landmark's own surface;
@@ -340,7 +406,7 @@ class PoseTracker:
         torso_centre_z = torso_surface + TORSO_SURFACE_TO_CENTRE_MM
         expected = torso_centre_z + (shape[:, 2] - torso_shape[2])           # joint-centre depth per landmark
         expected_surface = expected - SURFACE_TO_CENTRE_MM
-        r = int(np.clip(round(0.06 * scale_px), 2, 10))
+        r = int(np.clip(round(WINDOW_FRACTION * scale_px), 2, 10))
         z = np.full(LANDMARK_COUNT, np.nan)
         reason = {}
         front = self._occluders(px, expected_surface, r + 0.12 * scale_px, torso_px, torso_surface)
@@ -357,29 +423,51 @@ class PoseTracker:
             want = expected_surface[i]
             if parent >= 0 and np.isfinite(z[parent]):
                 want = z[parent] + (shape[i, 2] - shape[parent, 2]) - SURFACE_TO_CENTRE_MM[i]
+            elif i in mapping.FACE and np.isfinite(z[[mapping.L_SHOULDER, mapping.R_SHOULDER]]).all():
+                # The face from the shoulders' measured depth: the model's head-forward offset, capped (it
+                # bows a still-settling model's head 300 mm forward: tune clip "bye", its first frames)
+                sh = [mapping.L_SHOULDER, mapping.R_SHOULDER]
+                ahead = np.clip(shape[i, 2] - shape[sh, 2].mean(), -FACE_REACH_MM, FACE_REACH_MM)
+                want = z[sh].mean() + ahead - SURFACE_TO_CENTRE_MM[i]
             ui, vi = int(round(u)), int(round(v))
-            win = (slice(max(vi - r, 0), vi + r + 1), slice(max(ui - r, 0), ui + r + 1))
-            vals = body_samples(win)
-            if len(vals) < 3:
-                reason[i] = "no depth"
+            ri = int(np.clip(round(LIMB_WINDOW_FRACTION * scale_px), 2, r)) if i in _LIMB_ENDS else r
+            win = (slice(max(vi - ri, 0), vi + ri + 1), slice(max(ui - ri, 0), ui + ri + 1))
+            reachable = None
+            if parent >= 0 and np.isfinite(z[parent]):
+                reach = REACH_FACTOR * float(np.linalg.norm(shape[i] - shape[parent])) + REACH_MARGIN_MM
+                p_xyz = back_project(px[parent][None], z[parent:parent + 1], intr)[0]
+
+                def reachable(surfaces, i=i, reach=reach, p_xyz=p_xyz):
+                    c = back_project(np.repeat(px[i][None], len(surfaces), 0), surfaces + SURFACE_TO_CENTRE_MM[i],
+                                     intr)
+                    return np.linalg.norm(c - p_xyz, axis=1) <= reach
+            surface, why = self._pick_surface(body_samples(win), want, front[i], reachable)
+            if why == "reach":
+                info.setdefault("by_reach", []).append(mapping.LANDMARK_NAMES[i])
+                why = None
+            if surface is None and i in _SEGMENT_ENDS and parent >= 0 and np.isfinite(z[parent]) and SEGMENT_SAMPLES:
+                # A wrist or ankle without its own sample (thin, at a silhouette edge): the forearm's or shin's
+                # surface just before it, on the segment from the parent, extrapolated to the end.
+                parent_surface = z[parent] - SURFACE_TO_CENTRE_MM[parent]
+                seg = px[parent][None] + _SEGMENT_T[:, None] * (px[i] - px[parent])[None]
+                seg = np.round(seg).astype(int)
+                inb = (seg[:, 0] >= ri) & (seg[:, 0] < w - ri) & (seg[:, 1] >= ri) & (seg[:, 1] < h - ri)
+                if inb.any():
+                    offs = np.arange(-ri, ri + 1)
+                    yy = (seg[inb, 1][:, None, None] + offs[None, :, None]).repeat(len(offs), 2).ravel()
+                    xx = (seg[inb, 0][:, None, None] + offs[None, None, :]).repeat(len(offs), 1).ravel()
+                    t_mean = float(_SEGMENT_T[inb].mean())
+                    seg_want = parent_surface + t_mean * (want - parent_surface)
+                    seg_surface, _ = self._pick_surface(body_samples((yy, xx)), seg_want, front[i])
+                    seg_surface = None if seg_surface is None or _ == "reach" else seg_surface
+                    if seg_surface is not None:
+                        surface = parent_surface + (seg_surface - parent_surface) / t_mean
+                        why = None
+                        info.setdefault("from_segment", []).append(mapping.LANDMARK_NAMES[i])
+            if surface is None:
+                reason[i] = why
                 continue
-            vals = np.sort(vals.astype(np.float64))
-            cuts = np.flatnonzero(np.diff(vals) > CLUSTER_GAP_MM) + 1
-            starts = np.concatenate(([0], cuts))
-            ends = np.concatenate((cuts, [len(vals)]))
-            medians = vals[(starts + ends - 1) // 2]
-            sizes = ends - starts
-            usable = ~(np.isfinite(front[i]) & (medians < front[i] + 0.5 * OCCLUDER_MARGIN_MM))  # not the limb in front
-            if not usable.any():
-                reason[i] = "occluded"
-                continue
-            # nearest to where the model expects this landmark's surface; larger clusters preferred a little
-            score = np.abs(medians - want) - 0.5 * np.minimum(sizes, 12)
-            k = int(np.argmin(np.where(usable, score, np.inf)))
-            if abs(medians[k] - want) > DEPTH_TOLERANCE_MM:
-                reason[i] = "occluded" if np.isfinite(front[i]) else "off the body"
-                continue
-            z[i] = medians[k] + SURFACE_TO_CENTRE_MM[i]
+            z[i] = surface + SURFACE_TO_CENTRE_MM[i]
         ok = np.isfinite(z)
         points = np.full((LANDMARK_COUNT, 3), np.nan)
         points[ok] = back_project(px[ok], z[ok], intr)
@@ -392,11 +480,14 @@ class PoseTracker:
             return None, None
         wts = mpr.visibility[anchor]
         t = np.average(points[anchor] - shape[anchor], axis=0, weights=np.maximum(wts, 1e-3))
+        if self.limb_rays:
+            # Elbows, knees, wrists, ankles: on their pixels' rays at the running bone lengths (depth_lift).
+            points, ok, _ = depth_lift.place_limbs(points, ok, px, mpr.visibility, shape, intr, self._bones, info)
         fill = ~ok
         # A landmark without depth: the model's bone from its parent where the parent was placed (parents come
         # first in _LIFT_ORDER), else the model's shape on the torso.
         for i in _LIFT_ORDER:
-            if ok[i]:
+            if ok[i] or np.isfinite(points[i]).all():
                 continue
             parent = _LIFT_PARENT[i]
             if parent >= 0 and np.isfinite(points[parent]).all():
@@ -405,6 +496,36 @@ class PoseTracker:
                 points[i] = shape[i] + t
         info["fallback"] = {mapping.LANDMARK_NAMES[i]: reason.get(i, "?") for i in np.nonzero(fill)[0]}
         return points, ok
+
+    @staticmethod
+    def _pick_surface(vals, want, front_i, reachable=None):
+        """The depth of the surface (a cluster's median, mm) among the samples ``vals`` nearest where the model
+        expects it (``want``), not a limb in front (``front_i``), within DEPTH_TOLERANCE_MM; else, with
+        ``reachable`` (surface depths (k,) -> bool (k,): within the bone's reach of the measured parent), the
+        nearest one the bone can reach (the model's own depth guess for a limb is the least reliable part of it);
+        else (None, why)."""
+        if len(vals) < 3:
+            return None, "no depth"
+        vals = np.sort(vals.astype(np.float64))
+        cuts = np.flatnonzero(np.diff(vals) > CLUSTER_GAP_MM) + 1
+        starts = np.concatenate(([0], cuts))
+        ends = np.concatenate((cuts, [len(vals)]))
+        medians = vals[(starts + ends - 1) // 2]
+        sizes = ends - starts
+        usable = ~(np.isfinite(front_i) & (medians < front_i + 0.5 * OCCLUDER_MARGIN_MM))  # not the limb in front
+        if not usable.any():
+            return None, "occluded"
+        # nearest to where the model expects this landmark's surface; larger clusters preferred a little
+        score = np.abs(medians - want) - 0.5 * np.minimum(sizes, 12)
+        k = int(np.argmin(np.where(usable, score, np.inf)))
+        if abs(medians[k] - want) > DEPTH_TOLERANCE_MM:
+            if reachable is not None and REACH_FALLBACK:
+                ok = usable & reachable(medians)
+                if ok.any():
+                    k = int(np.argmin(np.where(ok, np.abs(medians - want), np.inf)))
+                    return float(medians[k]), "reach"
+            return None, "occluded" if np.isfinite(front_i) else "off the body"
+        return float(medians[k]), None
 
     @staticmethod
     def _occluders(px, expected_surface, reach_px, torso_px, torso_surface):

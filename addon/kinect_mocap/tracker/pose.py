@@ -1,11 +1,11 @@
 """MediaPipe Pose on one colour frame, lifted to the 15 NiTE joints in sensor millimetres.
 
 ``PoseTracker(intrinsics)`` with intrinsics of the colour camera uses the registered depth image;
-``PoseTracker(None)`` (or a frame without depth) is monocular: MediaPipe's world landmarks give the
-shape in metres, the field of view (``monocular_hfov_deg``, default ``DEFAULT_MONOCULAR_HFOV_DEG``)
-and the 2D landmarks give the placement (the distance follows from the metric shape's size in the image);
-the floor is fitted under the lowest feet (``floor``) and sent with the frames. Standing the feet on that
-floor was measured and left out: it made the placement worse (see ``_lift_monocular``). No bpy; MediaPipe is imported when the first tracker is made.
+``PoseTracker(None)`` (or a frame without depth) is monocular (``tracker.monocular.MonocularLifter``): each
+landmark on its 2D ray through the field of view (``monocular_hfov_deg``, default ``DEFAULT_MONOCULAR_HFOV_DEG``),
+bones at lengths held over time from MediaPipe's metric world landmarks (whose relative depths say which way each
+bone points), the ankles held on a floor fitted causally under them (``floor``, sent with the frames).
+No bpy; MediaPipe is imported when the first tracker is made.
 """
 from __future__ import annotations
 
@@ -249,6 +249,7 @@ class PoseTracker:
 
     def settings(self) -> dict:
         from . import mapping
+        from .monocular import MONOCULAR_WEIGHTS
         return {"tracker": "kinect_mocap.tracker", "model": MEDIAPIPE_MODEL, "mediapipe": self._mp_version,
                 "mode": "monocular" if self.intrinsics is None else "depth",
                 "intrinsics": None if self.intrinsics is None else self.intrinsics.__dict__.copy(),
@@ -262,7 +263,10 @@ class PoseTracker:
                                   "unseen_guess_confidence": UNSEEN_GUESS_CONFIDENCE},
                 "plausibility_gate": plausibility.settings() if self.plausibility_gate else None,
                 "mapping": {"head_toward_shoulders": mapping.HEAD_TOWARD_SHOULDERS,
-                            "neck_toward_ears": mapping.NECK_TOWARD_EARS}}
+                            "neck_toward_ears": mapping.NECK_TOWARD_EARS,
+                            "weights": "monocular NECK row" if self.weights is MONOCULAR_WEIGHTS else
+                            ("mapping.WEIGHTS" if self.weights is mapping.WEIGHTS else "given")},
+                "monocular": self._monocular.settings()}
 
     def close(self) -> None:
         for p in (self._pose, self._search):
@@ -605,25 +609,3 @@ class PoseTracker:
             self._last_centre = self._last_seen_s = None    # released: the next one seen is locked
         est.info["user_id"] = self.user_id if est.detected else 0
 
-
-def fit_floor_from_feet(feet_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """A floor plane (point, upward unit normal) through the lowest feet: a least-squares plane through the
-    points within 50 mm of the lower envelope (feet in the air are above it)."""
-    p = np.asarray(feet_mm, float)
-    p = p[np.isfinite(p).all(1)]
-    if len(p) < 10:
-        return None
-    # Y = a X + b Z + c through the lower half, then keep those within 50 mm of it and refit.
-    keep = p[:, 1] <= np.median(p[:, 1])
-    for _ in range(2):
-        q = p[keep]
-        a = np.c_[q[:, 0], q[:, 2], np.ones(len(q))]
-        coef = np.linalg.lstsq(a, q[:, 1], rcond=None)[0]
-        resid = p[:, 1] - np.c_[p[:, 0], p[:, 2], np.ones(len(p))] @ coef
-        keep = np.abs(resid) < 50.0
-        if keep.sum() < 5:
-            return None
-    n = np.array([-coef[0], 1.0, -coef[1]])
-    n /= np.linalg.norm(n)
-    point = np.array([0.0, coef[2], 0.0])
-    return point, n

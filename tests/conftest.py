@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 import pytest
@@ -97,3 +98,9 @@ def pytest_unconfigure(config):
 @pytest.hookimpl(tryfirst=True)
 def pytest_sessionstart(session):
     session.config._kinect_mocap_session = session
+    # A runner started in the background by a shell without job control (`nohup make test &`) ignores
+    # SIGINT, and the commands the tests start inherit that: Python then installs no Ctrl-C handler in
+    # them, and every test that presses Ctrl-C on one sees it carry on. A handled SIGINT is reset to the
+    # default at exec, so the children get a real Ctrl-C again.
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -281,9 +281,9 @@ def walk_frames(tmp_path_factory):
     """16 frames of the MakeHuman body rendered by real Blender (colour only), the DEV clip "bye": standing."""
     import json
 
-    import cv2
     from tracker_fixtures import render_folder
-    folder = render_folder(tmp_path_factory, "mono", frames=16, depth=False, every=4)
+    folder = render_folder(tmp_path_factory, "mono", frames=16, depth=False, every=4)   # skips without bpy
+    cv2 = pytest.importorskip("cv2")
     rows = [ln.split() for ln in (folder / "rgb.txt").read_text().splitlines() if ln and not ln.startswith("#")]
     rgb = [np.ascontiguousarray(cv2.imread(str(folder / f), cv2.IMREAD_COLOR)[..., ::-1]) for _, f in rows]
     truth = json.loads((folder / "truth.json").read_text())
@@ -291,6 +291,7 @@ def walk_frames(tmp_path_factory):
     return rgb, [float(t) for t, _ in rows], truth, cam
 
 
+@pytest.mark.blender   # renders its frames in Blender
 def test_real_mediapipe_monocular_beats_the_world_landmarks_placed_by_their_2d_fit(walk_frames):
     """The tracker in monocular mode on rendered frames against baseline (a) of the validation on the same
     MediaPipe results: a lower aligned error and bone direction error, lengths held, each solved landmark

@@ -12,6 +12,7 @@
 #include <sys/types.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <cerrno>
 #include <chrono>
@@ -91,6 +92,10 @@ struct DriverCall {
     DriverCall() { g_in_driver_since.store(now_ms()); }
     ~DriverCall() { g_in_driver_since.store(0); }
 };
+// Set while OpenNI2's recorder closes the raw .oni: flushing it takes seconds on a busy disk, which is not a
+// hung driver, so the watchdog allows it this long (under the Blender side's 30 s for the same wait).
+std::atomic<bool> g_closing_recorder{false};
+constexpr double kRecorderCloseSeconds = 25.0;
 
 struct Streamer {
     km::StreamServer& server;
@@ -285,10 +290,17 @@ void watchdog(km::StreamServer& server, const km::OpenNISource& src, const km::O
             std::fflush(stderr);
             _exit(teardown >= 0 ? teardown : km::kExitOk);
         }
-        if (blocked > static_cast<int64_t>(opt.stall_seconds * 1000)) {
-            std::fprintf(stderr, "kinect-mocap-helper: error: the driver or NiTE2 has been blocked for %.1f s; giving up "
-                                 "(exit %d). Replug the sensor or check its driver.\n",
-                         static_cast<double>(blocked) / 1000.0, km::kExitRuntime);
+        const bool closing = g_closing_recorder.load();
+        const double limit_s = closing ? std::max(opt.stall_seconds, kRecorderCloseSeconds) : opt.stall_seconds;
+        if (blocked > static_cast<int64_t>(limit_s * 1000)) {
+            if (closing)
+                std::fprintf(stderr, "kinect-mocap-helper: error: the raw recording did not close within %.1f s; giving "
+                                     "up (exit %d). Check the disk it is written to.\n",
+                             static_cast<double>(blocked) / 1000.0, km::kExitRuntime);
+            else
+                std::fprintf(stderr, "kinect-mocap-helper: error: the driver or NiTE2 has been blocked for %.1f s; "
+                                     "giving up (exit %d). Replug the sensor or check its driver.\n",
+                             static_cast<double>(blocked) / 1000.0, km::kExitRuntime);
             std::fflush(stderr);
             server.close_client();
             _exit(km::kExitRuntime);
@@ -453,8 +465,12 @@ int main(int argc, char** argv) {
         if (opt.record_oni.empty() || raw.active())
             end = nite.library ? run_tracking(src, nite, tracker, st) : run_preview_only(src, st);
         if (raw.active()) {
-            DriverCall in_driver;   // the watchdog ends a recorder that hangs while closing its file
-            raw.stop();
+            g_closing_recorder.store(true);
+            {
+                DriverCall in_driver;   // the watchdog ends a recorder that hangs while closing its file
+                raw.stop();
+            }
+            g_closing_recorder.store(false);
             say("raw recording written: %s", opt.record_oni);
         }
         if (end.send_end) st.send(proto::encode_end(st.skeleton_frames.load()));

@@ -31,7 +31,7 @@ import numpy as np
 from .base import check_track_arrays, measured_mask
 from .butterworth import zero_phase_lowpass
 from .skeletal import LENGTH_PAIRS
-from .skeletal_zero_phase import SkeletalZeroPhaseFilter, hold_span_ends, smooth_bridged  # noqa: F401
+from .skeletal_zero_phase import SkeletalZeroPhaseFilter, hold_span_ends  # noqa: F401
 
 _MEDIAN_NORM_TO_SIGMA = 1.5382   # median length of a 3-D standard normal vector
 _MAD_TO_SIGMA = 1.4826
@@ -133,11 +133,4 @@ class RobustZeroPhaseFilter(SkeletalZeroPhaseFilter):
                 values, seen, score, self.bone_sigma, self.bone_floor_mm)
             flagged = skeletal | hampel | bones
         return flagged & seen
-
-    def filter_arrays(self, time_s, positions_mm, confidence) -> np.ndarray:
-        t, p, c = check_track_arrays(time_s, positions_mm, confidence)
-        measured = measured_mask(p, c)
-        usable = measured & ~self.outliers(t, p, c)
-        return smooth_bridged(t, p, usable, measured, self.cutoff_hz, self.order, self.depth_cutoff_ratio,
-                              self.trunk_cutoff_ratio)
 

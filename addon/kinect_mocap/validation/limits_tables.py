@@ -439,6 +439,13 @@ def main(argv: list[str] | None = None) -> int:
     stages = v.Stages(results["notes"])
     live, bake = args.live or stages.default_live, args.bake or stages.default_bake
     params = {"live": _params(args.live_param), "bake": _params(args.bake_param)}
+    from ..core.filters import make_filter
+    for which, name in (("live", live), ("bake", bake)):
+        try:
+            make_filter(name, **params[which])
+        except (KeyError, ValueError, TypeError) as exc:   # once here, not once per clip
+            print(f"limits_tables: --{which}-param: {exc}", file=sys.stderr)
+            return 2
     if params["live"] or params["bake"]:
         plain = stages.filter_track
 

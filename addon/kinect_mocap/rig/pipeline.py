@@ -348,33 +348,27 @@ def embed_skeleton(vertices, faces, *, up_axis: str = "Z", forward: str = "-Y", 
     # when two readings are tried, each search gets a quarter of the budget: the right one ends well
     # within it, the wrong one (limbs that are not there) would use all of it
     budget = 20000 if alt is None else 5000
-    try:
+    if alt is None:
         res = embed_discretized(disc, weights=weights, refine=refine, progress=progress, cancel=cancel,
                                 max_expansions=budget)
-    except NotBipedError:
-        if alt is None:
-            raise
-        res = None
-    if alt is not None:
-        # two mirror axes nearly as good: embed the other reading too and keep the cheaper
+    else:
+        # two mirror axes nearly as good: embed both readings and keep the cheaper (the first on a tie);
+        # a reading that is not a biped is dropped unless both are not
         a_up, a_fw, _ = guess_orientation(disc.field, lateral=alt)
         other = reorient(disc, a_up, a_fw)
         other.diagnostics["orientation"] = {**orient, "up": a_up, "forward": a_fw, "lateral": "XYZ"[alt]}
-        try:
-            res2 = embed_discretized(other, weights=weights, refine=refine, progress=progress, cancel=cancel,
-                                     max_expansions=budget)
-        except NotBipedError:
-            if res is None:
-                raise
-            res2 = None
-        if res is None or (res2 is not None and res2.diagnostics["penalty"] < res.diagnostics["penalty"]):
-            if res is not None:
-                for stage in ("embedding", "refinement"):
-                    res2.stage_times[stage] += res.stage_times[stage]
-            res, disc = res2, other
-        else:
-            for stage in ("embedding", "refinement"):
-                res.stage_times[stage] += res2.stage_times[stage] if res2 is not None else 0.0
+        readings, failure = [], None
+        for reading in (disc, other):
+            try:
+                readings.append((embed_discretized(reading, weights=weights, refine=refine, progress=progress,
+                                                   cancel=cancel, max_expansions=budget), reading))
+            except NotBipedError as exc:
+                failure = exc
+        if not readings:
+            raise failure
+        res, disc = min(readings, key=lambda r: r[0].diagnostics["penalty"])
+        for stage in ("embedding", "refinement"):   # the time of both searches is the embedding's time
+            res.stage_times[stage] = sum(r.stage_times[stage] for r, _ in readings)
     orient = disc.diagnostics.get("orientation")
     if orient and orient["auto_forward"] and res.diagnostics["facing_check"].startswith("feet point backwards"):
         # the guessed forward was the back: the same volume, turned about the up axis

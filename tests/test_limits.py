@@ -192,7 +192,8 @@ def test_pelvis_tilt_is_locked_and_the_torso_takes_it():
     # The unlimited TORSO absorbs the pelvis's tilt: the chest is aimed from where the locked pelvis
     # put the TORSO joint to the measured NECK, so the NECK (and all above it) is where it was seen
     # in spite of the lock (aimed along the measured TORSO -> NECK instead, it was off by the tilt).
-    solved = forward_kinematics(fit, motion.local_quats, motion.root_location)
+    # (The pelvis's length channel moves the TORSO joint along the locked pelvis, never off it.)
+    solved = forward_kinematics(fit, motion.local_quats, motion.root_location, stretch=motion.stretch)
     chest = pos[:, J.NECK] - solved[:, J.TORSO]
     chest /= np.linalg.norm(chest, axis=-1, keepdims=True)
     np.testing.assert_allclose(world[:, BI["TORSO"]] @ [0, 0, 1.0], chest, atol=1e-6)

@@ -10,7 +10,7 @@ from kinect_mocap.core.limits import thesis_limits
 from kinect_mocap.core.rotations import (axis_angle_to_matrix, euler_to_matrix, matrix_angle,
                                          matrix_to_quat, quat_angle, quat_to_matrix)
 from kinect_mocap.core.skeleton_fit import build_rest_skeleton
-from kinect_mocap.core.solve import (BEND_FULL_DEG, PoseSolver, apply_transform, estimate_floor,
+from kinect_mocap.core.solve import (BEND_FULL_DEG, STRETCH_BOUNDS, PoseSolver, apply_transform, estimate_floor,
                                      floor_transform, forward_kinematics)
 
 LENGTHS = dict(PELVIS=0.21, TORSO=0.29, NECK=0.22, LEFT_CLAVICLE=0.17, RIGHT_CLAVICLE=0.17,
@@ -286,28 +286,34 @@ def test_noise_is_not_amplified_down_the_chains():
         assert err[:, chain_end].mean() < 1.15 * raw, (J.JOINTS[chain_end], err[:, chain_end].mean(), raw)
 
 
+@pytest.mark.parametrize("stretch", [False, True])
 @pytest.mark.parametrize("limits", [True, False])
-def test_a_glitched_neck_does_not_carry_the_arms_with_it(limits):
+def test_a_glitched_neck_does_not_carry_the_arms_with_it(limits, stretch):
     """A 300 mm NECK glitch: far from the shoulders' mid-point, so the chest is aimed at that
     instead, and the arms are aimed from the solved shoulders at the measured elbows and hands:
     the arms barely move (before, every joint above the chest moved with the NECK, 130-340 mm; with
-    the chest still swinging at the NECK, the hands moved 60-200 mm)."""
+    the chest still swinging at the NECK, the hands moved 60-200 mm). With the length channels the
+    glitched frames do not count as a TORSO length change; the clavicles' channels see the chest
+    turned by the glitch, and their band gains spread that over the neighbouring frames by a few
+    millimetres (a take this clean has no noise to hide it)."""
     rng = np.random.default_rng(7)
     fit = make_fit()
     _, _, pos = posed(fit, rng, 40)
     valid = np.ones(pos.shape[:2], bool)
-    clean = PoseSolver(fit, limits=limits, calibrate=False).solve_track(pos, valid)
-    base = forward_kinematics(fit, clean.local_quats, clean.root_location)
+    clean = PoseSolver(fit, limits=limits, calibrate=False, stretch=stretch).solve_track(pos, valid)
+    base = forward_kinematics(fit, clean.local_quats, clean.root_location, stretch=clean.stretch)
     for glitch in ([0.3, 0, 0], [0, -0.3, 0], [0, 0, 0.3], [0.2, 0.2, 0.1]):
         bad = pos.copy()
         bad[20:23, J.NECK] += glitch
-        m = PoseSolver(fit, limits=limits, calibrate=False).solve_track(bad, valid)
-        moved = np.linalg.norm(forward_kinematics(fit, m.local_quats, m.root_location) - base, axis=-1)
+        m = PoseSolver(fit, limits=limits, calibrate=False, stretch=stretch).solve_track(bad, valid)
+        moved = np.linalg.norm(forward_kinematics(fit, m.local_quats, m.root_location, stretch=m.stretch) - base,
+                               axis=-1)
         arms = [J.L_SHOULDER, J.R_SHOULDER, J.L_ELBOW, J.R_ELBOW, J.L_HAND, J.R_HAND]
         assert moved[20:23, arms].max() < 0.1 * np.linalg.norm(glitch), glitch
         legs = [J.TORSO, J.L_HIP, J.R_HIP, J.L_KNEE, J.R_KNEE, J.L_FOOT, J.R_FOOT]
         assert moved[:, legs].max() < 1e-9                     # below the chest nothing moves
-        assert moved[np.r_[0:20, 23:40]].max() < 1e-6          # and the other frames are untouched
+        # and the other frames are untouched
+        assert moved[np.r_[0:20, 23:40]].max() < (5e-3 if stretch else 1e-6)
 
 
 def test_quaternions_are_sign_continuous():
@@ -495,3 +501,105 @@ def test_joints_a_sensor_cannot_produce_are_unseen_and_counted():
     hopeless = JointTrack(t, np.arange(60), np.where(np.isfinite(mm), -mm, mm) * (1, 1, 1), conf, source="behind.csv")
     with pytest.raises(pipeline.PipelineInputError, match=r"behind\.csv: no joint was ever tracked \(every joint"):
         pipeline.process_track(hopeless)
+
+
+# -- length channels (solve.STRETCH_BOUNDS) ------------------------------------------------------
+
+def _stretched(fit, rng, n, amp):
+    """A clean take whose TORSO, NECK, HEAD and shoulders move along their parents by smooth length
+    changes of up to ``amp`` of the parent's length (a bending lower back, a shrug): (rotations,
+    root, stretch (F, B), joint positions)."""
+    quats, root, _ = posed(fit, rng, n)
+    t = np.arange(n) / n
+    stretch = np.zeros((n, B))
+    for name in STRETCH_BOUNDS:
+        b = BI[name]
+        stretch[:, b] = amp * fit.lengths[fit.parents[b]] * np.sin(2 * np.pi * rng.uniform(1, 3) * t
+                                                                    + rng.uniform(0, 2 * np.pi))
+    return quats, root, stretch, forward_kinematics(fit, quats, root, stretch=stretch)
+
+
+@pytest.mark.parametrize("limits", ["anatomical", "off"])
+def test_a_clean_take_whose_lengths_change_is_reproduced(limits):
+    """The spine and collar lengths of a real body change; rigid bones cannot reach every joint
+    (here 8 % of each length: centimetres off), the length channels reach all of them exactly."""
+    rng = np.random.default_rng(21)
+    fit = make_fit()
+    quats, root, stretch, pos = _stretched(fit, rng, 300, 0.08)
+    valid = np.ones(pos.shape[:2], bool)
+    m = PoseSolver(fit, limits=limits, calibrate=False).solve_track(pos, valid)
+    got = forward_kinematics(fit, m.local_quats, m.root_location, stretch=m.stretch)
+    # Exact but for the micrometres of a band below the noise floor (solve.NOISE_FLOOR_M) at the ends.
+    assert np.abs(got - pos).max() < 2e-5
+    np.testing.assert_allclose(m.stretch, stretch, atol=2e-5)
+    assert all(min(g) > 0.95 for g in m.stretch_gain.values()), m.stretch_gain   # nothing to doubt
+    rigid = PoseSolver(fit, limits=limits, calibrate=False, stretch=False).solve_track(pos, valid)
+    assert rigid.stretch is None
+    off = np.linalg.norm(forward_kinematics(fit, rigid.local_quats, rigid.root_location) - pos, axis=-1)
+    assert off.max() > 0.01
+
+
+def test_length_channels_stay_within_their_bounds():
+    """Length changes twice the anatomical bound (a glitched or mislabelled joint, not a body)
+    are cut at the bound, on both sides; below it the hips-to-TORSO length (the first one, whose
+    head is measured) is kept as it is."""
+    rng = np.random.default_rng(22)
+    fit = make_fit()
+    _, _, stretch, pos = _stretched(fit, rng, 300, 2 * max(STRETCH_BOUNDS.values()))
+    m = PoseSolver(fit, limits="off", calibrate=False).solve_track(pos, np.ones(pos.shape[:2], bool))
+    for name, frac in STRETCH_BOUNDS.items():
+        b = BI[name]
+        bound = frac * fit.lengths[fit.parents[b]]
+        assert np.abs(m.stretch[:, b]).max() <= bound + 1e-12, name
+        if name == "TORSO":
+            over = np.abs(stretch[:, b]) > bound
+            np.testing.assert_allclose(np.abs(m.stretch[over, b]), bound, atol=1e-9)
+            within = np.abs(stretch[:, b]) < 0.9 * bound
+            np.testing.assert_allclose(m.stretch[within, b], stretch[within, b], atol=2e-5)
+
+
+def test_a_noisy_rigid_take_gets_no_length_change_back():
+    """Noise along a bone is what rigid bones remove; a noisy take of a rigid body must not get it
+    back through the length channels (its rigid limbs tell its noise), so the joints are no worse
+    than the rigid solve's."""
+    from kinect_mocap.core.skeleton_fit import fit_skeleton
+    rng = np.random.default_rng(23)
+    quats, root, pos = posed(make_fit(), rng, 400)
+    noisy = pos + rng.normal(0, 0.012, pos.shape)
+    valid = np.ones(pos.shape[:2], bool)
+    fit = fit_skeleton(noisy, valid)     # lengths from the noisy take, as the pipeline fits them
+    m = PoseSolver(fit, limits="off", calibrate=False).solve_track(noisy, valid)
+    rigid = PoseSolver(fit, limits="off", calibrate=False, stretch=False).solve_track(noisy, valid)
+    assert np.abs(m.stretch).max() < 0.002, np.abs(m.stretch).max(axis=0)
+    err = np.linalg.norm(forward_kinematics(fit, m.local_quats, m.root_location, stretch=m.stretch) - pos, axis=-1)
+    err_rigid = np.linalg.norm(forward_kinematics(fit, rigid.local_quats, rigid.root_location) - pos, axis=-1)
+    assert err.mean() <= 1.01 * err_rigid.mean()
+
+
+def test_the_live_path_keeps_rigid_bones():
+    rng = np.random.default_rng(24)
+    fit = make_fit()
+    _, _, _, pos = _stretched(fit, rng, 20, 0.08)
+    live = PoseSolver(fit, limits="off", calibrate=False)
+    q, loc = live.solve_frame(pos[0], np.ones(15, bool))
+    rigid = PoseSolver(fit, limits="off", calibrate=False, stretch=False).solve_track(pos[:1], np.ones((1, 15), bool))
+    np.testing.assert_allclose(q, rigid.local_quats[0], atol=1e-12)
+
+
+def test_length_channels_are_resampled_and_become_bone_locations():
+    from kinect_mocap.core import timing
+    rng = np.random.default_rng(25)
+    fit = make_fit()
+    _, _, stretch, pos = _stretched(fit, rng, 60, 0.08)
+    m = PoseSolver(fit, limits="off", calibrate=False).solve_track(pos, np.ones(pos.shape[:2], bool))
+    time_s = np.arange(60) / 30.0
+    plan = timing.plan_frames(time_s, 60.0)
+    up = timing.resample_motion(m, time_s, plan)
+    assert up.stretch.shape == (plan.n_frames, B)
+    np.testing.assert_allclose(up.stretch[::2][:60], m.stretch[:len(up.stretch[::2][:60])], atol=1e-12)
+    loc = m.bone_locations(fit)
+    # Every length-channel bone points the way its parent does at rest: the location is along its own Y.
+    for name in STRETCH_BOUNDS:
+        np.testing.assert_allclose(loc[:, BI[name]], np.c_[np.zeros(60), m.stretch[:, BI[name]], np.zeros(60)],
+                                   atol=1e-12)
+    assert not loc[:, [b for b in range(B) if J.BONES[b].name not in STRETCH_BOUNDS]].any()

@@ -93,9 +93,23 @@ def apply_matrix(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points @ matrix[:3, :3].T + matrix[:3, 3]
 
 
+def _track_rate(track: JointTrack) -> float | None:
+    """The take's frame rate for the solver's length channels (``timing.take_rate``), None when it
+    cannot be told (fewer than two frames)."""
+    from .timing import take_rate
+    try:
+        rate = float(take_rate(track.time_s, track.meta.get("nominal_fps")))
+    except (ValueError, ZeroDivisionError, IndexError):
+        return None
+    return rate if np.isfinite(rate) and rate > 0 else None
+
+
 def process_track(track: JointTrack, filter_name: str | None = None, limits: bool | str = True,
-                  progress: Progress | None = None, filter_params: dict | None = None) -> ProcessedTake:
+                  progress: Progress | None = None, filter_params: dict | None = None,
+                  stretch: bool = True) -> ProcessedTake:
     """Filter, map to Blender axes, put on the floor, fit the skeleton and solve every frame.
+
+    ``stretch``: the solver's length channels (``solve.STRETCH_BOUNDS``); False = rigid bones.
 
     ``limits``: "anatomical" (the default, also True), "thesis" or "off" (also False), see
     ``limits.make_limits``. Joints a sensor cannot produce are made unseen first
@@ -152,8 +166,8 @@ def process_track(track: JointTrack, filter_name: str | None = None, limits: boo
     _note(progress, "fit", 1.0)
 
     _note(progress, "solve", 0.0)
-    solver = PoseSolver(fit, limits=limits)
-    motion = hold_first_pose(solver.solve_track(on_floor, valid))
+    solver = PoseSolver(fit, limits=limits, stretch=stretch)
+    motion = hold_first_pose(solver.solve_track(on_floor, valid, rate_hz=_track_rate(filtered)))
     _note(progress, "solve", 1.0)
     return ProcessedTake(fit=fit, motion=motion, floor_matrix=floor, track_filtered=filtered,
                          filter_name=name, unseen_joints=unseen)

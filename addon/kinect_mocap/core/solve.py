@@ -23,6 +23,13 @@ leaves the twist about the bone free; we fix it so it never flips:
 * forearm / shin: hinges, the angle about the parent's (possibly clamped) X axis.
 * HEAD, hands, feet: no measured tail, kept at rest relative to their parent.
 
+Length channels (``STRETCH_BOUNDS``): a real body is not rigid between the 15 joints (the lower back,
+the neck, the collar), so offline (``solve_track``) the TORSO, NECK, HEAD and shoulder bones may move
+their head along their parent's Y, bounded, by the part of each measured length change that stands
+above the take's noise (``_wiener_shift``); ``Motion.stretch`` holds it, ``forward_kinematics`` and
+the armature's pose-bone locations (``stretch_locations``) apply it. The live ``solve_frame`` keeps
+rigid bones.
+
 DOF limits (``limits.py``) are clamps applied top-down: each bone's parent-relative rotation is
 clamped in its ASF frame and the children are solved relative to the clamped parent, so an
 unlimited child (TORSO) still reaches its measured tail (NECK) from where the clamped parent put
@@ -91,6 +98,156 @@ _PELVIS16 = J.JOINT_COUNT
 # the measured TORSO, the chest's lean was added to a TORSO held above the hips, so everything above
 # it was off by the pelvis's tilt (measured on 19 noisy mocap clips, no filter: 53.7 -> 39.6 mm).
 
+# LENGTH CHANNELS. A body is not a rigid 15-joint chain: the lower back bends about a pivot above and
+# behind the hips' mid-point (the hips-to-TORSO distance of CMU 131_01 changes by 25 mm), the neck bends
+# below the joint NiTE and the mocap mappings call NECK, and the collar's own motion moves the shoulder
+# joint against the NECK (22-66 mm on the CMU clips), so no rotation of rigid bones reaches every joint.
+# The bones named here may move their head along their parent's Y (a pose-bone ``location``, so they
+# are unconnected bones in the armature), by at most the fraction of the parent's fitted length
+# given. Bounds: the lumbar span lengthens by a third in full flexion at the skin (modified Schober
+# test, Macrae & Wright 1969: 15 cm -> >= 20 cm) and much less between joint centres, the thoracic
+# span about half as much; the head's centre moves about 15 % of the neck's length in full
+# flexion/extension; the shoulder joint moves on the clavicle about the sternoclavicular joint, a
+# few centimetres from NiTE's NECK, through 30-45 degrees of elevation and 15-30 degrees of
+# protraction / retraction (Ludewig et al. 2009), i.e. up to a third of the NECK-shoulder distance.
+# The clavicles and the shoulder girdle stay on the chest: a TORSO length change moves the NECK only.
+STRETCH_BOUNDS = {"TORSO": 0.15, "NECK": 0.10, "HEAD": 0.15, "LEFT_SHOULDER": 0.33, "RIGHT_SHOULDER": 0.33}
+# How much of each length change is believed (_wiener_shift): a take's noise along a bone is read
+# off its rigid bones, band by band (zero-phase Gaussian splits at these widths): the upper arms,
+# forearms, thighs and shins (one bone each in the body and in every mocap skeleton) and the hips'
+# width (the pelvis is one bone; a filter that smooths the trunk's joints more than the limbs'
+# ends, as the bake default does, leaves the trunk's noise in slower bands than the limbs'), the
+# larger of the two per band; each band of a length change keeps the Wiener gain 1 - k noise / power
+# it has there. Clean mocap (rigid limbs) keeps every length change; a noisy take keeps only what
+# stands above its noise, so its along-bone noise, which rigid bones remove, does not come back.
+# k asks a band estimated from few independent samples to stand further above the noise
+# (_wiener_shift); STRETCH_SIGNIFICANCE was chosen on the Bandai clips, where the true lengths do
+# not change (every gain there is noise): at 4, against rigid bones, the solve of the noisy clips
+# (1x-2x noise, with and without the bake filter) moves every metric's mean by at most 0.3 % and
+# one clip's by at most 2.6 % (at 0: 0.9 % and 10.8 %); on the CMU clips, held out for it, by at
+# most 0.01 %.
+NOISE_REFERENCE_BONES = ("LEFT_SHOULDER", "RIGHT_SHOULDER", "LEFT_ELBOW", "RIGHT_ELBOW",
+                         "LEFT_HIP", "RIGHT_HIP", "LEFT_KNEE", "RIGHT_KNEE")
+STRETCH_BAND_SIGMAS_S = (0.05, 0.15, 0.5)
+STRETCH_SIGNIFICANCE = 4.0
+DEFAULT_RATE_HZ = 30.0
+# Rounding, not noise: a length change below this is kept at no gain.
+NOISE_FLOOR_M = 1e-6
+# The bones that carry a length channel: unconnected in the armature, keyed ``location``.
+LENGTH_CHANNEL_BONES = tuple(STRETCH_BOUNDS)
+
+
+def _gaussian(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Zero-phase Gaussian smoothing along axis 0 of (F, K), mirrored at the ends."""
+    if sigma <= 0 or len(x) < 2:
+        return x.copy()
+    r = int(np.ceil(3 * sigma))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    k /= k.sum()
+    pad = np.pad(x, ((r, r), (0, 0)), mode="symmetric" if r <= len(x) else "edge")
+    out = np.empty_like(x)
+    for c in range(x.shape[1]):
+        out[:, c] = np.convolve(pad[:, c], k, mode="valid")
+    return out
+
+
+def _bands(x: np.ndarray, sigmas_frames) -> list[np.ndarray]:
+    """(F, K) split into len(sigmas) + 1 bands, fastest first, that add up to ``x``."""
+    out, rest = [], x
+    for s in sigmas_frames:
+        low = _gaussian(rest, s)
+        out.append(rest - low)
+        rest = low
+    return out + [rest]
+
+
+def _fill(x: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """(F, K) with the samples where not ``ok`` interpolated from the ok ones (held at the ends; 0
+    for a column with none)."""
+    out = np.where(ok, x, 0.0)
+    t = np.arange(len(x))
+    for c in np.flatnonzero(~ok.all(axis=0)):
+        good = ok[:, c]
+        out[:, c] = np.interp(t, t[good], x[good, c]) if good.any() else 0.0
+    return out
+
+
+def _robust_power(bands, ok: np.ndarray) -> np.ndarray:
+    """(bands, K) each band's power over the ok frames, robustly: the squared MAD about zero
+    scaled to a standard deviation, so a few glitched frames (a tracker's swapped or snapped joint,
+    hundreds of millimetres) do not pass for a length change."""
+    out = np.zeros((len(bands), ok.shape[1]))
+    for c in range(ok.shape[1]):
+        if ok[:, c].any():
+            out[:, c] = [(1.4826 * np.median(np.abs(b[ok[:, c], c]))) ** 2 for b in bands]
+    return out
+
+
+def _band_power(x: np.ndarray, ok: np.ndarray, sigmas_frames) -> np.ndarray:
+    return _robust_power(_bands(_fill(x, ok), sigmas_frames), ok)
+
+
+def _length_noise(p16: np.ndarray, v16: np.ndarray, rules, sigmas_frames) -> np.ndarray:
+    """(bands,) the take's noise power along a bone, per band: the larger of the median over the
+    rigid limb bones and the hips' width, each its length's power about its median (see
+    NOISE_REFERENCE_BONES)."""
+    def column(head, tail):
+        ok = v16[:, head] & v16[:, tail]
+        if ok.sum() < 2:
+            return None
+        d = np.linalg.norm(p16[:, tail] - p16[:, head], axis=-1)
+        return d - np.median(d[ok]), ok
+
+    limbs = [c for c in (column(rules[J.BONE_INDEX[n]].head, rules[J.BONE_INDEX[n]].tail)
+                         for n in NOISE_REFERENCE_BONES) if c is not None]
+    hips = column(J.L_HIP, J.R_HIP)
+    out = np.full(len(sigmas_frames) + 1, NOISE_FLOOR_M ** 2)
+    if not limbs and hips is None:
+        return np.full(len(sigmas_frames) + 1, np.inf)
+    if limbs:
+        power = _band_power(np.stack([c for c, _ in limbs], 1), np.stack([k for _, k in limbs], 1), sigmas_frames)
+        out = np.maximum(out, np.median(power, axis=1))
+    if hips is not None:
+        out = np.maximum(out, _band_power(hips[0][:, None], hips[1][:, None], sigmas_frames)[:, 0])
+    return out
+
+
+def _independent_samples(n: np.ndarray, sigmas_frames) -> np.ndarray:
+    """(bands, K) about how many independent samples ``n`` (K,) frames hold in each band: twice
+    its bandwidth in cycles per frame (a Gaussian of width s passes up to 0.1325 / s) times n."""
+    edges = [0.5] + [0.1325 / s for s in sigmas_frames] + [0.0]
+    width = np.array([max(edges[k] - edges[k + 1], 1e-6) for k in range(len(edges) - 1)])
+    return np.maximum(2.0 * width[:, None] * n[None], 1.0)
+
+
+def _wiener_shift(raw: np.ndarray, ok: np.ndarray, noise: np.ndarray, sigmas_frames):
+    """The believed part of measured length changes ``raw`` (F, K): each band scaled by its gain
+    max(0, 1 - k noise / power), k = 1 + STRETCH_SIGNIFICANCE sqrt(2 / independent samples): a
+    band's power estimated from a few independent samples (a slow band of a short take) must stand
+    further above the noise. Returns (shift (F, K), gains (K, bands))."""
+    bands = _bands(_fill(raw, ok), sigmas_frames)
+    power = _robust_power(bands, ok)
+    k = 1.0 + STRETCH_SIGNIFICANCE * np.sqrt(2.0 / _independent_samples(ok.sum(axis=0), sigmas_frames))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gain = np.where(power > 0, np.maximum(0.0, 1.0 - k * noise[:, None] / power), 0.0)
+    gain[:, ~ok.any(axis=0)] = 0.0
+    shift = sum(g[None] * b for g, b in zip(gain, bands))
+    return shift, gain.T
+
+
+def stretch_locations(fit: SkeletonFit, stretch) -> np.ndarray | None:
+    """(F, B, 3) pose-bone locations (each bone's rest axes) that move each bone's head by
+    ``stretch`` (F, B) along its parent's Y; None for None."""
+    if stretch is None:
+        return None
+    s = np.asarray(stretch, float)
+    frames = np.asarray(fit.rest_frames, float)
+    axes = np.zeros((len(fit.parents), 3))
+    for b, parent in enumerate(fit.parents):
+        if parent >= 0:
+            axes[b] = frames[b].T @ frames[parent][:, 1]
+    return s[..., None] * axes
+
 
 @dataclass
 class Motion:
@@ -101,9 +258,18 @@ class Motion:
     armature_space_pelvis: np.ndarray  # (F, 3) pelvis head in armature (= floor) space, metres
     limit_violations: dict = field(default_factory=dict)  # {bone: {"rx": n, "ry": n, "rz": n}}
     limit_neutral: dict = field(default_factory=dict)     # {bone: (rx, ry, rz) degrees}, see calibrate_limits
+    # (F, B) metres: how far each bone's head sits from its rest offset along its parent's Y (the
+    # parent's length change, see STRETCH_BOUNDS); None = a rigid skeleton (the live path).
+    stretch: np.ndarray | None = None
+    stretch_gain: dict = field(default_factory=dict)      # {bone: per-band Wiener gains}, see _wiener_shift
 
     def __len__(self) -> int:
         return len(self.local_quats)
+
+    def bone_locations(self, fit: SkeletonFit) -> np.ndarray | None:
+        """(F, B, 3) the pose bones' ``location`` the stretch needs (each bone's rest axes; the
+        root's own row is zero: its travel is ``root_location``), or None for a rigid motion."""
+        return stretch_locations(fit, self.stretch)
 
 
 @dataclass
@@ -175,6 +341,9 @@ class _Group:
     chest: int = -1          # position of the TORSO bone in the group (its aim is made robust)
     has_children: bool = True  # some bone of the group is the parent of a solved bone
     euler_frames_t: np.ndarray | None = None   # (E, 3, 3) their transposes
+    parent_y: np.ndarray | None = None  # (K, 3) the parent's rest Y: where a length channel moves the head
+    stretch: tuple = ()      # (positions in group, the bone each one's length change moves, bound
+    #                          as a fraction of its length) of the bones with a length channel
 
 
 def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits,
@@ -188,6 +357,8 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits,
         depth.append(d)
     keys = sorted({(depth[b], rules[b].kind == _HINGE, rules[b].kind == _ROOT)
                    for b in range(nb) if rules[b].kind != _LEAF})
+    stretched = {J.BONE_INDEX[J.BONES[J.BONE_INDEX[c]].parent]: (J.BONE_INDEX[c], f)
+                 for c, f in STRETCH_BOUNDS.items()}
     groups = []
     for d, hinge, root in keys:
         bones = np.array([b for b in range(nb) if rules[b].kind != _LEAF and depth[b] == d
@@ -215,6 +386,7 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits,
                             for b, p in zip(bones, parents)])
         hint = [k for k, b in enumerate(bones) if rules[b].kind in (_ROOT, _AIM_HINT)]
         limb = [k for k, b in enumerate(bones) if rules[b].kind == _AIM_HINGE]
+        sk = [k for k, b in enumerate(bones) if int(b) in stretched]
         groups.append(_Group(hinge, bones, np.array([p if p >= 0 else nb for p in parents]),
                              rest, np.swapaxes(rest, -1, -2),
                              np.array([rules[b].kind == _ROOT for b in bones]), euler, ef, es,
@@ -230,6 +402,10 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits,
                               np.array([rules[bones[k]].sign for k in limb])),
                              chest=next((k for k, b in enumerate(bones) if b == J.BONE_INDEX["TORSO"]), -1),
                              euler_frames_t=np.swapaxes(ef, -1, -2).copy(),
+                             parent_y=np.array([fit.rest_frames[p][:, 1] if p >= 0 else np.zeros(3)
+                                                for p in parents]),
+                             stretch=(np.array(sk, int), np.array([stretched[int(bones[k])][0] for k in sk], int),
+                                      np.array([stretched[int(bones[k])][1] for k in sk])),
                              has_children=any(fit.parents[c] in set(bones.tolist()) and rules[c].kind != _LEAF
                                               for c in range(nb))))
     return groups
@@ -296,8 +472,11 @@ class PoseSolver:
     already in the level floor frame)."""
 
     def __init__(self, fit: SkeletonFit, limits: bool | str | Limits = True, floor: np.ndarray | None = None,
-                 calibrate: bool = True):
+                 calibrate: bool = True, stretch: bool = True):
         self.fit = fit
+        # Length channels (STRETCH_BOUNDS) in solve_track; the live solve_frame keeps rigid bones.
+        self.stretch = bool(stretch)
+        self._rules = _rules()
         self.limits: Limits | None = make_limits(limits, fit)
         anatomical = limits is True or limits == "anatomical"
         # The thesis's table (and a Limits given as is) is measured from the subject's neutral in
@@ -306,7 +485,7 @@ class PoseSolver:
         self.calibrate = calibrate and not anatomical
         self._table = self.limits
         self.floor = None if floor is None else np.asarray(floor, float)
-        rules = _rules()
+        rules = self._rules
         self._groups = _groups(fit, rules, self.limits or thesis_limits(), self.limits is not None)
         leaves = [b for b, r in enumerate(rules) if r.kind == _LEAF]
         self._leaves = (np.array(leaves), np.array([fit.parents[b] for b in leaves]))
@@ -358,18 +537,19 @@ class PoseSolver:
     def _neck_target(self, p16, v16):
         """Where the chest aims: the measured NECK, unless it is far from the shoulders' mid-point
         (a glitch: NiTE's NECK sits between the shoulders, a few centimetres above), then drawn
-        toward that mid-point, so one glitched joint cannot swing the chest and everything on it."""
+        toward that mid-point, so one glitched joint cannot swing the chest and everything on it.
+        Returns (target (F, 3), the frames it is the NECK itself (None: all))."""
         neck = p16[:, J.NECK]
         both = v16[:, J.L_SHOULDER] & v16[:, J.R_SHOULDER]
         if not both.any():
-            return neck
+            return neck, None
         mid = 0.5 * (p16[:, J.L_SHOULDER] + p16[:, J.R_SHOULDER])
         d = neck - mid
         r2 = (d * d).sum(-1)
         if not (both & (r2 > NECK_TRUST_M ** 2)).any():
-            return neck
+            return neck, None
         w = np.where(both, 1.0 - _smoothstep(np.sqrt(r2), NECK_TRUST_M, NECK_DISTRUST_M), 1.0)
-        return w[:, None] * neck + (1 - w[:, None]) * mid
+        return w[:, None] * neck + (1 - w[:, None]) * mid, w >= 1.0
 
     def reset(self) -> None:
         """Forget the held pose (a new performer or a new take)."""
@@ -388,8 +568,9 @@ class PoseSolver:
                                    self._state)
         return q[0], loc[0]
 
-    def solve_track(self, positions_m, valid) -> Motion:
-        """A whole take, vectorised over frames, from the rest pose (the live state is untouched)."""
+    def solve_track(self, positions_m, valid, rate_hz: float | None = None) -> Motion:
+        """A whole take, vectorised over frames, from the rest pose (the live state is untouched).
+        ``rate_hz`` (default DEFAULT_RATE_HZ) sets the length channels' bands in frames."""
         p = np.asarray(positions_m, float)
         v = np.asarray(valid, bool)
         if p.ndim != 3 or p.shape[1:] != (J.JOINT_COUNT, 3) or v.shape != p.shape[:2]:
@@ -399,13 +580,15 @@ class PoseSolver:
             self.limits = calibrate_limits(self.fit, p, v, self._table, floor=self.floor)
         if self.limits is not None:
             self.limits.reset_counts()
-        q, loc, solved, pelvis = self._solve(p, v, _State.rest(self.fit))
+        rate = float(rate_hz) if rate_hz else DEFAULT_RATE_HZ
+        q, loc, solved, pelvis = self._solve(p, v, _State.rest(self.fit), stretch_rate=rate if self.stretch else None)
         report = self.limits.violation_report() if self.limits is not None else {}
         neutral = self.limits.neutral_report() if self.limits is not None else {}
-        return Motion(self.fit.bone_names, q, loc, solved, pelvis, report, neutral)
+        shift, gains = self._last_stretch
+        return Motion(self.fit.bone_names, q, loc, solved, pelvis, report, neutral, shift, gains)
 
     # -- the kernel --------------------------------------------------------------------------------
-    def _solve(self, p: np.ndarray, v: np.ndarray, st: _State):
+    def _solve(self, p: np.ndarray, v: np.ndarray, st: _State, stretch_rate: float | None = None):
         f = len(p)
         nb = len(self.fit.bone_names)
         if self.floor is not None:
@@ -428,6 +611,16 @@ class PoseSolver:
             st.seen = st.seen | v.any(axis=0)
             if not unseen.any():
                 unseen = None
+        shift = gains = noise = None
+        if stretch_rate is not None:
+            sigmas = [sg * stretch_rate for sg in STRETCH_BAND_SIGMAS_S]
+            noise = _length_noise(p16, v16, self._rules, sigmas)
+            shift = np.zeros((f, nb))
+            gains = {}
+            chain = np.zeros((f, nb + 1), bool)   # the bone and every bone above it solved this frame
+            chain[:, nb] = True
+        else:
+            chain = None
         world = np.empty((f, nb + 1, 3, 3))
         world[:, nb] = np.eye(3)
         heads = np.empty((f, nb, 3))
@@ -439,8 +632,11 @@ class PoseSolver:
             carried = dp @ g.rest
             if g.is_root.all():
                 head = pel[:, None]
-            else:
+            elif shift is None:
                 head = heads[:, g.parents] + (dp @ g.offsets[..., None])[..., 0]
+            else:
+                off = g.offsets[None] + shift[:, bones, None] * g.parent_y[None]
+                head = heads[:, g.parents] + (dp @ off[..., None])[..., 0]
             if g.has_children:
                 heads[:, bones] = head
             lk = g.limb[0]
@@ -450,9 +646,13 @@ class PoseSolver:
                     self._ik_middle(g, p16, v16, fill, head[:, lk], world, dp[:, lk])
                     seg_ok = self._segments_ok(p16, v16)
             target = p16[:, g.tail]
+            trusted = None
             if g.chest >= 0:
                 target = target.copy()
-                target[:, g.chest] = self._neck_target(p16, v16)
+                target[:, g.chest], neck_ok = self._neck_target(p16, v16)
+                if neck_ok is not None:
+                    trusted = np.ones((f, len(bones)), bool)
+                    trusted[:, g.chest] = neck_ok
             yg, n = normalize(target - head)
             ok = seg_ok[:, bones] & (n > MIN_SEGMENT_M)
             if g.hinge:
@@ -507,6 +707,23 @@ class PoseSolver:
             local[:, bones] = q
             world[:, bones] = dp @ q
             solved[:, bones] = ok
+            if chain is not None:
+                chain[:, bones] = ok & chain[:, g.parents]
+            sk, child, bound = g.stretch
+            if shift is not None and len(sk):
+                # The measured length change along the solved bone (a clamped bone is not
+                # lengthened toward where it could not turn), its believed part, bounded.
+                y = (world[:, bones[sk]] @ g.rest[sk])[..., 1]
+                raw = dot(target[:, sk] - head[:, sk], y) - g.length[sk]
+                # Only where the head itself was solved this frame: a held bone above puts it elsewhere.
+                # Nor where the chest aims at the shoulders' mid-point instead of a glitched NECK.
+                meas = chain[:, bones[sk]] if trusted is None else chain[:, bones[sk]] & trusted[:, sk]
+                s, gk = _wiener_shift(raw, meas, noise, sigmas)
+                lim = bound * g.length[sk]
+                shift[:, child] = np.minimum(np.maximum(s, -lim), lim)
+                for c, gain in zip(child, gk):
+                    gains[J.BONES[c].name] = tuple(float(x) for x in gain)
+        self._last_stretch = (shift, gains or {})
         leaves, leaf_parents = self._leaves
         local[:, leaves] = np.eye(3)
         world[:, leaves] = world[:, leaf_parents]
@@ -596,7 +813,7 @@ def calibrate_limits(fit: SkeletonFit, positions_m, valid, limits: Limits | None
     base = limits if limits is not None else thesis_limits()
     p = np.asarray(positions_m, float)
     v = np.asarray(valid, bool)
-    free = PoseSolver(fit, limits=False, floor=floor).solve_track(p, v)
+    free = PoseSolver(fit, limits=False, floor=floor, stretch=False).solve_track(p, v)
     rel = fit.rest_frames[None] @ quat_to_matrix(free.local_quats) @ np.swapaxes(fit.rest_frames, -1, -2)[None]
     if floor is not None:
         p = apply_transform(floor, p)
@@ -626,14 +843,19 @@ def calibrate_limits(fit: SkeletonFit, positions_m, valid, limits: Limits | None
     return base.calibrated(neutrals)
 
 
-def forward_kinematics(fit: SkeletonFit, local_quats, root_location, return_world: bool = False):
+def forward_kinematics(fit: SkeletonFit, local_quats, root_location, return_world: bool = False,
+                       stretch=None):
     """Joint positions (F, 15, 3) in armature space from pose-bone rotations and the root location,
-    exactly as Blender poses the armature (see the module docstring). With ``return_world`` also
-    the bones' armature-space rotations D (F, B, 3, 3) and heads (F, B, 3)."""
+    exactly as Blender poses the armature (see the module docstring). ``stretch`` (F, B), a
+    ``Motion.stretch``: each bone's head moved along its parent's Y, as the pose-bone locations of
+    :func:`stretch_locations` move it in Blender; None = rigid. With ``return_world`` also the
+    bones' armature-space rotations D (F, B, 3, 3) and heads (F, B, 3)."""
     q = np.asarray(local_quats, float)
     loc = np.asarray(root_location, float)
+    st = None if stretch is None else np.asarray(stretch, float)
     if q.ndim == 2:
         q, loc = q[None], loc[None]
+        st = None if st is None else st.reshape(1, -1)
     basis = quat_to_matrix(q)
     frames = fit.rest_frames
     nb = len(fit.bone_names)
@@ -649,7 +871,11 @@ def forward_kinematics(fit: SkeletonFit, local_quats, root_location, return_worl
         else:
             world[:, b] = world[:, parent] @ rel
             offset = fit.rest_heads[b] - fit.rest_heads[parent]
-            heads[:, b] = heads[:, parent] + world[:, parent] @ offset
+            if st is not None:
+                offset = offset + st[:, b, None] * frames[parent][:, 1]
+                heads[:, b] = heads[:, parent] + (world[:, parent] @ offset[..., None])[..., 0]
+            else:
+                heads[:, b] = heads[:, parent] + world[:, parent] @ offset
     joints = heads[:, JOINT_BONE]
     if return_world:
         return joints, world, heads
@@ -846,7 +1072,7 @@ def fit_clavicle_pivots(fit: SkeletonFit, positions_m, valid) -> SkeletonFit:
     v = np.asarray(valid, bool) & np.isfinite(p).all(axis=-1)
     if len(p) < PIVOT_MIN_FRAMES:
         return fit
-    motion = PoseSolver(fit, limits=False, calibrate=False).solve_track(p, v)
+    motion = PoseSolver(fit, limits=False, calibrate=False, stretch=False).solve_track(p, v)
     _, world, heads = forward_kinematics(fit, motion.local_quats, motion.root_location, return_world=True)
     torso = J.BONE_INDEX["TORSO"]
     neck = heads[:, J.BONE_INDEX["NECK"]]

@@ -169,7 +169,7 @@ def resample_linear(values, time_s, plan: FramePlan) -> np.ndarray:
 
 def resample_motion(motion, time_s, plan: FramePlan):
     """A ``solve.Motion`` (or anything with ``local_quats``, ``root_location`` and optionally
-    ``solved`` / ``armature_space_pelvis``) resampled onto the plan's scene frames."""
+    ``solved`` / ``armature_space_pelvis`` / ``stretch``) resampled onto the plan's scene frames."""
     lo, hi, w = _interp_weights(time_s, plan)
     changes = {"local_quats": resample_quats(motion.local_quats, time_s, plan),
                "root_location": resample_linear(motion.root_location, time_s, plan)}
@@ -178,6 +178,8 @@ def resample_motion(motion, time_s, plan: FramePlan):
         changes["solved"] = np.asarray(motion.solved)[nearest]
     if getattr(motion, "armature_space_pelvis", None) is not None:
         changes["armature_space_pelvis"] = resample_linear(motion.armature_space_pelvis, time_s, plan)
+    if getattr(motion, "stretch", None) is not None:      # the length channels (solve.STRETCH_BOUNDS)
+        changes["stretch"] = resample_linear(motion.stretch, time_s, plan)
     try:
         return replace(motion, **changes)
     except TypeError:       # not a dataclass: a plain namespace

@@ -122,7 +122,8 @@ class Stages:
     def solved_positions_mm(self, processed) -> np.ndarray:
         """(F, 15, 3) the solved skeleton's joints in sensor mm (the floor transform undone)."""
         m = processed.motion
-        out = self.fk(processed.fit, m.local_quats, m.root_location)
+        stretch = getattr(m, "stretch", None)   # the solver's length channels, when it has them
+        out = self.fk(processed.fit, m.local_quats, m.root_location, **({} if stretch is None else {"stretch": stretch}))
         arm = np.asarray(out if not isinstance(out, (tuple, list)) else out[0], float)
         if arm.ndim != 3 or arm.shape[1:] != (len(JOINTS), 3):
             raise ValueError(f"forward_kinematics returned shape {arm.shape}, expected (F, 15, 3)")

@@ -35,6 +35,21 @@ def _heads(obj, frames, names):
     return out
 
 
+def _fbx_unconnected(obj):
+    """``obj`` (an FBX import) with every bone unconnected. Blender's FBX importer connects each bone
+    whose head sits on its parent's tail, which it puts at the mean of the children's heads, so a
+    single child (the shoulders, HEAD) drops the animated location of the solver's length channels
+    (solve.STRETCH_BOUNDS) that the file holds; other readers (Unity, Unreal, Maya) read every bone's
+    translation. Unconnected again, the file's own translations pose the joints."""
+    import bpy
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode='EDIT')
+    for eb in obj.data.edit_bones:
+        eb.use_connect = False
+    bpy.ops.object.mode_set(mode='OBJECT')
+    return obj
+
+
 def _new_objects(before):
     import bpy
     return [o for o in bpy.data.objects if o not in before]
@@ -89,7 +104,7 @@ def test_bvh_and_fbx_come_back_upright_on_the_same_frames_and_seconds(blender, p
 
     before = set(blender.data.objects)
     assert blender.ops.import_scene.fbx(filepath=str(fbx)) == {'FINISHED'}   # defaults
-    imported = next(o for o in _new_objects(before) if o.type == 'ARMATURE')
+    imported = _fbx_unconnected(next(o for o in _new_objects(before) if o.type == 'ARMATURE'))
     first, last = imported.animation_data.action.frame_range
     declared = scene.render.fps / scene.render.fps_base
     # The file holds the take's rate and its keys from time 0 at the take's seconds. Blender's
@@ -155,6 +170,6 @@ def test_fbx_presets_write_their_axes_and_come_back_upright(blender, processed, 
     assert got_axes == PRESET_AXES[preset]
     before = set(blender.data.objects)
     assert blender.ops.import_scene.fbx(filepath=str(path)) == {'FINISHED'}
-    imported = next(o for o in _new_objects(before) if o.type == 'ARMATURE')
+    imported = _fbx_unconnected(next(o for o in _new_objects(before) if o.type == 'ARMATURE'))
     got = _heads(imported, frames[::7], names)
     assert np.abs(got - truth[::7]).max() < TOLERANCE_M

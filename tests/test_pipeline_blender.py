@@ -49,7 +49,10 @@ def test_bake_writes_every_key_finite_and_continuous(blender, processed):
     arm, action = bake.build_and_bake(processed)
     n = len(processed.motion.local_quats)
     curves = bake.action_fcurves(action, arm)
-    assert len(curves) == 4 * joints.BONE_COUNT + 3
+    # Rotations, the root's location, and a location for each length channel the solver kept.
+    stretch = processed.motion.stretch
+    kept = 0 if stretch is None else int((np.abs(stretch).max(axis=0) > 0).sum())
+    assert len(curves) == 4 * joints.BONE_COUNT + 3 + 3 * kept
     for fc in curves:
         assert len(fc.keyframe_points) == n, fc.data_path
         co = np.empty(2 * n, dtype=np.float32)
@@ -78,8 +81,10 @@ def test_blender_pose_matches_solver_forward_kinematics(blender, processed):
     arm, _ = bake.build_and_bake(processed)
     frames = np.arange(0, len(processed.motion.local_quats), 10)
     heads = apply.sample_heads(arm, list(joints.JOINTS), frames + 1)
+    stretch = processed.motion.stretch
     fk = forward_kinematics(processed.fit, processed.motion.local_quats[frames],
-                            processed.motion.root_location[frames])
+                            processed.motion.root_location[frames],
+                            stretch=None if stretch is None else stretch[frames])
     assert np.abs(heads - fk).max() < 1e-3  # metres
 
 

@@ -603,3 +603,19 @@ def test_length_channels_are_resampled_and_become_bone_locations():
         np.testing.assert_allclose(loc[:, BI[name]], np.c_[np.zeros(60), m.stretch[:, BI[name]], np.zeros(60)],
                                    atol=1e-12)
     assert not loc[:, [b for b in range(B) if J.BONES[b].name not in STRETCH_BOUNDS]].any()
+
+
+def test_length_channels_follow_a_retarget_in_the_targets_proportions():
+    from kinect_mocap.core.pipeline import retarget_motion
+    rng = np.random.default_rng(26)
+    fit = make_fit()
+    _, _, stretch, pos = _stretched(fit, rng, 40, 0.08)
+    m = PoseSolver(fit, limits="off", calibrate=False).solve_track(pos, np.ones(pos.shape[:2], bool))
+    same = retarget_motion(fit, m, fit.rest_heads, fit.rest_frames)
+    np.testing.assert_allclose(same.stretch, m.stretch, atol=1e-12)
+    np.testing.assert_allclose(same.local_quats * np.sign(same.local_quats[..., :1] * m.local_quats[..., :1]),
+                               m.local_quats, atol=1e-9)
+    bigger = retarget_motion(fit, m, fit.rest_heads * 1.1, fit.rest_frames)
+    np.testing.assert_allclose(bigger.stretch, 1.1 * m.stretch, atol=1e-12)
+    rigid = PoseSolver(fit, limits="off", calibrate=False, stretch=False).solve_track(pos, np.ones(pos.shape[:2], bool))
+    assert retarget_motion(fit, rigid, fit.rest_heads, fit.rest_frames).stretch is None

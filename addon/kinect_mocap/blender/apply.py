@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core import joints
-from .armature import bone_order
+from .armature import bone_order, length_axes
 
 _IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -18,8 +18,13 @@ class PoseApplier:
         self._order = bone_order(obj, self.bone_names)
         self._root = obj.pose.bones.get(joints.ROOT_BONE)
         self._buffer = np.tile(_IDENTITY, (len(self._order), 1))
+        # Per pose bone, the location per metre of its length channel (Motion.stretch); built on
+        # the first frame that has one, so a rigid (live) pose costs nothing more.
+        self._axes = None
 
-    def apply(self, local_quats, root_location=None) -> None:
+    def apply(self, local_quats, root_location=None, stretch=None) -> None:
+        """One pose: local quaternions (B, 4), the root's location (3,), and optionally the
+        length channels (B,) of ``Motion.stretch`` (None keeps the bones' locations)."""
         q = np.asarray(local_quats, dtype=np.float64)
         driven = self._order >= 0
         self._buffer[driven] = q[self._order[driven]]
@@ -31,6 +36,8 @@ class PoseApplier:
             self.obj.pose.bones.foreach_get("rotation_quaternion", current)
             self._buffer[bad] = current.reshape(-1, 4)[bad]
         self.obj.pose.bones.foreach_set("rotation_quaternion", self._buffer.astype(np.float32).ravel())
+        if stretch is not None:
+            self._apply_stretch(np.asarray(stretch, dtype=np.float64))
         if root_location is not None and self._root is not None:
             loc = np.asarray(root_location, dtype=np.float64)
             if np.isfinite(loc).all():
@@ -38,13 +45,31 @@ class PoseApplier:
         self.obj.update_tag()
 
 
-def apply_frame(obj, local_quats, root_location=None, bone_names=None) -> None:
+    def _apply_stretch(self, stretch: np.ndarray) -> None:
+        if self._axes is None:
+            per_name = length_axes(self.obj, self.bone_names)
+            self._axes = np.where((self._order >= 0)[:, None], per_name[np.maximum(self._order, 0)], 0.0)
+            self._moves = np.abs(self._axes).max(axis=1) > 0
+        if not self._moves.any():
+            return
+        s = stretch[np.maximum(self._order, 0)]
+        s = np.where(np.isfinite(s), s, 0.0)
+        loc = np.empty(3 * len(self._order), dtype=np.float32)
+        self.obj.pose.bones.foreach_get("location", loc)
+        loc = loc.reshape(-1, 3)
+        loc[self._moves] = (s[:, None] * self._axes)[self._moves]
+        self.obj.pose.bones.foreach_set("location", loc.ravel())
+
+
+def apply_frame(obj, local_quats, root_location=None, bone_names=None, stretch=None) -> None:
     """One-off version of :class:`PoseApplier` (the capture operator keeps an applier instead)."""
-    PoseApplier(obj, bone_names or tuple(b.name for b in joints.BONES)).apply(local_quats, root_location)
+    PoseApplier(obj, bone_names or tuple(b.name for b in joints.BONES)).apply(local_quats, root_location, stretch)
 
 
 def apply_motion_frame(obj, motion, frame: int) -> None:
-    apply_frame(obj, motion.local_quats[frame], motion.root_location[frame], motion.bone_names)
+    stretch = getattr(motion, "stretch", None)
+    apply_frame(obj, motion.local_quats[frame], motion.root_location[frame], motion.bone_names,
+                None if stretch is None else stretch[frame])
 
 
 def reset_pose(obj) -> None:

@@ -11,6 +11,7 @@ import numpy as np
 from mathutils import Matrix
 
 from ..core import joints
+from ..core.solve import LENGTH_CHANNEL_BONES
 
 ARMATURE_TAG = "kinect_mocap_armature"  # custom property marking objects this add-on built
 
@@ -73,7 +74,9 @@ def build_armature(fit, name: str = "KinectMocap", collection=None) -> bpy.types
             if bone.parent is not None:
                 eb = edit_bones[bone.name]
                 eb.parent = edit_bones[bone.parent]
-                eb.use_connect = bone.connected
+                # A bone with a length channel moves its head: Blender ignores a connected
+                # bone's location, so it is not connected (solve.LENGTH_CHANNEL_BONES).
+                eb.use_connect = bone.connected and bone.name not in LENGTH_CHANNEL_BONES
     finally:
         bpy.ops.object.mode_set(mode='OBJECT')
 
@@ -87,6 +90,20 @@ def bone_order(obj, bone_names) -> np.ndarray:
     -1 for a pose bone the motion does not drive (a rig's extra bones keep their rest pose)."""
     index = {n: i for i, n in enumerate(bone_names)}
     return np.array([index.get(pb.name, -1) for pb in obj.pose.bones], dtype=np.int64)
+
+
+def length_axes(obj, bone_names) -> np.ndarray:
+    """(N, 3) per named bone, its parent's rest Y in the bone's own rest axes: the pose-bone
+    ``location`` per metre of a ``Motion.stretch`` (zero for a root, a connected or a missing bone)."""
+    out = np.zeros((len(bone_names), 3))
+    for i, name in enumerate(bone_names):
+        bone = obj.data.bones.get(name)
+        if bone is None or bone.parent is None or bone.use_connect:
+            continue
+        own = np.array(bone.matrix_local)[:3, :3]
+        parent = np.array(bone.parent.matrix_local)[:3, :3]
+        out[i] = own.T @ parent[:, 1]
+    return out
 
 
 def is_capture_armature(obj) -> bool:

@@ -94,9 +94,26 @@ def set_scene_timing(scene, fps: float, frame_start: int, frame_end: int) -> Non
     scene.frame_set(frame_start)
 
 
+def length_locations(arm_obj, motion) -> dict | None:
+    """{bone index: (F, 3) pose-bone location} for the bones whose length channel
+    (``Motion.stretch``, solve.STRETCH_BOUNDS) ever moves their head; None when none does (a rigid
+    or a retargeted motion: the user's rig keeps its own proportions)."""
+    stretch = getattr(motion, "stretch", None)
+    if stretch is None:
+        return None
+    from .armature import length_axes
+    s = _hold_invalid(np.asarray(stretch, dtype=np.float64))
+    names = list(motion.bone_names)
+    axes = length_axes(arm_obj, names)
+    out = {b: s[:, b, None] * axes[b] for b in range(len(names))
+           if np.abs(s[:, b]).max(initial=0.0) > 0 and np.abs(axes[b]).max() > 0}
+    return out or None
+
+
 def bake_motion(arm_obj, motion, fps: float, frame_start: int = 1, action_name: str | None = None,
                 set_scene: bool = True, progress=None) -> bpy.types.Action:
-    """Write ``motion`` (local quaternions per bone, root location) into a NEW action on ``arm_obj``.
+    """Write ``motion`` (local quaternions per bone, root location, the length channels' locations
+    where ``motion.stretch`` has them) into a NEW action on ``arm_obj``.
 
     Frame ``i`` goes to scene frame ``frame_start + i``: the motion is already resampled onto whole
     frames (``core/timing.py``, the one frame rule). The armature's previous action is left
@@ -111,6 +128,7 @@ def bake_motion(arm_obj, motion, fps: float, frame_start: int = 1, action_name: 
     frames = frame_start + np.arange(n_frames, dtype=np.float64)
     quats = continuous_quaternions(_hold_invalid(quats))
     roots = _hold_invalid(roots)
+    locations = length_locations(arm_obj, motion)
 
     if arm_obj.animation_data is None:
         arm_obj.animation_data_create()
@@ -133,6 +151,10 @@ def bake_motion(arm_obj, motion, fps: float, frame_start: int = 1, action_name: 
             path = _bone_path(name, "location")
             for c in range(3):
                 _write_curve(channels.new(path, c, name), frames, roots[:, c])
+        elif locations is not None and b in locations:
+            path = _bone_path(name, "location")
+            for c in range(3):
+                _write_curve(channels.new(path, c, name), frames, locations[b][:, c])
         if progress is not None:
             progress((b + 1) / len(names))
 

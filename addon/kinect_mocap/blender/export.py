@@ -319,6 +319,22 @@ def _check_armature(arm_obj, path, what: str) -> None:
         raise ExportError(f"{path}: {what} export needs an armature object")
 
 
+def _has_length_channels(arm_obj) -> bool:
+    """Whether the armature's action keys the location of a bone other than the root (the
+    solver's length channels, solve.STRETCH_BOUNDS). Blender's BVH writer then writes position
+    channels for every unconnected bone (6 channels: the length channels and constant offsets
+    for the clavicles and hips); a rigid take keeps positions on the root only."""
+    ad = arm_obj.animation_data
+    if ad is None or ad.action is None:
+        return False
+    from .bake import action_fcurves
+    for fc in action_fcurves(ad.action, arm_obj):
+        path = fc.data_path
+        if path.endswith(".location") and f'["{joints.ROOT_BONE}"]' not in path:
+            return True
+    return False
+
+
 def _write_bvh(arm_obj, tmp: Path, path, frame_start=None, frame_end=None, unit: str = "cm",
                keep_capture_space: bool = False) -> None:
     _check_armature(arm_obj, path, "BVH")
@@ -330,7 +346,8 @@ def _write_bvh(arm_obj, tmp: Path, path, frame_start=None, frame_end=None, unit:
     with _turned_copy(arm_obj, _bvh_axes() @ shift) as copy, _selected_only(copy):
         _run_writer("BVH export", path, tmp, lambda: bpy.ops.export_anim.bvh(
             filepath=str(tmp), check_existing=False, frame_start=start, frame_end=end,
-            global_scale=BVH_UNITS[unit], rotate_mode='NATIVE', root_transform_only=True))
+            global_scale=BVH_UNITS[unit], rotate_mode='NATIVE',
+            root_transform_only=not _has_length_channels(arm_obj)))
     _precise_frame_time(tmp)
 
 

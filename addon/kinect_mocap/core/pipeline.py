@@ -432,6 +432,8 @@ class RetargetedMotion:
     local_quats: np.ndarray    # (F, B, 4) wxyz for the target armature's pose bones
     root_location: np.ndarray  # (F, 3) the target PELVIS pose-bone location
     scale: float               # target pelvis height / performer pelvis height
+    # (F, B) the solver's length channels (Motion.stretch) in the target's proportions, or None
+    stretch: np.ndarray | None = None
 
 
 _TRUNK_BONES = tuple(joints.BONE_INDEX[n] for n in ("PELVIS", "TORSO", "NECK"))
@@ -454,6 +456,9 @@ def retarget_motion(fit, motion, target_rest_heads, target_rest_frames) -> Retar
     curvature and head carriage are part of its design, which matching directions would straighten
     (the character leaned back by however far its embedded spine tilted). Leaf bones (HEAD, hands,
     feet) have no measured tail: they keep the character's own rest relation to their parent.
+
+    The length channels (``Motion.stretch``) go along as the same fraction of each parent's length
+    in the target's rest pose; a target whose bone is connected ignores them (bake.length_locations).
     """
     from .rotations import matrix_to_quat, make_sign_continuous
     from .solve import forward_kinematics
@@ -480,4 +485,12 @@ def retarget_motion(fit, motion, target_rest_heads, target_rest_frames) -> Retar
     scale = float(target_heads[root][2]) / performer_height if performer_height > 1e-6 else 1.0
     travel = (heads[:, root] - fit.rest_heads[root]) * scale
     root_location = travel @ target_frames[root]                  # R'^T d, row-vector form
-    return RetargetedMotion(tuple(fit.bone_names), quats, root_location, scale)
+    stretch = getattr(motion, "stretch", None)
+    if stretch is not None:
+        stretch = np.array(stretch, dtype=np.float64)
+        for b, parent in enumerate(fit.parents):
+            if parent >= 0 and stretch[:, b].any():
+                own = float(np.linalg.norm(fit.rest_heads[b] - fit.rest_heads[parent]))
+                theirs = float(np.linalg.norm(target_heads[b] - target_heads[parent]))
+                stretch[:, b] *= theirs / own if own > 1e-9 else 0.0
+    return RetargetedMotion(tuple(fit.bone_names), quats, root_location, scale, stretch)

@@ -320,7 +320,7 @@ def _check_armature(arm_obj, path, what: str) -> None:
 
 
 def _has_length_channels(arm_obj) -> bool:
-    """Whether the armature's action keys the location of a bone other than the root (the
+    """Whether the armature's action keys the location of a bone other than a root (the
     solver's length channels, solve.STRETCH_BOUNDS). Blender's BVH writer then writes position
     channels for every unconnected bone (6 channels: the length channels and constant offsets
     for the clavicles and hips); a rigid take keeps positions on the root only."""
@@ -328,11 +328,10 @@ def _has_length_channels(arm_obj) -> bool:
     if ad is None or ad.action is None:
         return False
     from .bake import action_fcurves
-    for fc in action_fcurves(ad.action, arm_obj):
-        path = fc.data_path
-        if path.endswith(".location") and f'["{joints.ROOT_BONE}"]' not in path:
-            return True
-    return False
+    roots = {f'pose.bones["{bpy.utils.escape_identifier(b.name)}"].location'
+             for b in arm_obj.data.bones if b.parent is None}
+    return any(fc.data_path.endswith(".location") and fc.data_path not in roots
+               for fc in action_fcurves(ad.action, arm_obj))
 
 
 def _write_bvh(arm_obj, tmp: Path, path, frame_start=None, frame_end=None, unit: str = "cm",

@@ -10,7 +10,7 @@ from kinect_mocap.core.limits import thesis_limits
 from kinect_mocap.core.rotations import (axis_angle_to_matrix, euler_to_matrix, matrix_angle,
                                          matrix_to_quat, quat_angle, quat_to_matrix)
 from kinect_mocap.core.skeleton_fit import build_rest_skeleton
-from kinect_mocap.core.solve import (BEND_FULL_DEG, STRETCH_BOUNDS, PoseSolver, apply_transform, estimate_floor,
+from kinect_mocap.core.solve import (BEND_FULL_DEG, STRETCH_BOUNDS, PoseSolver, stretch_limits, apply_transform, estimate_floor,
                                      floor_transform, forward_kinematics)
 
 LENGTHS = dict(PELVIS=0.21, TORSO=0.29, NECK=0.22, LEFT_CLAVICLE=0.17, RIGHT_CLAVICLE=0.17,
@@ -507,32 +507,34 @@ def test_joints_a_sensor_cannot_produce_are_unseen_and_counted():
 
 def _stretched(fit, rng, n, amp):
     """A clean take whose TORSO, NECK, HEAD and shoulders move along their parents by smooth length
-    changes of up to ``amp`` of the parent's length (a bending lower back, a shrug): (rotations,
-    root, stretch (F, B), joint positions)."""
+    changes of up to ``amp`` times their bound (a bending lower back, a shrug): (rotations, root,
+    stretch (F, B), joint positions). The hips keep theirs at 0 (see the side-bend test)."""
     quats, root, _ = posed(fit, rng, n)
     t = np.arange(n) / n
     stretch = np.zeros((n, B))
+    bound = stretch_limits(fit)
     for name in STRETCH_BOUNDS:
-        b = BI[name]
-        stretch[:, b] = amp * fit.lengths[fit.parents[b]] * np.sin(2 * np.pi * rng.uniform(1, 3) * t
-                                                                    + rng.uniform(0, 2 * np.pi))
+        if not name.endswith("_HIP"):
+            b = BI[name]
+            stretch[:, b] = amp * bound[b] * np.sin(2 * np.pi * rng.uniform(1, 3) * t + rng.uniform(0, 2 * np.pi))
     return quats, root, stretch, forward_kinematics(fit, quats, root, stretch=stretch)
 
 
 @pytest.mark.parametrize("limits", ["anatomical", "off"])
 def test_a_clean_take_whose_lengths_change_is_reproduced(limits):
     """The spine and collar lengths of a real body change; rigid bones cannot reach every joint
-    (here 8 % of each length: centimetres off), the length channels reach all of them exactly."""
+    (here 60 % of each channel's bound: centimetres off), the length channels reach all of them
+    exactly."""
     rng = np.random.default_rng(21)
     fit = make_fit()
-    quats, root, stretch, pos = _stretched(fit, rng, 300, 0.08)
+    quats, root, stretch, pos = _stretched(fit, rng, 300, 0.6)
     valid = np.ones(pos.shape[:2], bool)
     m = PoseSolver(fit, limits=limits, calibrate=False).solve_track(pos, valid)
     got = forward_kinematics(fit, m.local_quats, m.root_location, stretch=m.stretch)
     # Exact but for the micrometres of a band below the noise floor (solve.NOISE_FLOOR_M) at the ends.
     assert np.abs(got - pos).max() < 2e-5
     np.testing.assert_allclose(m.stretch, stretch, atol=2e-5)
-    assert all(min(g) > 0.95 for g in m.stretch_gain.values()), m.stretch_gain   # nothing to doubt
+    assert all(min(g) > 0.95 for n, g in m.stretch_gain.items() if not n.endswith("_HIP")), m.stretch_gain
     rigid = PoseSolver(fit, limits=limits, calibrate=False, stretch=False).solve_track(pos, valid)
     assert rigid.stretch is None
     off = np.linalg.norm(forward_kinematics(fit, rigid.local_quats, rigid.root_location) - pos, axis=-1)
@@ -545,11 +547,13 @@ def test_length_channels_stay_within_their_bounds():
     head is measured) is kept as it is."""
     rng = np.random.default_rng(22)
     fit = make_fit()
-    _, _, stretch, pos = _stretched(fit, rng, 300, 2 * max(STRETCH_BOUNDS.values()))
+    _, _, stretch, pos = _stretched(fit, rng, 300, 2.0)
     m = PoseSolver(fit, limits="off", calibrate=False).solve_track(pos, np.ones(pos.shape[:2], bool))
+    limits = stretch_limits(fit)
     for name, frac in STRETCH_BOUNDS.items():
         b = BI[name]
-        bound = frac * fit.lengths[fit.parents[b]]
+        bound = limits[b]
+        assert bound == pytest.approx(frac * np.linalg.norm(fit.rest_heads[b] - fit.rest_heads[fit.parents[b]]))
         assert np.abs(m.stretch[:, b]).max() <= bound + 1e-12, name
         if name == "TORSO":
             over = np.abs(stretch[:, b]) > bound
@@ -579,7 +583,7 @@ def test_a_noisy_rigid_take_gets_no_length_change_back():
 def test_the_live_path_keeps_rigid_bones():
     rng = np.random.default_rng(24)
     fit = make_fit()
-    _, _, _, pos = _stretched(fit, rng, 20, 0.08)
+    _, _, _, pos = _stretched(fit, rng, 20, 0.6)
     live = PoseSolver(fit, limits="off", calibrate=False)
     q, loc = live.solve_frame(pos[0], np.ones(15, bool))
     rigid = PoseSolver(fit, limits="off", calibrate=False, stretch=False).solve_track(pos[:1], np.ones((1, 15), bool))
@@ -590,7 +594,7 @@ def test_length_channels_are_resampled_and_become_bone_locations():
     from kinect_mocap.core import timing
     rng = np.random.default_rng(25)
     fit = make_fit()
-    _, _, stretch, pos = _stretched(fit, rng, 60, 0.08)
+    _, _, stretch, pos = _stretched(fit, rng, 60, 0.6)
     m = PoseSolver(fit, limits="off", calibrate=False).solve_track(pos, np.ones(pos.shape[:2], bool))
     time_s = np.arange(60) / 30.0
     plan = timing.plan_frames(time_s, 60.0)
@@ -598,9 +602,11 @@ def test_length_channels_are_resampled_and_become_bone_locations():
     assert up.stretch.shape == (plan.n_frames, B)
     np.testing.assert_allclose(up.stretch[::2][:60], m.stretch[:len(up.stretch[::2][:60])], atol=1e-12)
     loc = m.bone_locations(fit)
-    # Every length-channel bone points the way its parent does at rest: the location is along its own Y.
+    # Every channel's bone points along or against its parent at rest: the location is along its
+    # own Y (the hips hang down from the pelvis: against it).
     for name in STRETCH_BOUNDS:
-        np.testing.assert_allclose(loc[:, BI[name]], np.c_[np.zeros(60), m.stretch[:, BI[name]], np.zeros(60)],
+        sign = -1.0 if name.endswith("_HIP") else 1.0
+        np.testing.assert_allclose(loc[:, BI[name]], np.c_[np.zeros(60), sign * m.stretch[:, BI[name]], np.zeros(60)],
                                    atol=1e-12)
     assert not loc[:, [b for b in range(B) if J.BONES[b].name not in STRETCH_BOUNDS]].any()
 
@@ -609,7 +615,7 @@ def test_length_channels_follow_a_retarget_in_the_targets_proportions():
     from kinect_mocap.core.pipeline import retarget_motion
     rng = np.random.default_rng(26)
     fit = make_fit()
-    _, _, stretch, pos = _stretched(fit, rng, 40, 0.08)
+    _, _, stretch, pos = _stretched(fit, rng, 40, 0.6)
     m = PoseSolver(fit, limits="off", calibrate=False).solve_track(pos, np.ones(pos.shape[:2], bool))
     same = retarget_motion(fit, m, fit.rest_heads, fit.rest_frames)
     np.testing.assert_allclose(same.stretch, m.stretch, atol=1e-12)
@@ -619,3 +625,35 @@ def test_length_channels_follow_a_retarget_in_the_targets_proportions():
     np.testing.assert_allclose(bigger.stretch, 1.1 * m.stretch, atol=1e-12)
     rigid = PoseSolver(fit, limits="off", calibrate=False, stretch=False).solve_track(pos, np.ones(pos.shape[:2], bool))
     assert retarget_motion(fit, rigid, fit.rest_heads, fit.rest_frames).stretch is None
+
+
+def test_a_side_bend_of_the_lower_back_leaves_the_hips_where_they_are():
+    """The PELVIS is aimed at TORSO with the hips' line as its twist: when the lower back bends
+    sideways the hips' line tilts against it. Rigid, the hips (and the legs on them) are off by the
+    half width times the sine of the bend; with the hips' channels they are where they were seen."""
+    rng = np.random.default_rng(27)
+    fit = make_fit()
+    quats, root, pos = posed(fit, rng, 300)
+    _, world, _ = forward_kinematics(fit, quats, root, return_world=True)
+    bend = np.radians(12.0) * np.sin(np.linspace(0, 4 * np.pi, 300))
+    pel = 0.5 * (pos[:, J.L_HIP] + pos[:, J.R_HIP])
+    x, y = world[:, BI["PELVIS"]] @ [1.0, 0, 0], world[:, BI["PELVIS"]] @ [0, 0, 1.0]
+    half = fit.hip_half_width * (x * np.cos(bend)[:, None] + y * np.sin(bend)[:, None])
+    # The legs hang from the tilted hips unchanged: every joint below a hip moves with it.
+    bent = pos.copy()
+    for side, sign in (("L", 1.0), ("R", -1.0)):
+        hip, knee, foot = (getattr(J, f"{side}_{k}") for k in ("HIP", "KNEE", "FOOT"))
+        move = pel + sign * half - pos[:, hip]
+        bent[:, [hip, knee, foot]] += move[:, None]
+    valid = np.ones(pos.shape[:2], bool)
+    legs = [J.L_HIP, J.R_HIP, J.L_KNEE, J.R_KNEE, J.L_FOOT, J.R_FOOT]
+    m = PoseSolver(fit, limits="off", calibrate=False).solve_track(bent, valid)
+    err = np.linalg.norm(forward_kinematics(fit, m.local_quats, m.root_location, stretch=m.stretch) - bent, axis=-1)
+    rigid = PoseSolver(fit, limits="off", calibrate=False, stretch=False).solve_track(bent, valid)
+    err_rigid = np.linalg.norm(forward_kinematics(fit, rigid.local_quats, rigid.root_location) - bent, axis=-1)
+    worst = fit.hip_half_width * np.sin(np.radians(12.0))
+    assert err_rigid[:, legs].max() > 0.8 * worst
+    # What is left is the hips' line shortening by the cosine of the bend (the channel moves along the
+    # pelvis only): half width x (1 - cos 12 degrees) = 2 mm.
+    assert err[:, legs].max() < 1.1 * fit.hip_half_width * (1 - np.cos(np.radians(12.0))) + 1e-4
+    np.testing.assert_allclose(m.stretch[:, BI["LEFT_HIP"]], -m.stretch[:, BI["RIGHT_HIP"]], atol=1e-9)

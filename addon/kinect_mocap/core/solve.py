@@ -24,8 +24,8 @@ leaves the twist about the bone free; we fix it so it never flips:
 * HEAD, hands, feet: no measured tail, kept at rest relative to their parent.
 
 Length channels (``STRETCH_BOUNDS``): a real body is not rigid between the 15 joints (the lower back,
-the neck, the collar), so offline (``solve_track``) the TORSO, NECK, HEAD and shoulder bones may move
-their head along their parent's Y, bounded, by the part of each measured length change that stands
+the neck, the collar), so offline (``solve_track``) the TORSO, NECK, HEAD, shoulder and hip bones may
+move their head along their parent's Y, bounded, by the part of each measured length change that stands
 above the take's noise (``_wiener_shift``); ``Motion.stretch`` holds it, ``forward_kinematics`` and
 the armature's pose-bone locations (``stretch_locations``) apply it. The live ``solve_frame`` keeps
 rigid bones.
@@ -111,7 +111,14 @@ _PELVIS16 = J.JOINT_COUNT
 # few centimetres from NiTE's NECK, through 30-45 degrees of elevation and 15-30 degrees of
 # protraction / retraction (Ludewig et al. 2009), i.e. up to a third of the NECK-shoulder distance.
 # The clavicles and the shoulder girdle stay on the chest: a TORSO length change moves the NECK only.
-STRETCH_BOUNDS = {"TORSO": 0.15, "NECK": 0.10, "HEAD": 0.15, "LEFT_SHOULDER": 0.33, "RIGHT_SHOULDER": 0.33}
+# The hips are the one exception to "length": the PELVIS bone is aimed at TORSO with the hips' line as
+# its twist, so the lower back's side bend (thoracolumbar lateral flexion: 35 degrees each way in
+# AAOS's norms, the lumbar span between the hips and TORSO a part of it) tilts the hips' line against
+# it; each hip moves along the pelvis by up to 0.35 of the hips' half width (sin 20 degrees), so the
+# legs hang from where the hips are. The hips' mid-point is the PELVIS's head, so the two move
+# opposite ways.
+STRETCH_BOUNDS = {"TORSO": 0.15, "NECK": 0.10, "HEAD": 0.15, "LEFT_SHOULDER": 0.33, "RIGHT_SHOULDER": 0.33,
+                  "LEFT_HIP": 0.35, "RIGHT_HIP": 0.35}
 # How much of each length change is believed (_wiener_shift): a take's noise along a bone is read
 # off its rigid bones, band by band (zero-phase Gaussian splits at these widths): the upper arms,
 # forearms, thighs and shins (one bone each in the body and in every mocap skeleton) and the hips'
@@ -235,6 +242,17 @@ def _wiener_shift(raw: np.ndarray, ok: np.ndarray, noise: np.ndarray, sigmas_fra
     return shift, gain.T
 
 
+def stretch_limits(fit: SkeletonFit) -> np.ndarray:
+    """(B,) metres: how far each bone's head may move along its parent (STRETCH_BOUNDS times the
+    rest distance from the parent's head: the parent's length, or the hips' half width); 0 for
+    the bones without a channel."""
+    out = np.zeros(len(fit.parents))
+    for name, frac in STRETCH_BOUNDS.items():
+        b = J.BONE_INDEX[name]
+        out[b] = frac * float(np.linalg.norm(fit.rest_heads[b] - fit.rest_heads[fit.parents[b]]))
+    return out
+
+
 def stretch_locations(fit: SkeletonFit, stretch) -> np.ndarray | None:
     """(F, B, 3) pose-bone locations (each bone's rest axes) that move each bone's head by
     ``stretch`` (F, B) along its parent's Y; None for None."""
@@ -342,8 +360,7 @@ class _Group:
     has_children: bool = True  # some bone of the group is the parent of a solved bone
     euler_frames_t: np.ndarray | None = None   # (E, 3, 3) their transposes
     parent_y: np.ndarray | None = None  # (K, 3) the parent's rest Y: where a length channel moves the head
-    stretch: tuple = ()      # (positions in group, the bone each one's length change moves, bound
-    #                          as a fraction of its length) of the bones with a length channel
+    stretch: tuple = ()      # the length channels the group's bones carry, see _groups
 
 
 def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits,
@@ -357,8 +374,8 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits,
         depth.append(d)
     keys = sorted({(depth[b], rules[b].kind == _HINGE, rules[b].kind == _ROOT)
                    for b in range(nb) if rules[b].kind != _LEAF})
-    stretched = {J.BONE_INDEX[J.BONES[J.BONE_INDEX[c]].parent]: (J.BONE_INDEX[c], f)
-                 for c, f in STRETCH_BOUNDS.items()}
+    limits_m = stretch_limits(fit)
+    channels = [J.BONE_INDEX[c] for c in STRETCH_BOUNDS]
     groups = []
     for d, hinge, root in keys:
         bones = np.array([b for b in range(nb) if rules[b].kind != _LEAF and depth[b] == d
@@ -386,7 +403,10 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits,
                             for b, p in zip(bones, parents)])
         hint = [k for k, b in enumerate(bones) if rules[b].kind in (_ROOT, _AIM_HINT)]
         limb = [k for k, b in enumerate(bones) if rules[b].kind == _AIM_HINGE]
-        sk = [k for k, b in enumerate(bones) if int(b) in stretched]
+        # Length channels this group's bones carry: (position of the parent in the group, the
+        # channel's bone, the joint its head is measured at (-1: the parent's own target, the chest's
+        # robust NECK), its rest offset from the parent's head, its bound in metres).
+        sk = [(k, c) for k, b in enumerate(bones) for c in channels if fit.parents[c] == int(b)]
         groups.append(_Group(hinge, bones, np.array([p if p >= 0 else nb for p in parents]),
                              rest, np.swapaxes(rest, -1, -2),
                              np.array([rules[b].kind == _ROOT for b in bones]), euler, ef, es,
@@ -404,8 +424,11 @@ def _groups(fit: SkeletonFit, rules: list[_BoneRule], frames_from: Limits,
                              euler_frames_t=np.swapaxes(ef, -1, -2).copy(),
                              parent_y=np.array([fit.rest_frames[p][:, 1] if p >= 0 else np.zeros(3)
                                                 for p in parents]),
-                             stretch=(np.array(sk, int), np.array([stretched[int(bones[k])][0] for k in sk], int),
-                                      np.array([stretched[int(bones[k])][1] for k in sk])),
+                             stretch=(np.array([k for k, _ in sk], int), np.array([c for _, c in sk], int),
+                                      np.array([-1 if rules[c].head == rules[bones[k]].tail else rules[c].head
+                                                for k, c in sk], int),
+                                      np.array([fit.rest_heads[c] - fit.rest_heads[bones[k]] for k, c in sk]).reshape(-1, 3),
+                                      np.array([limits_m[c] for _, c in sk])),
                              has_children=any(fit.parents[c] in set(bones.tolist()) and rules[c].kind != _LEAF
                                               for c in range(nb))))
     return groups
@@ -709,17 +732,21 @@ class PoseSolver:
             solved[:, bones] = ok
             if chain is not None:
                 chain[:, bones] = ok & chain[:, g.parents]
-            sk, child, bound = g.stretch
-            if shift is not None and len(sk):
-                # The measured length change along the solved bone (a clamped bone is not
-                # lengthened toward where it could not turn), its believed part, bounded.
+            if shift is not None and g.stretch and len(g.stretch[0]):
+                sk, child, joint, offset, lim = g.stretch
+                # How far the measured joint lies along the solved parent beyond where its rest
+                # offset puts it (a clamped parent is not lengthened toward where it could not
+                # turn), its believed part, bounded.
                 y = (world[:, bones[sk]] @ g.rest[sk])[..., 1]
-                raw = dot(target[:, sk] - head[:, sk], y) - g.length[sk]
+                at = np.where((joint < 0)[None, :, None], target[:, sk], p16[:, np.maximum(joint, 0)])
+                pred = head[:, sk] + (world[:, bones[sk]] @ offset[..., None])[..., 0]
+                raw = dot(at - pred, y)
                 # Only where the head itself was solved this frame: a held bone above puts it elsewhere.
                 # Nor where the chest aims at the shoulders' mid-point instead of a glitched NECK.
-                meas = chain[:, bones[sk]] if trusted is None else chain[:, bones[sk]] & trusted[:, sk]
+                meas = chain[:, bones[sk]] & np.where(joint < 0, True, v16[:, np.maximum(joint, 0)])
+                if trusted is not None:
+                    meas &= trusted[:, sk]
                 s, gk = _wiener_shift(raw, meas, noise, sigmas)
-                lim = bound * g.length[sk]
                 shift[:, child] = np.minimum(np.maximum(s, -lim), lim)
                 for c, gain in zip(child, gk):
                     gains[J.BONES[c].name] = tuple(float(x) for x in gain)

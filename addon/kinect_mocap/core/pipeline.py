@@ -93,9 +93,23 @@ def apply_matrix(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points @ matrix[:3, :3].T + matrix[:3, 3]
 
 
+def _track_rate(track: JointTrack) -> float | None:
+    """The take's frame rate for the solver's length channels (``timing.take_rate``), None when it
+    cannot be told (fewer than two frames)."""
+    from .timing import take_rate
+    try:
+        rate = float(take_rate(track.time_s, track.meta.get("nominal_fps")))
+    except (ValueError, ZeroDivisionError, IndexError):
+        return None
+    return rate if np.isfinite(rate) and rate > 0 else None
+
+
 def process_track(track: JointTrack, filter_name: str | None = None, limits: bool | str = True,
-                  progress: Progress | None = None, filter_params: dict | None = None) -> ProcessedTake:
+                  progress: Progress | None = None, filter_params: dict | None = None,
+                  stretch: bool = True) -> ProcessedTake:
     """Filter, map to Blender axes, put on the floor, fit the skeleton and solve every frame.
+
+    ``stretch``: the solver's length channels (``solve.STRETCH_BOUNDS``); False = rigid bones.
 
     ``limits``: "anatomical" (the default, also True), "thesis" or "off" (also False), see
     ``limits.make_limits``. Joints a sensor cannot produce are made unseen first
@@ -152,8 +166,8 @@ def process_track(track: JointTrack, filter_name: str | None = None, limits: boo
     _note(progress, "fit", 1.0)
 
     _note(progress, "solve", 0.0)
-    solver = PoseSolver(fit, limits=limits)
-    motion = hold_first_pose(solver.solve_track(on_floor, valid))
+    solver = PoseSolver(fit, limits=limits, stretch=stretch)
+    motion = hold_first_pose(solver.solve_track(on_floor, valid, rate_hz=_track_rate(filtered)))
     _note(progress, "solve", 1.0)
     return ProcessedTake(fit=fit, motion=motion, floor_matrix=floor, track_filtered=filtered,
                          filter_name=name, unseen_joints=unseen)
@@ -418,6 +432,8 @@ class RetargetedMotion:
     local_quats: np.ndarray    # (F, B, 4) wxyz for the target armature's pose bones
     root_location: np.ndarray  # (F, 3) the target PELVIS pose-bone location
     scale: float               # target pelvis height / performer pelvis height
+    # (F, B) the solver's length channels (Motion.stretch) in the target's proportions, or None
+    stretch: np.ndarray | None = None
 
 
 _TRUNK_BONES = tuple(joints.BONE_INDEX[n] for n in ("PELVIS", "TORSO", "NECK"))
@@ -440,6 +456,9 @@ def retarget_motion(fit, motion, target_rest_heads, target_rest_frames) -> Retar
     curvature and head carriage are part of its design, which matching directions would straighten
     (the character leaned back by however far its embedded spine tilted). Leaf bones (HEAD, hands,
     feet) have no measured tail: they keep the character's own rest relation to their parent.
+
+    The length channels (``Motion.stretch``) go along as the same fraction of each parent's length
+    in the target's rest pose; a target whose bone is connected ignores them (bake.length_locations).
     """
     from .rotations import matrix_to_quat, make_sign_continuous
     from .solve import forward_kinematics
@@ -466,4 +485,12 @@ def retarget_motion(fit, motion, target_rest_heads, target_rest_frames) -> Retar
     scale = float(target_heads[root][2]) / performer_height if performer_height > 1e-6 else 1.0
     travel = (heads[:, root] - fit.rest_heads[root]) * scale
     root_location = travel @ target_frames[root]                  # R'^T d, row-vector form
-    return RetargetedMotion(tuple(fit.bone_names), quats, root_location, scale)
+    stretch = getattr(motion, "stretch", None)
+    if stretch is not None:
+        stretch = np.array(stretch, dtype=np.float64)
+        for b, parent in enumerate(fit.parents):
+            if parent >= 0 and stretch[:, b].any():
+                own = float(np.linalg.norm(fit.rest_heads[b] - fit.rest_heads[parent]))
+                theirs = float(np.linalg.norm(target_heads[b] - target_heads[parent]))
+                stretch[:, b] *= theirs / own if own > 1e-9 else 0.0
+    return RetargetedMotion(tuple(fit.bone_names), quats, root_location, scale, stretch)

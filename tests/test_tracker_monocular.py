@@ -151,6 +151,48 @@ def test_lengths_are_held_above_the_median_as_a_model_that_flattens_depth_shorte
     assert held == pytest.approx(290.0, rel=0.03)
 
 
+def _bow(points, deg):
+    """The upper body (everything above the hips) turned ``deg`` about the hips' axis, towards the camera."""
+    hips = 0.5 * (points[23] + points[24])
+    up = np.zeros(33, bool)
+    up[:23] = True
+    out = points.copy()
+    out[up] = (points[up] - hips) @ _rot_x(deg).T + hips
+    return out
+
+
+def test_a_long_bow_does_not_shorten_the_held_torso():
+    """A performer who bows 60 degrees towards the camera and stays bowed, seen by a model that flattens depth
+    (relative depths 0.6 of the truth: its torso comes out 20% short while bowed): the torso's held length is
+    taken from the frames where the model has it across the image plane, so it stays the upright one, and the
+    lift leans the torso as far as the truth; holding the 70th percentile of every frame, it shrinks."""
+    rng = np.random.default_rng(7)
+    lifters = {"tilt": mono.MonocularLifter(mapping_offsets=None, floor=False),
+               "all": mono.MonocularLifter(mapping_offsets=None, floor=False, length_max_tilt=1.0)}
+    k = [n for n, e in enumerate(mono.EDGES) if tuple(e) == (11, 23)][0]
+    lean = {name: [] for name in lifters}
+    true_lean = []
+    for i in range(120):
+        truth = _camera_view(_bow(_body(0.0), min(60.0, 6.0 * max(0, i - 10))), (0.0, 2800.0))
+        rel = truth - 0.5 * (truth[23] + truth[24])
+        mp = _mediapipe(0.5 * (truth[23] + truth[24]) + rel * [1.0, 1.0, 0.6], rng)
+        mp.landmarks_px = _mediapipe(truth, rng).landmarks_px
+        if i >= 40:
+            d = truth[11] - truth[23]
+            true_lean.append(math.degrees(math.atan2(-d[2], d[1])))
+        for name, lifter in lifters.items():
+            pts, _ = _lift(lifter, mp)
+            if i >= 40:
+                d = pts[11] - pts[23]
+                lean[name].append(math.degrees(math.atan2(-d[2], d[1])))
+    true_len = np.linalg.norm(_body(0.0)[11] - _body(0.0)[23])
+    held = {name: lifter._bone_lengths(mp_world_to_sensor(mp.world_m))[k] for name, lifter in lifters.items()}
+    assert held["tilt"] == pytest.approx(true_len, rel=0.03)
+    assert held["all"] < 0.9 * true_len
+    err = {name: np.mean(np.abs(np.subtract(v, true_lean))) for name, v in lean.items()}
+    assert err["tilt"] < 3.0 and err["all"] > 2 * err["tilt"], (err, np.mean(true_lean))
+
+
 def test_fit_plane_recovers_a_pitched_floor_under_feet_in_the_air_and_a_level_one_on_the_spot():
     rng = np.random.default_rng(2)
     n = _pitch(12.0) @ [0.0, 1.0, 0.0]                       # the floor's normal seen by a camera pitched 12 deg
@@ -180,8 +222,9 @@ def test_feet_on_a_floor_seen_by_a_pitched_camera_fix_the_depth_of_a_stride_the_
     MediaPipe's world landmarks do for a stride towards the camera): the floor is fitted under the ankles from
     the frames so far, its normal and height right, and the planted ankle's depth comes from it."""
     rng = np.random.default_rng(3)
-    on = mono.MonocularLifter(mapping_offsets=None, floor_after=20)
-    off = mono.MonocularLifter(mapping_offsets=None, floor=False)
+    # (every frame's lengths: the model's feet moved 200 mm back make its least tilted shins the short ones)
+    on = mono.MonocularLifter(mapping_offsets=None, floor_after=20, length_max_tilt=1.0)
+    off = mono.MonocularLifter(mapping_offsets=None, floor=False, length_max_tilt=1.0)
     e_on, e_off, contact = [], [], 0
     for i in range(80):
         truth = _camera_view(_body(0.35 * i), (0.0, 4200.0 - 25.0 * i), pitch_deg=10.0)

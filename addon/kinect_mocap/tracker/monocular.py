@@ -171,11 +171,24 @@ def fit_plane(points: np.ndarray, keep_mm: float = 40.0, level_prior_mm: float =
     return coef
 
 
+def _masked_percentile(values: np.ndarray, keep: np.ndarray, q: float) -> np.ndarray:
+    """Per column, the q-th percentile (linear interpolation, as ``np.percentile``) of the values kept;
+    every column keeps at least one. (``np.nanpercentile`` costs as much as the rest of the lift.)"""
+    srt = np.sort(np.where(keep, values, np.inf), axis=0)
+    pos = (keep.sum(0) - 1) * (q / 100.0)
+    lo = np.floor(pos).astype(int)
+    hi = np.minimum(lo + 1, keep.sum(0) - 1)
+    cols = np.arange(values.shape[1])
+    a, b = srt[lo, cols], srt[hi, cols]
+    return a + (pos - lo) * np.where(hi > lo, b - a, 0.0)
+
+
 class MonocularLifter:
     """One performer's monocular lift, frame by frame (causal: only the frames so far are used).
 
     Options (defaults tuned on the tune split, ``validation.tracker_validation.TUNE``): ``length_window``
-    (frames of the running bone-length window, 300), ``length_percentile`` (70), ``pixel_sigma`` (px, 2;
+    (frames of the running bone-length window, 300), ``length_percentile`` (70), ``length_max_tilt`` (0.5)
+    and ``length_min_frames`` (5) (see ``_bone_lengths``; 1.0: every frame), ``pixel_sigma`` (px, 2;
     hips ``hip_pixel_sigma`` 6: MediaPipe's 2D hips are its least sharp), ``offset_sigma_mm`` (sideways and
     vertical bone offsets, 40), ``depth_sigma_mm`` (bone offsets in depth, 100), ``length_sigma_mm`` (10),
     ``iterations`` (Gauss-Newton, 5), ``floor`` (True: feet on the floor), ``floor_after`` (frames of ankles
@@ -196,7 +209,8 @@ class MonocularLifter:
                  floor_sigma_mm: float = 15.0, floor_window: int = 900, level_prior_mm: float = 100.0,
                  roll_prior_mm: float = 300.0, floor_keep_mm: float = 40.0, floor_every: int = 5,
                  floor_iterations: int = 3, min_visibility: float = 0.05,
-                 mapping_offsets: dict | None = MONOCULAR_MAPPING_MM):
+                 mapping_offsets: dict | None = MONOCULAR_MAPPING_MM,
+                 length_max_tilt: float = 0.5, length_min_frames: int = 5):
         self.length_window = int(length_window)
         self.length_percentile = float(length_percentile)
         sig = np.full(len(SOLVED), float(pixel_sigma))
@@ -218,10 +232,13 @@ class MonocularLifter:
         self._mapping_table = None if mapping_offsets is None else dict(mapping_offsets)
         self.mapping_offsets = None if mapping_offsets is None else _mapping_offsets(mapping_offsets)
         self.min_visibility = float(min_visibility)
+        self.length_max_tilt = float(length_max_tilt)
+        self.length_min_frames = int(length_min_frames)
         self.reset()
 
     def reset(self) -> None:
         self._lengths = np.full((self.length_window, len(EDGES)), np.nan)
+        self._tilts = np.full((self.length_window, len(EDGES)), np.nan)
         self._n_lengths = 0
         self._ankles = np.full((self.floor_window, 3), np.nan)
         self._n_ankles = 0
@@ -237,20 +254,35 @@ class MonocularLifter:
                 "iterations": self.iterations, "floor": self.use_floor, "floor_after": self.floor_after,
                 "contact_mm": self.contact_mm, "floor_sigma_mm": self.floor_sigma,
                 "floor_level_prior_mm": self.level_prior_mm, "floor_roll_prior_mm": self.roll_prior_mm,
-                "min_visibility": self.min_visibility, "mapping_offsets": self._mapping_table}
+                "min_visibility": self.min_visibility, "mapping_offsets": self._mapping_table,
+                "length_percentile": self.length_percentile, "length_max_tilt": self.length_max_tilt,
+                "length_min_frames": self.length_min_frames}
 
     # ------------------------------------------------------------------------------------------
     def _bone_lengths(self, shape: np.ndarray) -> np.ndarray:
         """(E,) each edge's length: this frame's world-landmark lengths into the running window, the window's
-        median, left and right pooled."""
-        lengths = np.linalg.norm(shape[EDGES[:, 0]] - shape[EDGES[:, 1]], axis=1)
+        ``length_percentile`` over the frames where the model has that bone across the image plane (its depth
+        component at most ``length_max_tilt`` of its length; at least the ``length_min_frames`` least tilted),
+        left and right pooled. MediaPipe shortens a bone that points at the camera, and a performer who bows
+        for seconds (the held-out "call" clip) filled the window with a short torso, so the lift leant it too
+        little: HEAD 183 mm off.)"""
+        d = shape[EDGES[:, 1]] - shape[EDGES[:, 0]]
+        lengths = np.linalg.norm(d, axis=1)
         if np.isfinite(lengths).all():
             self._lengths[self._n_lengths % self.length_window] = lengths
+            self._tilts[self._n_lengths % self.length_window] = np.abs(d[:, 2]) / np.maximum(lengths, 1e-6)
             self._n_lengths += 1
-        filled = self._lengths[:min(self._n_lengths, self.length_window)]
+        n = min(self._n_lengths, self.length_window)
+        filled = self._lengths[:n]
         if not len(filled):
             return lengths
-        med = np.percentile(filled, self.length_percentile, axis=0)
+        if self.length_max_tilt < 1.0:
+            tilts = self._tilts[:n]
+            k = min(self.length_min_frames, n)
+            thr = np.maximum(self.length_max_tilt, np.partition(tilts, k - 1, axis=0)[k - 1])
+            med = _masked_percentile(filled, tilts <= thr, self.length_percentile)
+        else:
+            med = np.percentile(filled, self.length_percentile, axis=0)
         return (np.bincount(EDGE_GROUP, med) / np.bincount(EDGE_GROUP))[EDGE_GROUP]
 
     def lift(self, mpr, shape: np.ndarray, intr, info: dict | None = None) -> np.ndarray:

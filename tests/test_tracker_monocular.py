@@ -193,6 +193,32 @@ def test_a_long_bow_does_not_shorten_the_held_torso():
     assert err["tilt"] < 3.0 and err["all"] > 2 * err["tilt"], (err, np.mean(true_lean))
 
 
+def test_a_forearm_the_model_makes_too_long_is_held_at_the_length_the_2d_shows():
+    """World landmarks whose forearms are 12% too long (MediaPipe's are, against its own 2D, on the tune
+    split): the held forearm is capped at the longest the solved 2D has shown it, so it ends near the true
+    250 mm, and the wrists' depth error is smaller than with the model's length."""
+    rng = np.random.default_rng(8)
+    lifters = {"cap": mono.MonocularLifter(mapping_offsets=None, floor=False),
+               "model": mono.MonocularLifter(mapping_offsets=None, floor=False, cap_groups=())}
+    k = [n for n, e in enumerate(mono.EDGES) if tuple(e) == (13, 15)][0]
+    err = {name: [] for name in lifters}
+    for i in range(60):
+        truth = _camera_view(_body(0.3 * i), (0.0, 3000.0))
+        long = truth.copy()
+        for el, wr in ((13, 15), (14, 16)):
+            long[wr] = truth[el] + 1.12 * (truth[wr] - truth[el])
+        mp = _mediapipe(long, rng, depth_noise=10.0)
+        mp.landmarks_px = _mediapipe(truth, rng).landmarks_px
+        for name, lifter in lifters.items():
+            pts, _ = _lift(lifter, mp)
+            if i >= 20:
+                err[name].append(np.abs(pts[[15, 16], 2] - truth[[15, 16], 2]).mean())
+    held = {name: lifter._bone_lengths(mp_world_to_sensor(mp.world_m))[k] for name, lifter in lifters.items()}
+    assert held["cap"] == pytest.approx(250.0, rel=0.03)
+    assert held["model"] > 1.08 * 250.0
+    assert np.mean(err["cap"]) < 0.8 * np.mean(err["model"]), {n: np.mean(v) for n, v in err.items()}
+
+
 def test_fit_plane_recovers_a_pitched_floor_under_feet_in_the_air_and_a_level_one_on_the_spot():
     rng = np.random.default_rng(2)
     n = _pitch(12.0) @ [0.0, 1.0, 0.0]                       # the floor's normal seen by a camera pitched 12 deg

@@ -52,6 +52,7 @@ EDGES = np.array([e for g in EDGE_GROUPS for e in g])
 EDGE_GROUP = np.array([k for k, g in enumerate(EDGE_GROUPS) for _ in g])
 _EI = np.array([_POS[a] for a, _ in EDGES])
 _EJ = np.array([_POS[b] for _, b in EDGES])
+_CAP_AFTER = 10          # frames of solved lengths before they cap the held ones
 _ANKLES = np.array([_POS[mapping.L_ANKLE], _POS[mapping.R_ANKLE]])
 # Every landmark follows one solved landmark (itself if solved); -1: the ears' midpoint (the face).
 _FOLLOW = np.full(len(mapping.LANDMARK_NAMES), -1)
@@ -210,7 +211,8 @@ class MonocularLifter:
                  roll_prior_mm: float = 300.0, floor_keep_mm: float = 40.0, floor_every: int = 5,
                  floor_iterations: int = 3, min_visibility: float = 0.05,
                  mapping_offsets: dict | None = MONOCULAR_MAPPING_MM,
-                 length_max_tilt: float = 0.5, length_min_frames: int = 5):
+                 length_max_tilt: float = 0.5, length_min_frames: int = 5, cap_groups: tuple = (5,),
+                 cap_percentile: float = 95.0):
         self.length_window = int(length_window)
         self.length_percentile = float(length_percentile)
         sig = np.full(len(SOLVED), float(pixel_sigma))
@@ -234,11 +236,16 @@ class MonocularLifter:
         self.min_visibility = float(min_visibility)
         self.length_max_tilt = float(length_max_tilt)
         self.length_min_frames = int(length_min_frames)
+        self.cap_groups = tuple(int(g) for g in cap_groups)
+        self._cap_edges = np.flatnonzero(np.isin(EDGE_GROUP, self.cap_groups))
+        self.cap_percentile = float(cap_percentile)
         self.reset()
 
     def reset(self) -> None:
         self._lengths = np.full((self.length_window, len(EDGES)), np.nan)
         self._tilts = np.full((self.length_window, len(EDGES)), np.nan)
+        self._seen = np.full((self.length_window, len(self._cap_edges)), np.nan)   # as the 2D shows them, mm
+        self._n_seen = 0
         self._n_lengths = 0
         self._ankles = np.full((self.floor_window, 3), np.nan)
         self._n_ankles = 0
@@ -256,7 +263,9 @@ class MonocularLifter:
                 "floor_level_prior_mm": self.level_prior_mm, "floor_roll_prior_mm": self.roll_prior_mm,
                 "min_visibility": self.min_visibility, "mapping_offsets": self._mapping_table,
                 "length_percentile": self.length_percentile, "length_max_tilt": self.length_max_tilt,
-                "length_min_frames": self.length_min_frames}
+                "length_min_frames": self.length_min_frames,
+                "length_cap_groups": [list(map(list, EDGE_GROUPS[g])) for g in self.cap_groups],
+                "length_cap_percentile": self.cap_percentile}
 
     # ------------------------------------------------------------------------------------------
     def _bone_lengths(self, shape: np.ndarray) -> np.ndarray:
@@ -283,7 +292,14 @@ class MonocularLifter:
             med = _masked_percentile(filled, tilts <= thr, self.length_percentile)
         else:
             med = np.percentile(filled, self.length_percentile, axis=0)
-        return (np.bincount(EDGE_GROUP, med) / np.bincount(EDGE_GROUP))[EDGE_GROUP]
+        held = (np.bincount(EDGE_GROUP, med) / np.bincount(EDGE_GROUP))[EDGE_GROUP]
+        if len(self._cap_edges) and self._n_seen >= _CAP_AFTER:
+            # never longer than the 2D has shown it (the solved image-plane length, pooled left and right)
+            seen = np.percentile(self._seen[:min(self._n_seen, self.length_window)], self.cap_percentile, axis=0)
+            g = EDGE_GROUP[self._cap_edges]
+            cap = (np.bincount(g, seen, minlength=len(EDGE_GROUPS)) / np.maximum(np.bincount(g, minlength=len(EDGE_GROUPS)), 1))[g]
+            held[self._cap_edges] = np.minimum(held[self._cap_edges], cap)
+        return held
 
     def lift(self, mpr, shape: np.ndarray, intr, info: dict | None = None) -> np.ndarray:
         """(33, 3) landmarks in sensor mm (NaN rows if the frame cannot be placed). ``shape``: the world
@@ -299,6 +315,11 @@ class MonocularLifter:
         vis = np.clip(np.nan_to_num(np.asarray(mpr.visibility, float)[SOLVED]), self.min_visibility, 1.0)
         h_lin, g_lin = self._linear_terms(init, shape, px[SOLVED], vis, intr)
         x = self._gauss_newton(init[SOLVED].ravel(), h_lin, g_lin, lengths, self.iterations)
+        if len(self._cap_edges):
+            seen = np.linalg.norm(x[_EJ[self._cap_edges], :2] - x[_EI[self._cap_edges], :2], axis=1)
+            if np.isfinite(seen).all():
+                self._seen[self._n_seen % self.length_window] = seen
+                self._n_seen += 1
         # The ankles as the world landmarks hang them from the solved hips: their height does not depend on
         # the depth along their rays, which the world landmarks get least right (a stride towards the camera).
         hips = 0.5 * (x[_POS[23]] + x[_POS[24]])

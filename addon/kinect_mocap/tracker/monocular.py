@@ -7,8 +7,10 @@ What each source of information is trusted for (measured on rendered people, ``v
   solved landmark stays near its pixel's ray (``pixel_sigma`` px);
 * the world landmarks' *lengths* are steady but their relative *depths* are not: a bone's length is
   estimated over time (a running 70th percentile of each frame's world-landmark lengths, left and right
-  pooled: MediaPipe shortens a bone that points at the camera) and held, so the body keeps one size and the
-  distance to the camera follows from it;
+  pooled, over the frames where the model has that bone across the image plane: MediaPipe shortens a bone
+  that points at the camera) and held, so the body keeps one size and the distance to the camera follows
+  from it. The forearms, which the world landmarks make longer than their own 2D ever shows them, are held
+  no longer than the longest the solved 2D has shown (``_bone_lengths``);
 * their relative depth still decides which way a bone points (towards or away from the camera): it is a
   soft prior on each bone's offset (``depth_sigma_mm``; sideways and vertical offsets ``offset_sigma_mm``);
 * feet on the floor: the floor under the ankles is fitted causally (camera height and pitch in one plane,
@@ -21,6 +23,8 @@ Measured on the tune split (4 clips, 300 frames; ``make validate-tracker`` figur
 landmarks placed by their 2D fit, baseline (a), in brackets): aligned error 67.0 mm (83.7), absolute 78.1
 (100.5), bone direction 12.2 degrees (16.2). Without the floor: 67.4, 79.4, 12.1; without the mapping
 offsets below: 73.7, 85.2, 14.1. With the monocular NECK row (``MONOCULAR_WEIGHTS``): 65.8, 77.2, 11.0.
+With the lengths from the frames where a bone lies across the image plane and the forearm cap: 65.9, 77.3,
+10.6 (held out: 88.9 -> 85.1 mm aligned against (a)'s 101.7, the bowing "call" clip 113.6 -> 99.9).
 Held-out figures: the README's tracker section.
 
 The lift is one small least-squares problem per frame over 14 landmarks (ears, shoulders, elbows,

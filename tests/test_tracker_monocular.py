@@ -195,8 +195,9 @@ def test_a_long_bow_does_not_shorten_the_held_torso():
 
 def test_a_forearm_the_model_makes_too_long_is_held_at_the_length_the_2d_shows():
     """World landmarks whose forearms are 12% too long (MediaPipe's are, against its own 2D, on the tune
-    split): the held forearm is capped at the longest the solved 2D has shown it, so it ends near the true
-    250 mm, and the wrists' depth error is smaller than with the model's length."""
+    split): the held forearm is capped (eased in over ``cap_ramp`` frames) at the longest the solved 2D has
+    shown it, so it ends near the true 250 mm, and the wrists' depth error is smaller than with the model's
+    length."""
     rng = np.random.default_rng(8)
     lifters = {"cap": mono.MonocularLifter(mapping_offsets=None, floor=False),
                "model": mono.MonocularLifter(mapping_offsets=None, floor=False, cap_groups=())}
@@ -214,7 +215,7 @@ def test_a_forearm_the_model_makes_too_long_is_held_at_the_length_the_2d_shows()
             if i >= 20:
                 err[name].append(np.abs(pts[[15, 16], 2] - truth[[15, 16], 2]).mean())
     held = {name: lifter._bone_lengths(mp_world_to_sensor(mp.world_m))[k] for name, lifter in lifters.items()}
-    assert held["cap"] == pytest.approx(250.0, rel=0.03)
+    assert held["cap"] == pytest.approx(250.0, rel=0.05)
     assert held["model"] > 1.08 * 250.0
     assert np.mean(err["cap"]) < 0.8 * np.mean(err["model"]), {n: np.mean(v) for n, v in err.items()}
 

@@ -23,8 +23,8 @@ Measured on the tune split (4 clips, 300 frames; ``make validate-tracker`` figur
 landmarks placed by their 2D fit, baseline (a), in brackets): aligned error 67.0 mm (83.7), absolute 78.1
 (100.5), bone direction 12.2 degrees (16.2). Without the floor: 67.4, 79.4, 12.1; without the mapping
 offsets below: 73.7, 85.2, 14.1. With the monocular NECK row (``MONOCULAR_WEIGHTS``): 65.8, 77.2, 11.0.
-With the lengths from the frames where a bone lies across the image plane and the forearm cap: 65.9, 77.3,
-10.6 (held out: 88.9 -> 85.1 mm aligned against (a)'s 101.7, the bowing "call" clip 113.6 -> 99.9).
+With the lengths from the frames where a bone lies across the image plane and the forearm cap: 65.8, 77.4,
+10.6 (held out: 88.9 -> 85.2 mm aligned against (a)'s 101.7, the bowing "call" clip 113.6 -> 99.3).
 Held-out figures: the README's tracker section.
 
 The lift is one small least-squares problem per frame over 14 landmarks (ears, shoulders, elbows,
@@ -56,7 +56,6 @@ EDGES = np.array([e for g in EDGE_GROUPS for e in g])
 EDGE_GROUP = np.array([k for k, g in enumerate(EDGE_GROUPS) for _ in g])
 _EI = np.array([_POS[a] for a, _ in EDGES])
 _EJ = np.array([_POS[b] for _, b in EDGES])
-_CAP_AFTER = 10          # frames of solved lengths before they cap the held ones
 _ANKLES = np.array([_POS[mapping.L_ANKLE], _POS[mapping.R_ANKLE]])
 # Every landmark follows one solved landmark (itself if solved); -1: the ears' midpoint (the face).
 _FOLLOW = np.full(len(mapping.LANDMARK_NAMES), -1)
@@ -193,7 +192,9 @@ class MonocularLifter:
 
     Options (defaults tuned on the tune split, ``validation.tracker_validation.TUNE``): ``length_window``
     (frames of the running bone-length window, 300), ``length_percentile`` (70), ``length_max_tilt`` (0.5)
-    and ``length_min_frames`` (5) (see ``_bone_lengths``; 1.0: every frame), ``pixel_sigma`` (px, 2;
+    and ``length_min_frames`` (5) (see ``_bone_lengths``; 1.0: every frame), ``cap_groups`` (the edge
+    groups held no longer than the ``cap_percentile`` (95) of their solved image-plane lengths so far, eased
+    in over ``cap_ramp`` frames (30); (5,): the forearms), ``pixel_sigma`` (px, 2;
     hips ``hip_pixel_sigma`` 6: MediaPipe's 2D hips are its least sharp), ``offset_sigma_mm`` (sideways and
     vertical bone offsets, 40), ``depth_sigma_mm`` (bone offsets in depth, 100), ``length_sigma_mm`` (10),
     ``iterations`` (Gauss-Newton, 5), ``floor`` (True: feet on the floor), ``floor_after`` (frames of ankles
@@ -216,7 +217,7 @@ class MonocularLifter:
                  floor_iterations: int = 3, min_visibility: float = 0.05,
                  mapping_offsets: dict | None = MONOCULAR_MAPPING_MM,
                  length_max_tilt: float = 0.5, length_min_frames: int = 5, cap_groups: tuple = (5,),
-                 cap_percentile: float = 95.0):
+                 cap_percentile: float = 95.0, cap_ramp: int = 30):
         self.length_window = int(length_window)
         self.length_percentile = float(length_percentile)
         sig = np.full(len(SOLVED), float(pixel_sigma))
@@ -243,6 +244,7 @@ class MonocularLifter:
         self.cap_groups = tuple(int(g) for g in cap_groups)
         self._cap_edges = np.flatnonzero(np.isin(EDGE_GROUP, self.cap_groups))
         self.cap_percentile = float(cap_percentile)
+        self.cap_ramp = int(cap_ramp)
         self.reset()
 
     def reset(self) -> None:
@@ -269,7 +271,7 @@ class MonocularLifter:
                 "length_percentile": self.length_percentile, "length_max_tilt": self.length_max_tilt,
                 "length_min_frames": self.length_min_frames,
                 "length_cap_groups": [list(map(list, EDGE_GROUPS[g])) for g in self.cap_groups],
-                "length_cap_percentile": self.cap_percentile}
+                "length_cap_percentile": self.cap_percentile, "length_cap_ramp": self.cap_ramp}
 
     # ------------------------------------------------------------------------------------------
     def _bone_lengths(self, shape: np.ndarray) -> np.ndarray:
@@ -297,12 +299,15 @@ class MonocularLifter:
         else:
             med = np.percentile(filled, self.length_percentile, axis=0)
         held = (np.bincount(EDGE_GROUP, med) / np.bincount(EDGE_GROUP))[EDGE_GROUP]
-        if len(self._cap_edges) and self._n_seen >= _CAP_AFTER:
-            # never longer than the 2D has shown it (the solved image-plane length, pooled left and right)
+        if len(self._cap_edges) and self._n_seen:
+            # never longer than the 2D has shown it (the solved image-plane length, pooled left and right),
+            # eased in over cap_ramp frames: a held length that stepped mid-take would jerk the solved skeleton
             seen = np.percentile(self._seen[:min(self._n_seen, self.length_window)], self.cap_percentile, axis=0)
             g = EDGE_GROUP[self._cap_edges]
             cap = (np.bincount(g, seen, minlength=len(EDGE_GROUPS)) / np.maximum(np.bincount(g, minlength=len(EDGE_GROUPS)), 1))[g]
-            held[self._cap_edges] = np.minimum(held[self._cap_edges], cap)
+            h = held[self._cap_edges]
+            ramp = 1.0 if self.cap_ramp <= 0 else min(1.0, self._n_seen / self.cap_ramp)
+            held[self._cap_edges] = h - ramp * np.maximum(h - cap, 0.0)
         return held
 
     def lift(self, mpr, shape: np.ndarray, intr, info: dict | None = None) -> np.ndarray:

@@ -7,8 +7,10 @@ What each source of information is trusted for (measured on rendered people, ``v
   solved landmark stays near its pixel's ray (``pixel_sigma`` px);
 * the world landmarks' *lengths* are steady but their relative *depths* are not: a bone's length is
   estimated over time (a running 70th percentile of each frame's world-landmark lengths, left and right
-  pooled: MediaPipe shortens a bone that points at the camera) and held, so the body keeps one size and the
-  distance to the camera follows from it;
+  pooled, over the frames where the model has that bone across the image plane: MediaPipe shortens a bone
+  that points at the camera) and held, so the body keeps one size and the distance to the camera follows
+  from it. The forearms, which the world landmarks make longer than their own 2D ever shows them, are held
+  no longer than the longest the solved 2D has shown (``_bone_lengths``);
 * their relative depth still decides which way a bone points (towards or away from the camera): it is a
   soft prior on each bone's offset (``depth_sigma_mm``; sideways and vertical offsets ``offset_sigma_mm``);
 * feet on the floor: the floor under the ankles is fitted causally (camera height and pitch in one plane,
@@ -21,6 +23,8 @@ Measured on the tune split (4 clips, 300 frames; ``make validate-tracker`` figur
 landmarks placed by their 2D fit, baseline (a), in brackets): aligned error 67.0 mm (83.7), absolute 78.1
 (100.5), bone direction 12.2 degrees (16.2). Without the floor: 67.4, 79.4, 12.1; without the mapping
 offsets below: 73.7, 85.2, 14.1. With the monocular NECK row (``MONOCULAR_WEIGHTS``): 65.8, 77.2, 11.0.
+With the lengths from the frames where a bone lies across the image plane and the forearm cap: 65.8, 77.4,
+10.6 (held out: 88.9 -> 85.2 mm aligned against (a)'s 101.7, the bowing "call" clip 113.6 -> 99.3).
 Held-out figures: the README's tracker section.
 
 The lift is one small least-squares problem per frame over 14 landmarks (ears, shoulders, elbows,
@@ -171,11 +175,26 @@ def fit_plane(points: np.ndarray, keep_mm: float = 40.0, level_prior_mm: float =
     return coef
 
 
+def _masked_percentile(values: np.ndarray, keep: np.ndarray, q: float) -> np.ndarray:
+    """Per column, the q-th percentile (linear interpolation, as ``np.percentile``) of the values kept;
+    every column keeps at least one. (``np.nanpercentile`` costs as much as the rest of the lift.)"""
+    srt = np.sort(np.where(keep, values, np.inf), axis=0)
+    pos = (keep.sum(0) - 1) * (q / 100.0)
+    lo = np.floor(pos).astype(int)
+    hi = np.minimum(lo + 1, keep.sum(0) - 1)
+    cols = np.arange(values.shape[1])
+    a, b = srt[lo, cols], srt[hi, cols]
+    return a + (pos - lo) * np.where(hi > lo, b - a, 0.0)
+
+
 class MonocularLifter:
     """One performer's monocular lift, frame by frame (causal: only the frames so far are used).
 
     Options (defaults tuned on the tune split, ``validation.tracker_validation.TUNE``): ``length_window``
-    (frames of the running bone-length window, 300), ``length_percentile`` (70), ``pixel_sigma`` (px, 2;
+    (frames of the running bone-length window, 300), ``length_percentile`` (70), ``length_max_tilt`` (0.5)
+    and ``length_min_frames`` (5) (see ``_bone_lengths``; 1.0: every frame), ``cap_groups`` (the edge
+    groups held no longer than the ``cap_percentile`` (95) of their solved image-plane lengths so far, eased
+    in over ``cap_ramp`` frames (30); (5,): the forearms), ``pixel_sigma`` (px, 2;
     hips ``hip_pixel_sigma`` 6: MediaPipe's 2D hips are its least sharp), ``offset_sigma_mm`` (sideways and
     vertical bone offsets, 40), ``depth_sigma_mm`` (bone offsets in depth, 100), ``length_sigma_mm`` (10),
     ``iterations`` (Gauss-Newton, 5), ``floor`` (True: feet on the floor), ``floor_after`` (frames of ankles
@@ -196,7 +215,9 @@ class MonocularLifter:
                  floor_sigma_mm: float = 15.0, floor_window: int = 900, level_prior_mm: float = 100.0,
                  roll_prior_mm: float = 300.0, floor_keep_mm: float = 40.0, floor_every: int = 5,
                  floor_iterations: int = 3, min_visibility: float = 0.05,
-                 mapping_offsets: dict | None = MONOCULAR_MAPPING_MM):
+                 mapping_offsets: dict | None = MONOCULAR_MAPPING_MM,
+                 length_max_tilt: float = 0.5, length_min_frames: int = 5, cap_groups: tuple = (5,),
+                 cap_percentile: float = 95.0, cap_ramp: int = 30):
         self.length_window = int(length_window)
         self.length_percentile = float(length_percentile)
         sig = np.full(len(SOLVED), float(pixel_sigma))
@@ -218,10 +239,19 @@ class MonocularLifter:
         self._mapping_table = None if mapping_offsets is None else dict(mapping_offsets)
         self.mapping_offsets = None if mapping_offsets is None else _mapping_offsets(mapping_offsets)
         self.min_visibility = float(min_visibility)
+        self.length_max_tilt = float(length_max_tilt)
+        self.length_min_frames = int(length_min_frames)
+        self.cap_groups = tuple(int(g) for g in cap_groups)
+        self._cap_edges = np.flatnonzero(np.isin(EDGE_GROUP, self.cap_groups))
+        self.cap_percentile = float(cap_percentile)
+        self.cap_ramp = int(cap_ramp)
         self.reset()
 
     def reset(self) -> None:
         self._lengths = np.full((self.length_window, len(EDGES)), np.nan)
+        self._tilts = np.full((self.length_window, len(EDGES)), np.nan)
+        self._seen = np.full((self.length_window, len(self._cap_edges)), np.nan)   # as the 2D shows them, mm
+        self._n_seen = 0
         self._n_lengths = 0
         self._ankles = np.full((self.floor_window, 3), np.nan)
         self._n_ankles = 0
@@ -237,21 +267,48 @@ class MonocularLifter:
                 "iterations": self.iterations, "floor": self.use_floor, "floor_after": self.floor_after,
                 "contact_mm": self.contact_mm, "floor_sigma_mm": self.floor_sigma,
                 "floor_level_prior_mm": self.level_prior_mm, "floor_roll_prior_mm": self.roll_prior_mm,
-                "min_visibility": self.min_visibility, "mapping_offsets": self._mapping_table}
+                "min_visibility": self.min_visibility, "mapping_offsets": self._mapping_table,
+                "length_percentile": self.length_percentile, "length_max_tilt": self.length_max_tilt,
+                "length_min_frames": self.length_min_frames,
+                "length_cap_groups": [list(map(list, EDGE_GROUPS[g])) for g in self.cap_groups],
+                "length_cap_percentile": self.cap_percentile, "length_cap_ramp": self.cap_ramp}
 
     # ------------------------------------------------------------------------------------------
     def _bone_lengths(self, shape: np.ndarray) -> np.ndarray:
         """(E,) each edge's length: this frame's world-landmark lengths into the running window, the window's
-        median, left and right pooled."""
-        lengths = np.linalg.norm(shape[EDGES[:, 0]] - shape[EDGES[:, 1]], axis=1)
+        ``length_percentile`` over the frames where the model has that bone across the image plane (its depth
+        component at most ``length_max_tilt`` of its length; at least the ``length_min_frames`` least tilted),
+        left and right pooled. MediaPipe shortens a bone that points at the camera, and a performer who bows
+        for seconds (the held-out "call" clip) filled the window with a short torso, so the lift leant it too
+        little: HEAD 183 mm off.)"""
+        d = shape[EDGES[:, 1]] - shape[EDGES[:, 0]]
+        lengths = np.linalg.norm(d, axis=1)
         if np.isfinite(lengths).all():
             self._lengths[self._n_lengths % self.length_window] = lengths
+            self._tilts[self._n_lengths % self.length_window] = np.abs(d[:, 2]) / np.maximum(lengths, 1e-6)
             self._n_lengths += 1
-        filled = self._lengths[:min(self._n_lengths, self.length_window)]
+        n = min(self._n_lengths, self.length_window)
+        filled = self._lengths[:n]
         if not len(filled):
             return lengths
-        med = np.percentile(filled, self.length_percentile, axis=0)
-        return (np.bincount(EDGE_GROUP, med) / np.bincount(EDGE_GROUP))[EDGE_GROUP]
+        if self.length_max_tilt < 1.0:
+            tilts = self._tilts[:n]
+            k = min(self.length_min_frames, n)
+            thr = np.maximum(self.length_max_tilt, np.partition(tilts, k - 1, axis=0)[k - 1])
+            med = _masked_percentile(filled, tilts <= thr, self.length_percentile)
+        else:
+            med = np.percentile(filled, self.length_percentile, axis=0)
+        held = (np.bincount(EDGE_GROUP, med) / np.bincount(EDGE_GROUP))[EDGE_GROUP]
+        if len(self._cap_edges) and self._n_seen:
+            # never longer than the 2D has shown it (the solved image-plane length, pooled left and right),
+            # eased in over cap_ramp frames: a held length that stepped mid-take would jerk the solved skeleton
+            seen = np.percentile(self._seen[:min(self._n_seen, self.length_window)], self.cap_percentile, axis=0)
+            g = EDGE_GROUP[self._cap_edges]
+            cap = (np.bincount(g, seen, minlength=len(EDGE_GROUPS)) / np.maximum(np.bincount(g, minlength=len(EDGE_GROUPS)), 1))[g]
+            h = held[self._cap_edges]
+            ramp = 1.0 if self.cap_ramp <= 0 else min(1.0, self._n_seen / self.cap_ramp)
+            held[self._cap_edges] = h - ramp * np.maximum(h - cap, 0.0)
+        return held
 
     def lift(self, mpr, shape: np.ndarray, intr, info: dict | None = None) -> np.ndarray:
         """(33, 3) landmarks in sensor mm (NaN rows if the frame cannot be placed). ``shape``: the world
@@ -267,6 +324,11 @@ class MonocularLifter:
         vis = np.clip(np.nan_to_num(np.asarray(mpr.visibility, float)[SOLVED]), self.min_visibility, 1.0)
         h_lin, g_lin = self._linear_terms(init, shape, px[SOLVED], vis, intr)
         x = self._gauss_newton(init[SOLVED].ravel(), h_lin, g_lin, lengths, self.iterations)
+        if len(self._cap_edges):
+            seen = np.linalg.norm(x[_EJ[self._cap_edges], :2] - x[_EI[self._cap_edges], :2], axis=1)
+            if np.isfinite(seen).all():
+                self._seen[self._n_seen % self.length_window] = seen
+                self._n_seen += 1
         # The ankles as the world landmarks hang them from the solved hips: their height does not depend on
         # the depth along their rays, which the world landmarks get least right (a stride towards the camera).
         hips = 0.5 * (x[_POS[23]] + x[_POS[24]])

@@ -240,6 +240,7 @@ def test_a_limb_sample_the_model_misjudges_is_taken_within_the_bones_reach(rende
 
     def run(reach):
         monkeypatch.setattr(pose, "REACH_FALLBACK", reach)
+        monkeypatch.setattr(pose, "BONE_CHECK", False)   # the reach rule alone (one frame: no bone lengths yet)
         with pose.PoseTracker(src.intrinsics, static_image_mode=True) as tr:
             _corrupting(tr, forward)
             return tr.process(f.rgb, f.depth_mm, 0.0)
@@ -249,3 +250,76 @@ def test_a_limb_sample_the_model_misjudges_is_taken_within_the_bones_reach(rende
     err = np.linalg.norm(taken.joints_mm[J.L_HAND] - t[J.L_HAND])
     assert err < 60.0
     assert err < 0.5 * np.linalg.norm(refused.joints_mm[J.L_HAND] - t[J.L_HAND])
+
+
+# -- the bone-length check on a limb's depth sample ----------------------------------------------------------
+
+def _bone_case(pose, sample_surfaces, elbow_offset_px=(10.0, 0.0), length=240.0):
+    """A shoulder on the optical axis at 2300 mm (its centre), the elbow's pixel ``elbow_offset_px`` from it, the
+    upper arm's running length ``length``; the elbow window's samples at ``sample_surfaces`` (mm, 20 each)."""
+    tr = pose.PoseTracker.__new__(pose.PoseTracker)
+    tr._checked_bones = depth_lift.BoneLengths(min_samples=pose.BONE_MIN_SAMPLES)
+    tr._checked_bones.add(np.zeros(pose.BONE_MIN_SAMPLES, int), np.full(pose.BONE_MIN_SAMPLES, length))
+    intr = pose.KINECT_V1
+    sh, el = mapping.L_SHOULDER, mapping.LM["left_elbow"]
+    px = np.full((33, 2), np.nan)
+    px[sh] = (intr.cx, intr.cy)
+    px[el] = px[sh] + np.asarray(elbow_offset_px)
+    z = np.full(33, np.nan)
+    z[sh] = 2300.0
+    shape = np.zeros((33, 3))
+    shape[el] = (45.0, 0.0, 0.0)     # the model's guess: the elbow level with the shoulder
+    samples = np.concatenate([np.full(20, s) for s in sample_surfaces]).astype(np.uint16)
+    return tr, (el, sh, intr, px, z, shape, samples)
+
+
+def _keep(tr, case, surface, want):
+    el, sh, intr, px, z, shape, samples = case
+    info = {}
+    got, why = tr._keep_bone(el, sh, surface, None, samples, want, np.inf, px, z, intr, info)
+    return got, info
+
+
+def test_an_elbow_hidden_behind_its_upper_arm_is_placed_behind_at_the_bone_length(pose):
+    # the elbow's pixel, 10 px (45 mm) from the shoulder's, shows the upper arm's surface (the shoulder's own, 2245):
+    # a 240 mm bone that short in the image points away, and the elbow is behind that surface
+    tr, case = _bone_case(pose, [2245.0])
+    got, info = _keep(tr, case, 2245.0, 2245.0)
+    el, sh, intr, px, z, *_ = case
+    centre = pose.back_project(px[[el]], np.array([got + pose.SURFACE_TO_CENTRE_MM[el]]), intr)[0]
+    shoulder = pose.back_project(px[[sh]], z[[sh]], intr)[0]
+    assert info["on_bone_ray"] == ["left_elbow"]
+    assert np.linalg.norm(centre - shoulder) == pytest.approx(240.0, abs=1.0)
+    assert centre[2] > shoulder[2] + 200.0
+
+
+def test_a_child_in_front_of_its_parent_keeps_its_sample_and_a_fitting_cluster_is_preferred(pose):
+    # nearer than the shoulder's surface: the elbow is what the pixel shows, too short or not
+    tr, case = _bone_case(pose, [2150.0])
+    got, info = _keep(tr, case, 2150.0, 2150.0)
+    assert got == 2150.0 and not info
+    # a sample of the bone's length is kept as it is
+    tr, case = _bone_case(pose, [2250.0, 2470.0], elbow_offset_px=(50.0, 0.0))   # 50 px: 219 mm across
+    got, info = _keep(tr, case, 2250.0, 2250.0)
+    assert got == 2250.0 and not info
+    # the model's guess took the far cluster (a bone of 355 mm); the near one keeps 240 mm
+    tr, case = _bone_case(pose, [2250.0, 2500.0], elbow_offset_px=(50.0, 0.0))
+    got, info = _keep(tr, case, 2500.0, 2500.0)
+    assert got == 2250.0 and info["by_bone_length"] == ["left_elbow"]
+
+
+def test_a_landmark_the_model_barely_sees_is_not_sampled(rendered, pose):
+    src, frames, truth = rendered
+    f = frames[0]
+    wrist = mapping.LM["left_wrist"]
+    with pose.PoseTracker(src.intrinsics, static_image_mode=True) as tr:
+        seen = tr.process(f.rgb, f.depth_mm, 0.0)
+
+        def hide(mpr):
+            mpr.visibility[wrist] = 0.5 * pose.MIN_SAMPLE_VISIBILITY   # a guess at a hidden point
+        _corrupting(tr, hide)
+        hidden = tr.process(f.rgb, f.depth_mm, 0.1)
+    assert seen.from_depth[J.L_HAND]
+    assert hidden.info["fallback"]["left_wrist"] == "unseen" and not hidden.from_depth[J.L_HAND]
+    # the model's guess, barely seen: not reported
+    assert np.isnan(hidden.joints_mm[J.L_HAND]).all()

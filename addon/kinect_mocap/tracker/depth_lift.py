@@ -36,8 +36,9 @@ FUSE = False
 class BoneLengths:
     """The running median of each kind's measured lengths (mm), left and right pooled; causal."""
 
-    def __init__(self, history: int = HISTORY):
+    def __init__(self, history: int = HISTORY, min_samples: int = MIN_SAMPLES):
         self.history = int(history)
+        self.min_samples = int(min_samples)
         self._buf = np.full((len(KIND_NAMES), self.history), np.nan)
         self._count = np.zeros(len(KIND_NAMES), dtype=np.int64)
         self._median = np.full(len(KIND_NAMES), np.nan)
@@ -52,7 +53,7 @@ class BoneLengths:
             self._count[k] += 1
             changed.add(int(k))
         for k in changed:
-            if self._count[k] >= MIN_SAMPLES:
+            if self._count[k] >= self.min_samples:
                 self._median[k] = float(np.nanmedian(self._buf[k]))
 
     def get(self, kind) -> np.ndarray:

@@ -114,7 +114,10 @@ for _child, _parent in ((13, 11), (14, 12), (15, 13), (16, 14), (17, 15), (19, 1
 _LIFT_ORDER = [11, 12, 23, 24] + list(range(11)) + [13, 14, 25, 26, 15, 16, 27, 28, 17, 18, 19, 20, 21, 22,
                                                     29, 30, 31, 32]
 assert sorted(_LIFT_ORDER) == list(range(LANDMARK_COUNT))
-MIN_SAMPLE_VISIBILITY = 0.05
+# A landmark less visible than this is not sampled: its 2D position is the model's guess at a hidden point, and the
+# depth there is whatever hides it (held out, "call": an arm behind the back, its wrist at visibility 0.06 took the
+# belly's depth; tune split 0.05 -> 0.15: aligned 26.2 -> 26.1 mm, solve:none 27.2 -> 26.7 mm).
+MIN_SAMPLE_VISIBILITY = 0.15
 WINDOW_FRACTION = 0.06          # depth window half-size per landmark, as a share of the torso's size in pixels
 LIMB_WINDOW_FRACTION = 0.03     # elbows, wrists, knees, ankles: smaller (thin limbs; tune split: 26.3 -> 25.8 mm)
 _LIMB_ENDS = frozenset((13, 14, 15, 16, 25, 26, 27, 28))
@@ -132,6 +135,18 @@ BODY_OFFSETS_MM = {
 }
 
 _SEG_B = np.array([b for _, b in _SEGMENTS])
+# Depth mode: a limb landmark's depth sample is checked against its bone's length from the measured parent (the
+# running median of the lengths measured so far, ``depth_lift.BoneLengths`` kinds): ``PoseTracker._keep_bone``.
+BONE_CHECK = True
+BONE_MIN_SAMPLES = 5              # lengths measured before the check acts (a median of 5: two outliers cannot move it)
+_BONE_KIND = {13: 0, 14: 0, 25: 1, 26: 1, 15: 2, 16: 2, 27: 3, 28: 3}   # elbow, knee, wrist, ankle -> kind
+BONE_TOLERANCE, BONE_TOLERANCE_MM = 0.35, 80.0   # a sample this far (relative / at least, mm) off the length misfits
+BONE_HIDDEN_MARGIN_MM = 30.0    # a sample this far in front of the parent's surface may be the joint's own
+
+
+def _landmark_name(i: int) -> str:
+    from .mapping import LANDMARK_NAMES
+    return LANDMARK_NAMES[i]
 
 
 def _ray_rotation(u: float, v: float, intr: Intrinsics) -> np.ndarray:
@@ -234,6 +249,7 @@ class PoseTracker:
         # it beat the model's bone (hands 68/56 vs 82/93 mm) but not the forearm / shin samples (36/40 mm) used now.
         self.limb_rays = False
         self._bones = depth_lift.BoneLengths()
+        self._checked_bones = depth_lift.BoneLengths(min_samples=BONE_MIN_SAMPLES)   # the bone-length check's own
         # Depth mode: joints that cannot be right (a limb without depth, a bone of impossible length, an
         # impossible jump, a track's first frame's limbs) are sent as not tracked (plausibility.JointGate).
         # Off by default: raw p99.9 better, but the joints through filter + solve worse (plausibility's docstring).
@@ -260,6 +276,9 @@ class PoseTracker:
                 "segmentation": self.segmentation,
                 "depth_lifting": {"body_offsets_mm": {J.JOINTS[k]: list(v) for k, v in BODY_OFFSETS_MM.items()},
                                   "segment_samples": bool(SEGMENT_SAMPLES), "limb_rays": bool(self.limb_rays),
+                                  "bone_check": {"tolerance": BONE_TOLERANCE, "tolerance_mm": BONE_TOLERANCE_MM,
+                                                 "hidden_margin_mm": BONE_HIDDEN_MARGIN_MM} if BONE_CHECK else None,
+                                  "min_sample_visibility": MIN_SAMPLE_VISIBILITY,
                                   "unseen_guess_confidence": UNSEEN_GUESS_CONFIDENCE},
                 "plausibility_gate": plausibility.settings() if self.plausibility_gate else None,
                 "mapping": {"head_toward_shoulders": mapping.HEAD_TOWARD_SHOULDERS,
@@ -445,7 +464,8 @@ class PoseTracker:
                     c = back_project(np.repeat(px[i][None], len(surfaces), 0), surfaces + SURFACE_TO_CENTRE_MM[i],
                                      intr)
                     return np.linalg.norm(c - p_xyz, axis=1) <= reach
-            surface, why = self._pick_surface(body_samples(win), want, front[i], reachable)
+            samples = body_samples(win)
+            surface, why = self._pick_surface(samples, want, front[i], reachable)
             if why == "reach":
                 info.setdefault("by_reach", []).append(mapping.LANDMARK_NAMES[i])
                 why = None
@@ -468,11 +488,16 @@ class PoseTracker:
                         surface = parent_surface + (seg_surface - parent_surface) / t_mean
                         why = None
                         info.setdefault("from_segment", []).append(mapping.LANDMARK_NAMES[i])
+            if BONE_CHECK and i in _BONE_KIND and parent >= 0 and np.isfinite(z[parent]) and len(samples) >= 3:
+                surface, why = self._keep_bone(i, parent, surface, why, samples, want, front[i], px, z,
+                                               intr, info)
             if surface is None:
                 reason[i] = why
                 continue
             z[i] = surface + SURFACE_TO_CENTRE_MM[i]
         ok = np.isfinite(z)
+        if BONE_CHECK:
+            self._measure_bones(z, ok, px, mpr.visibility, intr, info)
         points = np.full((LANDMARK_COUNT, 3), np.nan)
         points[ok] = back_project(px[ok], z[ok], intr)
         # The model's shape anchored on the visible torso (else on every landmark with depth).
@@ -500,6 +525,75 @@ class PoseTracker:
                 points[i] = shape[i] + t
         info["fallback"] = {mapping.LANDMARK_NAMES[i]: reason.get(i, "?") for i in np.nonzero(fill)[0]}
         return points, ok
+
+    def _bone_length(self, i: int) -> float:
+        """The bone's length from its parent to landmark i (mm): the running median of the lengths measured so far
+        (``depth_lift.BoneLengths``), NaN before BONE_MIN_SAMPLES of them. Not the model's own: on a track's first
+        frames its depth, hence its lengths, are the least reliable (tune clip "kick": p99.9 434 -> 458 mm with it)."""
+        return float(self._checked_bones.get([_BONE_KIND[i]])[0])
+
+    def _keep_bone(self, i, parent, surface, why, samples, want, front_i, px, z, intr, info):
+        """A limb landmark's surface (mm) that keeps its bone's length from the (measured) parent, and why not.
+
+        The surface ``_pick_surface`` chose (nearest where the model expects it) is kept when it puts the joint
+        within BONE_TOLERANCE of the bone's length; else another depth cluster of the window that does (nearest the
+        model's guess); else, when the sample is the parent's own surface or one behind it (not nearer than
+        BONE_HIDDEN_MARGIN_MM in front) and the bone too short for it, the joint is hidden behind what the pixel
+        shows (an elbow behind the upper arm of a bone pointing away, an arm behind the back): on its pixel's ray
+        at the bone's length, the far solution. Else the first choice stands (a bone too long: which end is wrong
+        is not known; a child in front of its parent is the visible surface)."""
+        L = self._bone_length(i)
+        if not np.isfinite(L) or L <= 0:
+            return surface, why
+        tol = max(BONE_TOLERANCE * L, BONE_TOLERANCE_MM)
+        off = SURFACE_TO_CENTRE_MM[i]
+        p_xyz = back_project(px[parent][None], z[parent:parent + 1], intr)[0]
+        d = depth_lift.rays(px[i][None], intr)[0]
+
+        def length(surf):
+            c = d * (np.asarray(surf, float)[..., None] + off) / d[2]
+            return np.linalg.norm(c - p_xyz, axis=-1)
+        if surface is not None and abs(length(surface) - L) <= tol:
+            return surface, why
+        vals = np.sort(samples.astype(np.float64))
+        cuts = np.flatnonzero(np.diff(vals) > CLUSTER_GAP_MM) + 1
+        starts, ends = np.concatenate(([0], cuts)), np.concatenate((cuts, [len(vals)]))
+        medians = vals[(starts + ends - 1) // 2]
+        usable = (ends - starts >= 3) & ~(np.isfinite(front_i) & (medians < front_i + 0.5 * OCCLUDER_MARGIN_MM))
+        fits = usable & (np.abs(length(medians) - L) <= tol)
+        name = _landmark_name(i)
+        if fits.any():
+            k = int(np.argmin(np.where(fits, np.abs(medians - want), np.inf)))
+            info.setdefault("by_bone_length", []).append(name)
+            return float(medians[k]), None
+        # Hidden behind the parent's own surface: the pixel shows the parent's surface (or one behind it) while the
+        # bone is too short in the image for the joint to be on it (a bone pointing away, the upper arm in front of
+        # its elbow; an arm behind the back): the joint is on its ray at the bone's length, behind.
+        ref = surface if surface is not None else float(medians[0])
+        parent_surface = z[parent] - SURFACE_TO_CENTRE_MM[parent]
+        if ref < parent_surface - BONE_HIDDEN_MARGIN_MM or length(ref) >= L - tol:
+            return surface, why
+        _, s_far, _ = depth_lift.solve_on_ray(p_xyz[None], d[None], np.array([L]))
+        far_surface = float(s_far[0] * d[2]) - off
+        if far_surface < ref:
+            return surface, why
+        info.setdefault("on_bone_ray", []).append(name)
+        return far_surface, None
+
+    def _measure_bones(self, z, ok, px, visibility, intr, info):
+        """The bone-length check's running lengths (``self._checked_bones``) from this frame's limbs measured in
+        depth at both ends, well seen by the model, and not placed by the check itself."""
+        kinds, lengths = [], []
+        placed = set(info.get("on_bone_ray", ())) | set(info.get("by_bone_length", ()))   # not measured freely
+        for i, k in _BONE_KIND.items():
+            p = _LIFT_PARENT[i]
+            if ok[i] and ok[p] and visibility[i] >= depth_lift.GOOD_VISIBILITY and \
+                    visibility[p] >= depth_lift.GOOD_VISIBILITY and _landmark_name(i) not in placed:
+                a = back_project(px[[p, i]], z[[p, i]], intr)
+                kinds.append(k)
+                lengths.append(float(np.linalg.norm(a[1] - a[0])))
+        if kinds:
+            self._checked_bones.add(np.array(kinds), np.array(lengths))
 
     @staticmethod
     def _pick_surface(vals, want, front_i, reachable=None):

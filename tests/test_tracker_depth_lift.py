@@ -323,3 +323,22 @@ def test_a_landmark_the_model_barely_sees_is_not_sampled(rendered, pose):
     assert hidden.info["fallback"]["left_wrist"] == "unseen" and not hidden.from_depth[J.L_HAND]
     # the model's guess, barely seen: not reported
     assert np.isnan(hidden.joints_mm[J.L_HAND]).all()
+
+
+def test_an_elbow_on_its_hands_surface_takes_the_cluster_that_keeps_both_bones(pose):
+    # a forearm pointing at the camera: the hand (its wrist 5 px from the elbow, surface 2200) hides the elbow, whose
+    # window shows the hand's surface and, beside it, the elbow's own (2410); both keep the upper arm's 240 mm from
+    # the shoulder (2300), only the far one keeps the forearm's 240 mm to the hand
+    tr, case = _bone_case(pose, [2200.0, 2410.0], elbow_offset_px=(43.0, 0.0))
+    tr._checked_bones.add(np.full(pose.BONE_MIN_SAMPLES, 2), np.full(pose.BONE_MIN_SAMPLES, 240.0))
+    el, sh, intr, px, z, shape, samples = case
+    wr = mapping.LM["left_wrist"]
+    px[wr] = px[el] + (5.0, 0.0)
+    hand = np.full(20, 2200, np.uint16)
+    info = {}
+    got = tr._keep_chain(el, sh, wr, 2200.0, samples, np.inf, hand, px, z, intr, info)
+    assert got == 2410.0 and info["by_bone_chain"] == ["left_elbow"]
+    # a forearm across the image (the wrist 50 px away) keeps its length from the hand's depth: unchanged
+    px[wr] = px[el] + (0.0, 50.0)
+    info = {}
+    assert tr._keep_chain(el, sh, wr, 2200.0, samples, np.inf, hand, px, z, intr, info) == 2200.0 and not info

@@ -93,6 +93,7 @@ SURFACE_TO_CENTRE_MM = np.array(
     [85.0, 85.0, 50.0, 50.0, 40.0, 40.0, 30.0, 30.0, 20.0, 20.0])                # hips .. foot index
 TORSO_SURFACE_TO_CENTRE_MM = 100.0
 DEPTH_TOLERANCE_MM = 220.0        # a depth sample this far from where the model expects the body is not the body
+MIN_CLUSTER_SAMPLES = 3         # a depth cluster of fewer samples is noise, not a surface (tune: aligned 26.0 -> 25.6 mm)
 CLUSTER_GAP_MM = 50.0             # depth samples further apart than this belong to different surfaces
 REACH_FALLBACK = True            # a limb sample far from the model's depth guess, within its bone's reach, is taken
 REACH_FACTOR, REACH_MARGIN_MM = 1.3, 50.0    # the reach: the model's bone length x 1.3 + 50 mm
@@ -141,6 +142,8 @@ BONE_CHECK = True
 BONE_MIN_SAMPLES = 5              # lengths measured before the check acts (a median of 5: two outliers cannot move it)
 _BONE_KIND = {13: 0, 14: 0, 25: 1, 26: 1, 15: 2, 16: 2, 27: 3, 28: 3}   # elbow, knee, wrist, ankle -> kind
 BONE_TOLERANCE, BONE_TOLERANCE_MM = 0.35, 80.0   # a sample this far (relative / at least, mm) off the length misfits
+BONE_CHAIN = True
+_BONE_CHILD = {13: 15, 14: 16, 25: 27, 26: 28}    # elbow -> wrist, knee -> ankle
 BONE_HIDDEN_MARGIN_MM = 30.0    # a sample this far in front of the parent's surface may be the joint's own
 
 
@@ -277,7 +280,10 @@ class PoseTracker:
                 "depth_lifting": {"body_offsets_mm": {J.JOINTS[k]: list(v) for k, v in BODY_OFFSETS_MM.items()},
                                   "segment_samples": bool(SEGMENT_SAMPLES), "limb_rays": bool(self.limb_rays),
                                   "bone_check": {"tolerance": BONE_TOLERANCE, "tolerance_mm": BONE_TOLERANCE_MM,
-                                                 "hidden_margin_mm": BONE_HIDDEN_MARGIN_MM} if BONE_CHECK else None,
+                                                 "hidden_margin_mm": BONE_HIDDEN_MARGIN_MM,
+                                                 "min_lengths": BONE_MIN_SAMPLES, "chain": bool(BONE_CHAIN)}
+                                  if BONE_CHECK else None,
+                                  "min_cluster_samples": MIN_CLUSTER_SAMPLES,
                                   "min_sample_visibility": MIN_SAMPLE_VISIBILITY,
                                   "unseen_guess_confidence": UNSEEN_GUESS_CONFIDENCE},
                 "plausibility_gate": plausibility.settings() if self.plausibility_gate else None,
@@ -491,6 +497,13 @@ class PoseTracker:
             if BONE_CHECK and i in _BONE_KIND and parent >= 0 and np.isfinite(z[parent]) and len(samples) >= 3:
                 surface, why = self._keep_bone(i, parent, surface, why, samples, want, front[i], px, z,
                                                intr, info)
+                child = _BONE_CHILD.get(i)
+                if BONE_CHAIN and surface is not None and child is not None and 0 <= px[child, 0] < w and \
+                        0 <= px[child, 1] < h and mpr.visibility[child] >= MIN_SAMPLE_VISIBILITY:
+                    cu, cv = int(round(px[child, 0])), int(round(px[child, 1]))
+                    surface = self._keep_chain(i, parent, child, surface, samples, front[i],
+                                               body_samples((slice(max(cv - ri, 0), cv + ri + 1),
+                                                             slice(max(cu - ri, 0), cu + ri + 1))), px, z, intr, info)
             if surface is None:
                 reason[i] = why
                 continue
@@ -580,11 +593,54 @@ class PoseTracker:
         info.setdefault("on_bone_ray", []).append(name)
         return far_surface, None
 
+    def _keep_chain(self, i, parent, child, surface, samples, front_i, child_samples, px, z, intr, info):
+        """An elbow's (knee's) surface that keeps both its bones: the upper arm from the measured shoulder and the
+        forearm to the surface the wrist's own window shows. An elbow hidden behind its own hand (a forearm pointing
+        at the camera) takes the hand's surface, which keeps the upper arm's length as well as the elbow's own
+        surface behind it does, but not the forearm's: another cluster of the window is taken when it keeps both
+        bones within BONE_TOLERANCE and the chosen one does not keep the forearm."""
+        L1 = self._bone_length(i)
+        L2 = self._bone_length(child)
+        if not (np.isfinite(L1) and np.isfinite(L2)) or len(child_samples) < MIN_CLUSTER_SAMPLES:
+            return surface
+        cvals = np.sort(child_samples.astype(np.float64))
+        ccl = [c for c in _clusters(cvals) if len(c) >= MIN_CLUSTER_SAMPLES]
+        if not ccl:
+            return surface
+        child_surface = float(np.median(ccl[0]))     # the nearest surface at the child's pixel
+        c_xyz = back_project(px[child][None], np.array([child_surface + SURFACE_TO_CENTRE_MM[child]]), intr)[0]
+        p_xyz = back_project(px[parent][None], z[parent:parent + 1], intr)[0]
+        off = SURFACE_TO_CENTRE_MM[i]
+
+        def misfits(surf):
+            e = back_project(np.repeat(px[i][None], len(surf), 0), np.asarray(surf, float) + off, intr)
+            return (np.abs(np.linalg.norm(e - p_xyz, axis=1) - L1), np.abs(np.linalg.norm(e - c_xyz, axis=1) - L2))
+        tol1, tol2 = max(BONE_TOLERANCE * L1, BONE_TOLERANCE_MM), max(BONE_TOLERANCE * L2, BONE_TOLERANCE_MM)
+        m1, m2 = misfits([surface])
+        if m2[0] <= tol2:
+            return surface
+        cl = [c for c in _clusters(np.sort(samples.astype(np.float64))) if len(c) >= MIN_CLUSTER_SAMPLES]
+        medians = np.array([float(np.median(c)) for c in cl])
+        if not len(medians):
+            return surface
+        if np.isfinite(front_i):
+            medians = medians[medians >= front_i + 0.5 * OCCLUDER_MARGIN_MM]
+            if not len(medians):
+                return surface
+        a, b = misfits(medians)
+        both = (a <= tol1) & (b <= tol2)
+        if not both.any():
+            return surface
+        k = int(np.argmin(np.where(both, a / tol1 + b / tol2, np.inf)))
+        info.setdefault("by_bone_chain", []).append(_landmark_name(i))
+        return float(medians[k])
+
     def _measure_bones(self, z, ok, px, visibility, intr, info):
         """The bone-length check's running lengths (``self._checked_bones``) from this frame's limbs measured in
         depth at both ends, well seen by the model, and not placed by the check itself."""
         kinds, lengths = [], []
-        placed = set(info.get("on_bone_ray", ())) | set(info.get("by_bone_length", ()))   # not measured freely
+        placed = set(info.get("on_bone_ray", ())) | set(info.get("by_bone_length", ())) | \
+            set(info.get("by_bone_chain", ()))   # not measured freely
         for i, k in _BONE_KIND.items():
             p = _LIFT_PARENT[i]
             if ok[i] and ok[p] and visibility[i] >= depth_lift.GOOD_VISIBILITY and \
@@ -611,6 +667,7 @@ class PoseTracker:
         medians = vals[(starts + ends - 1) // 2]
         sizes = ends - starts
         usable = ~(np.isfinite(front_i) & (medians < front_i + 0.5 * OCCLUDER_MARGIN_MM))  # not the limb in front
+        usable &= sizes >= MIN_CLUSTER_SAMPLES
         if not usable.any():
             return None, "occluded"
         # nearest to where the model expects this landmark's surface; larger clusters preferred a little

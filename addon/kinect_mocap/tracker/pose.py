@@ -93,7 +93,7 @@ SURFACE_TO_CENTRE_MM = np.array(
     [85.0, 85.0, 50.0, 50.0, 40.0, 40.0, 30.0, 30.0, 20.0, 20.0])                # hips .. foot index
 TORSO_SURFACE_TO_CENTRE_MM = 100.0
 DEPTH_TOLERANCE_MM = 220.0        # a depth sample this far from where the model expects the body is not the body
-MIN_CLUSTER_SAMPLES = 3         # a depth cluster of fewer samples is noise, not a surface (tune: aligned 26.0 -> 25.6 mm)
+MIN_CLUSTER_SAMPLES = 3         # a depth cluster of fewer samples is noise, not a surface (tune: 26.0 -> 25.6 mm)
 CLUSTER_GAP_MM = 50.0             # depth samples further apart than this belong to different surfaces
 REACH_FALLBACK = True            # a limb sample far from the model's depth guess, within its bone's reach, is taken
 REACH_FACTOR, REACH_MARGIN_MM = 1.3, 50.0    # the reach: the model's bone length x 1.3 + 50 mm

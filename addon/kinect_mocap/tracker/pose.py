@@ -5,6 +5,9 @@
 landmark on its 2D ray through the field of view (``monocular_hfov_deg``, default ``DEFAULT_MONOCULAR_HFOV_DEG``),
 bones at lengths held over time from MediaPipe's metric world landmarks (whose relative depths say which way each
 bone points), the ankles held on a floor fitted causally under them (``floor``, sent with the frames).
+Depth mode keeps the limbs' bones: a limb landmark's depth sample that does not keep its bone's running length
+from the measured parent gives way to one that does, or, hidden behind the parent's own surface, to the point on
+its ray at that length (``PoseTracker._keep_bone``, ``_keep_chain``).
 No bpy; MediaPipe is imported when the first tracker is made.
 """
 from __future__ import annotations

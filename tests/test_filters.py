@@ -252,6 +252,30 @@ def test_butterworth_filters_dropped_frames_in_time_not_in_samples():
     assert 0.95 < gain / 100.0 <= 1.0
 
 
+def test_zero_phase_ends_are_smoothed_not_pinned_to_their_raw_samples():
+    """filtfilt's odd extension keeps a take's first and last samples as measured; the line-fitted
+    ends of the bake smoother average the noise there too, and still follow a steady ramp."""
+    from kinect_mocap.core.filters.butterworth import zero_phase_lowpass
+
+    rng = np.random.default_rng(4)
+    t = np.arange(90) / FPS
+    ramp = 400.0 * t                                        # 400 mm/s steady travel
+    pinned, fitted, ramp_err = [], [], []
+    for _ in range(200):
+        v = np.zeros((len(t), 1, 3))
+        v[:, 0, 0] = ramp + rng.normal(0.0, 20.0, len(t))
+        seen = np.ones((len(t), 1), bool)
+        odd = zero_phase_lowpass(t, v, seen, 3.0, 2)
+        line = zero_phase_lowpass(t, v, seen, 3.0, 2, edge_periods=0.7)
+        pinned += [odd[0, 0, 0] - ramp[0], odd[-1, 0, 0] - ramp[-1]]
+        fitted += [line[0, 0, 0] - ramp[0], line[-1, 0, 0] - ramp[-1]]
+    assert np.std(fitted) < 0.85 * np.std(pinned)
+    clean = np.zeros((len(t), 1, 3))
+    clean[:, 0, 0] = ramp
+    line = zero_phase_lowpass(t, clean, np.ones((len(t), 1), bool), 3.0, 2, edge_periods=0.7)
+    assert np.abs(line[:, 0, 0] - ramp).max() < 1.0      # a line is kept exactly, ends included
+
+
 # -- the default live filter ---------------------------------------------------------------------
 
 def test_default_filter_rejects_a_two_frame_glitch():

@@ -170,7 +170,8 @@ def test_take_ends_on_outliers_continue_the_motion_instead_of_stopping():
     measured = measured_mask(p, c)
     usable = measured & ~flt.outliers(t, p, c)
     assert not usable[:3, hand].any()
-    smoothed = zero_phase_lowpass(t, p, usable, 3.0, 2, keep_bridged=True)
+    from kinect_mocap.core.filters.skeletal_zero_phase import EDGE_PERIODS
+    smoothed = zero_phase_lowpass(t, p, usable, 3.0, 2, keep_bridged=True, edge_periods=EDGE_PERIODS)
     held, continued = smoothed.copy(), smoothed.copy()
     hold_span_ends(held, measured)
     hold_span_ends(continued, measured, t)

@@ -77,7 +77,8 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
           {"cutoff_hz": "low-pass cutoff, Hz (3)", "order": "Butterworth order (2)",
            "accel_mm_s2": "motion model of the glitch test, as skeletal (6000)",
            "depth_cutoff_ratio": "the depth axis's cutoff as a share of cutoff_hz (1)",
-           "trunk_cutoff_ratio": "the trunk's (head, neck, shoulders, torso, hips) cutoff as a share (0.5)"}),
+           "trunk_cutoff_ratio": "the trunk's (head, neck, shoulders, torso, hips) cutoff as a share (0.5)",
+           "edge_periods": "a take's ends from a line over this many cut-off periods; 0: filtfilt's own (0.7)"}),
     _spec(RobustZeroPhaseFilter,
           "Offline: a whole-take glitch test (Hampel test on a running median, bone lengths against "
           "the take's fitted lengths, and the skeletal test forward and backward), outliers bridged, "
@@ -94,7 +95,8 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
            "reference": "'smooth' (the skeletal test's smoothed take) or 'median' (running median)",
            "depth_cutoff_ratio": "the depth axis's cutoff as a share of cutoff_hz (1)",
            "trunk_cutoff_ratio": "the trunk's cutoff as a share of cutoff_hz (0.5)",
-           "passes": "Hampel passes, each against the take smoothed without the outliers so far (1)"}),
+           "passes": "Hampel passes, each against the take smoothed without the outliers so far (1)",
+           "edge_periods": "a take's ends from a line over this many cut-off periods; 0: filtfilt's own (0.7)"}),
 )}
 
 DEFAULT_LIVE_FILTER = "skeletal"

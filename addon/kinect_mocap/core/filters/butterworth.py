@@ -59,20 +59,43 @@ def effective_cutoff(t: np.ndarray, cutoff_hz: float) -> float:
     return float(min(cutoff_hz, NYQUIST_SHARE * 0.5 / float(np.median(dt))))
 
 
-def _filtfilt_span(b, a, span: np.ndarray) -> np.ndarray:
+def _line_end(span: np.ndarray, frames: int) -> np.ndarray:
+    """The least-squares line through the first ``frames`` samples of ``span``, at its first sample."""
+    x = np.arange(frames, dtype=float)
+    x -= x.mean()
+    y = span[:frames]
+    slope = (x @ (y - y.mean(axis=0))) / (x @ x)
+    return y.mean(axis=0) + slope * x[0]
+
+
+def _filtfilt_span(b, a, span: np.ndarray, edge_frames: int = 0) -> np.ndarray:
+    """filtfilt over one span. filtfilt's own padding (odd extension about the end samples) pins
+    each end to its raw sample, noise and all: the first and last frames of a take kept their full
+    sensor noise, the largest errors of the smoothed take. With ``edge_frames`` >= 2 the span is
+    extended instead by point reflection about a least-squares line's value over its first (last)
+    ``edge_frames`` samples: the ends keep the local slope, not the end sample's noise."""
     from scipy.signal import filtfilt
 
+    n = len(span)
     pad = 3 * max(len(a), len(b))
-    if len(span) > pad:
+    if edge_frames >= 2 and n > 3:
+        m = min(n, int(edge_frames))
+        k = min(n - 1, max(pad, 2 * m))
+        head, tail = _line_end(span, m), _line_end(span[::-1], m)
+        ext = np.concatenate([2.0 * head - span[k:0:-1], span, 2.0 * tail - span[-2:-k - 2:-1]], axis=0)
+        return filtfilt(b, a, ext, axis=0, padlen=0)[k:k + n]
+    if n > pad:
         return filtfilt(b, a, span, axis=0)
-    return filtfilt(b, a, span, axis=0, padlen=len(span) - 1) if len(span) > 1 else span
+    return filtfilt(b, a, span, axis=0, padlen=n - 1) if n > 1 else span
 
 
 def zero_phase_lowpass(t: np.ndarray, values: np.ndarray, seen: np.ndarray, cutoff_hz: float,
-                       order: int, keep_bridged: bool = False) -> np.ndarray:
+                       order: int, keep_bridged: bool = False, edge_periods: float = 0.0) -> np.ndarray:
     """filtfilt of each joint coordinate over its measured span; NaN where not ``seen`` (unless
     ``keep_bridged``: then the smoothed bridge inside the span is kept). Irregular time steps are
-    filtered on the base-step grid and read back at the track's own times."""
+    filtered on the base-step grid and read back at the track's own times. ``edge_periods`` > 0:
+    each span's ends are estimated by a line over that many periods of the cut-off (see
+    ``_filtfilt_span``) instead of being pinned to their raw samples."""
     from scipy.signal import butter  # scipy only where an offline filter is asked for
 
     step, regular = sampling_step(t)
@@ -83,6 +106,7 @@ def zero_phase_lowpass(t: np.ndarray, values: np.ndarray, seen: np.ndarray, cuto
         out[seen] = values[seen]
         return out
     b, a = butter(order, cutoff_hz / nyquist)
+    edge = int(round(edge_periods / (cutoff_hz * step))) if edge_periods > 0 else 0
     out = np.full_like(values, np.nan)
     filled = fill_gaps(t, values, seen) if regular else None
     for j in range(values.shape[1]):
@@ -91,11 +115,11 @@ def zero_phase_lowpass(t: np.ndarray, values: np.ndarray, seen: np.ndarray, cuto
             continue
         lo, hi = np.flatnonzero(ok)[[0, -1]]
         if regular:
-            out[lo:hi + 1, j] = _filtfilt_span(b, a, filled[lo:hi + 1, j])
+            out[lo:hi + 1, j] = _filtfilt_span(b, a, filled[lo:hi + 1, j], edge)
             continue
         grid = np.arange(t[lo], t[hi] + 0.5 * step, step)
         on_grid = np.stack([np.interp(grid, t[ok], values[ok, j, k]) for k in range(3)], axis=1)
-        smoothed = _filtfilt_span(b, a, on_grid)
+        smoothed = _filtfilt_span(b, a, on_grid, edge)
         out[lo:hi + 1, j] = np.stack([np.interp(t[lo:hi + 1], grid, smoothed[:, k]) for k in range(3)], axis=1)
     if not keep_bridged:
         out[~seen] = np.nan

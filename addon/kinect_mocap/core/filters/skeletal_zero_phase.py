@@ -7,6 +7,9 @@
 3. A zero-phase Butterworth low-pass (filtfilt) smooths the bridged signal: no lag at all. The
    trunk's joints (head, neck, shoulders, torso, hips) at ``trunk_cutoff_ratio`` x the cutoff
    (0.5): they move slower than the limbs' ends, and their short bones turn most per mm of noise.
+   Each span's ends are estimated from a least-squares line over its first (last) 0.7 periods
+   of the cut-off, the span extended by point reflection about that line's end value: filtfilt's
+   own odd extension about the end sample left the first and last frames their raw noise.
    Measured samples outside the bridged span (a take that starts or ends on an outlier) take the
    span's nearest value.
 4. Frames where a joint was not measured at all stay missing (NaN, confidence untouched), like the
@@ -34,6 +37,15 @@ def held_back_mask(time_s: np.ndarray, positions_mm: np.ndarray, confidence: np.
     return held
 
 
+# Each span's ends from a line over 0.7 periods of the cut-off (7 frames at 3 Hz and 30 fps, 14 for
+# the trunk) instead of filtfilt's odd extension about the end sample, which left the first and
+# last frames their raw noise (they were most clips' largest bake errors at 2x the noise). Chosen
+# on Bandai (0.5 / 0.7 / 1 periods: p99.9 after the solver 0.242 / 0.253 / 0.273 of raw at 1x,
+# 0.426 / 0.383 / 0.385 at 2x; the odd extension 0.245 / 0.411), held out on CMU: 0.311 -> 0.298,
+# 0.359 -> 0.351, 0.445 -> 0.433 at 1x / 1.5x / 2x, bone direction 0.576 -> 0.575 ... 0.571 -> 0.570.
+EDGE_PERIODS = 0.7
+
+
 class SkeletalZeroPhaseFilter(OfflineJointFilter):
     name = "skeletal_zero_phase"
 
@@ -44,10 +56,13 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
     # clips (0.4 / 0.5 / 0.67 / 1), held out on CMU: bone direction after the solver 0.61 -> 0.58
     # of raw at 1x, 0.62 -> 0.57 at 2x (python -m kinect_mocap.validation.limits_tables --part cmu).
     def __init__(self, cutoff_hz: float = 3.0, order: int = 2, accel_mm_s2: float = 6000.0,
-                 depth_cutoff_ratio: float = 1.0, trunk_cutoff_ratio: float = 0.5) -> None:
-        if not cutoff_hz > 0 or int(order) < 1 or not depth_cutoff_ratio > 0:
-            raise ValueError(f"skeletal_zero_phase: cutoff_hz > 0, order >= 1 and depth_cutoff_ratio > 0 "
-                             f"required, got {cutoff_hz}, {order}, {depth_cutoff_ratio}")
+                 depth_cutoff_ratio: float = 1.0, trunk_cutoff_ratio: float = 0.5,
+                 edge_periods: float = EDGE_PERIODS) -> None:
+        if not cutoff_hz > 0 or int(order) < 1 or not depth_cutoff_ratio > 0 or not edge_periods >= 0:
+            raise ValueError(f"skeletal_zero_phase: cutoff_hz > 0, order >= 1, depth_cutoff_ratio > 0 and "
+                             f"edge_periods >= 0 required, got {cutoff_hz}, {order}, {depth_cutoff_ratio}, "
+                             f"{edge_periods}")
+        self.edge_periods = float(edge_periods)
         self.cutoff_hz, self.order = float(cutoff_hz), int(order)
         self.depth_cutoff_ratio, self.trunk_cutoff_ratio = float(depth_cutoff_ratio), float(trunk_cutoff_ratio)
         self.glitch_params = dict(accel_mm_s2=accel_mm_s2)
@@ -65,23 +80,25 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
         measured = measured_mask(p, c)
         usable = measured & ~self.outliers(t, p, c)
         return smooth_bridged(t, p, usable, measured, self.cutoff_hz, self.order, self.depth_cutoff_ratio,
-                              self.trunk_cutoff_ratio)
+                              self.trunk_cutoff_ratio, self.edge_periods)
 
 
 def smooth_bridged(t, p, usable, measured, cutoff_hz: float, order: int, depth_cutoff_ratio: float = 1.0,
-                   trunk_cutoff_ratio: float = 1.0):
+                   trunk_cutoff_ratio: float = 1.0, edge_periods: float = 0.0):
     """The zero-phase low-pass of the usable samples, outliers and gaps bridged; the sensor's depth
     axis (Z, its noisiest: a depth camera is least sure along its rays) at ``depth_cutoff_ratio`` x
-    the cutoff. Measured samples outside the bridged span take its nearest value (left NaN, the
-    solver would read a joint it was given as unseen); unmeasured ones stay missing."""
-    out = zero_phase_lowpass(t, p, usable, cutoff_hz, order, keep_bridged=True)
+    the cutoff; the ends of each span from a line over ``edge_periods`` periods of the cut-off
+    (``butterworth.zero_phase_lowpass``). Measured samples outside the bridged span take its
+    nearest value (left NaN, the solver would read a joint it was given as unseen); unmeasured
+    ones stay missing."""
+    out = zero_phase_lowpass(t, p, usable, cutoff_hz, order, keep_bridged=True, edge_periods=edge_periods)
     if depth_cutoff_ratio != 1.0:
         out[..., 2] = zero_phase_lowpass(t, p, usable, cutoff_hz * depth_cutoff_ratio, order,
-                                         keep_bridged=True)[..., 2]
+                                         keep_bridged=True, edge_periods=edge_periods)[..., 2]
     if trunk_cutoff_ratio != 1.0:
         trunk = MOBILITY <= 1.5
         slow = smooth_bridged(t, p[:, trunk], usable[:, trunk], measured[:, trunk], cutoff_hz * trunk_cutoff_ratio,
-                              order, depth_cutoff_ratio)
+                              order, depth_cutoff_ratio, edge_periods=edge_periods)
         out[:, trunk] = slow
     hold_span_ends(out, measured, t)
     out[~measured] = np.nan

@@ -276,6 +276,35 @@ def test_zero_phase_ends_are_smoothed_not_pinned_to_their_raw_samples():
     assert np.abs(line[:, 0, 0] - ramp).max() < 1.0      # a line is kept exactly, ends included
 
 
+def _segment_spread(out: np.ndarray) -> float:
+    a, b = LENGTH_PAIRS[:, 0], LENGTH_PAIRS[:, 1]
+    return float(np.nanmean(np.nanstd(np.linalg.norm(out[:, a] - out[:, b], axis=-1), axis=0)))
+
+
+def test_live_and_bake_filters_move_joints_onto_constant_segment_lengths():
+    """Noise along a segment changes its length, which a body's does not: with the length sweeps
+    the filters' segments vary less and the joints are nearer the truth; without, as before."""
+    track = moving_skeleton(150, seed=21, noise_mm=25.0)
+    truth = track.meta["truth"]
+    for name in (DEFAULT_LIVE_FILTER, DEFAULT_BAKE_FILTER):
+        on = filter_track(track, name).positions_mm
+        off = filter_track(track, name, length_passes=0).positions_mm
+        assert _segment_spread(on[30:]) < 0.7 * _segment_spread(off[30:])
+        err_on = np.linalg.norm(on - truth, axis=-1)[30:].mean()
+        err_off = np.linalg.norm(off - truth, axis=-1)[30:].mean()
+        assert err_on < err_off
+
+
+def test_bake_length_projection_leaves_missing_frames_missing():
+    track = moving_skeleton(60, seed=22, noise_mm=10.0)
+    hand = JOINT_INDEX["RIGHT_HAND"]
+    track.positions_mm[20:25, hand] = np.nan
+    track.confidence[20:25, hand] = 0.0
+    out = filter_track(track, DEFAULT_BAKE_FILTER).positions_mm
+    assert np.isnan(out[20:25, hand]).all()
+    assert np.isfinite(np.delete(out, hand, axis=1)).all()
+
+
 # -- the default live filter ---------------------------------------------------------------------
 
 def test_default_filter_rejects_a_two_frame_glitch():

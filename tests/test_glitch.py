@@ -143,8 +143,9 @@ def test_bake_filter_smooths_the_trunk_more_than_the_limbs():
         track.positions_mm[:, j, 0] += wobble
 
     def left(**kw):
-        out = make_filter("skeletal_zero_phase", **kw).filter_arrays(track.time_s, track.positions_mm,
-                                                                      track.confidence)
+        # The smoother alone: the length projection after it would share the wobble among neighbours.
+        out = make_filter("skeletal_zero_phase", length_passes=0, **kw).filter_arrays(
+            track.time_s, track.positions_mm, track.confidence)
         base = track.meta["truth"]
         return [np.std((out - base)[30:-30, j, 0]) for j in (torso, hand)]
     t_default, h_default = left()
@@ -165,7 +166,7 @@ def test_take_ends_on_outliers_continue_the_motion_instead_of_stopping():
     track.meta["truth"][:, hand] += ramp
     track.positions_mm[:, hand] += ramp
     track.positions_mm[:3, hand] += (0.0, 300.0, 0.0)
-    flt = make_filter("skeletal_zero_phase", trunk_cutoff_ratio=1.0)
+    flt = make_filter("skeletal_zero_phase", trunk_cutoff_ratio=1.0, length_passes=0)
     t, p, c = track.time_s, track.positions_mm, track.confidence
     measured = measured_mask(p, c)
     usable = measured & ~flt.outliers(t, p, c)

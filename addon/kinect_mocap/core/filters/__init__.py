@@ -56,7 +56,8 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
            "gap_reset_s": "a joint unseen this long restarts where it reappears, s (0.15)",
            "bone_window": "frames in the running median of each bone length (64)",
            "mincutoff": "One Euro stage minimum cutoff, Hz (3)",
-           "beta": "One Euro stage speed coefficient, Hz per mm/s (0.01)"}),
+           "beta": "One Euro stage speed coefficient, Hz per mm/s (0.01)",
+           "length_passes": "sweeps moving the joints onto the fitted segment lengths before the One Euro stage; 0: off (3)"}),
     _spec(OneEuroFilter, "One Euro filter (Casiez et al. 2012) per coordinate, mm and seconds.",
           {"mincutoff": "minimum cutoff, Hz (3)", "beta": "speed coefficient, Hz per mm/s (0.01)",
            "dcutoff": "cutoff of the speed estimate, Hz (1)"}),
@@ -78,7 +79,8 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
            "accel_mm_s2": "motion model of the glitch test, as skeletal (6000)",
            "depth_cutoff_ratio": "the depth axis's cutoff as a share of cutoff_hz (1)",
            "trunk_cutoff_ratio": "the trunk's (head, neck, shoulders, torso, hips) cutoff as a share (0.5)",
-           "edge_periods": "a take's ends from a line over this many cut-off periods; 0: filtfilt's own (0.7)"}),
+           "edge_periods": "a take's ends from a line over this many cut-off periods; 0: filtfilt's own (0.7)",
+           "length_passes": "sweeps moving the smoothed joints onto the take's segment lengths; 0: off (3)"}),
     _spec(RobustZeroPhaseFilter,
           "Offline: a whole-take glitch test (Hampel test on a running median, bone lengths against "
           "the take's fitted lengths, and the skeletal test forward and backward), outliers bridged, "
@@ -96,7 +98,8 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
            "depth_cutoff_ratio": "the depth axis's cutoff as a share of cutoff_hz (1)",
            "trunk_cutoff_ratio": "the trunk's cutoff as a share of cutoff_hz (0.5)",
            "passes": "Hampel passes, each against the take smoothed without the outliers so far (1)",
-           "edge_periods": "a take's ends from a line over this many cut-off periods; 0: filtfilt's own (0.7)"}),
+           "edge_periods": "a take's ends from a line over this many cut-off periods; 0: filtfilt's own (0.7)",
+           "length_passes": "sweeps moving the smoothed joints onto the take's segment lengths; 0: off (3)"}),
 )}
 
 DEFAULT_LIVE_FILTER = "skeletal"

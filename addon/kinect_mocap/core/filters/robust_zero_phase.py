@@ -97,8 +97,10 @@ class RobustZeroPhaseFilter(SkeletalZeroPhaseFilter):
                  window: int = 11, hampel_sigma: float = 4.0, bone_hampel_sigma: float = 2.5,
                  min_jump_mm: float = 60.0, bone_sigma: float = 3.0, bone_floor_mm: float = 25.0,
                  depth_factor: float = 1.5, reference: str = "smooth", depth_cutoff_ratio: float = 1.0,
-                 trunk_cutoff_ratio: float = 0.5, passes: int = 1, edge_periods: float = EDGE_PERIODS) -> None:
-        super().__init__(cutoff_hz, order, accel_mm_s2, depth_cutoff_ratio, trunk_cutoff_ratio, edge_periods)
+                 trunk_cutoff_ratio: float = 0.5, passes: int = 1, edge_periods: float = EDGE_PERIODS,
+                 length_passes: int = 3) -> None:
+        super().__init__(cutoff_hz, order, accel_mm_s2, depth_cutoff_ratio, trunk_cutoff_ratio, edge_periods,
+                         length_passes)
         if int(window) < 3 or int(window) % 2 == 0:
             raise ValueError(f"robust_zero_phase: window must be an odd number of frames >= 3, got {window}")
         if not (hampel_sigma > 0 and bone_hampel_sigma > 0 and bone_sigma > 0 and depth_factor > 0

@@ -104,7 +104,8 @@ class SkeletalFilter(JointFilter):
                  gate_sigma: float = 4.5, min_jump_mm: float = 110.0, bone_tolerance: float = 3.0,
                  bone_floor_mm: float = 25.0, confirm_frames: int = 1, max_reject_frames: int = 6,
                  gap_reset_s: float = 0.15, max_hold_s: float = 0.25, bone_window: int = 64,
-                 mincutoff: float = 3.0, beta: float = 0.01, bone_gate_sigma: float = 3.0) -> None:
+                 mincutoff: float = 3.0, beta: float = 0.01, bone_gate_sigma: float = 3.0,
+                 length_passes: int = 3) -> None:
         if not (noise_mm > 0 and depth_factor > 0 and accel_mm_s2 > 0 and gate_sigma > 0
                 and min_jump_mm >= 0 and bone_tolerance > 0 and bone_floor_mm >= 0 and gap_reset_s > 0
                 and max_hold_s > 0):
@@ -115,6 +116,9 @@ class SkeletalFilter(JointFilter):
         if not 0 <= int(confirm_frames) <= int(max_reject_frames):
             raise ValueError(f"skeletal: need 0 <= confirm_frames <= max_reject_frames, got "
                              f"{confirm_frames}, {max_reject_frames}")
+        if int(length_passes) < 0:
+            raise ValueError(f"skeletal: length_passes must be >= 0, got {length_passes}")
+        self.length_passes = int(length_passes)
         if int(bone_window) < _MIN_LENGTH_SAMPLES:
             raise ValueError(f"skeletal: bone_window must be at least {_MIN_LENGTH_SAMPLES} frames")
         self.noise_var = (float(noise_mm) * np.array([1.0, 1.0, float(depth_factor)])) ** 2
@@ -256,6 +260,27 @@ class SkeletalFilter(JointFilter):
         # Comparisons with an unknown (NaN) median are False: no evidence, nothing broken.
         bad = both & (np.abs(length - self._length_median) > self._length_tolerance)
         return (self._ends.T @ bad) > 0.5
+
+    def _onto_lengths(self, x: np.ndarray, seen: np.ndarray) -> np.ndarray:
+        """(15, 3): ``x`` with every segment measured end to end moved toward its fitted length,
+        each end by half the difference along the segment, a joint's moves averaged over its
+        segments, ``length_passes`` times (Jacobi sweeps of the projection onto constant lengths)."""
+        # A length is trusted once a run of glitched samples as long as any jump held back
+        # (max_reject_frames) is a minority of its samples: a track that began on a glitch must
+        # not be pulled back onto it.
+        use = ((self._ends @ seen) > 1.5) & np.isfinite(self._length_median) \
+            & (self._length_n > 2 * self.max_reject)
+        if not use.any():
+            return x
+        target = np.where(use, self._length_median, 0.0)
+        ends = self._signed_ends * use[:, None]
+        share = 0.5 / np.maximum(np.abs(ends).sum(axis=0), 1.0)[:, None]
+        for _ in range(self.length_passes):
+            diff = self._signed_ends @ x
+            length = np.sqrt((diff * diff) @ _ONES3)
+            stretch = np.where(use, (target - length) / np.maximum(length, 1e-6), 0.0)
+            x = x + share * (ends.T @ (diff * stretch[:, None]))
+        return x
 
     # -- one frame -------------------------------------------------------------------------------
     def update(self, t_s, positions_mm, confidence) -> np.ndarray:
@@ -460,5 +485,9 @@ class SkeletalFilter(JointFilter):
             # farther performer) has noisier speeds, which would open the cutoff on noise alone.
             k = float(np.partition(self._scale, JOINT_COUNT // 2)[JOINT_COUNT // 2]) / self.noise_mm   # the median
             self._smoother.beta = self._beta / max(k, 1.0)
+        if self.length_passes:
+            # The segments' lengths are constant: the noise along them is removed before the One
+            # Euro stage (which then smooths what is left), held-back joints' estimates included.
+            cleaned = self._onto_lengths(cleaned, seen)
         self._smoother.step(t, cleaned, live)
         return self._hold.apply(self._smoother.estimate, live)

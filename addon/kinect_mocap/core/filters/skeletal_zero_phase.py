@@ -17,11 +17,13 @@
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from .base import OfflineJointFilter, check_track_arrays, measured_mask
 from .butterworth import zero_phase_lowpass
-from .skeletal import MOBILITY, SkeletalFilter
+from .skeletal import LENGTH_PAIRS, MOBILITY, SkeletalFilter
 
 
 def held_back_mask(time_s: np.ndarray, positions_mm: np.ndarray, confidence: np.ndarray,
@@ -57,12 +59,15 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
     # of raw at 1x, 0.62 -> 0.57 at 2x (python -m kinect_mocap.validation.limits_tables --part cmu).
     def __init__(self, cutoff_hz: float = 3.0, order: int = 2, accel_mm_s2: float = 6000.0,
                  depth_cutoff_ratio: float = 1.0, trunk_cutoff_ratio: float = 0.5,
-                 edge_periods: float = EDGE_PERIODS) -> None:
+                 edge_periods: float = EDGE_PERIODS, length_passes: int = 3) -> None:
         if not cutoff_hz > 0 or int(order) < 1 or not depth_cutoff_ratio > 0 or not edge_periods >= 0:
             raise ValueError(f"skeletal_zero_phase: cutoff_hz > 0, order >= 1, depth_cutoff_ratio > 0 and "
                              f"edge_periods >= 0 required, got {cutoff_hz}, {order}, {depth_cutoff_ratio}, "
                              f"{edge_periods}")
         self.edge_periods = float(edge_periods)
+        if int(length_passes) < 0:
+            raise ValueError(f"skeletal_zero_phase: length_passes must be >= 0, got {length_passes}")
+        self.length_passes = int(length_passes)
         self.cutoff_hz, self.order = float(cutoff_hz), int(order)
         self.depth_cutoff_ratio, self.trunk_cutoff_ratio = float(depth_cutoff_ratio), float(trunk_cutoff_ratio)
         self.glitch_params = dict(accel_mm_s2=accel_mm_s2)
@@ -79,8 +84,39 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
         t, p, c = check_track_arrays(time_s, positions_mm, confidence)
         measured = measured_mask(p, c)
         usable = measured & ~self.outliers(t, p, c)
-        return smooth_bridged(t, p, usable, measured, self.cutoff_hz, self.order, self.depth_cutoff_ratio,
-                              self.trunk_cutoff_ratio, self.edge_periods)
+        out = smooth_bridged(t, p, usable, measured, self.cutoff_hz, self.order, self.depth_cutoff_ratio,
+                             self.trunk_cutoff_ratio, self.edge_periods)
+        return onto_take_lengths(out, measured, self.length_passes) if self.length_passes else out
+
+
+def onto_take_lengths(out: np.ndarray, measured: np.ndarray, passes: int) -> np.ndarray:
+    """(F, 15, 3): the smoothed take with each segment of ``skeletal.LENGTH_PAIRS`` moved toward its
+    length over the take (the median over the frames where both ends were measured), each end by
+    half the difference along the segment, a joint's moves averaged over its segments, ``passes``
+    Jacobi sweeps; the segments' lengths are constant, the smoothed noise along them is not.
+    Unmeasured frames stay as they are (missing)."""
+    a, b = LENGTH_PAIRS[:, 0], LENGTH_PAIRS[:, 1]
+    both = measured[:, a] & measured[:, b]
+    length = np.linalg.norm(out[:, a] - out[:, b], axis=-1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)          # a segment never measured: NaN
+        take = np.nanmedian(np.where(both, length, np.nan), axis=0)
+    use = both & np.isfinite(take)[None]
+    if not use.any():
+        return out
+    pairs = np.arange(len(a))
+    signed = np.zeros((len(a), out.shape[1]))
+    signed[pairs, a], signed[pairs, b] = 1.0, -1.0
+    ends = signed[None] * use[..., None]                          # (F, pairs, 15)
+    share = 0.5 / np.maximum(np.abs(ends).sum(axis=1), 1.0)[..., None]
+    target = np.nan_to_num(take)[None]
+    x = np.where(measured[..., None], out, 0.0)
+    for _ in range(int(passes)):
+        diff = np.einsum("pj,fjk->fpk", signed, x)
+        length = np.sqrt(np.einsum("fpk,fpk->fp", diff, diff))
+        stretch = np.where(use, (target - length) / np.maximum(length, 1e-6), 0.0)
+        x = x + share * np.einsum("fpj,fpk->fjk", ends, diff * stretch[..., None])
+    return np.where(measured[..., None], x, out)
 
 
 def smooth_bridged(t, p, usable, measured, cutoff_hz: float, order: int, depth_cutoff_ratio: float = 1.0,

@@ -41,7 +41,7 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
     _spec(SkeletalFilter,
           "Live default: per-joint constant-velocity Kalman gate that holds back jumps the next frames "
           "do not confirm (soon accepted if bone lengths agree), bone lengths fitted online, NiTE "
-          "confidence weighting, then One Euro smoothing.",
+          "confidence weighting, joints moved onto the fitted lengths, then One Euro smoothing.",
           {"accel_mm_s2": "trunk acceleration scale of the motion model, mm/s^2 (6000; limbs more)",
            "noise_mm": "measurement noise per axis of a confident joint, mm (15)",
            "depth_factor": "depth-axis noise multiplier (1.5)",
@@ -74,7 +74,8 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
     _spec(SkeletalZeroPhaseFilter,
           "Bake default (offline): the skeletal glitch test run forward and backward in time, held-back "
           "samples and gaps bridged, then a zero-phase Butterworth low-pass (the trunk at half the "
-          "cutoff); missing frames stay missing.",
+          "cutoff, the ends from a line) and the joints moved onto the take's segment lengths; missing "
+          "frames stay missing.",
           {"cutoff_hz": "low-pass cutoff, Hz (3)", "order": "Butterworth order (2)",
            "accel_mm_s2": "motion model of the glitch test, as skeletal (6000)",
            "depth_cutoff_ratio": "the depth axis's cutoff as a share of cutoff_hz (1)",

@@ -36,8 +36,18 @@
   frame); with none, it coasts on a velocity halved every frame held.
 * **NiTE's confidence.** An inferred joint (confidence below 1) is trusted less: its measurement
   noise and gate are divided by the confidence.
-* The cleaned measurements (accepted ones as measured, held-back ones replaced by the carried
-  estimate) are smoothed by the One Euro filter (3 Hz, beta 0.01 mm/s), which does the jitter.
+* **Segments keep their lengths.** The cleaned measurements (accepted ones as measured, held-back
+  ones replaced by the carried estimate) are moved onto the fitted lengths: ``length_passes`` (3)
+  Jacobi sweeps, each moving both ends of every segment measured end to end by half its length
+  error along it, a joint's moves averaged over its segments. Noise along a segment is gone before
+  the smoothing. A length is used once its samples outnumber twice ``max_reject_frames``, so a
+  track that began on a glitch is not pulled back onto it. Measured at 1x / 1.5x / 2x the
+  documented noise over the 19 DEV clips (``python -m kinect_mocap.validation.limits_tables``):
+  p99.9/raw 0.494 / 0.566 / 0.637 -> 0.473 / 0.533 / 0.600, direction/raw 0.76 / 0.77 / 0.78 ->
+  0.72 / 0.73 / 0.74, lag 0.60 / 0.68 / 0.76 -> 0.61 / 0.68 / 0.71 frames (one sweep instead of
+  three, chosen on Bandai: 0.474 / 0.535 / 0.606); on the real Kinect recordings jitter 0.66 ->
+  0.62 of raw, bone-length spread 0.98 -> 0.59. Three sweeps cost about 0.15 ms a frame.
+* The result is smoothed by the One Euro filter (3 Hz, beta 0.01 mm/s), which does the jitter.
 
 Everything is vectorised over the 15 joints; a frame is a few dozen numpy operations on (15, 3)
 arrays. ``held_back`` is the mask of the joints whose measurement the last frame did not use.
@@ -192,6 +202,7 @@ class SkeletalFilter(JointFilter):
         self._length_n = np.zeros(npairs, np.int64)
         self._length_median = np.full(npairs, np.nan)
         self._length_tolerance = np.full(npairs, np.inf)
+        self._trust_lengths(np.zeros(npairs, bool))
         self._frames = 0
         self.held_back = np.zeros(n, bool)
         self._smoother.reset()
@@ -228,6 +239,15 @@ class SkeletalFilter(JointFilter):
         self._length_median = np.where(known, med, np.nan)
         self._length_tolerance = np.where(
             known, np.maximum(self.bone_tolerance * 1.4826 * mad, self.bone_floor), np.inf)
+        # A length is trusted for the projection once a run of glitched samples as long as any
+        # jump held back (max_reject_frames) is a minority of its samples: a track that began on
+        # a glitch must not be pulled back onto it.
+        self._trust_lengths(known & (count > 2 * self.max_reject))
+
+    def _trust_lengths(self, trusted: np.ndarray) -> None:
+        self._trusted = trusted
+        self._target_length = np.where(trusted, np.nan_to_num(self._length_median), 0.0)
+        self._trusted_projection = self._projection(trusted)
 
     def _bone_strain(self, z: np.ndarray, seen: np.ndarray) -> np.ndarray:
         """(15,) the largest |length - fitted length| / tolerance over the joint's segments measured
@@ -261,25 +281,28 @@ class SkeletalFilter(JointFilter):
         bad = both & (np.abs(length - self._length_median) > self._length_tolerance)
         return (self._ends.T @ bad) > 0.5
 
+    def _projection(self, use: np.ndarray) -> np.ndarray:
+        """(15, pairs): a joint's share of each segment's length correction (half of it, averaged
+        over the joint's segments in ``use``), signed so that a positive stretch lengthens."""
+        ends = self._signed_ends * use[:, None]
+        return (ends * (0.5 / np.maximum(np.abs(ends).sum(axis=0), 1.0))).T
+
     def _onto_lengths(self, x: np.ndarray, seen: np.ndarray) -> np.ndarray:
         """(15, 3): ``x`` with every segment measured end to end moved toward its fitted length,
         each end by half the difference along the segment, a joint's moves averaged over its
         segments, ``length_passes`` times (Jacobi sweeps of the projection onto constant lengths)."""
-        # A length is trusted once a run of glitched samples as long as any jump held back
-        # (max_reject_frames) is a minority of its samples: a track that began on a glitch must
-        # not be pulled back onto it.
-        use = ((self._ends @ seen) > 1.5) & np.isfinite(self._length_median) \
-            & (self._length_n > 2 * self.max_reject)
+        if seen.all():
+            use, move = self._trusted, self._trusted_projection
+        else:
+            use = self._trusted & ((self._ends @ seen) > 1.5)
+            move = self._projection(use)
         if not use.any():
             return x
-        target = np.where(use, self._length_median, 0.0)
-        ends = self._signed_ends * use[:, None]
-        share = 0.5 / np.maximum(np.abs(ends).sum(axis=0), 1.0)[:, None]
         for _ in range(self.length_passes):
             diff = self._signed_ends @ x
             length = np.sqrt((diff * diff) @ _ONES3)
-            stretch = np.where(use, (target - length) / np.maximum(length, 1e-6), 0.0)
-            x = x + share * (ends.T @ (diff * stretch[:, None]))
+            stretch = np.where(use, self._target_length / np.maximum(length, 1e-6) - 1.0, 0.0)
+            x = x + move @ (diff * stretch[:, None])
         return x
 
     # -- one frame -------------------------------------------------------------------------------

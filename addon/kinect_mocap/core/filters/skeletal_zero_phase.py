@@ -12,7 +12,12 @@
    own odd extension about the end sample left the first and last frames their raw noise.
    Measured samples outside the bridged span (a take that starts or ends on an outlier) take the
    span's nearest value.
-4. Frames where a joint was not measured at all stay missing (NaN, confidence untouched), like the
+4. The smoothed joints are moved onto the take's segment lengths (``onto_take_lengths``: the
+   median over the take of each segment of ``skeletal.LENGTH_PAIRS``, ``length_passes`` (3)
+   Jacobi sweeps): the smoothed noise along the segments goes. After the solver, at 1x / 1.5x /
+   2x the documented noise over the 19 DEV clips, p99.9/raw 0.260 / 0.348 / 0.391 -> 0.254 /
+   0.330 / 0.380 and bone direction/raw 0.570 / 0.576 / 0.589 -> 0.540 / 0.545 / 0.558.
+5. Frames where a joint was not measured at all stay missing (NaN, confidence untouched), like the
    ``butterworth`` filter; bridged outliers get the smoothed value, since they were measured.
 """
 from __future__ import annotations

@@ -208,3 +208,21 @@ def test_limits_table_names_the_worst_single_clip():
     assert "Per clip: ✗ (worst single clip +5.0 %: c.bvh" in text
     ok = [dict(r, **{"solve:none:anatomical": fig()}) for r in rows]
     assert "Per clip: ✓" in "\n".join(render({"limits": {"sweep": ok}}))
+
+
+def test_bake_filter_removes_a_glitch_longer_than_the_causal_test_holds_back():
+    """A still foot thrown 130 mm sideways for 10 frames, the shin only a little longer: each causal
+    pass takes it as a move after a few frames, but the forward pass's jump in and the backward
+    pass's jump out pair up around a span whose shin is off its length throughout: the whole span
+    is an outlier, bridged."""
+    from kinect_mocap.core.filters.skeletal_zero_phase import held_back_mask
+    track = moving_skeleton(120, seed=41, noise_mm=8.0)
+    foot = JOINT_INDEX["LEFT_FOOT"]
+    track.positions_mm[50:60, foot] += (130.0, 0.0, 0.0)
+    flt = make_filter("skeletal_zero_phase")
+    t, p, c = track.time_s, track.positions_mm, track.confidence
+    passes = held_back_mask(t, p, c) | held_back_mask(t, p, c, reverse=True)
+    assert not passes[50:60, foot].all()           # the causal passes alone let some of it in
+    assert flt.outliers(t, p, c)[50:60, foot].all()
+    out = flt.filter_arrays(t, p, c)
+    assert _err(out, track)[48:62, foot].max() < 40.0

@@ -50,7 +50,8 @@
 * The result is smoothed by the One Euro filter (3 Hz, beta 0.01 mm/s), which does the jitter.
 
 Everything is vectorised over the 15 joints; a frame is a few dozen numpy operations on (15, 3)
-arrays. ``held_back`` is the mask of the joints whose measurement the last frame did not use.
+arrays. ``held_back`` is the mask of the joints whose measurement the last frame did not use,
+``jumped`` of those whose held-back jump it took as a real move (restarting there).
 """
 from __future__ import annotations
 
@@ -205,6 +206,7 @@ class SkeletalFilter(JointFilter):
         self._trust_lengths(np.zeros(npairs, bool))
         self._frames = 0
         self.held_back = np.zeros(n, bool)
+        self.jumped = np.zeros(n, bool)
         self._smoother.reset()
         self._hold.reset()
 
@@ -501,6 +503,7 @@ class SkeletalFilter(JointFilter):
         live = track | fresh
         np.copyto(self._t, t, where=live)
         self.held_back = reject
+        self.jumped = confirmed
         self._fit_lengths(z, accept | restart)
 
         if self.noise_adaptive:

@@ -3,6 +3,13 @@
 1. The ``skeletal`` filter's glitch test runs forward in time and again backward: a glitch is a jump
    in and a jump out, so whichever end one pass confirms too early the other pass still holds back.
    A sample either pass held back is an outlier.
+   A glitch longer than the causal test holds back is taken by both passes, the forward one
+   jumping into it and the backward one out of it: such a pair of jumps at most 12 frames apart
+   whose span leaves one of the joint's segments off its take length by more than 1.5 robust
+   spreads on average is an outlier too (``excursions``; at 1x / 1.5x the documented noise the
+   bake's p99.9/raw after the solver 0.254 / 0.330 -> 0.225 / 0.303, Bandai 0.247 / 0.326 ->
+   0.212 / 0.294, CMU unchanged; at 2x most glitches are taken inside the gate, no jump at all:
+   unchanged).
 2. Outliers and gaps are bridged by linear interpolation in time.
 3. A zero-phase Butterworth low-pass (filtfilt) smooths the bridged signal: no lag at all. The
    trunk's joints (head, neck, shoulders, torso, hips) at ``trunk_cutoff_ratio`` x the cutoff
@@ -32,16 +39,66 @@ from .skeletal import LENGTH_PAIRS, MOBILITY, SkeletalFilter
 
 
 def held_back_mask(time_s: np.ndarray, positions_mm: np.ndarray, confidence: np.ndarray,
-                   reverse: bool = False, **params) -> np.ndarray:
-    """(F, 15) bool: the samples the skeletal glitch test held back, run forward or backward in time."""
+                   reverse: bool = False, with_jumps: bool = False, **params):
+    """(F, 15) bool: the samples the skeletal glitch test held back, run forward or backward in time;
+    ``with_jumps``: also the (F, 15) mask of the samples where it took a held-back jump as real."""
     f = SkeletalFilter(**params)
     order = np.arange(len(time_s))[::-1] if reverse else np.arange(len(time_s))
     clock = -time_s if reverse else time_s
     held = np.zeros(confidence.shape, bool)
+    jumped = np.zeros(confidence.shape, bool)
     for i in order:
         f.update(clock[i], positions_mm[i], confidence[i])
         held[i] = f.held_back
+        jumped[i] = f.jumped
+    if with_jumps:
+        return held, jumped
     return held
+
+
+def excursions(p: np.ndarray, measured: np.ndarray, fh: np.ndarray, fj: np.ndarray, bh: np.ndarray,
+               bj: np.ndarray, max_frames: int = 12, sigmas: float = 1.5) -> np.ndarray:
+    """(F, 15) bool: the spans both passes took as real motion although they are one excursion: the
+    forward pass took a jump into it (``fj``, after holding back ``fh``) and the backward pass took
+    one out of it (``bj`` after ``bh``), at most ``max_frames`` apart, and one of the joint's
+    segments is off its take length (median) by more than ``sigmas`` robust spreads on average
+    over the span. A glitch longer than the causal test holds back is a jump in and a jump out
+    with the bones broken in between; a real move that goes out and comes back keeps its bones."""
+    a_, b_ = LENGTH_PAIRS[:, 0], LENGTH_PAIRS[:, 1]
+    both = measured[:, a_] & measured[:, b_]
+    length = np.where(both, np.linalg.norm(p[:, a_] - p[:, b_], axis=-1), np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(length, axis=0)
+        sd = 1.4826 * np.nanmedian(np.abs(length - med), axis=0)
+    dev = np.abs(length - med) / np.maximum(sd, 1e-6)
+    out = np.zeros(measured.shape, bool)
+    F, J = measured.shape
+    for j in range(J):
+        segs = np.flatnonzero((a_ == j) | (b_ == j))
+        jf = np.flatnonzero(fj[:, j])
+        jb = np.flatnonzero(bj[:, j])
+        if not len(jf) or not len(jb):
+            continue
+        for i in jf:
+            a = i
+            while a > 0 and fh[a - 1, j]:
+                a -= 1
+            later = jb[jb >= i - 1]
+            if not len(later):
+                continue
+            k = later[0]
+            b = k
+            while b + 1 < F and bh[b + 1, j]:
+                b += 1
+            if b - a + 1 > max_frames or b < a:
+                continue
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                m = np.nanmean(dev[a:b + 1][:, segs], axis=0) if len(segs) else np.array([np.nan])
+            if np.isfinite(m).any() and np.nanmax(m) > sigmas:
+                out[a:b + 1, j] = True
+    return out & measured
 
 
 # Each span's ends from a line over 0.7 periods of the cut-off (7 frames at 3 Hz and 30 fps, 14 for
@@ -81,9 +138,10 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
     def outliers(self, time_s, positions_mm, confidence) -> np.ndarray:
         """(F, 15) bool: measured samples held back by the forward or the backward glitch test."""
         t, p, c = check_track_arrays(time_s, positions_mm, confidence)
-        forward = held_back_mask(t, p, c, **self.glitch_params)
-        backward = held_back_mask(t, p, c, reverse=True, **self.glitch_params)
-        return (forward | backward) & measured_mask(p, c)
+        forward, fj = held_back_mask(t, p, c, with_jumps=True, **self.glitch_params)
+        backward, bj = held_back_mask(t, p, c, reverse=True, with_jumps=True, **self.glitch_params)
+        m = measured_mask(p, c)
+        return (forward | backward | excursions(p, m, forward, fj, backward, bj)) & m
 
     def filter_arrays(self, time_s, positions_mm, confidence) -> np.ndarray:
         t, p, c = check_track_arrays(time_s, positions_mm, confidence)

@@ -36,11 +36,22 @@
   frame); with none, it coasts on a velocity halved every frame held.
 * **NiTE's confidence.** An inferred joint (confidence below 1) is trusted less: its measurement
   noise and gate are divided by the confidence.
-* The cleaned measurements (accepted ones as measured, held-back ones replaced by the carried
-  estimate) are smoothed by the One Euro filter (3 Hz, beta 0.01 mm/s), which does the jitter.
+* **Segments keep their lengths.** The cleaned measurements (accepted ones as measured, held-back
+  ones replaced by the carried estimate) are moved onto the fitted lengths: ``length_passes`` (3)
+  Jacobi sweeps, each moving both ends of every segment measured end to end by half its length
+  error along it, a joint's moves averaged over its segments. Noise along a segment is gone before
+  the smoothing. A length is used once its samples outnumber twice ``max_reject_frames``, so a
+  track that began on a glitch is not pulled back onto it. Measured at 1x / 1.5x / 2x the
+  documented noise over the 19 DEV clips (``python -m kinect_mocap.validation.limits_tables``):
+  p99.9/raw 0.494 / 0.566 / 0.637 -> 0.473 / 0.533 / 0.600, direction/raw 0.76 / 0.77 / 0.78 ->
+  0.72 / 0.73 / 0.74, lag 0.60 / 0.68 / 0.76 -> 0.61 / 0.68 / 0.71 frames (one sweep instead of
+  three, chosen on Bandai: 0.474 / 0.535 / 0.606); on the real Kinect recordings jitter 0.66 ->
+  0.62 of raw, bone-length spread 0.98 -> 0.59. Three sweeps cost about 0.15 ms a frame.
+* The result is smoothed by the One Euro filter (3 Hz, beta 0.01 mm/s), which does the jitter.
 
 Everything is vectorised over the 15 joints; a frame is a few dozen numpy operations on (15, 3)
-arrays. ``held_back`` is the mask of the joints whose measurement the last frame did not use.
+arrays. ``held_back`` is the mask of the joints whose measurement the last frame did not use,
+``jumped`` of those whose held-back jump it took as a real move (restarting there).
 """
 from __future__ import annotations
 
@@ -104,7 +115,8 @@ class SkeletalFilter(JointFilter):
                  gate_sigma: float = 4.5, min_jump_mm: float = 110.0, bone_tolerance: float = 3.0,
                  bone_floor_mm: float = 25.0, confirm_frames: int = 1, max_reject_frames: int = 6,
                  gap_reset_s: float = 0.15, max_hold_s: float = 0.25, bone_window: int = 64,
-                 mincutoff: float = 3.0, beta: float = 0.01, bone_gate_sigma: float = 3.0) -> None:
+                 mincutoff: float = 3.0, beta: float = 0.01, bone_gate_sigma: float = 3.0,
+                 length_passes: int = 3) -> None:
         if not (noise_mm > 0 and depth_factor > 0 and accel_mm_s2 > 0 and gate_sigma > 0
                 and min_jump_mm >= 0 and bone_tolerance > 0 and bone_floor_mm >= 0 and gap_reset_s > 0
                 and max_hold_s > 0):
@@ -115,6 +127,9 @@ class SkeletalFilter(JointFilter):
         if not 0 <= int(confirm_frames) <= int(max_reject_frames):
             raise ValueError(f"skeletal: need 0 <= confirm_frames <= max_reject_frames, got "
                              f"{confirm_frames}, {max_reject_frames}")
+        if int(length_passes) < 0:
+            raise ValueError(f"skeletal: length_passes must be >= 0, got {length_passes}")
+        self.length_passes = int(length_passes)
         if int(bone_window) < _MIN_LENGTH_SAMPLES:
             raise ValueError(f"skeletal: bone_window must be at least {_MIN_LENGTH_SAMPLES} frames")
         self.noise_var = (float(noise_mm) * np.array([1.0, 1.0, float(depth_factor)])) ** 2
@@ -188,8 +203,10 @@ class SkeletalFilter(JointFilter):
         self._length_n = np.zeros(npairs, np.int64)
         self._length_median = np.full(npairs, np.nan)
         self._length_tolerance = np.full(npairs, np.inf)
+        self._trust_lengths(np.zeros(npairs, bool))
         self._frames = 0
         self.held_back = np.zeros(n, bool)
+        self.jumped = np.zeros(n, bool)
         self._smoother.reset()
         self._hold.reset()
 
@@ -224,6 +241,15 @@ class SkeletalFilter(JointFilter):
         self._length_median = np.where(known, med, np.nan)
         self._length_tolerance = np.where(
             known, np.maximum(self.bone_tolerance * 1.4826 * mad, self.bone_floor), np.inf)
+        # A length is trusted for the projection once a run of glitched samples as long as any
+        # jump held back (max_reject_frames) is a minority of its samples: a track that began on
+        # a glitch must not be pulled back onto it.
+        self._trust_lengths(known & (count > 2 * self.max_reject))
+
+    def _trust_lengths(self, trusted: np.ndarray) -> None:
+        self._trusted = trusted
+        self._target_length = np.where(trusted, np.nan_to_num(self._length_median), 0.0)
+        self._trusted_projection = self._projection(trusted)
 
     def _bone_strain(self, z: np.ndarray, seen: np.ndarray) -> np.ndarray:
         """(15,) the largest |length - fitted length| / tolerance over the joint's segments measured
@@ -256,6 +282,30 @@ class SkeletalFilter(JointFilter):
         # Comparisons with an unknown (NaN) median are False: no evidence, nothing broken.
         bad = both & (np.abs(length - self._length_median) > self._length_tolerance)
         return (self._ends.T @ bad) > 0.5
+
+    def _projection(self, use: np.ndarray) -> np.ndarray:
+        """(15, pairs): a joint's share of each segment's length correction (half of it, averaged
+        over the joint's segments in ``use``), signed so that a positive stretch lengthens."""
+        ends = self._signed_ends * use[:, None]
+        return (ends * (0.5 / np.maximum(np.abs(ends).sum(axis=0), 1.0))).T
+
+    def _onto_lengths(self, x: np.ndarray, seen: np.ndarray) -> np.ndarray:
+        """(15, 3): ``x`` with every segment measured end to end moved toward its fitted length,
+        each end by half the difference along the segment, a joint's moves averaged over its
+        segments, ``length_passes`` times (Jacobi sweeps of the projection onto constant lengths)."""
+        if seen.all():
+            use, move = self._trusted, self._trusted_projection
+        else:
+            use = self._trusted & ((self._ends @ seen) > 1.5)
+            move = self._projection(use)
+        if not use.any():
+            return x
+        for _ in range(self.length_passes):
+            diff = self._signed_ends @ x
+            length = np.sqrt((diff * diff) @ _ONES3)
+            stretch = np.where(use, self._target_length / np.maximum(length, 1e-6) - 1.0, 0.0)
+            x = x + move @ (diff * stretch[:, None])
+        return x
 
     # -- one frame -------------------------------------------------------------------------------
     def update(self, t_s, positions_mm, confidence) -> np.ndarray:
@@ -453,6 +503,7 @@ class SkeletalFilter(JointFilter):
         live = track | fresh
         np.copyto(self._t, t, where=live)
         self.held_back = reject
+        self.jumped = confirmed
         self._fit_lengths(z, accept | restart)
 
         if self.noise_adaptive:
@@ -460,5 +511,9 @@ class SkeletalFilter(JointFilter):
             # farther performer) has noisier speeds, which would open the cutoff on noise alone.
             k = float(np.partition(self._scale, JOINT_COUNT // 2)[JOINT_COUNT // 2]) / self.noise_mm   # the median
             self._smoother.beta = self._beta / max(k, 1.0)
+        if self.length_passes:
+            # The segments' lengths are constant: the noise along them is removed before the One
+            # Euro stage (which then smooths what is left), held-back joints' estimates included.
+            cleaned = self._onto_lengths(cleaned, seen)
         self._smoother.step(t, cleaned, live)
         return self._hold.apply(self._smoother.estimate, live)

@@ -238,9 +238,10 @@ def test_a_limb_sample_the_model_misjudges_is_taken_within_the_bones_reach(rende
         # the model puts the left hand 450 mm nearer than it is (a hand behind the body guessed in front of it)
         mpr.world_m[hand, 2] -= 0.45
 
-    def run(reach):
+    def run(reach, seen_through=None):
         monkeypatch.setattr(pose, "REACH_FALLBACK", reach)
         monkeypatch.setattr(pose, "BONE_CHECK", False)   # the reach rule alone (one frame: no bone lengths yet)
+        monkeypatch.setattr(pose, "GUESS_BEHIND_MM", seen_through)
         with pose.PoseTracker(src.intrinsics, static_image_mode=True) as tr:
             _corrupting(tr, forward)
             return tr.process(f.rgb, f.depth_mm, 0.0)
@@ -250,6 +251,11 @@ def test_a_limb_sample_the_model_misjudges_is_taken_within_the_bones_reach(rende
     err = np.linalg.norm(taken.joints_mm[J.L_HAND] - t[J.L_HAND])
     assert err < 60.0
     assert err < 0.5 * np.linalg.norm(refused.joints_mm[J.L_HAND] - t[J.L_HAND])
+    # without the reach rule, the model's guess 450 mm in front of the hand its own pixel shows is seen through
+    guess = run(False, 200.0)
+    assert "LEFT_HAND" in guess.info["seen_through"] and np.isnan(guess.joints_mm[J.L_HAND]).all()
+    assert guess.confidence[J.L_HAND] == 0.0 and guess.detected
+    assert "seen_through" not in run(True, 200.0).info          # taken within the reach: measured, not judged
 
 
 # -- the bone-length check on a limb's depth sample ----------------------------------------------------------
@@ -342,3 +348,24 @@ def test_an_elbow_on_its_hands_surface_takes_the_cluster_that_keeps_both_bones(p
     px[wr] = px[el] + (0.0, 50.0)
     info = {}
     assert tr._keep_chain(el, sh, wr, 2200.0, samples, np.inf, hand, px, z, intr, info) == 2200.0 and not info
+
+
+# -- a guessed joint the depth camera sees through -------------------------------------------------------------
+
+def test_a_guessed_joint_whose_pixel_shows_only_what_is_behind_it_is_seen_through(pose, monkeypatch):
+    monkeypatch.setattr(pose, "GUESS_BEHIND_MM", 200.0)
+    intr = pose.KINECT_V1
+    depth = np.full((intr.height, intr.width), 3000, np.uint16)         # a wall at 3 m
+    depth[200:280, 100:180] = 1800                                       # something nearer, left of centre
+    depth[:, 600:] = 0                                                   # no depth at the right edge
+
+    def at(u, v, z):
+        return np.array([(u - intr.cx) * z / intr.fx, -(v - intr.cy) * z / intr.fy, z])
+    joints = np.stack([at(320, 240, 2000.0),    # in front of the wall, which its pixel shows: seen through
+                       at(320, 240, 2900.0),    # just in front of the wall: within the margin, kept
+                       at(140, 240, 2000.0),    # behind the nearer thing: hidden there, kept
+                       at(620, 240, 2000.0),    # no depth at its pixel: nothing says, kept
+                       at(320, 240, 2000.0)])   # measured in depth (not guessed): not judged
+    guessed = np.array([True, True, True, True, False])
+    got = pose.PoseTracker._seen_through(joints, guessed, depth, intr)
+    assert got.tolist() == [True, False, False, False, False]

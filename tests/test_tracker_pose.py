@@ -83,7 +83,9 @@ def test_background_and_an_object_in_front_are_not_taken_for_the_body(rendered, 
     assert not est.from_depth[J.L_HIP] and "left_hip" in est.info["fallback"]
     # the wrist: the model's fallback, or the forearm's surface just before it (tracker.pose._SEGMENT_T)
     assert "left_wrist" in est.info["fallback"] or "left_wrist" in est.info.get("from_segment", [])
-    for j in (J.L_HAND, J.L_HIP):
+    # a wrist guessed in front of a wall its whole window shows is seen through (tracker.pose._seen_through)
+    assert est.info.get("seen_through") == ["LEFT_HAND"] and np.isnan(est.joints_mm[J.L_HAND]).all()
+    for j in (J.L_HIP,):
         # the fallback (model geometry on the visible torso) stays near the truth; the corrupted sample would
         # have been ~1 m (wall) or 300 mm (box) off
         assert np.linalg.norm(est.joints_mm[j] - t[j]) < 120.0

@@ -7,7 +7,8 @@ bones at lengths held over time from MediaPipe's metric world landmarks (whose r
 bone points), the ankles held on a floor fitted causally under them (``floor``, sent with the frames).
 Depth mode keeps the limbs' bones: a limb landmark's depth sample that does not keep its bone's running length
 from the measured parent gives way to one that does, or, hidden behind the parent's own surface, to the point on
-its ray at that length (``PoseTracker._keep_bone``, ``_keep_chain``).
+its ray at that length (``PoseTracker._keep_bone``, ``_keep_chain``). A joint the depth did not measure is not
+reported where its pixel shows only surfaces well behind it (``PoseTracker._seen_through``).
 No bpy; MediaPipe is imported when the first tracker is made.
 """
 from __future__ import annotations
@@ -127,7 +128,19 @@ LIMB_WINDOW_FRACTION = 0.03     # elbows, wrists, knees, ankles: smaller (thin l
 _LIMB_ENDS = frozenset((13, 14, 15, 16, 25, 26, 27, 28))
 _SEGMENT_ENDS = frozenset((15, 16, 27, 28))    # wrists, ankles
 _SEGMENT_T = np.array([0.6, 0.7, 0.8, 0.9])       # where along the forearm / shin they are sampled without their own
-SEGMENT_SAMPLES = True
+# Off: since the bone-length check they only hurt on the tune split (p99.9 435 -> 419 mm off, aligned 25.5 -> 25.4,
+# coverage 99.9 -> 99.8%): an arm reaching at the camera (tune "kick", first frames) took the body behind the forearm
+# (a 3-sample cluster at the silhouette's edge) and extrapolated the wrist 430 mm behind the hand.
+SEGMENT_SAMPLES = False
+# Depth mode: a joint not measured in depth whose pixel's depth window (GUESS_WINDOW_PX each side, at least
+# GUESS_MIN_SAMPLES samples) shows only surfaces more than GUESS_BEHIND_MM behind it is not reported: were it there,
+# the camera would see it, not them (the model's 2D or depth guess is wrong; tune "kick": the right hand 41-45 px off
+# in 2D, 440-456 mm off in 3D, frames 0 and 14). Constants chosen on the tune split only; there (SEGMENT_SAMPLES
+# off): p99.9 419 -> 341 mm, aligned 25.4 -> 25.0 mm, coverage 99.8 -> 99.7%; the same for 100 .. 500 mm and for
+# 3 .. 12 samples, window 2 px 342 mm, 5 px 349 mm.
+GUESS_BEHIND_MM: float | None = 200.0
+GUESS_WINDOW_PX = 3
+GUESS_MIN_SAMPLES = 5
 # Depth mode: the torso joints' offsets (mm) in the body frame (lateral: towards the performer's left for the
 # left joints, mirrored for the right; up: hips -> neck; back: lateral x up), from where the depth-lifted
 # landmarks put them to the rig's joints: ``depth_lift.measure_body_offsets`` on the tune split (4 clips, 300
@@ -286,6 +299,9 @@ class PoseTracker:
                                                  "hidden_margin_mm": BONE_HIDDEN_MARGIN_MM,
                                                  "min_lengths": BONE_MIN_SAMPLES, "chain": bool(BONE_CHAIN)}
                                   if BONE_CHECK else None,
+                                  "seen_through": None if GUESS_BEHIND_MM is None else
+                                  {"behind_mm": GUESS_BEHIND_MM, "window_px": GUESS_WINDOW_PX,
+                                   "min_samples": GUESS_MIN_SAMPLES},
                                   "min_cluster_samples": MIN_CLUSTER_SAMPLES,
                                   "min_sample_visibility": MIN_SAMPLE_VISIBILITY,
                                   "unseen_guess_confidence": UNSEEN_GUESS_CONFIDENCE},
@@ -395,10 +411,37 @@ class PoseTracker:
             if guessed.any():
                 info["not_reported"] = [JOINT_NAMES[k] for k in np.nonzero(guessed)[0]]
                 bad |= guessed
+        if depth_mm is not None and from_depth.any() and GUESS_BEHIND_MM is not None:
+            seen_through = self._seen_through(joints, ~jd & ~bad, np.asarray(depth_mm), intr)
+            if seen_through.any():
+                info["seen_through"] = [JOINT_NAMES[k] for k in np.nonzero(seen_through)[0]]
+                bad |= seen_through
         joints[bad] = np.nan
         conf[bad] = 0.0
         return PoseEstimate(t, bool(np.isfinite(joints).all(1).any()), joints, conf, jd & ~bad, mpr, info, points,
                             mapping.map_points(shape, self.weights))
+
+    @staticmethod
+    def _seen_through(joints, guessed, depth, intr):
+        """(15,) bool: guessed joints (not measured in depth) whose pixel the depth camera sees through: every
+        sample of the window there is at least GUESS_BEHIND_MM behind the joint, so a joint there would have hidden
+        them (the model's 2D or depth guess is wrong)."""
+        out = np.zeros(len(joints), bool)
+        h, w = depth.shape
+        r = GUESS_WINDOW_PX
+        for k in np.nonzero(guessed)[0]:
+            x, y, zj = joints[k]
+            if not zj > 0:
+                continue
+            u, v = intr.cx + intr.fx * x / zj, intr.cy - intr.fy * y / zj
+            if not (0 <= u < w and 0 <= v < h):
+                continue
+            ui, vi = int(round(u)), int(round(v))
+            d = depth[max(vi - r, 0):vi + r + 1, max(ui - r, 0):ui + r + 1]
+            d = d[d > 0]
+            if len(d) >= GUESS_MIN_SAMPLES and float(d.min()) > zj + GUESS_BEHIND_MM:
+                out[k] = True
+        return out
 
     def _lift_with_depth(self, mpr, shape, mask, depth, intr, info):
         """Landmarks in sensor mm from the registered depth, where it shows that landmark's own surface;

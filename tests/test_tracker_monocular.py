@@ -421,3 +421,32 @@ def test_real_mediapipe_monocular_beats_the_world_landmarks_placed_by_their_2d_f
             errs.append(np.degrees(np.arccos(np.clip(cos, -1, 1))).mean())
         return float(np.mean(errs))
     assert neck_bones_deg(ours) < neck_bones_deg(fixed)
+
+
+def test_the_upper_arms_keep_the_models_depth_where_a_long_held_length_would_tip_them():
+    """The world landmarks' upper arms are 12% too long in the image plane (so the held length is too long) but
+    their depth is right. On the rays, a too-long bone near the image plane must tip in depth by
+    sqrt(L^2 - L2d^2); held to the model's own depth (``DEPTH_SIGMA_GROUPS``: 30 mm) it tips much less."""
+    assert mono.DEPTH_SIGMA_GROUPS.get(4) == pytest.approx(30.0)
+    assert mono.EDGE_GROUPS[4] == ((11, 13), (12, 14))
+
+    def run(**kw):
+        lifter = mono.MonocularLifter(mapping_offsets=None, floor=False, length_percentile=50.0, **kw)
+        err = []
+        for i in range(40):
+            truth = _camera_view(_body(0.3 * i), (50.0, 2800.0))
+            mp = _mediapipe(truth)
+            world = mp.world_m.copy()
+            for sh, el, wr in ((11, 13, 15), (12, 14, 16)):
+                grow = 0.12 * (world[el, :2] - world[sh, :2])
+                world[[el, wr], :2] += grow            # the forearm and hand ride along
+            mp.world_m = world
+            pts, _ = _lift(lifter, mp)
+            if i >= 10:
+                for sh, el in ((11, 13), (12, 14)):
+                    err.append(abs((pts[el, 2] - pts[sh, 2]) - (truth[el, 2] - truth[sh, 2])))
+        return np.mean(err)
+
+    held, loose = run(), run(depth_sigma_groups={})
+    assert held < 0.6 * loose, (held, loose)
+    assert mono.MonocularLifter().settings()["depth_sigma_groups_mm"] == {"11:13-12:14": 30.0}

@@ -12,7 +12,9 @@ What each source of information is trusted for (measured on rendered people, ``v
   from it. The forearms, which the world landmarks make longer than their own 2D ever shows them, are held
   no longer than the longest the solved 2D has shown (``_bone_lengths``);
 * their relative depth still decides which way a bone points (towards or away from the camera): it is a
-  soft prior on each bone's offset (``depth_sigma_mm``; sideways and vertical offsets ``offset_sigma_mm``);
+  soft prior on each bone's offset (``depth_sigma_mm``; sideways and vertical offsets ``offset_sigma_mm``),
+  held tighter on the upper arms, whose depth the model gets better than the rays at the held length do
+  (``DEPTH_SIGMA_GROUPS``);
 * feet on the floor: the floor under the ankles is fitted causally (camera height and pitch in one plane,
   ``fit_plane``) from the lower ankle of each frame so far, as the world landmarks hang it from the solved
   hips (its height then does not depend on its depth, which the world landmarks get least right: a stride
@@ -55,6 +57,13 @@ EDGE_GROUPS = (
 EDGES = np.array([e for g in EDGE_GROUPS for e in g])
 EDGE_GROUP = np.array([k for k, g in enumerate(EDGE_GROUPS) for _ in g])
 _EI = np.array([_POS[a] for a, _ in EDGES])
+# Edge groups whose offset in depth is held closer to the world landmarks' than ``depth_sigma_mm`` (group index
+# into EDGE_GROUPS -> sigma, mm). The upper arms: MediaPipe's shoulder-to-elbow depth was measured better than
+# the rays at the held length make it (tune split, mean |error| of the bone's depth component: left 46 vs 59 mm,
+# right 34 vs 43), since an upper arm hanging near the image plane leaves its depth to sqrt(L^2 - L2d^2), where a
+# few percent of length error is a large depth error. 30 mm: aligned 65.8 -> 64.0 mm, bone direction 10.62 ->
+# 10.11 degrees, absolute 77.4 -> 78.5 (20 mm: 64.1; torso groups at 30 or 50 mm were worse, 67.3 and 66.8).
+DEPTH_SIGMA_GROUPS: dict = {4: 30.0}
 _EJ = np.array([_POS[b] for _, b in EDGES])
 _ANKLES = np.array([_POS[mapping.L_ANKLE], _POS[mapping.R_ANKLE]])
 # Every landmark follows one solved landmark (itself if solved); -1: the ears' midpoint (the face).
@@ -197,6 +206,7 @@ class MonocularLifter:
     in over ``cap_ramp`` frames (30); (5,): the forearms), ``pixel_sigma`` (px, 2;
     hips ``hip_pixel_sigma`` 6: MediaPipe's 2D hips are its least sharp), ``offset_sigma_mm`` (sideways and
     vertical bone offsets, 40), ``depth_sigma_mm`` (bone offsets in depth, 100), ``length_sigma_mm`` (10),
+    ``depth_sigma_groups`` (edge group -> its own depth sigma, ``DEPTH_SIGMA_GROUPS``: the upper arms 30),
     ``iterations`` (Gauss-Newton, 5), ``floor`` (True: feet on the floor), ``floor_after`` (frames of ankles
     before a floor is fitted, 30), ``contact_mm`` (an ankle hung from the hips within this of the floor is on
     it, 60), ``floor_sigma_mm`` (15), ``level_prior_mm`` and ``roll_prior_mm`` (see ``fit_plane``, 100 and
@@ -217,13 +227,18 @@ class MonocularLifter:
                  floor_iterations: int = 3, min_visibility: float = 0.05,
                  mapping_offsets: dict | None = MONOCULAR_MAPPING_MM,
                  length_max_tilt: float = 0.5, length_min_frames: int = 5, cap_groups: tuple = (5,),
-                 cap_percentile: float = 95.0, cap_ramp: int = 30):
+                 cap_percentile: float = 95.0, cap_ramp: int = 30, depth_sigma_groups: dict | None = None):
         self.length_window = int(length_window)
         self.length_percentile = float(length_percentile)
         sig = np.full(len(SOLVED), float(pixel_sigma))
         sig[[_POS[23], _POS[24]]] = float(hip_pixel_sigma)
         self.pixel_sigma = sig
         self.offset_sigma = np.array([offset_sigma_mm, offset_sigma_mm, depth_sigma_mm], float)
+        self.depth_sigma_groups = dict(DEPTH_SIGMA_GROUPS if depth_sigma_groups is None else depth_sigma_groups)
+        sig = np.tile(self.offset_sigma, (len(EDGES), 1))
+        for g, v in self.depth_sigma_groups.items():
+            sig[EDGE_GROUP == int(g), 2] = float(v)
+        self._edge_sigma = sig
         self.length_sigma = float(length_sigma_mm)
         self.iterations = int(iterations)
         self.use_floor = bool(floor)
@@ -271,7 +286,9 @@ class MonocularLifter:
                 "length_percentile": self.length_percentile, "length_max_tilt": self.length_max_tilt,
                 "length_min_frames": self.length_min_frames,
                 "length_cap_groups": [list(map(list, EDGE_GROUPS[g])) for g in self.cap_groups],
-                "length_cap_percentile": self.cap_percentile, "length_cap_ramp": self.cap_ramp}
+                "length_cap_percentile": self.cap_percentile, "length_cap_ramp": self.cap_ramp,
+                "depth_sigma_groups_mm": {"-".join(f"{a}:{b}" for a, b in EDGE_GROUPS[int(g)]): float(v)
+                                          for g, v in self.depth_sigma_groups.items()}}
 
     # ------------------------------------------------------------------------------------------
     def _bone_lengths(self, shape: np.ndarray) -> np.ndarray:
@@ -379,9 +396,9 @@ class MonocularLifter:
         off = shape[SOLVED[_EJ]] - shape[SOLVED[_EI]]
         a_off = np.zeros((3 * e, 3 * n))
         rows = 3 * np.arange(e)[:, None] + np.arange(3)
-        a_off[rows, 3 * _EJ[:, None] + np.arange(3)] = 1.0 / self.offset_sigma
-        a_off[rows, 3 * _EI[:, None] + np.arange(3)] = -1.0 / self.offset_sigma
-        b_off = (off / self.offset_sigma).ravel()
+        a_off[rows, 3 * _EJ[:, None] + np.arange(3)] = 1.0 / self._edge_sigma
+        a_off[rows, 3 * _EI[:, None] + np.arange(3)] = -1.0 / self._edge_sigma
+        b_off = (off / self._edge_sigma).ravel()
         h = a_ray.T @ a_ray + a_off.T @ a_off
         return h, a_off.T @ b_off
 

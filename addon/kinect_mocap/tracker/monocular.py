@@ -26,7 +26,8 @@ landmarks placed by their 2D fit, baseline (a), in brackets): aligned error 67.0
 (100.5), bone direction 12.2 degrees (16.2). Without the floor: 67.4, 79.4, 12.1; without the mapping
 offsets below: 73.7, 85.2, 14.1. With the monocular NECK row (``MONOCULAR_WEIGHTS``): 65.8, 77.2, 11.0.
 With the lengths from the frames where a bone lies across the image plane and the forearm cap: 65.8, 77.4,
-10.6 (held out: 88.9 -> 85.2 mm aligned against (a)'s 101.7, the bowing "call" clip 113.6 -> 99.3).
+10.6 (held out: 88.9 -> 85.2 mm aligned against (a)'s 101.7, the bowing "call" clip 113.6 -> 99.3). With
+the upper arms' depth held at 30 mm (``DEPTH_SIGMA_GROUPS``): 64.0, 78.5, 10.1.
 Held-out figures: the README's tracker section.
 
 The lift is one small least-squares problem per frame over 14 landmarks (ears, shoulders, elbows,

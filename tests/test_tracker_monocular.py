@@ -423,11 +423,12 @@ def test_real_mediapipe_monocular_beats_the_world_landmarks_placed_by_their_2d_f
     assert neck_bones_deg(ours) < neck_bones_deg(fixed)
 
 
-def test_the_upper_arms_keep_the_models_depth_where_a_long_held_length_would_tip_them():
+def test_a_group_depth_sigma_keeps_the_upper_arms_at_the_models_depth_where_a_long_held_length_would_tip_them():
     """The world landmarks' upper arms are 12% too long in the image plane (so the held length is too long) but
     their depth is right. On the rays, a too-long bone near the image plane must tip in depth by
-    sqrt(L^2 - L2d^2); held to the model's own depth (``DEPTH_SIGMA_GROUPS``: 30 mm) it tips much less."""
-    assert mono.DEPTH_SIGMA_GROUPS.get(4) == pytest.approx(30.0)
+    sqrt(L^2 - L2d^2); with its own depth sigma (``depth_sigma_groups={4: 30}``, the upper arms) it stays near
+    the model's depth. Off by default (``DEPTH_SIGMA_GROUPS``: not borne out on the held-out clips)."""
+    assert mono.DEPTH_SIGMA_GROUPS == {}
     assert mono.EDGE_GROUPS[4] == ((11, 13), (12, 14))
 
     def run(**kw):
@@ -447,6 +448,8 @@ def test_the_upper_arms_keep_the_models_depth_where_a_long_held_length_would_tip
                     err.append(abs((pts[el, 2] - pts[sh, 2]) - (truth[el, 2] - truth[sh, 2])))
         return np.mean(err)
 
-    held, loose = run(), run(depth_sigma_groups={})
-    assert held < 0.6 * loose, (held, loose)
-    assert mono.MonocularLifter().settings()["depth_sigma_groups_mm"] == {"11:13-12:14": 30.0}
+    held, default = run(depth_sigma_groups={4: 30.0}), run()
+    assert held < 0.6 * default, (held, default)
+    assert mono.MonocularLifter(depth_sigma_groups={4: 30.0}).settings()["depth_sigma_groups_mm"] == \
+        {"11:13-12:14": 30.0}
+    assert mono.MonocularLifter().settings()["depth_sigma_groups_mm"] == {}

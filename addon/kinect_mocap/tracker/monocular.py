@@ -12,9 +12,9 @@ What each source of information is trusted for (measured on rendered people, ``v
   from it. The forearms, which the world landmarks make longer than their own 2D ever shows them, are held
   no longer than the longest the solved 2D has shown (``_bone_lengths``);
 * their relative depth still decides which way a bone points (towards or away from the camera): it is a
-  soft prior on each bone's offset (``depth_sigma_mm``; sideways and vertical offsets ``offset_sigma_mm``),
-  held tighter on the upper arms, whose depth the model gets better than the rays at the held length do
-  (``DEPTH_SIGMA_GROUPS``);
+  soft prior on each bone's offset (``depth_sigma_mm``; sideways and vertical offsets ``offset_sigma_mm``;
+  an edge group may have its own depth sigma, ``depth_sigma_groups``, none by default: see
+  ``DEPTH_SIGMA_GROUPS``);
 * feet on the floor: the floor under the ankles is fitted causally (camera height and pitch in one plane,
   ``fit_plane``) from the lower ankle of each frame so far, as the world landmarks hang it from the solved
   hips (its height then does not depend on its depth, which the world landmarks get least right: a stride
@@ -26,8 +26,20 @@ landmarks placed by their 2D fit, baseline (a), in brackets): aligned error 67.0
 (100.5), bone direction 12.2 degrees (16.2). Without the floor: 67.4, 79.4, 12.1; without the mapping
 offsets below: 73.7, 85.2, 14.1. With the monocular NECK row (``MONOCULAR_WEIGHTS``): 65.8, 77.2, 11.0.
 With the lengths from the frames where a bone lies across the image plane and the forearm cap: 65.8, 77.4,
-10.6 (held out: 88.9 -> 85.2 mm aligned against (a)'s 101.7, the bowing "call" clip 113.6 -> 99.3). With
-the upper arms' depth held at 30 mm (``DEPTH_SIGMA_GROUPS``): 64.0, 78.5, 10.1.
+10.6 (held out: 88.9 -> 85.2 mm aligned against (a)'s 101.7, the bowing "call" clip 113.6 -> 99.3).
+Measured and left out (tune split, aligned mm; against 64.0 with the upper arms at 30 mm, or against 65.8
+without, marked *): the upper arms' depth held at 30 mm itself (65.8* -> 64.0, but not held out: see
+``DEPTH_SIGMA_GROUPS``); MediaPipe's image-landmark z blended into the depth prior (66.0-66.3*); the prior's
+depth offsets scaled by 0.5-1.3 (63.6 at 0.85, but worse on two of the four clips); a temporal prior on each
+bone's offset from the last frame (65.2 at 200 mm, worse when tighter); a looser length below the held one
+(65.5-69.2: the distance follows the lengths); the forearm cap on more groups (63.5-64.6); the world landmarks'
+forearm and shin bias in the body frame (measured on these clips) subtracted from the prior (64.1-64.3); a
+constant-velocity continuation choosing a limb's depth sign (64.1-66.4). Ceilings, measured with the truth:
+the true ankle plane 63.6, the true limb lengths 64.3, the take's final held lengths from the first frame 62.8,
+every limb's depth sign made right 59.6 (mostly the walking clip, where MediaPipe's relative depth does not
+follow the arm and leg swing at all), every frame's translation made right 59*; a causal exponential or
+constant-velocity filter on the root's distance 65.5* at best (the placement errors are slow, not
+frame-to-frame noise).
 Held-out figures: the README's tracker section.
 
 The lift is one small least-squares problem per frame over 14 landmarks (ears, shoulders, elbows,
@@ -58,13 +70,16 @@ EDGE_GROUPS = (
 EDGES = np.array([e for g in EDGE_GROUPS for e in g])
 EDGE_GROUP = np.array([k for k, g in enumerate(EDGE_GROUPS) for _ in g])
 _EI = np.array([_POS[a] for a, _ in EDGES])
-# Edge groups whose offset in depth is held closer to the world landmarks' than ``depth_sigma_mm`` (group index
-# into EDGE_GROUPS -> sigma, mm). The upper arms: MediaPipe's shoulder-to-elbow depth was measured better than
-# the rays at the held length make it (tune split, mean |error| of the bone's depth component: left 46 vs 59 mm,
-# right 34 vs 43), since an upper arm hanging near the image plane leaves its depth to sqrt(L^2 - L2d^2), where a
-# few percent of length error is a large depth error. 30 mm: aligned 65.8 -> 64.0 mm, bone direction 10.62 ->
-# 10.11 degrees, absolute 77.4 -> 78.5 (20 mm: 64.1; torso groups at 30 or 50 mm were worse, 67.3 and 66.8).
-DEPTH_SIGMA_GROUPS: dict = {4: 30.0}
+# Edge groups whose offset in depth has its own sigma instead of ``depth_sigma_mm`` (group index into EDGE_GROUPS
+# -> sigma, mm); none by default. Measured: the upper arms at 30 mm ({4: 30.0}). MediaPipe's shoulder-to-elbow
+# depth was better than the rays at the held length make it (tune split, mean |error| of the bone's depth
+# component: left 46 vs 59 mm, right 34 vs 43): an upper arm near the image plane leaves its depth to
+# sqrt(L^2 - L2d^2), where a few percent of length error is a large depth error. On the tune split aligned
+# 65.8 -> 64.0 mm, bone direction 10.62 -> 10.11 degrees, absolute 77.4 -> 78.5 (20 mm: 64.1; the torso
+# groups at 30 or 50 mm: 67.3, 66.8). Held out it did not hold: aligned 85.2 -> 84.9 mm, direction 13.13 ->
+# 13.15, absolute 106.0 -> 107.3, better on three takes of five and worse on two (slash 65.0 -> 70.8), so it
+# is not the default.
+DEPTH_SIGMA_GROUPS: dict = {}
 _EJ = np.array([_POS[b] for _, b in EDGES])
 _ANKLES = np.array([_POS[mapping.L_ANKLE], _POS[mapping.R_ANKLE]])
 # Every landmark follows one solved landmark (itself if solved); -1: the ears' midpoint (the face).
@@ -207,7 +222,7 @@ class MonocularLifter:
     in over ``cap_ramp`` frames (30); (5,): the forearms), ``pixel_sigma`` (px, 2;
     hips ``hip_pixel_sigma`` 6: MediaPipe's 2D hips are its least sharp), ``offset_sigma_mm`` (sideways and
     vertical bone offsets, 40), ``depth_sigma_mm`` (bone offsets in depth, 100), ``length_sigma_mm`` (10),
-    ``depth_sigma_groups`` (edge group -> its own depth sigma, ``DEPTH_SIGMA_GROUPS``: the upper arms 30),
+    ``depth_sigma_groups`` (edge group -> its own depth sigma, ``DEPTH_SIGMA_GROUPS``: none),
     ``iterations`` (Gauss-Newton, 5), ``floor`` (True: feet on the floor), ``floor_after`` (frames of ankles
     before a floor is fitted, 30), ``contact_mm`` (an ankle hung from the hips within this of the floor is on
     it, 60), ``floor_sigma_mm`` (15), ``level_prior_mm`` and ``roll_prior_mm`` (see ``fit_plane``, 100 and

@@ -226,3 +226,78 @@ def test_bake_filter_removes_a_glitch_longer_than_the_causal_test_holds_back():
     assert flt.outliers(t, p, c)[50:60, foot].all()
     out = flt.filter_arrays(t, p, c)
     assert _err(out, track)[48:62, foot].max() < 40.0
+
+
+def _neck_frame(kind: str):
+    """Twice the documented noise at ~3 m (42 mm innovation scale): the filter run to frame 80,
+    then frame 80 with the neck 180 mm off its prediction, away from its four segments' other
+    ends: alone (a glitch), or with every joint (the whole body jolted: a real, fast move)."""
+    from kinect_mocap.core.filters.skeletal import LENGTH_PAIRS, SkeletalFilter
+    track = _depth_noise_track(24.0, frames=120, seed=41)
+    f, neck = 80, JOINT_INDEX["NECK"]
+    flt = SkeletalFilter()
+    for i in range(f):
+        flt.update(track.time_s[i], track.positions_mm[i], track.confidence[i])
+    truth = track.meta["truth"][f]
+    ends = [b if a == neck else a for a, b in LENGTH_PAIRS if neck in (a, b)]
+    away = sum((truth[neck] - truth[k]) / np.linalg.norm(truth[neck] - truth[k]) for k in ends)
+    away[2] = 0.0
+    away *= 180.0 / np.linalg.norm(away)
+    prediction = flt._x + flt._v * (track.time_s[f] - flt._t)[:, None]
+    z = track.positions_mm[f].copy()
+    if kind == "move":
+        z += prediction[neck] + away - z[neck]      # every joint: the bones as measured
+    else:
+        z[neck] = prediction[neck] + away
+    scale = max(flt._scale[neck], flt._body_scale)
+    inside = np.sum((away / scale) ** 2 / np.array([1.0, 1.0, 2.25])) < flt.gate_sigma ** 2
+    return flt, track.time_s[f], z, track.confidence[f], neck, inside
+
+
+def test_live_filter_holds_back_a_glitch_inside_the_gate_whose_bones_all_disagree():
+    """A 180 mm glitch at twice the noise is inside the 4.5-scale gate and each of the neck's four
+    segments stays inside its own 3-sigma tolerance, so neither test alone doubts it; every
+    segment 2-2.5 sigmas long at once does not happen by noise. Taken, the track followed it."""
+    flt, t, z, c, neck, inside = _neck_frame("glitch")
+    assert inside and not flt._breaks_bones(z, np.ones(len(z), bool))[neck]
+    flt.update(t, z, c)
+    assert flt.held_back[neck]
+
+
+def test_live_filter_takes_a_fast_trunk_move_of_the_same_size():
+    flt, t, z, c, neck, inside = _neck_frame("move")
+    flt.update(t, z, c)
+    assert inside and not flt.held_back[neck]
+
+
+def test_live_filter_does_not_blame_a_joint_for_its_neighbours_glitch():
+    """The left elbow 250 mm off breaks the upper arm, whose other end is the shoulder: the broken
+    segment is evidence against the more surprising end only, so the shoulder's own (small)
+    innovation is not doubted with it."""
+    from kinect_mocap.core.filters.skeletal import SkeletalFilter
+    track = _depth_noise_track(12.0, frames=61, seed=42)
+    flt = SkeletalFilter()
+    for i in range(60):
+        flt.update(track.time_s[i], track.positions_mm[i], track.confidence[i])
+    z = track.meta["truth"][60].copy()
+    elbow, shoulder = JOINT_INDEX["LEFT_ELBOW"], JOINT_INDEX["LEFT_SHOULDER"]
+    z[elbow] += (250.0, 0.0, 0.0)
+    seen = np.ones(len(z), bool)
+    surprise = np.zeros(len(z))
+    surprise[elbow] = 50.0
+    assert flt._bone_strain(z, seen)[shoulder] > 1.0          # counted for both ends
+    blamed = flt._bone_strain(z, seen, blame=surprise)
+    assert blamed[elbow] > 1.0 and blamed[shoulder] < 1.0
+    assert flt._breaks_bones(z, seen)[shoulder] and not flt._breaks_bones(z, seen, blame=surprise)[shoulder]
+
+
+def test_live_filter_gates_a_far_performers_first_settled_frame_by_its_noise():
+    """Twice the noise at 4-5 m (~45 mm per axis): on the first frame with a known velocity the gate
+    used the prior noise (15 mm) and held back most joints, which then coasted up to 400 mm off
+    (a DEV walk, frame 3). The frame's own innovations set the body's noise before they are judged."""
+    track = _depth_noise_track(45.0, frames=40, seed=43)
+    out, held = run_live("skeletal", track)
+    raw = _err(track.positions_mm, track)
+    err = _err(out, track)
+    assert held[:6].sum() <= 1
+    assert err[:10].max() < raw[:10].max()

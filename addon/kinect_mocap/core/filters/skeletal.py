@@ -10,8 +10,15 @@
   until 150-400 mm glitches fit inside the gate; the robust scale follows the noise, not the jumps.
   A jump past ``bone_gate_sigma`` scales (and ``min_jump_mm``) but inside the gate is held back too
   when it breaks a bone: far away a glitch can hide in the noise, not from the bone lengths.
+  So is one whose squared innovation (in scales) plus its segments' squared length residuals
+  beyond their expectation (in robust sigmas) pass 1.3x the squared gate: at twice the noise a
+  150-250 mm glitch fits inside the gate and inside each bone's tolerance, but not inside all of
+  them at once. A broken segment is evidence against its more surprising end only (the larger
+  innovation): a glitching elbow breaks the upper arm, which is no reason to doubt the shoulder.
   No joint's scale is below the body's: a running mean of the median, over the joints whose
-  velocity is known, of every innovation, accepted or not. A glitch moves one joint of fifteen,
+  velocity is known, of every innovation, accepted or not, this frame's included before they are
+  judged (at a far performer's first settled frame the prior held back nearly every joint and
+  they coasted up to 400 mm off). A glitch moves one joint of fifteen,
   never that median; a far or noisy performer moves them all. (Fed only with what it accepted, a
   joint's own scale could not learn a noise level the gate at its start value held back: at twice
   the documented noise most samples were held and coasted hundreds of mm off.) While a joint's
@@ -103,6 +110,10 @@ _STEADY_CHANGE = 1e-7        # relative covariance change below which the gains 
 _COAST_FADE = 0.5            # a held-back joint's velocity is halved every frame it is held
 _WARM_FRAMES, _WARM_GATE = 2, 3.0   # a (re)started joint's gate is 3x wider for 2 frames
 _MAX_SPEED_MM_S = 8000.0     # a jump taken starts at most this fast (a punching hand's peak)
+# A jump past the bone gate is doubted when its squared innovation (in scales) plus its bones'
+# squared residuals beyond their expectation (in robust sigmas, one per known segment) exceed this
+# share of the squared gate: 1.3 is a gate of 1.14 x gate_sigma on the joined evidence (Bandai).
+_JOINT_EVIDENCE_GATE = 1.3
 
 
 class SkeletalFilter(JointFilter):
@@ -251,9 +262,31 @@ class SkeletalFilter(JointFilter):
         self._target_length = np.where(trusted, np.nan_to_num(self._length_median), 0.0)
         self._trusted_projection = self._projection(trusted)
 
-    def _bone_strain(self, z: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    def _blamed_ends(self, blame) -> np.ndarray:
+        """(15, pairs): 1 where the joint is an end of the segment and, given ``blame`` (15,), the
+        end at least as surprising as the other (a segment broken by a glitching neighbour is the
+        neighbour's evidence, not this joint's); all of the joint's segments without it."""
+        if blame is None:
+            return self._ends.T
+        ba, bb = blame[self._a], blame[self._b]
+        ends = np.zeros((JOINT_COUNT, len(LENGTH_PAIRS)))
+        ends[self._a, self._pair_index] = ba >= bb
+        ends[self._b, self._pair_index] = bb >= ba
+        return ends
+
+    def _length_residuals(self, z: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(pairs,) each segment's length minus its fitted length in robust sigmas (0 where unknown
+        or not measured end to end), and (pairs,) bool: known and measured."""
+        diff = self._signed_ends @ z
+        length = np.sqrt((diff * diff) @ _ONES3)
+        known = ((self._ends @ seen) > 1.5) & np.isfinite(self._length_median)
+        sigma = np.where(known, self._length_tolerance, 1.0) / self.bone_tolerance
+        return np.where(known, (length - np.nan_to_num(self._length_median)) / sigma, 0.0), known
+
+    def _bone_strain(self, z: np.ndarray, seen: np.ndarray, blame=None) -> np.ndarray:
         """(15,) the largest |length - fitted length| / tolerance over the joint's segments measured
-        end to end this frame (0 where none is known): above 1 a bone is broken."""
+        end to end this frame (0 where none is known): above 1 a bone is broken. ``blame``: count
+        a segment only for its more surprising end (see ``_blamed_ends``)."""
         diff = self._signed_ends @ z
         length = np.sqrt((diff * diff) @ _ONES3)
         both = (self._ends @ seen) > 1.5
@@ -270,9 +303,9 @@ class SkeletalFilter(JointFilter):
             + _SYMMETRY_SLACK * np.maximum(length[i], length[j])
         sym = np.where(both[i] & both[j], np.abs(length[i] - length[j]) / tol, 0.0)
         strain[i] = np.maximum(strain[i], sym)            # each segment has one mirror at most
-        return (self._ends.T * strain).max(axis=1)
+        return (self._blamed_ends(blame) * strain).max(axis=1)
 
-    def _breaks_bones(self, z: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    def _breaks_bones(self, z: np.ndarray, seen: np.ndarray, blame=None) -> np.ndarray:
         """(15,) bool: a segment of the joint, measured end to end this frame, is off its fitted
         length (the fit and its tolerance are of measured pairs too, so the noise matches).
         Measurements, not estimates, at the other end: a smoothed neighbour lags a fast limb."""
@@ -281,7 +314,7 @@ class SkeletalFilter(JointFilter):
         both = (self._ends @ seen) > 1.5
         # Comparisons with an unknown (NaN) median are False: no evidence, nothing broken.
         bad = both & (np.abs(length - self._length_median) > self._length_tolerance)
-        return (self._ends.T @ bad) > 0.5
+        return (self._blamed_ends(blame) @ bad) > 0.5
 
     def _projection(self, use: np.ndarray) -> np.ndarray:
         """(15, pairs): a joint's share of each segment's length correction (half of it, averaged
@@ -343,6 +376,17 @@ class SkeletalFilter(JointFilter):
         innov = z - x_pred
         both = (innov * innov) @ weights
         settled = track & (self._warming == 0)           # velocity known: its innovation means something
+        if settled.sum() > JOINT_COUNT // 2:
+            # The body's noise from this frame's innovations too, before they are judged: a median
+            # over the joints, which no glitch moves, and at a far performer's first settled frame
+            # the prior (noise_mm) would otherwise hold back every joint's noise and motion alike.
+            every_sample = np.sqrt(both[settled, 1])
+            body = float(np.partition(every_sample, len(every_sample) // 2)[len(every_sample) // 2])
+            memory = max(_INNOVATION_MEMORY, 1.0 / (self._body_frames + 2))
+            self._body_scale += memory * (body / _MEDIAN_NORM_TO_SIGMA - self._body_scale)
+            self._body_frames += 1
+            gate_scale = np.maximum(self._scale, self._body_scale)
+            scale2 = gate_scale * gate_scale + _MIN_SCALE2
         suspect = settled & (both[:, 0] > radius2)         # most frames: no jump that big at all
         if suspect.any():
             dist2 = both[:, 1] / scale2
@@ -350,9 +394,17 @@ class SkeletalFilter(JointFilter):
             suspect = big & (dist2 > limit2)
             # A jump inside the gate but past the bone gate that breaks the joint's bones is
             # doubted too: far from the camera a glitch can hide in the noise, not from the bones.
+            # So is one whose innovation and bones together are past the gate: at twice the noise
+            # a 150-250 mm glitch is inside both the gate and each bone's tolerance, but a few
+            # segments each 2 sigmas off add up. A bone counts for its more surprising end only:
+            # a neighbour's glitch breaks it too.
             borderline = big & ~suspect & (dist2 > limit2 * self._bone_gate2)
             if borderline.any():
-                suspect |= borderline & self._breaks_bones(z, seen)
+                res, known = self._length_residuals(z, seen)
+                ends = self._blamed_ends(dist2)
+                excess = ends @ (res * res) - ends @ known
+                suspect |= borderline & ((dist2 + excess > limit2 * _JOINT_EVIDENCE_GATE)
+                                         | self._breaks_bones(z, seen, blame=dist2))
 
         alt_live = self._alt_frames > 0
         any_alt = alt_live.any()
@@ -410,7 +462,7 @@ class SkeletalFilter(JointFilter):
             continues = suspect & (self._held_frames > 0)
             moved = continues & outside(z - self._held_last)
             held_frames = np.where(continues, self._held_frames, 0)
-            strain = self._bone_strain(z, seen)
+            strain = self._bone_strain(z, seen, blame=dist2)
             broke = suspect & (strain > 1.0)
             broke_bones = np.where(continues & ~moved, self._held_broke_bones | broke, broke)
             # Taken on its second frame only if every frame kept the bones well inside their
@@ -494,12 +546,6 @@ class SkeletalFilter(JointFilter):
         np.minimum(sample, self._scale * (_SCALE_CLIP * _NORM_TO_SIGMA), out=sample)
         scale = self._scale * (1.0 - _INNOVATION_MEMORY) + sample * (_INNOVATION_MEMORY / _NORM_TO_SIGMA)
         self._scale = scale if accept.all() else np.where(accept, scale, self._scale)
-        if settled.sum() > JOINT_COUNT // 2:
-            every_sample = np.sqrt(both[settled, 1])
-            body = float(np.partition(every_sample, len(every_sample) // 2)[len(every_sample) // 2])
-            memory = max(_INNOVATION_MEMORY, 1.0 / (self._body_frames + 2))
-            self._body_scale += memory * (body / _MEDIAN_NORM_TO_SIGMA - self._body_scale)
-            self._body_frames += 1
         live = track | fresh
         np.copyto(self._t, t, where=live)
         self.held_back = reject

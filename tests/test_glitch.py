@@ -286,9 +286,9 @@ def test_live_filter_does_not_blame_a_joint_for_its_neighbours_glitch():
     surprise = np.zeros(len(z))
     surprise[elbow] = 50.0
     assert flt._bone_strain(z, seen)[shoulder] > 1.0          # counted for both ends
-    blamed = flt._bone_strain(z, seen, blame=surprise)
+    blamed = flt._bone_strain(z, seen, blamed=flt._blamed_ends(surprise))
     assert blamed[elbow] > 1.0 and blamed[shoulder] < 1.0
-    assert flt._breaks_bones(z, seen)[shoulder] and not flt._breaks_bones(z, seen, blame=surprise)[shoulder]
+    assert flt._breaks_bones(z, seen)[shoulder] and not flt._breaks_bones(z, seen, blamed=flt._blamed_ends(surprise))[shoulder]
 
 
 def test_live_filter_gates_a_far_performers_first_settled_frame_by_its_noise():

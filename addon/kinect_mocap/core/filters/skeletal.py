@@ -262,12 +262,10 @@ class SkeletalFilter(JointFilter):
         self._target_length = np.where(trusted, np.nan_to_num(self._length_median), 0.0)
         self._trusted_projection = self._projection(trusted)
 
-    def _blamed_ends(self, blame) -> np.ndarray:
-        """(15, pairs): 1 where the joint is an end of the segment and, given ``blame`` (15,), the
-        end at least as surprising as the other (a segment broken by a glitching neighbour is the
-        neighbour's evidence, not this joint's); all of the joint's segments without it."""
-        if blame is None:
-            return self._ends.T
+    def _blamed_ends(self, blame: np.ndarray) -> np.ndarray:
+        """(15, pairs): 1 where the joint is an end of the segment at least as surprising as the
+        other by ``blame`` (15,): a segment broken by a glitching neighbour is the neighbour's
+        evidence, not this joint's."""
         ba, bb = blame[self._a], blame[self._b]
         ends = np.zeros((JOINT_COUNT, len(LENGTH_PAIRS)))
         ends[self._a, self._pair_index] = ba >= bb
@@ -283,10 +281,11 @@ class SkeletalFilter(JointFilter):
         sigma = np.where(known, self._length_tolerance, 1.0) / self.bone_tolerance
         return np.where(known, (length - np.nan_to_num(self._length_median)) / sigma, 0.0), known
 
-    def _bone_strain(self, z: np.ndarray, seen: np.ndarray, blame=None) -> np.ndarray:
+    def _bone_strain(self, z: np.ndarray, seen: np.ndarray, blamed=None) -> np.ndarray:
         """(15,) the largest |length - fitted length| / tolerance over the joint's segments measured
-        end to end this frame (0 where none is known): above 1 a bone is broken. ``blame``: count
-        a segment only for its more surprising end (see ``_blamed_ends``)."""
+        end to end this frame (0 where none is known): above 1 a bone is broken.
+        ``blamed``: count a segment only for the ends marked in this (15, pairs) matrix (from
+        ``_blamed_ends``); for both ends without it."""
         diff = self._signed_ends @ z
         length = np.sqrt((diff * diff) @ _ONES3)
         both = (self._ends @ seen) > 1.5
@@ -303,9 +302,9 @@ class SkeletalFilter(JointFilter):
             + _SYMMETRY_SLACK * np.maximum(length[i], length[j])
         sym = np.where(both[i] & both[j], np.abs(length[i] - length[j]) / tol, 0.0)
         strain[i] = np.maximum(strain[i], sym)            # each segment has one mirror at most
-        return (self._blamed_ends(blame) * strain).max(axis=1)
+        return ((self._ends.T if blamed is None else blamed) * strain).max(axis=1)
 
-    def _breaks_bones(self, z: np.ndarray, seen: np.ndarray, blame=None) -> np.ndarray:
+    def _breaks_bones(self, z: np.ndarray, seen: np.ndarray, blamed=None) -> np.ndarray:
         """(15,) bool: a segment of the joint, measured end to end this frame, is off its fitted
         length (the fit and its tolerance are of measured pairs too, so the noise matches).
         Measurements, not estimates, at the other end: a smoothed neighbour lags a fast limb."""
@@ -314,7 +313,7 @@ class SkeletalFilter(JointFilter):
         both = (self._ends @ seen) > 1.5
         # Comparisons with an unknown (NaN) median are False: no evidence, nothing broken.
         bad = both & (np.abs(length - self._length_median) > self._length_tolerance)
-        return (self._blamed_ends(blame) @ bad) > 0.5
+        return ((self._ends.T if blamed is None else blamed) @ bad) > 0.5
 
     def _projection(self, use: np.ndarray) -> np.ndarray:
         """(15, pairs): a joint's share of each segment's length correction (half of it, averaged
@@ -365,8 +364,6 @@ class SkeletalFilter(JointFilter):
         widen = stretch / trust
         limit2 = (self.gate_sigma * widen) ** 2          # in robust scales, summed over the axes
         radius2 = (self.min_jump * widen) ** 2           # and never a jump smaller than this, mm
-        gate_scale = np.maximum(self._scale, self._body_scale)
-        scale2 = gate_scale * gate_scale + _MIN_SCALE2    # noise-free input: no zero scale
         weights = self._jump_weights
 
         def outside(diff):
@@ -385,8 +382,8 @@ class SkeletalFilter(JointFilter):
             memory = max(_INNOVATION_MEMORY, 1.0 / (self._body_frames + 2))
             self._body_scale += memory * (body / _MEDIAN_NORM_TO_SIGMA - self._body_scale)
             self._body_frames += 1
-            gate_scale = np.maximum(self._scale, self._body_scale)
-            scale2 = gate_scale * gate_scale + _MIN_SCALE2
+        gate_scale = np.maximum(self._scale, self._body_scale)
+        scale2 = gate_scale * gate_scale + _MIN_SCALE2    # noise-free input: no zero scale
         suspect = settled & (both[:, 0] > radius2)         # most frames: no jump that big at all
         if suspect.any():
             dist2 = both[:, 1] / scale2
@@ -401,10 +398,10 @@ class SkeletalFilter(JointFilter):
             borderline = big & ~suspect & (dist2 > limit2 * self._bone_gate2)
             if borderline.any():
                 res, known = self._length_residuals(z, seen)
-                ends = self._blamed_ends(dist2)
-                excess = ends @ (res * res) - ends @ known
+                blamed = self._blamed_ends(dist2)
+                excess = blamed @ (res * res - known)
                 suspect |= borderline & ((dist2 + excess > limit2 * _JOINT_EVIDENCE_GATE)
-                                         | self._breaks_bones(z, seen, blame=dist2))
+                                         | self._breaks_bones(z, seen, blamed=blamed))
 
         alt_live = self._alt_frames > 0
         any_alt = alt_live.any()
@@ -462,7 +459,7 @@ class SkeletalFilter(JointFilter):
             continues = suspect & (self._held_frames > 0)
             moved = continues & outside(z - self._held_last)
             held_frames = np.where(continues, self._held_frames, 0)
-            strain = self._bone_strain(z, seen, blame=dist2)
+            strain = self._bone_strain(z, seen, blamed=self._blamed_ends(dist2))
             broke = suspect & (strain > 1.0)
             broke_bones = np.where(continues & ~moved, self._held_broke_bones | broke, broke)
             # Taken on its second frame only if every frame kept the bones well inside their

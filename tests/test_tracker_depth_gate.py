@@ -9,7 +9,7 @@ import pytest
 
 from kinect_mocap.core import joints as J
 from kinect_mocap.tracker import mapping, plausibility
-from tracker_fixtures import load_frames, render_folder
+from tracker_fixtures import load_frames, pose, render_folder  # noqa: F401 (pose: a fixture)
 
 DT = 1.0 / 30.0
 
@@ -160,13 +160,6 @@ def test_squashed_shoulders_drop_the_far_one():
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory):
     return load_frames(render_folder(tmp_path_factory, "depth_gate", frames=2))
-
-
-@pytest.fixture(scope="module")
-def pose():
-    pytest.importorskip("mediapipe")
-    from kinect_mocap.tracker import pose
-    return pose
 
 
 def _corrupting(tracker, edit):

@@ -9,19 +9,12 @@ import pytest
 
 from kinect_mocap.core import joints as J
 from kinect_mocap.tracker import depth_lift, mapping
-from tracker_fixtures import load_frames, render_folder
+from tracker_fixtures import load_frames, pose, render_folder  # noqa: F401 (pose: a fixture)
 
 
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory):
     return load_frames(render_folder(tmp_path_factory, "depth_lift", frames=3))
-
-
-@pytest.fixture(scope="module")
-def pose():
-    pytest.importorskip("mediapipe")
-    from kinect_mocap.tracker import pose
-    return pose
 
 
 @pytest.fixture(autouse=True)

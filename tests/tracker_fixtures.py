@@ -21,6 +21,15 @@ def render_folder(tmp_path_factory, name: str, frames: int, depth: bool = True, 
     return out
 
 
+@pytest.fixture(scope="module")
+def pose():
+    """``kinect_mocap.tracker.pose`` (the test is skipped without MediaPipe). A test module uses it by importing it
+    from here: ``from tracker_fixtures import pose``."""
+    pytest.importorskip("mediapipe")
+    from kinect_mocap.tracker import pose
+    return pose
+
+
 def load_frames(folder):
     from kinect_mocap.tracker.sources import TumSource
     src = TumSource(str(folder))

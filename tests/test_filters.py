@@ -514,3 +514,70 @@ def test_default_filter_leaves_a_track_that_began_on_a_glitch_at_once():
     assert not held[5:, hand].any()
     err = np.linalg.norm(out - track.meta["truth"], axis=-1)
     assert err[8:, hand].max() < 40.0
+
+
+# -- the bake's whole-take span test (issue 8, item 6, session 5) ----------------------------------
+
+def _length_keeping_glitch(track: JointTrack, joint: str, parent: str, frames: slice, angle: float) -> None:
+    """In place: ``joint`` turned about ``parent`` (in the image plane) by ``angle`` over ``frames``: a glitch that keeps
+    the segment's length, so no bone test can see it."""
+    j, q = JOINT_INDEX[joint], JOINT_INDEX[parent]
+    bone = track.positions_mm[frames, j] - track.positions_mm[frames, q]
+    c, s = math.cos(angle), math.sin(angle)
+    turned = np.stack([bone[:, 0] * c - bone[:, 1] * s, bone[:, 0] * s + bone[:, 1] * c, bone[:, 2]], axis=1)
+    track.positions_mm[frames, j] = track.positions_mm[frames, q] + turned
+
+
+def test_span_test_finds_a_glitch_that_keeps_its_bone_and_the_bake_removes_it():
+    """A 5-frame glitch turning the left foot 45 degrees about its knee (~300 mm off, the shin's
+    length kept) at twice the documented noise: the span test names exactly it, and the bake's
+    error there is a fraction of what it is with the span test off."""
+    from kinect_mocap.core.filters.base import measured_mask
+    from kinect_mocap.core.filters.skeletal_zero_phase import span_glitches
+
+    track = _depth_noise_track(24.0, frames=150, seed=32)
+    foot = JOINT_INDEX["LEFT_FOOT"]
+    _length_keeping_glitch(track, "LEFT_FOOT", "LEFT_KNEE", slice(70, 75), math.radians(45))
+    p, c = track.positions_mm, track.confidence
+    found = span_glitches(p, measured_mask(p, c), np.ones(c.shape, bool))
+    assert found[70:75, foot].all()
+    assert found.sum() <= 5 + 2
+    truth = track.meta["truth"]
+    on = make_filter(DEFAULT_BAKE_FILTER).filter_arrays(track.time_s, p, c)
+    off = make_filter(DEFAULT_BAKE_FILTER, span_sigmas=0).filter_arrays(track.time_s, p, c)
+    err_on = np.linalg.norm(on - truth, axis=-1)[68:77, foot].max()
+    err_off = np.linalg.norm(off - truth, axis=-1)[68:77, foot].max()
+    assert err_on < 0.5 * err_off
+
+
+def test_span_test_leaves_a_fast_real_limb_alone():
+    """A forearm swinging at 2 Hz through 1.2 rad (the hand ~130 mm a frame) with the same noise:
+    a quadratic misses it by much of its travel, which is no glitch; nothing is flagged on it."""
+    from kinect_mocap.core.filters.base import measured_mask
+    from kinect_mocap.core.filters.skeletal_zero_phase import span_glitches
+
+    frames, rng = 150, np.random.default_rng(32)
+    t = np.arange(frames) / FPS
+    pos = np.repeat(STANDING[None], frames, axis=0)
+    elbow, hand = JOINT_INDEX["RIGHT_ELBOW"], JOINT_INDEX["RIGHT_HAND"]
+    forearm = STANDING[hand] - STANDING[elbow]
+    angle = 1.2 * np.sin(2 * math.pi * 2.0 * t)
+    pos[:, hand] = pos[:, elbow] + np.stack([forearm[0] * np.cos(angle) - forearm[1] * np.sin(angle),
+                                             forearm[0] * np.sin(angle) + forearm[1] * np.cos(angle),
+                                             np.full(frames, forearm[2])], axis=1)
+    assert np.linalg.norm(np.diff(pos[:, hand], axis=0), axis=-1).max() > 100.0
+    noisy = pos + rng.normal(0.0, 24.0, pos.shape) * np.array([1.0, 1.0, 1.5])
+    conf = np.ones((frames, JOINT_COUNT))
+    found = span_glitches(noisy, measured_mask(noisy, conf), np.ones(conf.shape, bool))
+    assert not found[:, [elbow, hand]].any()
+    # a travel bar of 0 lets the quadratic's misses on the swing through: the bar is what keeps it
+    loose = span_glitches(noisy, measured_mask(noisy, conf), np.ones(conf.shape, bool), travel_ratio=0.0,
+                          sigmas=4.0)
+    assert loose[:, hand].any()
+
+
+def test_span_test_parameters_are_checked():
+    with pytest.raises(ValueError):
+        make_filter("skeletal_zero_phase", span_sigmas=-1.0)
+    with pytest.raises(ValueError):
+        make_filter("skeletal_zero_phase", span_travel=-0.5)

@@ -10,6 +10,12 @@
    bake's p99.9/raw after the solver 0.254 / 0.330 -> 0.225 / 0.303, Bandai 0.247 / 0.326 ->
    0.212 / 0.294, CMU unchanged; at 2x most glitches are taken inside the gate, no jump at all:
    unchanged).
+   A glitch the causal gate took as motion (at 2x the noise most of them: the gate is wider than
+   the glitch) leaves no jump to pair; it is found by its shape with both ends in view
+   (``span_glitches``): 1-6 samples of one joint off a quadratic through the samples around them
+   by one offset, many noise scales and more than twice the path the joint travels there, the
+   joint's segments fitting the body once the offset is taken off (at 1x / 1.5x / 2x the noise,
+   p99.9/raw after the solver on Bandai 0.212 / 0.294 / 0.368 -> 0.212 / 0.286 / 0.338).
 2. Outliers and gaps are bridged by linear interpolation in time.
 3. A zero-phase Butterworth low-pass (filtfilt) smooths the bridged signal: no lag at all. The
    trunk's joints (head, neck, shoulders, torso, hips) at ``trunk_cutoff_ratio`` x the cutoff
@@ -101,6 +107,137 @@ def excursions(p: np.ndarray, measured: np.ndarray, fh: np.ndarray, fj: np.ndarr
     return out & measured
 
 
+_MEDIAN_NORM_TO_SIGMA = 1.5382   # median length of a 3-D standard normal vector (chi, 3 dof)
+
+
+def _local_scale(size: np.ndarray, valid: np.ndarray, frames: int) -> np.ndarray:
+    """(F,) a joint's one-sample residual scale as a Gaussian sigma: the running median over
+    ``frames`` of the residual sizes, never under the take's median (fast motion raises it where
+    it happens; a quiet stretch does not make a glitch out of the noise elsewhere)."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    v = np.where(valid, size, np.nan)
+    half = int(frames) // 2
+    windows = sliding_window_view(np.pad(v, half, constant_values=np.nan), 2 * half + 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        local = np.nanmedian(windows, axis=-1)
+        whole = np.nanmedian(v)
+    return np.maximum(np.where(np.isfinite(local), local, whole), whole) / _MEDIAN_NORM_TO_SIGMA
+
+
+def span_glitches(p: np.ndarray, measured: np.ndarray, usable: np.ndarray, sigmas: float = 8.0,
+                  travel_ratio: float = 2.0, max_frames: int = 6, context: int = 5, bone_sigmas: float = 1.0,
+                  min_mm: float = 100.0, edge: float = 0.7, scale_frames: int = 31,
+                  passes: int = 2) -> np.ndarray:
+    """(F, 15) bool: spans of 1 to ``max_frames`` samples of one joint that sit off the motion around
+    them by one constant offset: the shape of a tracker glitch, found with both of its ends in view.
+    No jump is needed (a glitch smaller than the causal gate is taken as motion and leaves no jump
+    to pair, ``excursions``), nor a broken bone (a glitch can keep a bone's length by chance).
+
+    For each span a quadratic in time through the nearest ``context`` usable samples on each side
+    (at most ``context + max_frames`` frames away) predicts it; ``d``, the mean of the measured
+    samples minus the prediction, is the span's offset. Its evidence is ``sqrt(n) |d| / s`` (a
+    constant offset's likelihood ratio in white noise), ``s`` the joint's one-sample residual scale
+    (``_local_scale`` over ``scale_frames``). A span past ``sigmas`` is a glitch when also:
+
+    * ``|d|`` is at least ``min_mm`` and more than ``travel_ratio`` times the path the prediction
+      travels from the frame before the span to the frame after it: a quadratic misses a fast limb
+      by a good part of its travel (a kick's hand: 100-150 mm a frame), never by twice it, while a
+      glitch on a slow or still joint is off by far more than the joint moved;
+    * the offset is a step (``n`` >= 2): the residual along ``d`` at the span's first and last
+      samples is more than ``edge`` times its mean, where a smooth miss is small at the span's
+      ends and largest inside;
+    * with ``d`` taken off, the joint's segments are within ``bone_sigmas`` robust spreads of their
+      take lengths (medians) on average over the span: the corrected joint fits the body.
+
+    The strongest span of a joint is taken first, spans overlapping it dropped; ``passes`` rounds,
+    each predicting without the spans found."""
+    F, J = measured.shape
+    out = np.zeros((F, J), bool)
+    if F < 2 * context + 1:
+        return out
+    a_, b_ = LENGTH_PAIRS[:, 0], LENGTH_PAIRS[:, 1]
+    both = measured[:, a_] & measured[:, b_]
+    length = np.where(both, np.linalg.norm(p[:, a_] - p[:, b_], axis=-1), np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(length, axis=0)
+        sd = np.maximum(1.4826 * np.nanmedian(np.abs(length - med), axis=0), 1e-6)
+    x = np.where(measured[..., None], p, 0.0)
+    reach = int(context) + int(max_frames)
+    k = np.arange(context)
+
+    def quadratic(u):
+        return np.stack([np.ones_like(u), u, u * u], axis=-1)
+
+    for _ in range(int(passes)):
+        ok = usable & measured & ~out
+        cands = []   # (score, joint, start, n, offset, residuals, travel)
+        for j in range(J):
+            use = np.flatnonzero(ok[:, j])
+            if len(use) < 2 * context:
+                continue
+            scale = None
+            for n in range(1, int(max_frames) + 1):
+                starts = np.arange(0, F - n + 1)
+                ends = starts + n - 1
+                lo = np.searchsorted(use, starts)                       # first usable >= start
+                hi = np.searchsorted(use, ends, side="right")          # first usable > end
+                idx = np.concatenate([lo[:, None] - context + k[None], hi[:, None] + k[None]], axis=1)
+                inrange = (idx >= 0) & (idx < len(use))
+                fr = use[np.clip(idx, 0, len(use) - 1)]                 # (S, 2c) context frames
+                centre = (starts + ends) / 2.0
+                half = context + n / 2.0
+                w = (inrange & (np.abs(fr - centre[:, None]) <= reach)).astype(float)
+                X = quadratic((fr - centre[:, None]) / half)            # (S, 2c, 3)
+                A = np.einsum("sc,sca,scb->sab", w, X, X) + 1e-9 * np.eye(3)
+                beta = np.linalg.solve(A, np.einsum("sc,sca,scd->sad", w, X, x[fr, j]))
+                span = starts[:, None] + np.arange(n)[None]
+                pred = np.einsum("sna,sad->snd", quadratic((span - centre[:, None]) / half), beta)
+                out_by_one = np.stack([span[:, 0] - 1, span[:, -1] + 1], axis=1)
+                pe = np.einsum("sna,sad->snd", quadratic((out_by_one - centre[:, None]) / half), beta)
+                path = np.concatenate([pe[:, :1], pred, pe[:, 1:]], axis=1)
+                travel = np.linalg.norm(np.diff(path, axis=1), axis=-1).sum(axis=1)
+                valid = (measured[span, j].all(axis=1) & ((w[:, :context] > 0).sum(axis=1) >= 2)
+                         & ((w[:, context:] > 0).sum(axis=1) >= 2))
+                res = x[span, j] - pred                                  # (S, n, 3)
+                d = res.mean(axis=1)
+                size = np.linalg.norm(d, axis=-1)
+                if n == 1:
+                    if not valid.any():
+                        break
+                    scale = _local_scale(size, valid, scale_frames)
+                    if not scale.min() > 0:
+                        break
+                score = np.sqrt(n) * size / scale[np.minimum(starts + n // 2, F - 1)]
+                for si in np.flatnonzero(valid & (score > sigmas) & (size >= min_mm)
+                                         & (size > travel_ratio * travel)):
+                    cands.append((float(score[si]), j, int(starts[si]), n, d[si], res[si]))
+        cands.sort(key=lambda c: -c[0])
+        taken = np.zeros((F, J), bool)
+        for _score, j, a, n, off, res in cands:
+            if taken[a:a + n, j].any():
+                continue
+            size = float(np.linalg.norm(off))
+            along = res @ (off / max(size, 1e-9))
+            if n >= 2 and not min(along[0], along[-1]) > edge * along.mean():
+                continue
+            segs = np.flatnonzero((a_ == j) | (b_ == j))
+            rows = np.arange(a, a + n)
+            seen = both[rows][:, segs] & np.isfinite(med[segs])[None]
+            if not seen.any():
+                continue
+            other = np.where(a_[segs] == j, b_[segs], a_[segs])
+            fixed = np.linalg.norm(x[rows][:, [j]] - off - x[rows][:, other], axis=-1)
+            if (np.abs(fixed - med[segs]) / sd[segs])[seen].mean() <= bone_sigmas:
+                taken[a:a + n, j] = True
+        if not taken.any():
+            break
+        out |= taken
+    return out & measured
+
+
 # Each span's ends from a line over 0.7 periods of the cut-off (7 frames at 3 Hz and 30 fps, 14 for
 # the trunk) instead of filtfilt's odd extension about the end sample, which left the first and
 # last frames their raw noise (they were most clips' largest bake errors at 2x the noise). Chosen
@@ -121,7 +258,12 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
     # of raw at 1x, 0.62 -> 0.57 at 2x (python -m kinect_mocap.validation.limits_tables --part cmu).
     def __init__(self, cutoff_hz: float = 3.0, order: int = 2, accel_mm_s2: float = 6000.0,
                  depth_cutoff_ratio: float = 1.0, trunk_cutoff_ratio: float = 0.5,
-                 edge_periods: float = EDGE_PERIODS, length_passes: int = 3) -> None:
+                 edge_periods: float = EDGE_PERIODS, length_passes: int = 3, span_sigmas: float = 8.0,
+                 span_travel: float = 2.0) -> None:
+        if not span_sigmas >= 0 or not span_travel >= 0:
+            raise ValueError(f"skeletal_zero_phase: span_sigmas and span_travel must be >= 0, got {span_sigmas}, "
+                             f"{span_travel}")
+        self.span_sigmas, self.span_travel = float(span_sigmas), float(span_travel)
         if not cutoff_hz > 0 or int(order) < 1 or not depth_cutoff_ratio > 0 or not edge_periods >= 0:
             raise ValueError(f"skeletal_zero_phase: cutoff_hz > 0, order >= 1, depth_cutoff_ratio > 0 and "
                              f"edge_periods >= 0 required, got {cutoff_hz}, {order}, {depth_cutoff_ratio}, "
@@ -136,12 +278,16 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
         SkeletalFilter(**self.glitch_params)  # validate now, not on the first track
 
     def outliers(self, time_s, positions_mm, confidence) -> np.ndarray:
-        """(F, 15) bool: measured samples held back by the forward or the backward glitch test."""
+        """(F, 15) bool: measured samples held back by the forward or the backward glitch test, the
+        spans between a pair of their jumps (``excursions``) and glitches by shape (``span_glitches``)."""
         t, p, c = check_track_arrays(time_s, positions_mm, confidence)
         forward, fj = held_back_mask(t, p, c, with_jumps=True, **self.glitch_params)
         backward, bj = held_back_mask(t, p, c, reverse=True, with_jumps=True, **self.glitch_params)
         m = measured_mask(p, c)
-        return (forward | backward | excursions(p, m, forward, fj, backward, bj)) & m
+        flagged = (forward | backward | excursions(p, m, forward, fj, backward, bj)) & m
+        if self.span_sigmas > 0:
+            flagged |= span_glitches(p, m, ~flagged, self.span_sigmas, self.span_travel)
+        return flagged
 
     def filter_arrays(self, time_s, positions_mm, confidence) -> np.ndarray:
         t, p, c = check_track_arrays(time_s, positions_mm, confidence)

@@ -173,12 +173,14 @@ def span_glitches(p: np.ndarray, measured: np.ndarray, usable: np.ndarray, sigma
 
     for _ in range(int(passes)):
         ok = usable & measured & ~out
-        cands = []   # (score, joint, start, n, offset, residuals, travel)
+        cands = []   # (score, joint, start, n) of the spans that pass every test
         for j in range(J):
             use = np.flatnonzero(ok[:, j])
             if len(use) < 2 * context:
                 continue
             scale = None
+            segs = np.flatnonzero((a_ == j) | (b_ == j))
+            other = np.where(a_[segs] == j, b_[segs], a_[segs])
             for n in range(1, int(max_frames) + 1):
                 starts = np.arange(0, F - n + 1)
                 ends = starts + n - 1
@@ -199,6 +201,19 @@ def span_glitches(p: np.ndarray, measured: np.ndarray, usable: np.ndarray, sigma
                 pe = np.einsum("sna,sad->snd", quadratic((out_by_one - centre[:, None]) / half), beta)
                 path = np.concatenate([pe[:, :1], pred, pe[:, 1:]], axis=1)
                 travel = np.linalg.norm(np.diff(path, axis=1), axis=-1).sum(axis=1)
+                # ... or the joint's speed on either side (a line through each side's context)
+                # times the span's steps, where the gate held back the fast stretch around
+                # the span and the quadratic over the wide gap misses a turn
+                speed = 0.0
+                for side in (slice(0, context), slice(context, 2 * context)):
+                    ws, ts = w[:, side], fr[:, side].astype(float)
+                    tm = (ws * ts).sum(axis=1, keepdims=True) / np.maximum(ws.sum(axis=1, keepdims=True), 1)
+                    ys = x[fr[:, side], j]
+                    ym = np.einsum("sc,scd->sd", ws, ys) / np.maximum(ws.sum(axis=1), 1)[:, None]
+                    slope = np.einsum("sc,scd->sd", ws * (ts - tm), ys - ym[:, None]) / np.maximum(
+                        (ws * (ts - tm) ** 2).sum(axis=1), 1e-9)[:, None]
+                    speed = speed + 0.5 * np.linalg.norm(slope, axis=-1)
+                travel = np.maximum(travel, speed * (n + 1))
                 valid = (measured[span, j].all(axis=1) & ((w[:, :context] > 0).sum(axis=1) >= 2)
                          & ((w[:, context:] > 0).sum(axis=1) >= 2))
                 res = x[span, j] - pred                                  # (S, n, 3)
@@ -211,26 +226,26 @@ def span_glitches(p: np.ndarray, measured: np.ndarray, usable: np.ndarray, sigma
                     if not scale.min() > 0:
                         break
                 score = np.sqrt(n) * size / scale[np.minimum(starts + n // 2, F - 1)]
-                for si in np.flatnonzero(valid & (score > sigmas) & (size >= min_mm)
-                                         & (size > travel_ratio * travel)):
-                    cands.append((float(score[si]), j, int(starts[si]), n, d[si], res[si]))
+                keep = valid & (score > sigmas) & (size >= min_mm) & (size > travel_ratio * travel)
+                if not keep.any():
+                    continue
+                si = np.flatnonzero(keep)
+                off, r = d[si], res[si]
+                if n >= 2:   # a step: the residual along d as large at the span's ends as inside it
+                    along = np.einsum("snd,sd->sn", r, off / np.maximum(np.linalg.norm(off, axis=-1, keepdims=True), 1e-9))
+                    stepped = np.minimum(along[:, 0], along[:, -1]) > edge * along.mean(axis=1)
+                    si, off = si[stepped], off[stepped]
+                rows = span[si]                                          # (S', n)
+                fixed = np.linalg.norm((x[rows, j] - off[:, None])[:, :, None] - x[rows][:, :, other], axis=-1)
+                seen = both[rows][:, :, segs] & np.isfinite(med[segs])
+                dev = np.where(seen, np.abs(fixed - med[segs]) / sd[segs], 0.0).sum(axis=(1, 2))
+                count = seen.sum(axis=(1, 2))
+                fits = (count > 0) & (dev <= bone_sigmas * np.maximum(count, 1))
+                cands += [(float(score[i]), j, int(starts[i]), n) for i in si[fits]]
         cands.sort(key=lambda c: -c[0])
         taken = np.zeros((F, J), bool)
-        for _score, j, a, n, off, res in cands:
-            if taken[a:a + n, j].any():
-                continue
-            size = float(np.linalg.norm(off))
-            along = res @ (off / max(size, 1e-9))
-            if n >= 2 and not min(along[0], along[-1]) > edge * along.mean():
-                continue
-            segs = np.flatnonzero((a_ == j) | (b_ == j))
-            rows = np.arange(a, a + n)
-            seen = both[rows][:, segs] & np.isfinite(med[segs])[None]
-            if not seen.any():
-                continue
-            other = np.where(a_[segs] == j, b_[segs], a_[segs])
-            fixed = np.linalg.norm(x[rows][:, [j]] - off - x[rows][:, other], axis=-1)
-            if (np.abs(fixed - med[segs]) / sd[segs])[seen].mean() <= bone_sigmas:
+        for _score, j, a, n in cands:
+            if not taken[a:a + n, j].any():
                 taken[a:a + n, j] = True
         if not taken.any():
             break

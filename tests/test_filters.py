@@ -581,3 +581,25 @@ def test_span_test_parameters_are_checked():
         make_filter("skeletal_zero_phase", span_sigmas=-1.0)
     with pytest.raises(ValueError):
         make_filter("skeletal_zero_phase", span_travel=-0.5)
+
+
+def test_span_test_leaves_a_fast_limb_next_to_a_held_back_stretch_alone():
+    """A foot turning fast (a 300 mm circle at 2 Hz, ~125 mm a frame) whose samples 86-90 the gate
+    held back: the quadratic across the wide gap misses the turn, but the foot's speed on either
+    side says it travels more than the miss; nothing next to the hole is flagged."""
+    from kinect_mocap.core.filters.base import measured_mask
+    from kinect_mocap.core.filters.skeletal_zero_phase import span_glitches
+
+    frames, rng = 150, np.random.default_rng(33)
+    t = np.arange(frames) / FPS
+    pos = np.repeat(STANDING[None], frames, axis=0)
+    foot = JOINT_INDEX["RIGHT_FOOT"]
+    phase = 2 * math.pi * 2.0 * t
+    pos[:, foot, 0] += 300.0 * np.cos(phase)
+    pos[:, foot, 2] += 300.0 * np.sin(phase)
+    noisy = pos + rng.normal(0.0, 12.0, pos.shape)
+    conf = np.ones((frames, JOINT_COUNT))
+    usable = np.ones(conf.shape, bool)
+    usable[86:91, foot] = False
+    found = span_glitches(noisy, measured_mask(noisy, conf), usable, bone_sigmas=np.inf)
+    assert not found[:, foot].any()

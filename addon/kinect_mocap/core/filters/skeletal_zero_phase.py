@@ -15,7 +15,8 @@
    (``span_glitches``): 1-6 samples of one joint off a quadratic through the samples around them
    by one offset, many noise scales and more than twice the path the joint travels there, the
    joint's segments fitting the body once the offset is taken off (at 1x / 1.5x / 2x the noise,
-   p99.9/raw after the solver on Bandai 0.212 / 0.294 / 0.368 -> 0.212 / 0.286 / 0.338).
+   p99.9/raw after the solver on Bandai 0.212 / 0.294 / 0.368 -> 0.212 / 0.290 / 0.338, CMU
+   held out unchanged).
 2. Outliers and gaps are bridged by linear interpolation in time.
 3. A zero-phase Butterworth low-pass (filtfilt) smooths the bridged signal: no lag at all. The
    trunk's joints (head, neck, shoulders, torso, hips) at ``trunk_cutoff_ratio`` x the cutoff
@@ -141,10 +142,14 @@ def span_glitches(p: np.ndarray, measured: np.ndarray, usable: np.ndarray, sigma
     constant offset's likelihood ratio in white noise), ``s`` the joint's one-sample residual scale
     (``_local_scale`` over ``scale_frames``). A span past ``sigmas`` is a glitch when also:
 
-    * ``|d|`` is at least ``min_mm`` and more than ``travel_ratio`` times the path the prediction
-      travels from the frame before the span to the frame after it: a quadratic misses a fast limb
-      by a good part of its travel (a kick's hand: 100-150 mm a frame), never by twice it, while a
-      glitch on a slow or still joint is off by far more than the joint moved;
+    * ``|d|`` is at least ``min_mm`` and more than ``travel_ratio`` times the joint's travel over
+      the span: the path the prediction takes from the frame before the span to the frame after
+      it, or the joint's speed on either side (a line through each side's context) times the
+      span's steps, the larger. A quadratic misses a fast limb by a good part of its travel (a
+      kick's hand: 100-150 mm a frame), never by twice it, while a glitch on a slow or still joint
+      is off by far more than the joint moved. The speed counts where the gate held back a fast
+      stretch next to the span (a walking foot, CMU 131_01): the quadratic then spans a wide gap
+      and misses the turn the foot takes in it;
     * the offset is a step (``n`` >= 2): the residual along ``d`` at the span's first and last
       samples is more than ``edge`` times its mean, where a smooth miss is small at the span's
       ends and largest inside;

@@ -88,6 +88,34 @@ def _mirror_pairs() -> np.ndarray:
 
 
 MIRROR_PAIRS: np.ndarray = _mirror_pairs()
+
+# (pairs, 15) incidence of LENGTH_PAIRS: +1 at a segment's first end, -1 at its second, so that
+# SIGNED_ENDS @ x is every segment's vector.
+SIGNED_ENDS = np.zeros((len(LENGTH_PAIRS), JOINT_COUNT))
+SIGNED_ENDS[np.arange(len(LENGTH_PAIRS)), LENGTH_PAIRS[:, 0]] = 1.0
+SIGNED_ENDS[np.arange(len(LENGTH_PAIRS)), LENGTH_PAIRS[:, 1]] = -1.0
+
+
+def length_projection(use: np.ndarray) -> np.ndarray:
+    """(..., 15, pairs) for ``use`` (..., pairs) bool: a joint's share of each used segment's length
+    correction, half of it, averaged over the joint's used segments."""
+    ends = SIGNED_ENDS * use[..., :, None]
+    share = 0.5 / np.maximum(np.abs(ends).sum(axis=-2), 1.0)
+    return np.swapaxes(ends * share[..., None, :], -1, -2)
+
+
+def onto_lengths(x: np.ndarray, target: np.ndarray, use: np.ndarray, move: np.ndarray,
+                 passes: int) -> np.ndarray:
+    """(..., 15, 3): ``x`` with every used segment moved toward its ``target`` length (mm), each end by
+    half the difference along the segment and a joint's moves averaged (``move``, from
+    ``length_projection(use)``): ``passes`` Jacobi sweeps of the projection onto constant lengths.
+    One frame live, a whole take at once offline: the same sweeps."""
+    for _ in range(int(passes)):
+        diff = SIGNED_ENDS @ x
+        length = np.sqrt((diff * diff) @ _ONES3)
+        stretch = np.where(use, target / np.maximum(length, 1e-6) - 1.0, 0.0)
+        x = x + move @ (diff * stretch[..., None])
+    return x
 _SYMMETRY_SLACK = 0.05        # a body's left and right segments may differ by this share of length
 
 # How freely each joint accelerates, relative to the trunk: hands and feet most.
@@ -160,10 +188,7 @@ class SkeletalFilter(JointFilter):
         self.bone_window = int(bone_window)
         self._a, self._b = LENGTH_PAIRS[:, 0].copy(), LENGTH_PAIRS[:, 1].copy()
         self._pair_index = np.arange(len(LENGTH_PAIRS))
-        # (pairs, 15) incidence: +1 at a segment's first end, -1 at its second (diff = ends @ z).
-        self._signed_ends = np.zeros((len(LENGTH_PAIRS), JOINT_COUNT))
-        self._signed_ends[self._pair_index, self._a] = 1.0
-        self._signed_ends[self._pair_index, self._b] = -1.0
+        self._signed_ends = SIGNED_ENDS
         self._ends = np.abs(self._signed_ends)
         # adjacency[j, k] = 1: j and k are the two ends of a constant-length segment.
         self._adjacency = np.zeros((JOINT_COUNT, JOINT_COUNT))
@@ -260,7 +285,7 @@ class SkeletalFilter(JointFilter):
     def _trust_lengths(self, trusted: np.ndarray) -> None:
         self._trusted = trusted
         self._target_length = np.where(trusted, np.nan_to_num(self._length_median), 0.0)
-        self._trusted_projection = self._projection(trusted)
+        self._trusted_projection = length_projection(trusted)
 
     def _blamed_ends(self, blame: np.ndarray) -> np.ndarray:
         """(15, pairs): 1 where the joint is an end of the segment at least as surprising as the
@@ -315,29 +340,17 @@ class SkeletalFilter(JointFilter):
         bad = both & (np.abs(length - self._length_median) > self._length_tolerance)
         return ((self._ends.T if blamed is None else blamed) @ bad) > 0.5
 
-    def _projection(self, use: np.ndarray) -> np.ndarray:
-        """(15, pairs): a joint's share of each segment's length correction (half of it, averaged
-        over the joint's segments in ``use``), signed so that a positive stretch lengthens."""
-        ends = self._signed_ends * use[:, None]
-        return (ends * (0.5 / np.maximum(np.abs(ends).sum(axis=0), 1.0))).T
-
     def _onto_lengths(self, x: np.ndarray, seen: np.ndarray) -> np.ndarray:
-        """(15, 3): ``x`` with every segment measured end to end moved toward its fitted length,
-        each end by half the difference along the segment, a joint's moves averaged over its
-        segments, ``length_passes`` times (Jacobi sweeps of the projection onto constant lengths)."""
+        """(15, 3): ``x`` with every trusted segment measured end to end moved toward its fitted
+        length (``onto_lengths``, ``length_passes`` sweeps)."""
         if seen.all():
             use, move = self._trusted, self._trusted_projection
         else:
             use = self._trusted & ((self._ends @ seen) > 1.5)
-            move = self._projection(use)
+            move = length_projection(use)
         if not use.any():
             return x
-        for _ in range(self.length_passes):
-            diff = self._signed_ends @ x
-            length = np.sqrt((diff * diff) @ _ONES3)
-            stretch = np.where(use, self._target_length / np.maximum(length, 1e-6) - 1.0, 0.0)
-            x = x + move @ (diff * stretch[:, None])
-        return x
+        return onto_lengths(x, self._target_length, use, move, self.length_passes)
 
     # -- one frame -------------------------------------------------------------------------------
     def update(self, t_s, positions_mm, confidence) -> np.ndarray:

@@ -42,7 +42,7 @@ import numpy as np
 
 from .base import OfflineJointFilter, check_track_arrays, measured_mask
 from .butterworth import zero_phase_lowpass
-from .skeletal import LENGTH_PAIRS, MOBILITY, SkeletalFilter
+from .skeletal import LENGTH_PAIRS, MOBILITY, SkeletalFilter, length_projection, onto_lengths
 
 
 def held_back_mask(time_s: np.ndarray, positions_mm: np.ndarray, confidence: np.ndarray,
@@ -333,18 +333,8 @@ def onto_take_lengths(out: np.ndarray, measured: np.ndarray, passes: int) -> np.
     use = both & np.isfinite(take)[None]
     if not use.any():
         return out
-    pairs = np.arange(len(a))
-    signed = np.zeros((len(a), out.shape[1]))
-    signed[pairs, a], signed[pairs, b] = 1.0, -1.0
-    ends = signed[None] * use[..., None]                          # (F, pairs, 15)
-    share = 0.5 / np.maximum(np.abs(ends).sum(axis=1), 1.0)[..., None]
-    target = np.nan_to_num(take)[None]
     x = np.where(measured[..., None], out, 0.0)
-    for _ in range(int(passes)):
-        diff = np.einsum("pj,fjk->fpk", signed, x)
-        length = np.sqrt(np.einsum("fpk,fpk->fp", diff, diff))
-        stretch = np.where(use, (target - length) / np.maximum(length, 1e-6), 0.0)
-        x = x + share * np.einsum("fpj,fpk->fjk", ends, diff * stretch[..., None])
+    x = onto_lengths(x, np.nan_to_num(take)[None], use, length_projection(use), passes)
     return np.where(measured[..., None], x, out)
 
 

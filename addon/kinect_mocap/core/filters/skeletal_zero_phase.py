@@ -63,6 +63,20 @@ def held_back_mask(time_s: np.ndarray, positions_mm: np.ndarray, confidence: np.
     return held
 
 
+def take_lengths(p: np.ndarray, measured: np.ndarray):
+    """Each segment of ``skeletal.LENGTH_PAIRS`` over a take: (F, pairs) bool measured end to end,
+    (F, pairs) its length (NaN where not), (pairs,) the take's median length (NaN: never measured)
+    and (pairs,) its robust spread (1.4826 x the median absolute deviation, at least 1e-6 mm)."""
+    a_, b_ = LENGTH_PAIRS[:, 0], LENGTH_PAIRS[:, 1]
+    both = measured[:, a_] & measured[:, b_]
+    length = np.where(both, np.linalg.norm(p[:, a_] - p[:, b_], axis=-1), np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)          # a segment never measured: NaN
+        med = np.nanmedian(length, axis=0)
+        sd = np.maximum(1.4826 * np.nanmedian(np.abs(length - med), axis=0), 1e-6)
+    return both, length, med, sd
+
+
 def excursions(p: np.ndarray, measured: np.ndarray, fh: np.ndarray, fj: np.ndarray, bh: np.ndarray,
                bj: np.ndarray, max_frames: int = 12, sigmas: float = 1.5) -> np.ndarray:
     """(F, 15) bool: the spans both passes took as real motion although they are one excursion: the
@@ -72,13 +86,8 @@ def excursions(p: np.ndarray, measured: np.ndarray, fh: np.ndarray, fj: np.ndarr
     over the span. A glitch longer than the causal test holds back is a jump in and a jump out
     with the bones broken in between; a real move that goes out and comes back keeps its bones."""
     a_, b_ = LENGTH_PAIRS[:, 0], LENGTH_PAIRS[:, 1]
-    both = measured[:, a_] & measured[:, b_]
-    length = np.where(both, np.linalg.norm(p[:, a_] - p[:, b_], axis=-1), np.nan)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        med = np.nanmedian(length, axis=0)
-        sd = 1.4826 * np.nanmedian(np.abs(length - med), axis=0)
-    dev = np.abs(length - med) / np.maximum(sd, 1e-6)
+    _both, length, med, sd = take_lengths(p, measured)
+    dev = np.abs(length - med) / sd
     out = np.zeros(measured.shape, bool)
     F, J = measured.shape
     for j in range(J):
@@ -163,12 +172,7 @@ def span_glitches(p: np.ndarray, measured: np.ndarray, usable: np.ndarray, sigma
     if F < 2 * context + 1:
         return out
     a_, b_ = LENGTH_PAIRS[:, 0], LENGTH_PAIRS[:, 1]
-    both = measured[:, a_] & measured[:, b_]
-    length = np.where(both, np.linalg.norm(p[:, a_] - p[:, b_], axis=-1), np.nan)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        med = np.nanmedian(length, axis=0)
-        sd = np.maximum(1.4826 * np.nanmedian(np.abs(length - med), axis=0), 1e-6)
+    both, length, med, sd = take_lengths(p, measured)
     x = np.where(measured[..., None], p, 0.0)
     reach = int(context) + int(max_frames)
     k = np.arange(context)
@@ -324,12 +328,7 @@ def onto_take_lengths(out: np.ndarray, measured: np.ndarray, passes: int) -> np.
     half the difference along the segment, a joint's moves averaged over its segments, ``passes``
     Jacobi sweeps; the segments' lengths are constant, the smoothed noise along them is not.
     Unmeasured frames stay as they are (missing)."""
-    a, b = LENGTH_PAIRS[:, 0], LENGTH_PAIRS[:, 1]
-    both = measured[:, a] & measured[:, b]
-    length = np.linalg.norm(out[:, a] - out[:, b], axis=-1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)          # a segment never measured: NaN
-        take = np.nanmedian(np.where(both, length, np.nan), axis=0)
+    both, _length, take, _sd = take_lengths(out, measured)
     use = both & np.isfinite(take)[None]
     if not use.any():
         return out

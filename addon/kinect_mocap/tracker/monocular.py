@@ -230,7 +230,9 @@ class MonocularLifter:
     it, 60), ``floor_sigma_mm`` (15), ``level_prior_mm`` and ``roll_prior_mm`` (see ``fit_plane``, 100 and
     300), ``min_visibility`` (a landmark's ray is held with its MediaPipe visibility as weight, at least
     this, 0.05; an ankle below visibility 0.5 is never held on the floor), ``mapping_offsets``
-    (``MONOCULAR_MAPPING_MM``, or None for MediaPipe's own landmarks).
+    (``MONOCULAR_MAPPING_MM``, or None for MediaPipe's own landmarks), ``hang_scaled`` (True: the ankles the
+    floor is fitted from and tested against are hung from the solved hips at the model's leg times held thigh
+    over the model's thigh, not at the model's size of the frame).
     ``floor``: after ``floor_after`` frames, the ground plane (point (3,), upward unit normal (3,)) for the
     take's floor record: the ankles' plane moved down by the world landmarks' ankle height above the heels
     and toes. ``reset()`` forgets the performer (lengths, floor): a new performer starts afresh.
@@ -245,7 +247,8 @@ class MonocularLifter:
                  floor_iterations: int = 3, min_visibility: float = 0.05,
                  mapping_offsets: dict | None = MONOCULAR_MAPPING_MM,
                  length_max_tilt: float = 0.5, length_min_frames: int = 5, cap_groups: tuple = (5,),
-                 cap_percentile: float = 95.0, cap_ramp: int = 30, depth_sigma_groups: dict | None = None):
+                 cap_percentile: float = 95.0, cap_ramp: int = 30, depth_sigma_groups: dict | None = None,
+                 hang_scaled: bool = True):
         self.length_window = int(length_window)
         self.length_percentile = float(length_percentile)
         sig = np.full(len(SOLVED), float(pixel_sigma))
@@ -278,6 +281,9 @@ class MonocularLifter:
         self._cap_edges = np.flatnonzero(np.isin(EDGE_GROUP, self.cap_groups))
         self.cap_percentile = float(cap_percentile)
         self.cap_ramp = int(cap_ramp)
+        self.hang_scaled = bool(hang_scaled)
+        edge = {tuple(e): k for k, e in enumerate(EDGES.tolist())}
+        self._thigh_edges = (edge[(23, 25)], edge[(24, 26)])
         self.reset()
 
     def reset(self) -> None:
@@ -305,6 +311,7 @@ class MonocularLifter:
                 "length_min_frames": self.length_min_frames,
                 "length_cap_groups": [list(map(list, EDGE_GROUPS[g])) for g in self.cap_groups],
                 "length_cap_percentile": self.cap_percentile, "length_cap_ramp": self.cap_ramp,
+                "floor_ankles_hung_at_held_thigh": self.hang_scaled,
                 "depth_sigma_groups_mm": {"-".join(f"{a}:{b}" for a, b in EDGE_GROUPS[int(g)]): float(v)
                                           for g, v in self.depth_sigma_groups.items()}}
 
@@ -367,7 +374,19 @@ class MonocularLifter:
         # The ankles as the world landmarks hang them from the solved hips: their height does not depend on
         # the depth along their rays, which the world landmarks get least right (a stride towards the camera).
         hips = 0.5 * (x[_POS[23]] + x[_POS[24]])
-        free_ankles = hips + shape[[mapping.L_ANKLE, mapping.R_ANKLE]] - 0.5 * (shape[23] + shape[24])
+        hang = shape[[mapping.L_ANKLE, mapping.R_ANKLE]] - 0.5 * (shape[23] + shape[24])
+        if self.hang_scaled:
+            # each leg hung at this frame's world-landmark size put right by its thigh (held length over the
+            # model's, when the model has the thigh across the image plane): MediaPipe's size wobbles from frame
+            # to frame, and a floor fitted at its size, or an ankle held on the floor at it, is not where the
+            # held lengths put the solved legs. Not by the shin: the model's feet are its worst depths, which
+            # lengthen or shorten its shins (a stride towards the camera).
+            for side, e in enumerate(self._thigh_edges):
+                d = shape[EDGES[e, 1]] - shape[EDGES[e, 0]]
+                ln = float(np.linalg.norm(d))
+                if ln > 1e-6 and abs(d[2]) <= self.length_max_tilt * ln and np.isfinite(lengths[e]):
+                    hang[side] *= lengths[e] / ln
+        free_ankles = hips + hang
         contact = []
         if self.use_floor and self.ankle_plane is not None:
             # An ankle at the floor (as solved without it) is held on it; a second, short solve.

@@ -455,40 +455,13 @@ def test_a_group_depth_sigma_keeps_the_upper_arms_at_the_models_depth_where_a_lo
     assert mono.MonocularLifter().settings()["depth_sigma_groups_mm"] == {}
 
 
-def test_the_floor_holds_the_feet_from_the_first_few_frames():
-    """By default the floor is fitted once five frames of ankles are in (it was thirty: 40% of a validation
-    clip), so a stride the model puts 200 mm behind the feet has its planted ankle's depth fixed by the floor
-    from the sixth frame on, not by the model's depth."""
-    rng = np.random.default_rng(7)
-    on = mono.MonocularLifter(mapping_offsets=None, length_max_tilt=1.0)
-    off = mono.MonocularLifter(mapping_offsets=None, floor=False, length_max_tilt=1.0)
-    e_on, e_off, contact = [], [], 0
-    for i in range(15):
-        truth = _camera_view(_body(0.35 * i), (0.0, 3600.0 - 25.0 * i))
-        mp = _mediapipe(truth, rng, depth_noise=10.0)
-        shape_cam = truth.copy()
-        shape_cam[[27, 28, 29, 30, 31, 32]] += [0.0, 0.0, 200.0]          # the model's feet behind
-        mp_bad = _mediapipe(shape_cam, rng, depth_noise=10.0)
-        mp_bad.landmarks_px = mp.landmarks_px
-        p_on, info = _lift(on, mp_bad)
-        p_off, _ = _lift(off, mp_bad)
-        if i >= 6:
-            assert info["monocular"]["floor"]
-            lower = 27 if truth[27, 1] < truth[28, 1] else 28
-            e_on.append(abs(p_on[lower, 2] - truth[lower, 2]))
-            e_off.append(abs(p_off[lower, 2] - truth[lower, 2]))
-            contact += lower in info["monocular"]["contact"]
-    assert contact >= 0.8 * len(e_on)
-    assert np.mean(e_on) < 0.8 * np.mean(e_off), (np.mean(e_on), np.mean(e_off))   # measured 0.67
-
-
 def test_the_ankles_are_hung_from_the_hips_at_the_held_thigh_length_so_the_floor_does_not_wobble_with_the_model():
     """World landmarks whose size wobbles +-8% frame to frame: the ankles the floor is fitted from (and tested for
     contact) are hung from the solved hips at the model's leg scaled by held thigh / model thigh, the size the
     solved legs have, so the floor's height stays put and the planted ankle stays in contact (hung at the
     model's own size the floor came out 500 mm low and wandered by 80 mm: measured on the old code)."""
     rng = np.random.default_rng(5)
-    lifter = mono.MonocularLifter(mapping_offsets=None)
+    lifter = mono.MonocularLifter(mapping_offsets=None, floor_after=10)
     heights = []
     for i in range(60):
         truth = _camera_view(_body(0.3 * i), (0.0, 3000.0))

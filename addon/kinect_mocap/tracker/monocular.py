@@ -224,9 +224,8 @@ class MonocularLifter:
     vertical bone offsets, 40), ``depth_sigma_mm`` (bone offsets in depth, 100), ``length_sigma_mm`` (10),
     ``depth_sigma_groups`` (edge group -> its own depth sigma, ``DEPTH_SIGMA_GROUPS``: none),
     ``iterations`` (Gauss-Newton, 5), ``floor`` (True: feet on the floor), ``floor_after`` (frames of ankles
-    before a floor is fitted, 5: at 30, 40% of a 75-frame clip went without one; the plane is refitted every
-    ``floor_every`` frames, so a floor from a few frames' ankles (level by ``level_prior_mm``) is soon
-    corrected), ``contact_mm`` (an ankle hung from the hips within this of the floor is on
+    before a floor is fitted, 30; 5 was better on the tune split but not held out: a take that starts
+    jumping gets a floor under ankles in the air), ``contact_mm`` (an ankle hung from the hips within this of the floor is on
     it, 60), ``floor_sigma_mm`` (15), ``level_prior_mm`` and ``roll_prior_mm`` (see ``fit_plane``, 100 and
     300), ``min_visibility`` (a landmark's ray is held with its MediaPipe visibility as weight, at least
     this, 0.05; an ankle below visibility 0.5 is never held on the floor), ``mapping_offsets``
@@ -241,7 +240,7 @@ class MonocularLifter:
     def __init__(self, *, length_window: int = 300, length_percentile: float = 70.0, pixel_sigma: float = 2.0,
                  hip_pixel_sigma: float = 6.0,
                  offset_sigma_mm: float = 40.0, depth_sigma_mm: float = 100.0, length_sigma_mm: float = 10.0,
-                 iterations: int = 5, floor: bool = True, floor_after: int = 5, contact_mm: float = 60.0,
+                 iterations: int = 5, floor: bool = True, floor_after: int = 30, contact_mm: float = 60.0,
                  floor_sigma_mm: float = 15.0, floor_window: int = 900, level_prior_mm: float = 100.0,
                  roll_prior_mm: float = 300.0, floor_keep_mm: float = 40.0, floor_every: int = 5,
                  floor_iterations: int = 3, min_visibility: float = 0.05,

@@ -453,24 +453,3 @@ def test_a_group_depth_sigma_keeps_the_upper_arms_at_the_models_depth_where_a_lo
     assert mono.MonocularLifter(depth_sigma_groups={4: 30.0}).settings()["depth_sigma_groups_mm"] == \
         {"11:13-12:14": 30.0}
     assert mono.MonocularLifter().settings()["depth_sigma_groups_mm"] == {}
-
-
-def test_the_ankles_are_hung_from_the_hips_at_the_held_thigh_length_so_the_floor_does_not_wobble_with_the_model():
-    """World landmarks whose size wobbles +-8% frame to frame: the ankles the floor is fitted from (and tested for
-    contact) are hung from the solved hips at the model's leg scaled by held thigh / model thigh, the size the
-    solved legs have, so the floor's height stays put and the planted ankle stays in contact (hung at the
-    model's own size the floor came out 500 mm low and wandered by 80 mm: measured on the old code)."""
-    rng = np.random.default_rng(5)
-    lifter = mono.MonocularLifter(mapping_offsets=None, floor_after=10)
-    heights = []
-    for i in range(60):
-        truth = _camera_view(_body(0.3 * i), (0.0, 3000.0))
-        mp = _mediapipe(truth, rng, scale=1.0 + 0.08 * math.sin(1.7 * i), depth_noise=10.0)
-        pts, info = _lift(lifter, mp)
-        if i >= 15:
-            heights.append(lifter.ankle_plane[2])
-            assert info["monocular"]["contact"]
-    assert np.std(heights) < 25.0                                         # measured 16
-    # the camera is 900 mm above the floor, the planted ankles 80 mm above it; within the held lengths' bias
-    # (their 70th percentile of a wobbling size: ~+5% here, which puts the whole body that much further away)
-    assert heights[-1] == pytest.approx(-820.0, rel=0.1)                  # measured -869

@@ -42,6 +42,44 @@ constant-velocity filter on the root's distance 65.5* at best (the placement err
 frame-to-frame noise).
 Held-out figures: the README's tracker section.
 
+Session 6 (issue 7's bar, held-out aligned <= 0.8x (a), not met; ``python -m
+kinect_mocap.validation.tracker_validation --split tune --no-bake``, aligned mm; held out looked at twice, at the
+end: once through the cached MediaPipe results for the floor after 5 frames, once ``--split all``). Nothing kept.
+The best on the tune split, the ankles the floor is fitted from and tested against hung from the solved hips at
+the model's leg times held thigh / model thigh (its per-frame size wobbles; the thigh, not the shin, whose model
+length follows the feet's depth errors): tune 65.8 -> 64.1 (bye 38.6 -> 34.4, punch 59.3 -> 58.0, kick 76.6 ->
+73.6, walk 88.8 -> 90.4), absolute 77.4 -> 75.7, direction 10.62 -> 10.42; held out 85.2 -> 87.3 against (a)'s
+101.7 (0.84x -> 0.86x; jumps 102.2 -> 107.1, start-walk-stop 77.1 -> 78.6, call 99.3 -> 96.6, slash 65.0 ->
+71.6, respond 79.5 -> 79.0), absolute 106.0 -> 108.5, direction 13.13 -> 13.31: left out.
+Measured and left out (tune, against 65.8 unless said):
+anatomy choosing a limb's depth sign (a knee bent backwards about the pelvis's lateral axis, or an elbow past
+straight about upper arm x forward, beyond 25 / 15 / 0 degrees: the other sign solved, the end's or the middle
+joint's depth prior mirrored, kept if then in range): 65.75 / 65.82 / 65.96, 2 flips in 300 frames, none on the
+walk. Its wrong signs are possible poses: walking towards the camera, the world landmarks do not swing in depth
+(forearm depth offset mostly -65 to -105 mm all take while the truth's goes from -200 to +90; the ankle always behind
+the knee, the truth's in front at each heel strike), so the solve keeps a bent knee and a forward elbow whichever
+way the limb swings (solved knees 14-62 degrees, elbows 13-75, never backwards);
+MediaPipe's image-landmark z as a second sign vote: its sign agrees with the world landmarks' on 1,057 of 1,061
+limb-frames pointing at or away (|dz| > 0.3 L), the walk's wrong ones included; landmark visibility as an
+occlusion cue: its correlation with the limb's depth sign changes sign from clip to clip;
+the floor after 5 frames of ankles instead of 30: 64.8 (every clip better) but held out 85.2 -> 89.0 (forward
+jumps 102.2 -> 115.9: a floor fitted under ankles in the air);
+a planted ankle held where it was put down (mean since contact, sigma 30-120 mm, both or the lower): 66.0-70.1
+(walk 88.8 -> 89.9-106.3);
+with the floor after 5 frames (64.8): the model's whole shape scaled each frame to the held lengths (all bones
+or the torso, median or geometric mean, bones across the image plane only, halfway): 64.2-65.5, bye better
+(37.9 -> 32.2-36.0), kick worse (75.0 -> 76.2-80.7); the ankles hung at held / model leg (thigh + shin): 63.7
+(the thigh: 63.1), but a stride the model puts behind the feet (a test) then gets a floor 110 mm low: the model's
+shins follow its feet's depth errors; hung at the whole body's, the torso's or the take's typical scale: 64.1-64.9;
+the prior's bone offsets at the held lengths (the model's directions only): 63.1 -> 64.6 (limbs only 63.8);
+with the thigh hang (64.1): the whole shape scaled by held / model thigh instead, 64.4-64.7;
+two passes (not causal: the take's final lengths and floor from frame 0): 64.3; the floor only 64.5, the lengths
+only 65.5 (punch 59.3 -> 64.9);
+floor, length and sigma settings around the defaults (floor_every 1, contact 40-90 mm, floor sigma 10-25 mm,
+level prior 300 mm, cap percentile 85-99, length percentile 60-80, depth sigma 80-130, offset sigma 30-55): flat
+(within +-1 mm, per clip both ways).
+Ceiling: each frame's torso distance made right (the frame scaled about the camera), 64.8 -> 59.7 (floor after 5).
+
 The lift is one small least-squares problem per frame over 14 landmarks (ears, shoulders, elbows,
 wrists, hips, knees, ankles): linear terms (rays, offsets, floor) plus the bone lengths, a few Gauss-Newton
 steps from the world landmarks placed by their 2D fit (``pose.place_by_projection``). The other
@@ -224,14 +262,11 @@ class MonocularLifter:
     vertical bone offsets, 40), ``depth_sigma_mm`` (bone offsets in depth, 100), ``length_sigma_mm`` (10),
     ``depth_sigma_groups`` (edge group -> its own depth sigma, ``DEPTH_SIGMA_GROUPS``: none),
     ``iterations`` (Gauss-Newton, 5), ``floor`` (True: feet on the floor), ``floor_after`` (frames of ankles
-    before a floor is fitted, 30; 5 was better on the tune split but not held out: a take that starts
-    jumping gets a floor under ankles in the air), ``contact_mm`` (an ankle hung from the hips within this of the floor is on
+    before a floor is fitted, 30), ``contact_mm`` (an ankle hung from the hips within this of the floor is on
     it, 60), ``floor_sigma_mm`` (15), ``level_prior_mm`` and ``roll_prior_mm`` (see ``fit_plane``, 100 and
     300), ``min_visibility`` (a landmark's ray is held with its MediaPipe visibility as weight, at least
     this, 0.05; an ankle below visibility 0.5 is never held on the floor), ``mapping_offsets``
-    (``MONOCULAR_MAPPING_MM``, or None for MediaPipe's own landmarks), ``hang_scaled`` (True: the ankles the
-    floor is fitted from and tested against are hung from the solved hips at the model's leg times held thigh
-    over the model's thigh, not at the model's size of the frame).
+    (``MONOCULAR_MAPPING_MM``, or None for MediaPipe's own landmarks).
     ``floor``: after ``floor_after`` frames, the ground plane (point (3,), upward unit normal (3,)) for the
     take's floor record: the ankles' plane moved down by the world landmarks' ankle height above the heels
     and toes. ``reset()`` forgets the performer (lengths, floor): a new performer starts afresh.
@@ -246,8 +281,7 @@ class MonocularLifter:
                  floor_iterations: int = 3, min_visibility: float = 0.05,
                  mapping_offsets: dict | None = MONOCULAR_MAPPING_MM,
                  length_max_tilt: float = 0.5, length_min_frames: int = 5, cap_groups: tuple = (5,),
-                 cap_percentile: float = 95.0, cap_ramp: int = 30, depth_sigma_groups: dict | None = None,
-                 hang_scaled: bool = True):
+                 cap_percentile: float = 95.0, cap_ramp: int = 30, depth_sigma_groups: dict | None = None):
         self.length_window = int(length_window)
         self.length_percentile = float(length_percentile)
         sig = np.full(len(SOLVED), float(pixel_sigma))
@@ -280,9 +314,6 @@ class MonocularLifter:
         self._cap_edges = np.flatnonzero(np.isin(EDGE_GROUP, self.cap_groups))
         self.cap_percentile = float(cap_percentile)
         self.cap_ramp = int(cap_ramp)
-        self.hang_scaled = bool(hang_scaled)
-        edge = {tuple(e): k for k, e in enumerate(EDGES.tolist())}
-        self._thigh_edges = (edge[(23, 25)], edge[(24, 26)])
         self.reset()
 
     def reset(self) -> None:
@@ -310,7 +341,6 @@ class MonocularLifter:
                 "length_min_frames": self.length_min_frames,
                 "length_cap_groups": [list(map(list, EDGE_GROUPS[g])) for g in self.cap_groups],
                 "length_cap_percentile": self.cap_percentile, "length_cap_ramp": self.cap_ramp,
-                "floor_ankles_hung_at_held_thigh": self.hang_scaled,
                 "depth_sigma_groups_mm": {"-".join(f"{a}:{b}" for a, b in EDGE_GROUPS[int(g)]): float(v)
                                           for g, v in self.depth_sigma_groups.items()}}
 
@@ -373,19 +403,7 @@ class MonocularLifter:
         # The ankles as the world landmarks hang them from the solved hips: their height does not depend on
         # the depth along their rays, which the world landmarks get least right (a stride towards the camera).
         hips = 0.5 * (x[_POS[23]] + x[_POS[24]])
-        hang = shape[[mapping.L_ANKLE, mapping.R_ANKLE]] - 0.5 * (shape[23] + shape[24])
-        if self.hang_scaled:
-            # each leg hung at this frame's world-landmark size put right by its thigh (held length over the
-            # model's, when the model has the thigh across the image plane): MediaPipe's size wobbles from frame
-            # to frame, and a floor fitted at its size, or an ankle held on the floor at it, is not where the
-            # held lengths put the solved legs. Not by the shin: the model's feet are its worst depths, which
-            # lengthen or shorten its shins (a stride towards the camera).
-            for side, e in enumerate(self._thigh_edges):
-                d = shape[EDGES[e, 1]] - shape[EDGES[e, 0]]
-                ln = float(np.linalg.norm(d))
-                if ln > 1e-6 and abs(d[2]) <= self.length_max_tilt * ln and np.isfinite(lengths[e]):
-                    hang[side] *= lengths[e] / ln
-        free_ankles = hips + hang
+        free_ankles = hips + shape[[mapping.L_ANKLE, mapping.R_ANKLE]] - 0.5 * (shape[23] + shape[24])
         contact = []
         if self.use_floor and self.ankle_plane is not None:
             # An ankle at the floor (as solved without it) is held on it; a second, short solve.

@@ -42,6 +42,44 @@ constant-velocity filter on the root's distance 65.5* at best (the placement err
 frame-to-frame noise).
 Held-out figures: the README's tracker section.
 
+Session 6 (issue 7's bar, held-out aligned <= 0.8x (a), not met; ``python -m
+kinect_mocap.validation.tracker_validation --split tune --no-bake``, aligned mm; held out looked at twice, at the
+end: once through the cached MediaPipe results for the floor after 5 frames, once ``--split all``). Nothing kept.
+The best on the tune split, the ankles the floor is fitted from and tested against hung from the solved hips at
+the model's leg times held thigh / model thigh (its per-frame size wobbles; the thigh, not the shin, whose model
+length follows the feet's depth errors): tune 65.8 -> 64.1 (bye 38.6 -> 34.4, punch 59.3 -> 58.0, kick 76.6 ->
+73.6, walk 88.8 -> 90.4), absolute 77.4 -> 75.7, direction 10.62 -> 10.42; held out 85.2 -> 87.3 against (a)'s
+101.7 (0.84x -> 0.86x; jumps 102.2 -> 107.1, start-walk-stop 77.1 -> 78.6, call 99.3 -> 96.6, slash 65.0 ->
+71.6, respond 79.5 -> 79.0), absolute 106.0 -> 108.5, direction 13.13 -> 13.31: left out.
+Measured and left out (tune, against 65.8 unless said):
+anatomy choosing a limb's depth sign (a knee bent backwards about the pelvis's lateral axis, or an elbow past
+straight about upper arm x forward, beyond 25 / 15 / 0 degrees: the other sign solved, the end's or the middle
+joint's depth prior mirrored, kept if then in range): 65.75 / 65.82 / 65.96, 2 flips in 300 frames, none on the
+walk. Its wrong signs are possible poses: walking towards the camera, the world landmarks do not swing in depth
+(forearm depth offset mostly -65 to -105 mm all take while the truth's goes from -200 to +90; the ankle always behind
+the knee, the truth's in front at each heel strike), so the solve keeps a bent knee and a forward elbow whichever
+way the limb swings (solved knees 14-62 degrees, elbows 13-75, never backwards);
+MediaPipe's image-landmark z as a second sign vote: its sign agrees with the world landmarks' on 1,057 of 1,061
+limb-frames pointing at or away (|dz| > 0.3 L), the walk's wrong ones included; landmark visibility as an
+occlusion cue: its correlation with the limb's depth sign changes sign from clip to clip;
+the floor after 5 frames of ankles instead of 30: 64.8 (every clip better) but held out 85.2 -> 89.0 (forward
+jumps 102.2 -> 115.9: a floor fitted under ankles in the air);
+a planted ankle held where it was put down (mean since contact, sigma 30-120 mm, both or the lower): 66.0-70.1
+(walk 88.8 -> 89.9-106.3);
+with the floor after 5 frames (64.8): the model's whole shape scaled each frame to the held lengths (all bones
+or the torso, median or geometric mean, bones across the image plane only, halfway): 64.2-65.5, bye better
+(37.9 -> 32.2-36.0), kick worse (75.0 -> 76.2-80.7); the ankles hung at held / model leg (thigh + shin): 63.7
+(the thigh: 63.1), but a stride the model puts behind the feet (a test) then gets a floor 110 mm low: the model's
+shins follow its feet's depth errors; hung at the whole body's, the torso's or the take's typical scale: 64.1-64.9;
+the prior's bone offsets at the held lengths (the model's directions only): 63.1 -> 64.6 (limbs only 63.8);
+with the thigh hang (64.1): the whole shape scaled by held / model thigh instead, 64.4-64.7;
+two passes (not causal: the take's final lengths and floor from frame 0): 64.3; the floor only 64.5, the lengths
+only 65.5 (punch 59.3 -> 64.9);
+floor, length and sigma settings around the defaults (floor_every 1, contact 40-90 mm, floor sigma 10-25 mm,
+level prior 300 mm, cap percentile 85-99, length percentile 60-80, depth sigma 80-130, offset sigma 30-55): flat
+(within +-1 mm, per clip both ways).
+Ceiling: each frame's torso distance made right (the frame scaled about the camera), 64.8 -> 59.7 (floor after 5).
+
 The lift is one small least-squares problem per frame over 14 landmarks (ears, shoulders, elbows,
 wrists, hips, knees, ankles): linear terms (rays, offsets, floor) plus the bone lengths, a few Gauss-Newton
 steps from the world landmarks placed by their 2D fit (``pose.place_by_projection``). The other

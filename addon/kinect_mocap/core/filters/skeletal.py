@@ -142,6 +142,10 @@ _MAX_SPEED_MM_S = 8000.0     # a jump taken starts at most this fast (a punching
 # squared residuals beyond their expectation (in robust sigmas, one per known segment) exceed this
 # share of the squared gate: 1.3 is a gate of 1.14 x gate_sigma on the joined evidence (Bandai).
 _JOINT_EVIDENCE_GATE = 1.3
+# Before a joint's bones are known, a held jump and the track it left are judged by their segments'
+# mismatch with their mirror images: the one that fits the mirror better by more than this (in
+# variances of the mismatch's noise, summed over the joint's segments) is believed.
+_MIRROR_MARGIN = 1.0
 
 
 class SkeletalFilter(JointFilter):
@@ -215,6 +219,7 @@ class SkeletalFilter(JointFilter):
         # glitch that slips through (or the larger noise far from the camera) cannot widen the
         # gate beyond the noise it has actually seen; a real speed-up still raises it within frames.
         self._scale = np.full(n, float(self.noise_mm))
+        self._scale_samples = np.zeros(n)    # settled innovations fed to it so far
         # The body's noise level: a running mean of the median, over the tracked joints, of every
         # innovation (accepted or not). A glitch moves one joint of fifteen, never the median; a
         # far or noisy performer moves them all. No joint's scale is below it: fed only with
@@ -328,6 +333,20 @@ class SkeletalFilter(JointFilter):
         sym = np.where(both[i] & both[j], np.abs(length[i] - length[j]) / tol, 0.0)
         strain[i] = np.maximum(strain[i], sym)            # each segment has one mirror at most
         return ((self._ends.T if blamed is None else blamed) * strain).max(axis=1)
+
+    def _mirror_misfit(self, z: np.ndarray, seen: np.ndarray) -> np.ndarray:
+        """(15,) per joint, the sum over its segments of (length - its mirror's length)^2, both measured
+        end to end, in units of that difference's noise variance (the four ends' scales)."""
+        i, j = MIRROR_PAIRS[:, 0], MIRROR_PAIRS[:, 1]
+        diff = self._signed_ends @ z
+        length = np.sqrt((diff * diff) @ _ONES3)
+        both = (self._ends @ seen) > 1.5
+        gate_scale = np.maximum(self._scale, self._body_scale)
+        spread2 = self._ends @ (gate_scale * gate_scale * self._mean_axis_gain2)
+        d2 = np.where(both[i] & both[j], (length[i] - length[j]) ** 2 / (spread2[i] + spread2[j]), 0.0)
+        per = np.zeros(len(LENGTH_PAIRS))
+        per[i] = d2                                       # each segment has one mirror at most
+        return self._ends.T @ per
 
     def _breaks_bones(self, z: np.ndarray, seen: np.ndarray, blamed=None) -> np.ndarray:
         """(15,) bool: a segment of the joint, measured end to end this frame, is off its fitted
@@ -474,11 +493,22 @@ class SkeletalFilter(JointFilter):
             held_frames = np.where(continues, self._held_frames, 0)
             strain = self._bone_strain(z, seen, blamed=self._blamed_ends(dist2))
             broke = suspect & (strain > 1.0)
+            alone = (self._adjacency @ suspect) < 0.5
+            # A joint with a segment whose length is not known yet (its first 8 frames): the
+            # mirror images are the only evidence, and at twice the noise their tolerance (the
+            # four ends' noise, 300 mm) breaks nothing. Compared, not thresholded: a jump that fits
+            # them worse than the track it leaves is held as if it broke a bone; one that fits them
+            # better is taken at once below (a track begun on a glitch, the sample returning).
+            young = suspect & ((self._ends.T @ ~np.isfinite(self._length_median)) > 0.5)
+            if young.any():
+                mirror_gain = self._mirror_misfit(np.where(suspect[:, None], x_pred, z), seen) \
+                    - self._mirror_misfit(z, seen)
+                broke |= young & alone & (mirror_gain < -_MIRROR_MARGIN)
+                young &= mirror_gain > _MIRROR_MARGIN
             broke_bones = np.where(continues & ~moved, self._held_broke_bones | broke, broke)
             # Taken on its second frame only if every frame kept the bones well inside their
             # tolerance; a jump that strained them is given one frame more to show it is a glitch.
             # Not when a neighbour jumped with it: the whole body moving strains nothing real.
-            alone = (self._adjacency @ suspect) < 0.5
             loose = suspect & alone & (strain > _FIRM_STRAIN)
             loose_bones = np.where(continues & ~moved, self._held_loose | loose, loose)
             lasted = held_frames + 1
@@ -491,7 +521,7 @@ class SkeletalFilter(JointFilter):
             mends = suspect & ~confirmed & (strain <= _FIRM_STRAIN)
             if mends.any():
                 on_track = self._bone_strain(np.where(suspect[:, None], x_pred, z), seen)
-                confirmed |= mends & (on_track > 1.0)
+                confirmed |= mends & ((on_track > 1.0) | young)
             reject = suspect & ~confirmed
         else:
             confirmed = reject = suspect
@@ -552,10 +582,19 @@ class SkeletalFilter(JointFilter):
         # running mean of the normalised innovation's length (E|x| = 1.596 sigma for 3-D Gaussian
         # noise), each sample clipped at _SCALE_CLIP scales: only sustained larger innovations
         # (noise or motion) move it, no single jump.
+        # Its first settled innovations are averaged plainly (weight 1 / (n + 2), as the body
+        # scale's): from the 15 mm prior at 0.05 a far performer's scale took 20+ frames to learn
+        # its noise, and meanwhile the One Euro stage, its speed term in units of that scale, followed
+        # the noise (DEV walk at 5.5 m, 2x: neck 290 mm off on frame 3). Warm-up innovations (velocity
+        # unknown: motion, not noise) keep the slow weight.
         sample = np.sqrt(both[:, 1])
         np.minimum(sample, self._scale * (_SCALE_CLIP * _NORM_TO_SIGMA), out=sample)
-        scale = self._scale * (1.0 - _INNOVATION_MEMORY) + sample * (_INNOVATION_MEMORY / _NORM_TO_SIGMA)
+        fed = accept & settled
+        memory = np.where(fed, np.maximum(_INNOVATION_MEMORY, 1.0 / (self._scale_samples + 2.0)),
+                          _INNOVATION_MEMORY)
+        scale = self._scale + memory * (sample / _NORM_TO_SIGMA - self._scale)
         self._scale = scale if accept.all() else np.where(accept, scale, self._scale)
+        self._scale_samples += fed
         live = track | fresh
         np.copyto(self._t, t, where=live)
         self.held_back = reject

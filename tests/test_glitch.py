@@ -301,3 +301,47 @@ def test_live_filter_gates_a_far_performers_first_settled_frame_by_its_noise():
     err = _err(out, track)
     assert held[:6].sum() <= 1
     assert err[:10].max() < raw[:10].max()
+
+
+def test_live_filter_takes_a_return_from_a_glitch_the_track_began_on_at_once():
+    """Twice the noise at 2.5 m: the left elbow is 250 mm off for the first 5 frames, so its track
+    begins on the glitch, and no bone length is known yet. The mirror tolerance (the four ends'
+    noise, ~300 mm) breaks nothing, so the return was held back a frame, 250-320 mm off. The
+    returning sample fits the right arm's segments better than the track: taken at once."""
+    elbow = JOINT_INDEX["LEFT_ELBOW"]
+    for seed in (50, 51, 52, 53):
+        track = _depth_noise_track(24.0, frames=30, seed=seed)
+        track.positions_mm[:5, elbow] += (0.0, -250.0, 0.0)
+        out, held = run_live("skeletal", track)
+        assert not held[5, elbow]
+        assert _err(out, track)[5, elbow] < 150.0
+
+
+def test_live_filter_holds_a_glitch_on_a_joint_whose_bones_are_not_known_yet():
+    """The left knee 250 mm off on frames 4-7, before its bones are known (8 samples): the jump fits
+    the thigh's and shin's mirror images worse than the track it leaves, so it is held as a jump
+    that breaks a bone would be, not taken on its second frame (it was, and the track followed the
+    glitch 210-260 mm off)."""
+    knee = JOINT_INDEX["LEFT_KNEE"]
+    for seed, offset in ((50, (0.0, 0.0, -250.0)), (51, (0.0, 0.0, -250.0)), (52, (200.0, 0.0, 0.0))):
+        track = _depth_noise_track(12.0, frames=30, seed=seed)
+        track.positions_mm[4:8, knee] += offset
+        out, held = run_live("skeletal", track)
+        assert held[4:8, knee].all() and not held[8:12, knee].any()
+        assert _err(out, track)[4:10, knee].max() < 80.0
+
+
+def test_live_filter_learns_a_far_performers_noise_in_its_first_frames():
+    """Twice the noise at 4-5 m: a joint's scale starts at the 15 mm prior. Learned at a weight of
+    0.05 a frame it was a third of its value after 7 frames and half after 11, and the One Euro
+    stage, whose speed term is in units of it, followed the noise meanwhile. Its first settled
+    innovations are now averaged plainly."""
+    from kinect_mocap.core.filters.skeletal import SkeletalFilter
+    track = _depth_noise_track(45.0, frames=130, seed=60)
+    flt = SkeletalFilter()
+    scales = {}
+    for i in range(130):
+        flt.update(track.time_s[i], track.positions_mm[i], track.confidence[i])
+        scales[i] = float(np.median(flt._scale))
+    assert scales[10] > 0.8 * scales[120]
+    assert scales[6] > 0.6 * scales[120]

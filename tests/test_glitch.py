@@ -345,3 +345,17 @@ def test_live_filter_learns_a_far_performers_noise_in_its_first_frames():
         scales[i] = float(np.median(flt._scale))
     assert scales[10] > 0.8 * scales[120]
     assert scales[6] > 0.6 * scales[120]
+
+
+def test_live_filter_halves_a_first_frames_length_error_against_the_mirror():
+    """The left hand 200 mm off along its forearm on frames 0-2, before any length is known: the
+    forearm and its mirror image are moved to the mean of their lengths, so half of the error goes
+    (the right hand takes a quarter of it: which side is wrong is not known). The worst joint of
+    those frames was 200 mm off."""
+    hand, elbow = JOINT_INDEX["LEFT_HAND"], JOINT_INDEX["LEFT_ELBOW"]
+    track = _depth_noise_track(6.0, frames=30, seed=70)
+    truth = track.meta["truth"]
+    along = (truth[0, hand] - truth[0, elbow]) / np.linalg.norm(truth[0, hand] - truth[0, elbow])
+    track.positions_mm[:3, hand] += 200.0 * along
+    out, _ = run_live("skeletal", track)
+    assert _err(out, track)[:3].max() < 150.0

@@ -361,15 +361,35 @@ class SkeletalFilter(JointFilter):
 
     def _onto_lengths(self, x: np.ndarray, seen: np.ndarray) -> np.ndarray:
         """(15, 3): ``x`` with every trusted segment measured end to end moved toward its fitted
-        length (``onto_lengths``, ``length_passes`` sweeps)."""
+        length (``onto_lengths``, ``length_passes`` sweeps). A limb or trunk segment not trusted
+        yet, nor its mirror image, both measured: the two toward the mean of their lengths now."""
         if seen.all():
             use, move = self._trusted, self._trusted_projection
         else:
             use = self._trusted & ((self._ends @ seen) > 1.5)
-            move = length_projection(use)
+            move = None
+        target = self._target_length
+        if not self._trusted.all():
+            # A track's first 12 frames: no length of its own yet, but a body is left-right
+            # symmetric, so half of each pair's length difference is noise along the segments
+            # (DEV walk-back at 2x: a hand 310 mm off on frame 0, 250 with it). A glitch at one
+            # end pulls its mirror a quarter of its length error: the price of not knowing which.
+            i, j = MIRROR_PAIRS[:, 0], MIRROR_PAIRS[:, 1]
+            both = (self._ends @ seen) > 1.5
+            pair = both[i] & both[j] & ~self._trusted[i] & ~self._trusted[j]
+            if pair.any():
+                diff = self._signed_ends @ x
+                length = np.sqrt((diff * diff) @ _ONES3)
+                mean = 0.5 * (length[i] + length[j])[pair]
+                target, use = target.copy(), use.copy()
+                target[i[pair]], target[j[pair]] = mean, mean
+                use[i[pair]] = use[j[pair]] = True
+                move = None
         if not use.any():
             return x
-        return onto_lengths(x, self._target_length, use, move, self.length_passes)
+        if move is None:
+            move = length_projection(use)
+        return onto_lengths(x, target, use, move, self.length_passes)
 
     # -- one frame -------------------------------------------------------------------------------
     def update(self, t_s, positions_mm, confidence) -> np.ndarray:

@@ -159,7 +159,7 @@ class SkeletalFilter(JointFilter):
                  bone_floor_mm: float = 25.0, confirm_frames: int = 1, max_reject_frames: int = 6,
                  gap_reset_s: float = 0.15, max_hold_s: float = 0.25, bone_window: int = 64,
                  mincutoff: float = 3.0, beta: float = 0.01, bone_gate_sigma: float = 3.0,
-                 length_passes: int = 3) -> None:
+                 length_passes: int = 3, scale_start: bool = True) -> None:
         if not (noise_mm > 0 and depth_factor > 0 and accel_mm_s2 > 0 and gate_sigma > 0
                 and min_jump_mm >= 0 and bone_tolerance > 0 and bone_floor_mm >= 0 and gap_reset_s > 0
                 and max_hold_s > 0):
@@ -173,6 +173,8 @@ class SkeletalFilter(JointFilter):
         if int(length_passes) < 0:
             raise ValueError(f"skeletal: length_passes must be >= 0, got {length_passes}")
         self.length_passes = int(length_passes)
+        # A joint's first settled innovations averaged plainly into its scale (see update).
+        self.scale_start = bool(scale_start)
         if int(bone_window) < _MIN_LENGTH_SAMPLES:
             raise ValueError(f"skeletal: bone_window must be at least {_MIN_LENGTH_SAMPLES} frames")
         self.noise_var = (float(noise_mm) * np.array([1.0, 1.0, float(depth_factor)])) ** 2
@@ -610,8 +612,8 @@ class SkeletalFilter(JointFilter):
         sample = np.sqrt(both[:, 1])
         np.minimum(sample, self._scale * (_SCALE_CLIP * _NORM_TO_SIGMA), out=sample)
         fed = accept & settled
-        memory = np.where(fed, np.maximum(_INNOVATION_MEMORY, 1.0 / (self._scale_samples + 2.0)),
-                          _INNOVATION_MEMORY)
+        memory = np.where(fed & self.scale_start,
+                          np.maximum(_INNOVATION_MEMORY, 1.0 / (self._scale_samples + 2.0)), _INNOVATION_MEMORY)
         scale = self._scale + memory * (sample / _NORM_TO_SIGMA - self._scale)
         self._scale = scale if accept.all() else np.where(accept, scale, self._scale)
         self._scale_samples += fed

@@ -298,7 +298,11 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
         self.length_passes = int(length_passes)
         self.cutoff_hz, self.order = float(cutoff_hz), int(order)
         self.depth_cutoff_ratio, self.trunk_cutoff_ratio = float(depth_cutoff_ratio), float(trunk_cutoff_ratio)
-        self.glitch_params = dict(accel_mm_s2=accel_mm_s2)
+        # The glitch test keeps the live filter's slow start of each joint's scale: learned from
+        # its first samples (the live default), the bake+solve p99.9/raw went 0.207 / 0.318 / 0.341
+        # -> 0.198 / 0.306 / 0.343 at 1x / 1.5x / 2x (a 6 m walk at 2x, 200 -> 221 mm): not kept,
+        # the 2x figure being the one nearest its bar.
+        self.glitch_params = dict(accel_mm_s2=accel_mm_s2, scale_start=False)
         SkeletalFilter(**self.glitch_params)  # validate now, not on the first track
 
     def outliers(self, time_s, positions_mm, confidence) -> np.ndarray:

@@ -23,13 +23,18 @@
   joint's own scale could not learn a noise level the gate at its start value held back: at twice
   the documented noise most samples were held and coasted hundreds of mm off.) While a joint's
   velocity is unknown (its first frames after a (re)start) nothing is held back: a big innovation
-  there is the motion the model does not know yet.
+  there is the motion the model does not know yet. A joint's first settled innovations are
+  averaged plainly into its scale (weight 1 / (n + 2), as the body's), not at 0.05 from the prior:
+  a far performer's scale otherwise took 20+ frames to learn its noise (``scale_start``).
 * **A jump the next frames do not confirm is a glitch.** A held-back jump is taken as a real move
   once it persists: on its ``confirm_frames + 1``-th frame if it kept the joint's bones well inside
   their tolerance (within half of it) on every frame held, one frame later if it kept them within
   it (or if a neighbour jumped with it: the whole body moving), otherwise after
   ``max_reject_frames`` frames or ``max_hold_s`` seconds; at once if it mends bones that the
-  joint's own track breaks (a track begun on a glitch: the track was wrong, not the sample). Taking
+  joint's own track breaks (a track begun on a glitch: the track was wrong, not the sample). Before
+  a joint's bones are known (its first 8 frames) the held jump and the track it leaves are compared
+  by their segments' misfit to their mirror images: the jump is taken at once if it fits them
+  better, held as if it broke a bone if it fits them worse (by one noise variance). Taking
   it restarts the joint at the new place (velocity from the held samples) and keeps the track it
   left alive for a few frames: when the measurement comes back to that track, the jump was a glitch
   after all and the joint resumes it. The gate widens in proportion for frame steps longer than
@@ -48,7 +53,8 @@
   Jacobi sweeps, each moving both ends of every segment measured end to end by half its length
   error along it, a joint's moves averaged over its segments. Noise along a segment is gone before
   the smoothing. A length is used once its samples outnumber twice ``max_reject_frames``, so a
-  track that began on a glitch is not pulled back onto it. Measured at 1x / 1.5x / 2x the
+  track that began on a glitch is not pulled back onto it. Until then, a segment and its mirror
+  image, neither trusted yet, are moved toward the mean of their two lengths. Measured at 1x / 1.5x / 2x the
   documented noise over the 19 DEV clips (``python -m kinect_mocap.validation.limits_tables``):
   p99.9/raw 0.494 / 0.566 / 0.637 -> 0.473 / 0.533 / 0.600, direction/raw 0.76 / 0.77 / 0.78 ->
   0.72 / 0.73 / 0.74, lag 0.60 / 0.68 / 0.76 -> 0.61 / 0.68 / 0.71 frames (one sweep instead of

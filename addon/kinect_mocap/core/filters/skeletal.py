@@ -23,13 +23,18 @@
   joint's own scale could not learn a noise level the gate at its start value held back: at twice
   the documented noise most samples were held and coasted hundreds of mm off.) While a joint's
   velocity is unknown (its first frames after a (re)start) nothing is held back: a big innovation
-  there is the motion the model does not know yet.
+  there is the motion the model does not know yet. A joint's first settled innovations are
+  averaged plainly into its scale (weight 1 / (n + 2), as the body's), not at 0.05 from the prior:
+  a far performer's scale otherwise took 20+ frames to learn its noise (``scale_start``).
 * **A jump the next frames do not confirm is a glitch.** A held-back jump is taken as a real move
   once it persists: on its ``confirm_frames + 1``-th frame if it kept the joint's bones well inside
   their tolerance (within half of it) on every frame held, one frame later if it kept them within
   it (or if a neighbour jumped with it: the whole body moving), otherwise after
   ``max_reject_frames`` frames or ``max_hold_s`` seconds; at once if it mends bones that the
-  joint's own track breaks (a track begun on a glitch: the track was wrong, not the sample). Taking
+  joint's own track breaks (a track begun on a glitch: the track was wrong, not the sample). Before
+  a joint's bones are known (its first 8 frames) the held jump and the track it leaves are compared
+  by their segments' misfit to their mirror images: the jump is taken at once if it fits them
+  better, held as if it broke a bone if it fits them worse (by one noise variance). Taking
   it restarts the joint at the new place (velocity from the held samples) and keeps the track it
   left alive for a few frames: when the measurement comes back to that track, the jump was a glitch
   after all and the joint resumes it. The gate widens in proportion for frame steps longer than
@@ -48,7 +53,8 @@
   Jacobi sweeps, each moving both ends of every segment measured end to end by half its length
   error along it, a joint's moves averaged over its segments. Noise along a segment is gone before
   the smoothing. A length is used once its samples outnumber twice ``max_reject_frames``, so a
-  track that began on a glitch is not pulled back onto it. Measured at 1x / 1.5x / 2x the
+  track that began on a glitch is not pulled back onto it. Until then, a segment and its mirror
+  image, neither trusted yet, are moved toward the mean of their two lengths. Measured at 1x / 1.5x / 2x the
   documented noise over the 19 DEV clips (``python -m kinect_mocap.validation.limits_tables``):
   p99.9/raw 0.494 / 0.566 / 0.637 -> 0.473 / 0.533 / 0.600, direction/raw 0.76 / 0.77 / 0.78 ->
   0.72 / 0.73 / 0.74, lag 0.60 / 0.68 / 0.76 -> 0.61 / 0.68 / 0.71 frames (one sweep instead of
@@ -142,6 +148,10 @@ _MAX_SPEED_MM_S = 8000.0     # a jump taken starts at most this fast (a punching
 # squared residuals beyond their expectation (in robust sigmas, one per known segment) exceed this
 # share of the squared gate: 1.3 is a gate of 1.14 x gate_sigma on the joined evidence (Bandai).
 _JOINT_EVIDENCE_GATE = 1.3
+# Before a joint's bones are known, a held jump and the track it left are judged by their segments'
+# mismatch with their mirror images: the one that fits the mirror better by more than this (in
+# variances of the mismatch's noise, summed over the joint's segments) is believed.
+_MIRROR_MARGIN = 1.0
 
 
 class SkeletalFilter(JointFilter):
@@ -155,7 +165,7 @@ class SkeletalFilter(JointFilter):
                  bone_floor_mm: float = 25.0, confirm_frames: int = 1, max_reject_frames: int = 6,
                  gap_reset_s: float = 0.15, max_hold_s: float = 0.25, bone_window: int = 64,
                  mincutoff: float = 3.0, beta: float = 0.01, bone_gate_sigma: float = 3.0,
-                 length_passes: int = 3) -> None:
+                 length_passes: int = 3, scale_start: bool = True) -> None:
         if not (noise_mm > 0 and depth_factor > 0 and accel_mm_s2 > 0 and gate_sigma > 0
                 and min_jump_mm >= 0 and bone_tolerance > 0 and bone_floor_mm >= 0 and gap_reset_s > 0
                 and max_hold_s > 0):
@@ -169,6 +179,8 @@ class SkeletalFilter(JointFilter):
         if int(length_passes) < 0:
             raise ValueError(f"skeletal: length_passes must be >= 0, got {length_passes}")
         self.length_passes = int(length_passes)
+        # A joint's first settled innovations averaged plainly into its scale (see update).
+        self.scale_start = bool(scale_start)
         if int(bone_window) < _MIN_LENGTH_SAMPLES:
             raise ValueError(f"skeletal: bone_window must be at least {_MIN_LENGTH_SAMPLES} frames")
         self.noise_var = (float(noise_mm) * np.array([1.0, 1.0, float(depth_factor)])) ** 2
@@ -215,6 +227,7 @@ class SkeletalFilter(JointFilter):
         # glitch that slips through (or the larger noise far from the camera) cannot widen the
         # gate beyond the noise it has actually seen; a real speed-up still raises it within frames.
         self._scale = np.full(n, float(self.noise_mm))
+        self._scale_samples = np.zeros(n)    # settled innovations fed to it so far
         # The body's noise level: a running mean of the median, over the tracked joints, of every
         # innovation (accepted or not). A glitch moves one joint of fifteen, never the median; a
         # far or noisy performer moves them all. No joint's scale is below it: fed only with
@@ -329,6 +342,20 @@ class SkeletalFilter(JointFilter):
         strain[i] = np.maximum(strain[i], sym)            # each segment has one mirror at most
         return ((self._ends.T if blamed is None else blamed) * strain).max(axis=1)
 
+    def _mirror_misfit(self, z: np.ndarray, seen: np.ndarray) -> np.ndarray:
+        """(15,) per joint, the sum over its segments of (length - its mirror's length)^2, both measured
+        end to end, in units of that difference's noise variance (the four ends' scales)."""
+        i, j = MIRROR_PAIRS[:, 0], MIRROR_PAIRS[:, 1]
+        diff = self._signed_ends @ z
+        length = np.sqrt((diff * diff) @ _ONES3)
+        both = (self._ends @ seen) > 1.5
+        gate_scale = np.maximum(self._scale, self._body_scale)
+        spread2 = self._ends @ (gate_scale * gate_scale * self._mean_axis_gain2)
+        d2 = np.where(both[i] & both[j], (length[i] - length[j]) ** 2 / (spread2[i] + spread2[j]), 0.0)
+        per = np.zeros(len(LENGTH_PAIRS))
+        per[i] = d2                                       # each segment has one mirror at most
+        return self._ends.T @ per
+
     def _breaks_bones(self, z: np.ndarray, seen: np.ndarray, blamed=None) -> np.ndarray:
         """(15,) bool: a segment of the joint, measured end to end this frame, is off its fitted
         length (the fit and its tolerance are of measured pairs too, so the noise matches).
@@ -342,15 +369,35 @@ class SkeletalFilter(JointFilter):
 
     def _onto_lengths(self, x: np.ndarray, seen: np.ndarray) -> np.ndarray:
         """(15, 3): ``x`` with every trusted segment measured end to end moved toward its fitted
-        length (``onto_lengths``, ``length_passes`` sweeps)."""
+        length (``onto_lengths``, ``length_passes`` sweeps). A limb or trunk segment not trusted
+        yet, nor its mirror image, both measured: the two toward the mean of their lengths now."""
         if seen.all():
             use, move = self._trusted, self._trusted_projection
         else:
             use = self._trusted & ((self._ends @ seen) > 1.5)
-            move = length_projection(use)
+            move = None
+        target = self._target_length
+        if not self._trusted.all():
+            # A track's first 12 frames: no length of its own yet, but a body is left-right
+            # symmetric, so half of each pair's length difference is noise along the segments
+            # (DEV walk-back at 2x: a hand 310 mm off on frame 0, 250 with it). A glitch at one
+            # end pulls its mirror a quarter of its length error: the price of not knowing which.
+            i, j = MIRROR_PAIRS[:, 0], MIRROR_PAIRS[:, 1]
+            both = (self._ends @ seen) > 1.5
+            pair = both[i] & both[j] & ~self._trusted[i] & ~self._trusted[j]
+            if pair.any():
+                diff = self._signed_ends @ x
+                length = np.sqrt((diff * diff) @ _ONES3)
+                mean = 0.5 * (length[i] + length[j])[pair]
+                target, use = target.copy(), use.copy()
+                target[i[pair]], target[j[pair]] = mean, mean
+                use[i[pair]] = use[j[pair]] = True
+                move = None
         if not use.any():
             return x
-        return onto_lengths(x, self._target_length, use, move, self.length_passes)
+        if move is None:
+            move = length_projection(use)
+        return onto_lengths(x, target, use, move, self.length_passes)
 
     # -- one frame -------------------------------------------------------------------------------
     def update(self, t_s, positions_mm, confidence) -> np.ndarray:
@@ -474,11 +521,22 @@ class SkeletalFilter(JointFilter):
             held_frames = np.where(continues, self._held_frames, 0)
             strain = self._bone_strain(z, seen, blamed=self._blamed_ends(dist2))
             broke = suspect & (strain > 1.0)
+            alone = (self._adjacency @ suspect) < 0.5
+            # A joint with a segment whose length is not known yet (its first 8 frames): the
+            # mirror images are the only evidence, and at twice the noise their tolerance (the
+            # four ends' noise, 300 mm) breaks nothing. Compared, not thresholded: a jump that fits
+            # them worse than the track it leaves is held as if it broke a bone; one that fits them
+            # better is taken at once below (a track begun on a glitch, the sample returning).
+            young = suspect & ((self._ends.T @ ~np.isfinite(self._length_median)) > 0.5)
+            if young.any():
+                mirror_gain = self._mirror_misfit(np.where(suspect[:, None], x_pred, z), seen) \
+                    - self._mirror_misfit(z, seen)
+                broke |= young & alone & (mirror_gain < -_MIRROR_MARGIN)
+                young &= mirror_gain > _MIRROR_MARGIN
             broke_bones = np.where(continues & ~moved, self._held_broke_bones | broke, broke)
             # Taken on its second frame only if every frame kept the bones well inside their
             # tolerance; a jump that strained them is given one frame more to show it is a glitch.
             # Not when a neighbour jumped with it: the whole body moving strains nothing real.
-            alone = (self._adjacency @ suspect) < 0.5
             loose = suspect & alone & (strain > _FIRM_STRAIN)
             loose_bones = np.where(continues & ~moved, self._held_loose | loose, loose)
             lasted = held_frames + 1
@@ -491,7 +549,7 @@ class SkeletalFilter(JointFilter):
             mends = suspect & ~confirmed & (strain <= _FIRM_STRAIN)
             if mends.any():
                 on_track = self._bone_strain(np.where(suspect[:, None], x_pred, z), seen)
-                confirmed |= mends & (on_track > 1.0)
+                confirmed |= mends & ((on_track > 1.0) | young)
             reject = suspect & ~confirmed
         else:
             confirmed = reject = suspect
@@ -552,10 +610,19 @@ class SkeletalFilter(JointFilter):
         # running mean of the normalised innovation's length (E|x| = 1.596 sigma for 3-D Gaussian
         # noise), each sample clipped at _SCALE_CLIP scales: only sustained larger innovations
         # (noise or motion) move it, no single jump.
+        # Its first settled innovations are averaged plainly (weight 1 / (n + 2), as the body
+        # scale's): from the 15 mm prior at 0.05 a far performer's scale took 20+ frames to learn
+        # its noise, and meanwhile the One Euro stage, its speed term in units of that scale, followed
+        # the noise (DEV walk at 5.5 m, 2x: neck 290 mm off on frame 3). Warm-up innovations (velocity
+        # unknown: motion, not noise) keep the slow weight.
         sample = np.sqrt(both[:, 1])
         np.minimum(sample, self._scale * (_SCALE_CLIP * _NORM_TO_SIGMA), out=sample)
-        scale = self._scale * (1.0 - _INNOVATION_MEMORY) + sample * (_INNOVATION_MEMORY / _NORM_TO_SIGMA)
+        fed = accept & settled
+        memory = np.where(fed & self.scale_start,
+                          np.maximum(_INNOVATION_MEMORY, 1.0 / (self._scale_samples + 2.0)), _INNOVATION_MEMORY)
+        scale = self._scale + memory * (sample / _NORM_TO_SIGMA - self._scale)
         self._scale = scale if accept.all() else np.where(accept, scale, self._scale)
+        self._scale_samples += fed
         live = track | fresh
         np.copyto(self._t, t, where=live)
         self.held_back = reject

@@ -161,6 +161,11 @@ BONE_TOLERANCE, BONE_TOLERANCE_MM = 0.35, 80.0   # a sample this far (relative /
 BONE_CHAIN = True
 _BONE_CHILD = {13: 15, 14: 16, 25: 27, 26: 28}    # elbow -> wrist, knee -> ankle
 BONE_HIDDEN_MARGIN_MM = 30.0    # a sample this far in front of the parent's surface may be the joint's own
+# Measured and not merged (branch ``unmerged/s6-i7d-ray-fallback-off``, figures in its pose.py): a limb landmark
+# without depth put on its pixel's ray at its bone's running length (its last depth step picking the side), and the
+# joints the depth did not measure sent at half the model's confidence. Both on: tune raw p99.9 341 -> 334 mm and the
+# bake default's solve 28.7 -> 26.1 mm, but held out raw p99.9 280 -> 288 mm and the solve 29.8 -> 30.2 mm (jitter
+# 5.9 -> 6.4 mm/f²); the half confidence alone held out: solve 29.8 -> 30.1 mm, jitter 5.9 -> 6.5.
 
 
 def _landmark_name(i: int) -> str:

@@ -295,6 +295,16 @@ def test_live_and_bake_filters_move_joints_onto_constant_segment_lengths():
         assert err_on < err_off
 
 
+def test_bake_holds_every_segment_at_its_take_length_at_far_noise():
+    """The bake's length sweeps converge: at a 4 m performer's noise (white plus AR(1)) every
+    segment of every frame is within 10 mm of its length over the take. Three sweeps, each a
+    joint's moves averaged over its segments, left them up to 22 mm off (a shoulder has four)."""
+    from kinect_mocap.core.filters.skeletal_zero_phase import take_lengths
+    out = filter_track(_depth_noise_track(21.0), DEFAULT_BAKE_FILTER).positions_mm
+    _both, length, med, _sd = take_lengths(out, np.isfinite(out).all(axis=-1))
+    assert np.nanmax(np.abs(length - med)) < 10.0
+
+
 def test_bake_length_projection_leaves_missing_frames_missing():
     track = moving_skeleton(60, seed=22, noise_mm=10.0)
     hand = JOINT_INDEX["RIGHT_HAND"]

@@ -366,3 +366,28 @@ def test_a_real_shrug_in_a_noisy_take_is_untouched_and_an_impossible_one_caught(
     err = np.linalg.norm(forward_kinematics(fit, motion.local_quats, motion.root_location) - pos, axis=-1)
     assert err[0].max() < 1e-9 and err[1, J.L_SHOULDER] > 0.02
     assert motion.limit_violations["LEFT_CLAVICLE"]["rz"] == 1
+
+
+def test_limits_cost_no_jitter_after_the_bake_on_a_far_walk_at_twice_the_noise():
+    """``walk-left`` at 2x the documented noise, baked: the limited solve's jitter within 2 % of the
+    unlimited one's, and its position error no worse. With the bake's segments left short (3 length
+    sweeps) the smoothed noise swung the left shoulder round the neck on frames 45-48, the clavicle's
+    limit held it there and let go in one frame: +6.3 % jitter."""
+    from conftest import shared_path
+    from kinect_mocap.validation import __main__ as v
+    from kinect_mocap.validation import metrics
+    from kinect_mocap.validation.bvh import load_bvh
+    from kinect_mocap.validation.limits_tables import scaled_noise
+    from kinect_mocap.validation.noise import KinectNoise, apply_noise
+    path = shared_path("bvh", "bandai_namco", "dataset-1_walk-left_normal_001.bvh")
+    every = v.discover_clips(path.parents[2], None, False)
+    truth = v.placed_truth(path, load_bvh(path), 30.0)
+    noisy = apply_noise(truth, scaled_noise(KinectNoise(), 2.0), seed=every.index(path))
+    stages = v.Stages([])
+    baked = stages.filter_track(noisy, stages.default_bake)
+    fig = {}
+    for preset in ("anatomical", "off"):
+        p = stages.solved_positions_mm(stages.process_track(baked, filter_name="none", limits=preset))
+        fig[preset] = metrics.summary(metrics.align_to(p, truth.positions_mm), truth.positions_mm, align=False)
+    assert fig["anatomical"]["jitter"] <= 1.02 * fig["off"]["jitter"]
+    assert fig["anatomical"]["position_mm"] <= 1.02 * fig["off"]["position_mm"]

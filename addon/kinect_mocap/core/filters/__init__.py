@@ -81,7 +81,7 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
            "depth_cutoff_ratio": "the depth axis's cutoff as a share of cutoff_hz (1)",
            "trunk_cutoff_ratio": "the trunk's (head, neck, shoulders, torso, hips) cutoff as a share (0.5)",
            "edge_periods": "a take's ends from a line over this many cut-off periods; 0: filtfilt's own (0.7)",
-           "length_passes": "sweeps moving the smoothed joints onto the take's segment lengths; 0: off (3)",
+           "length_passes": "sweeps moving the smoothed joints onto the take's segment lengths; 0: off (30)",
            "span_sigmas": "a 1-6 frame span of one joint this many noise scales off the motion around it "
                           "by one offset is a glitch (skeletal_zero_phase.span_glitches); 0: off (8)",
            "span_travel": "... and its offset more than this many times the path the joint travels (2)"}),

@@ -27,10 +27,18 @@
    Measured samples outside the bridged span (a take that starts or ends on an outlier) take the
    span's nearest value.
 4. The smoothed joints are moved onto the take's segment lengths (``onto_take_lengths``: the
-   median over the take of each segment of ``skeletal.LENGTH_PAIRS``, ``length_passes`` (3)
+   median over the take of each segment of ``skeletal.LENGTH_PAIRS``, ``length_passes`` (30)
    Jacobi sweeps): the smoothed noise along the segments goes. After the solver, at 1x / 1.5x /
    2x the documented noise over the 19 DEV clips, p99.9/raw 0.260 / 0.348 / 0.391 -> 0.254 /
-   0.330 / 0.380 and bone direction/raw 0.570 / 0.576 / 0.589 -> 0.540 / 0.545 / 0.558.
+   0.330 / 0.380 and bone direction/raw 0.570 / 0.576 / 0.589 -> 0.540 / 0.545 / 0.558 (3 sweeps).
+   30 sweeps, not 3: a joint's move is averaged over its segments (a shoulder has four), so 3
+   Jacobi sweeps left segments up to 50 mm off their length at 2x the noise; a clavicle shrunk
+   to 40 % of its length let the smoothed noise swing the shoulder round the neck, where the
+   clavicle's limit held it for four frames and let go in one (``walk-left`` at 2x: bake jitter
+   +6.3 % against ``--limits off``). 30 sweeps leave them within 5-15 mm (Bandai, tuned on 3 /
+   10 / 30: bake p99.9/raw 0.190 / 0.311 / 0.321 -> 0.188 / 0.308 / 0.318 at 1x / 1.5x / 2x,
+   direction 0.537 / 0.545 / 0.553 -> 0.527 / 0.538 / 0.545; the limits against off within
+   +0.0 % on every Bandai clip after the bake).
 5. Frames where a joint was not measured at all stay missing (NaN, confidence untouched), like the
    ``butterworth`` filter; bridged outliers get the smoothed value, since they were measured.
 """
@@ -271,6 +279,11 @@ def span_glitches(p: np.ndarray, measured: np.ndarray, usable: np.ndarray, sigma
 EDGE_PERIODS = 0.7
 
 
+# Sweeps of the projection onto the take's segment lengths (see the module docstring, 4.): enough
+# for the Jacobi sweeps to converge, where the live filter's 3 a frame must stay cheap.
+LENGTH_PASSES = 30
+
+
 class SkeletalZeroPhaseFilter(OfflineJointFilter):
     name = "skeletal_zero_phase"
 
@@ -282,7 +295,7 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
     # of raw at 1x, 0.62 -> 0.57 at 2x (python -m kinect_mocap.validation.limits_tables --part cmu).
     def __init__(self, cutoff_hz: float = 3.0, order: int = 2, accel_mm_s2: float = 6000.0,
                  depth_cutoff_ratio: float = 1.0, trunk_cutoff_ratio: float = 0.5,
-                 edge_periods: float = EDGE_PERIODS, length_passes: int = 3, span_sigmas: float = 8.0,
+                 edge_periods: float = EDGE_PERIODS, length_passes: int = LENGTH_PASSES, span_sigmas: float = 8.0,
                  span_travel: float = 2.0) -> None:
         if not span_sigmas >= 0 or not span_travel >= 0:
             raise ValueError(f"skeletal_zero_phase: span_sigmas and span_travel must be >= 0, got {span_sigmas}, "

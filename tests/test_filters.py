@@ -305,25 +305,6 @@ def test_bake_holds_every_segment_at_its_take_length_at_far_noise():
     assert np.nanmax(np.abs(length - med)) < 10.0
 
 
-def test_bake_smooths_harder_where_its_segments_show_more_noise():
-    """``noise_ref_mm``: a take whose performer's noise quadruples half-way (a walk away from the
-    sensor) is smoothed harder on its noisy half, measured from its segments' lengths: nearer the
-    truth there, the quiet half as before (within 1 %), and clean motion exactly as without it."""
-    track = _depth_noise_track(12.0, frames=300, seed=5)
-    far = _depth_noise_track(48.0, frames=300, seed=5)
-    truth = track.meta["truth"]
-    track.positions_mm[150:] = far.positions_mm[150:]
-    err = {r: np.linalg.norm(filter_track(track, DEFAULT_BAKE_FILTER, noise_ref_mm=r).positions_mm - truth, axis=-1)
-           for r in (0.0, 45.0)}
-    assert err[45.0][180:].mean() < 0.96 * err[0.0][180:].mean()
-    assert err[45.0][:120].mean() < 1.01 * err[0.0][:120].mean()
-    clean = moving_skeleton(120, noise_mm=0.0)
-    assert np.array_equal(filter_track(clean, DEFAULT_BAKE_FILTER, noise_ref_mm=45.0).positions_mm,
-                          filter_track(clean, DEFAULT_BAKE_FILTER, noise_ref_mm=0.0).positions_mm)
-    with pytest.raises(ValueError):
-        make_filter(DEFAULT_BAKE_FILTER, noise_min_ratio=0.0)
-
-
 def test_bake_length_projection_leaves_missing_frames_missing():
     track = moving_skeleton(60, seed=22, noise_mm=10.0)
     hand = JOINT_INDEX["RIGHT_HAND"]

@@ -84,11 +84,7 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
            "length_passes": "sweeps moving the smoothed joints onto the take's segment lengths; 0: off (30)",
            "span_sigmas": "a 1-6 frame span of one joint this many noise scales off the motion around it "
                           "by one offset is a glitch (skeletal_zero_phase.span_glitches); 0: off (8)",
-           "span_travel": "... and its offset more than this many times the path the joint travels (2)",
-           "noise_ref_mm": "a joint-frame whose noise (sigma, mm, from its segments' lengths) is past this is "
-                           "smoothed at the cut-off times this over its noise; 0: off (0)",
-           "noise_min_ratio": "... down to this share of the cut-off (0.5)",
-           "noise_frames": "frames of the running noise estimate (31)"}),
+           "span_travel": "... and its offset more than this many times the path the joint travels (2)"}),
     _spec(RobustZeroPhaseFilter,
           "Offline: a whole-take glitch test (Hampel test on a running median, bone lengths against "
           "the take's fitted lengths, and the skeletal test forward and backward), outliers bridged, "

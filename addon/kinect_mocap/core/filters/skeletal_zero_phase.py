@@ -50,7 +50,7 @@ import numpy as np
 
 from .base import OfflineJointFilter, check_track_arrays, measured_mask
 from .butterworth import zero_phase_lowpass
-from .skeletal import LENGTH_PAIRS, MOBILITY, SIGNED_ENDS, SkeletalFilter, length_projection, onto_lengths
+from .skeletal import LENGTH_PAIRS, MOBILITY, SkeletalFilter, length_projection, onto_lengths
 
 
 def held_back_mask(time_s: np.ndarray, positions_mm: np.ndarray, confidence: np.ndarray,
@@ -296,13 +296,7 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
     def __init__(self, cutoff_hz: float = 3.0, order: int = 2, accel_mm_s2: float = 6000.0,
                  depth_cutoff_ratio: float = 1.0, trunk_cutoff_ratio: float = 0.5,
                  edge_periods: float = EDGE_PERIODS, length_passes: int = LENGTH_PASSES, span_sigmas: float = 8.0,
-                 span_travel: float = 2.0, noise_ref_mm: float = 0.0, noise_min_ratio: float = 0.5,
-                 noise_frames: int = 31) -> None:
-        if not noise_ref_mm >= 0 or not 0 < noise_min_ratio <= 1 or int(noise_frames) < 1:
-            raise ValueError(f"skeletal_zero_phase: noise_ref_mm >= 0, 0 < noise_min_ratio <= 1 and noise_frames >= 1 "
-                             f"required, got {noise_ref_mm}, {noise_min_ratio}, {noise_frames}")
-        self.noise_ref_mm, self.noise_min_ratio = float(noise_ref_mm), float(noise_min_ratio)
-        self.noise_frames = int(noise_frames)
+                 span_travel: float = 2.0) -> None:
         if not span_sigmas >= 0 or not span_travel >= 0:
             raise ValueError(f"skeletal_zero_phase: span_sigmas and span_travel must be >= 0, got {span_sigmas}, "
                              f"{span_travel}")
@@ -338,59 +332,7 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
         usable = measured & ~self.outliers(t, p, c)
         out = smooth_bridged(t, p, usable, measured, self.cutoff_hz, self.order, self.depth_cutoff_ratio,
                              self.trunk_cutoff_ratio, self.edge_periods)
-        if self.noise_ref_mm > 0:
-            out = noise_adapted(t, p, usable, measured, out, self, self.noise_ref_mm, self.noise_min_ratio,
-                                self.noise_frames)
         return onto_take_lengths(out, measured, self.length_passes) if self.length_passes else out
-
-
-NOISE_STEPS = 4   # cut-offs between 1 and noise_min_ratio x the cut-off, blended
-
-
-def noise_scale(p: np.ndarray, usable: np.ndarray, frames: int) -> np.ndarray:
-    """(F, 15) mm: each joint's noise as a Gaussian sigma, from its segments' lengths (rigid in a
-    body, so what they change by is noise, whatever the joint's motion): per segment the running
-    median over ``frames`` of its length's distance from the take's median length, over 0.6745
-    and sqrt(2) (two ends' noise), a joint's the mean over its segments. Where a window has no
-    usable sample, the take's own; NaN for a joint with no measured segment."""
-    from numpy.lib.stride_tricks import sliding_window_view
-
-    _both, length, med, _sd = take_lengths(p, usable)
-    r = np.abs(length - med[None])
-    half = int(frames) // 2
-    windows = sliding_window_view(np.pad(r, ((half, half), (0, 0)), constant_values=np.nan), 2 * half + 1, axis=0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        local = np.nanmedian(windows, axis=-1)
-        whole = np.nanmedian(r, axis=0)
-        seg = np.where(np.isfinite(local), local, whole[None]) / (0.6745 * np.sqrt(2.0))   # (F, pairs)
-        ends = np.abs(SIGNED_ENDS).T                                                          # (15, pairs)
-        ok = np.isfinite(seg)
-        return (np.where(ok, seg, 0.0) @ ends.T) / np.where(ok @ ends.T > 0, ok @ ends.T, np.nan)
-
-
-def noise_adapted(t, p, usable, measured, out, filt, ref_mm: float, min_ratio: float, frames: int):
-    """The bake smoothed harder where the noise is larger: each joint-frame's cut-off is the filter's
-    times ``clip(ref_mm / s, min_ratio, 1)``, ``s`` its noise (``noise_scale``), by blending the
-    take smoothed at ``NOISE_STEPS`` cut-offs (linear in the log of the cut-off). Every blended
-    take is zero-phase, and the weights change with the noise over seconds, so no lag is added; a
-    joint whose noise is under ``ref_mm`` (clean mocap) keeps the filter's own cut-off."""
-    s = noise_scale(p, usable, frames)
-    ratio = np.clip(ref_mm / np.maximum(np.nan_to_num(s, nan=ref_mm), 1e-6), min_ratio, 1.0)
-    if not (ratio < 1.0).any():
-        return out
-    steps = np.exp(np.linspace(0.0, np.log(min_ratio), NOISE_STEPS))
-    takes = [out] + [smooth_bridged(t, p, usable, measured, filt.cutoff_hz * m, filt.order,
-                                    filt.depth_cutoff_ratio, filt.trunk_cutoff_ratio, filt.edge_periods)
-                     for m in steps[1:]]
-    pos = np.log(ratio) / np.log(min_ratio) * (NOISE_STEPS - 1) if min_ratio < 1 else np.zeros_like(ratio)
-    lo = np.clip(np.floor(pos).astype(int), 0, NOISE_STEPS - 1)
-    hi = np.minimum(lo + 1, NOISE_STEPS - 1)
-    w = (pos - lo)[..., None]
-    stack = np.stack(takes)                                    # (steps, F, 15, 3)
-    fi, ji = np.indices(ratio.shape)
-    blended = (1 - w) * stack[lo, fi, ji] + w * stack[hi, fi, ji]
-    return np.where(measured[..., None], blended, out)
 
 
 def onto_take_lengths(out: np.ndarray, measured: np.ndarray, passes: int) -> np.ndarray:

@@ -32,13 +32,15 @@
    2x the documented noise over the 19 DEV clips, p99.9/raw 0.260 / 0.348 / 0.391 -> 0.254 /
    0.330 / 0.380 and bone direction/raw 0.570 / 0.576 / 0.589 -> 0.540 / 0.545 / 0.558 (3 sweeps).
    30 sweeps, not 3: a joint's move is averaged over its segments (a shoulder has four), so 3
-   Jacobi sweeps left segments up to 50 mm off their length at 2x the noise; a clavicle shrunk
+   Jacobi sweeps left segments up to 59 mm off their length at 2x the noise; a clavicle shrunk
    to 40 % of its length let the smoothed noise swing the shoulder round the neck, where the
    clavicle's limit held it for four frames and let go in one (``walk-left`` at 2x: bake jitter
    +6.3 % against ``--limits off``). 30 sweeps leave them within 5-15 mm (Bandai, tuned on 3 /
-   10 / 30: bake p99.9/raw 0.190 / 0.311 / 0.321 -> 0.188 / 0.308 / 0.318 at 1x / 1.5x / 2x,
-   direction 0.537 / 0.545 / 0.553 -> 0.527 / 0.538 / 0.545; the limits against off within
-   +0.0 % on every Bandai clip after the bake).
+   10 / 30: bake p99.9/raw after the solver 0.190 / 0.311 / 0.321 -> 0.188 / 0.308 / 0.318 at 1x / 1.5x / 2x,
+   direction 0.537 / 0.548 / 0.557 -> 0.527 / 0.538 / 0.545; the limits against off within
+   +0.0 % on every clip after the bake; CMU held out 0.293 / 0.349 / 0.441 -> 0.292 / 0.349 /
+   0.439). On the 12 real Kinect recordings bone-length spread 0.309 -> 0.030 of raw, but jitter
+   0.300 -> 0.309: a real tracker's segments are not rigid.
 5. Frames where a joint was not measured at all stay missing (NaN, confidence untouched), like the
    ``butterworth`` filter; bridged outliers get the smoothed value, since they were measured.
 """

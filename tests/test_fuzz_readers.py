@@ -35,7 +35,7 @@ SEED = 20261216
 CASES = {"take": 1500, "stream": 1000, "csv": 300, "msrc12": 400, "utkinect": 500, "kinect_v2_json": 150}
 MESH_CASES = {"obj": 6, "fbx": 8, "blend": 6}
 PROCESS_EVERY = 15            # every 15th case that loads is also filtered, fitted and solved
-CASE_SECONDS = 10             # a case running longer than this is a hang
+CASE_SECONDS = 60             # a case running longer than this is a hang (a 2-core CI machine under load takes ~10 s on the longest takes)
 RSS_GROWTH_MB = 1500          # peak memory may grow this much over the whole run, no more
 
 SEED_FRAMES = 24

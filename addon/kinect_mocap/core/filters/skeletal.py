@@ -310,12 +310,21 @@ class SkeletalFilter(JointFilter):
         ends[self._b, self._pair_index] = bb >= ba
         return ends
 
+    def _segments(self, z: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(pairs,) each segment's length end to end in ``z`` (mm), and (pairs,) bool: both ends seen."""
+        diff = self._signed_ends @ z
+        return np.sqrt((diff * diff) @ _ONES3), (self._ends @ seen) > 1.5
+
+    def _segment_noise2(self) -> np.ndarray:
+        """(pairs,) per segment, its two ends' noise variance along an axis (from the gate's scales)."""
+        gate_scale = np.maximum(self._scale, self._body_scale)
+        return self._ends @ (gate_scale * gate_scale * self._mean_axis_gain2)
+
     def _length_residuals(self, z: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(pairs,) each segment's length minus its fitted length in robust sigmas (0 where unknown
         or not measured end to end), and (pairs,) bool: known and measured."""
-        diff = self._signed_ends @ z
-        length = np.sqrt((diff * diff) @ _ONES3)
-        known = ((self._ends @ seen) > 1.5) & np.isfinite(self._length_median)
+        length, both = self._segments(z, seen)
+        known = both & np.isfinite(self._length_median)
         sigma = np.where(known, self._length_tolerance, 1.0) / self.bone_tolerance
         return np.where(known, (length - np.nan_to_num(self._length_median)) / sigma, 0.0), known
 
@@ -324,18 +333,14 @@ class SkeletalFilter(JointFilter):
         end to end this frame (0 where none is known): above 1 a bone is broken.
         ``blamed``: count a segment only for the ends marked in this (15, pairs) matrix (from
         ``_blamed_ends``); for both ends without it."""
-        diff = self._signed_ends @ z
-        length = np.sqrt((diff * diff) @ _ONES3)
-        both = (self._ends @ seen) > 1.5
+        length, both = self._segments(z, seen)
         with np.errstate(invalid="ignore"):
             strain = np.abs(length - self._length_median) / self._length_tolerance
         strain = np.where(both & np.isfinite(strain), strain, 0.0)
         # A body is left-right symmetric: a segment unlike its mirror image, both measured now,
         # is strained too. This needs no history, so it also holds in the first frames.
         i, j = MIRROR_PAIRS[:, 0], MIRROR_PAIRS[:, 1]
-        gate_scale = np.maximum(self._scale, self._body_scale)
-        ends2 = gate_scale * gate_scale * self._mean_axis_gain2
-        spread2 = self._ends @ ends2                      # per segment: both ends' noise
+        spread2 = self._segment_noise2()
         tol = self.bone_tolerance * np.sqrt(spread2[i] + spread2[j]) + self.bone_floor \
             + _SYMMETRY_SLACK * np.maximum(length[i], length[j])
         sym = np.where(both[i] & both[j], np.abs(length[i] - length[j]) / tol, 0.0)
@@ -346,11 +351,8 @@ class SkeletalFilter(JointFilter):
         """(15,) per joint, the sum over its segments of (length - its mirror's length)^2, both measured
         end to end, in units of that difference's noise variance (the four ends' scales)."""
         i, j = MIRROR_PAIRS[:, 0], MIRROR_PAIRS[:, 1]
-        diff = self._signed_ends @ z
-        length = np.sqrt((diff * diff) @ _ONES3)
-        both = (self._ends @ seen) > 1.5
-        gate_scale = np.maximum(self._scale, self._body_scale)
-        spread2 = self._ends @ (gate_scale * gate_scale * self._mean_axis_gain2)
+        length, both = self._segments(z, seen)
+        spread2 = self._segment_noise2()
         d2 = np.where(both[i] & both[j], (length[i] - length[j]) ** 2 / (spread2[i] + spread2[j]), 0.0)
         per = np.zeros(len(LENGTH_PAIRS))
         per[i] = d2                                       # each segment has one mirror at most
@@ -360,9 +362,7 @@ class SkeletalFilter(JointFilter):
         """(15,) bool: a segment of the joint, measured end to end this frame, is off its fitted
         length (the fit and its tolerance are of measured pairs too, so the noise matches).
         Measurements, not estimates, at the other end: a smoothed neighbour lags a fast limb."""
-        diff = self._signed_ends @ z
-        length = np.sqrt((diff * diff) @ _ONES3)
-        both = (self._ends @ seen) > 1.5
+        length, both = self._segments(z, seen)
         # Comparisons with an unknown (NaN) median are False: no evidence, nothing broken.
         bad = both & (np.abs(length - self._length_median) > self._length_tolerance)
         return ((self._ends.T if blamed is None else blamed) @ bad) > 0.5
@@ -383,11 +383,9 @@ class SkeletalFilter(JointFilter):
             # (DEV walk-back at 2x: a hand 310 mm off on frame 0, 250 with it). A glitch at one
             # end pulls its mirror a quarter of its length error: the price of not knowing which.
             i, j = MIRROR_PAIRS[:, 0], MIRROR_PAIRS[:, 1]
-            both = (self._ends @ seen) > 1.5
+            length, both = self._segments(x, seen)
             pair = both[i] & both[j] & ~self._trusted[i] & ~self._trusted[j]
             if pair.any():
-                diff = self._signed_ends @ x
-                length = np.sqrt((diff * diff) @ _ONES3)
                 mean = 0.5 * (length[i] + length[j])[pair]
                 target, use = target.copy(), use.copy()
                 target[i[pair]], target[j[pair]] = mean, mean

@@ -48,8 +48,17 @@ HELD_OUT_BANDAI = (
     ("bandai_namco/dataset-1_slash_normal_001.bvh", 100, 1, 75),
     ("bandai_namco/dataset-1_respond_normal_001.bvh", 0, 1, 75),
 )
+# More Bandai clips to tune on (``--split tune-wide``: these and ``TUNE``): the tune split's p99.9 is its 5 worst of
+# 4,500 joint-frames, too few to tell a change from noise. Not in ``all``, so the report stays comparable.
+TUNE_MORE = (
+    ("bandai_namco/dataset-1_bow_normal_001.bvh", 30, 1, 75),
+    ("bandai_namco/dataset-1_byebye_normal_001.bvh", 20, 1, 75),
+    ("bandai_namco/dataset-1_guide_normal_001.bvh", 5, 1, 75),
+    ("bandai_namco/dataset-1_walk-left_normal_001.bvh", 30, 1, 75),
+    ("bandai_namco/dataset-1_walk-right_normal_001.bvh", 30, 1, 75),
+)
 RENDER_VERSION = 1
-SEED_OFFSET = {"tune": 0, "held_out_cmu": 100, "held_out_bandai": 102}
+SEED_OFFSET = {"tune": 0, "tune_more": 200, "held_out_cmu": 100, "held_out_bandai": 102}
 
 
 def _render_key(entry, noise: di.KinectDepthNoise, seed: int) -> dict:
@@ -107,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, default=None, help="the shared data folder (default ../shared/data)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--render-only", action="store_true", help="render (or check the cache) and stop")
-    p.add_argument("--split", choices=("all", "tune", "held_out"), default="all")
+    p.add_argument("--split", choices=("all", "tune", "tune-wide", "held_out"), default="all")
     p.add_argument("--no-bake", dest="bake", action="store_false",
                    help="skip the Blender bake / BVH export / re-import of the default bake filter")
     p.add_argument("--verbose", action="store_true")
@@ -128,8 +137,12 @@ def main(argv: list[str] | None = None) -> int:
     frames_dir.mkdir(parents=True, exist_ok=True)
     noise = di.KinectDepthNoise()
     splits = {"tune": TUNE, "held_out_cmu": HELD_OUT_CMU, "held_out_bandai": HELD_OUT_BANDAI}
+    groups = {"held_out": ("held_out_cmu", "held_out_bandai")}
     if args.split == "tune":
         splits = {"tune": TUNE}
+    elif args.split == "tune-wide":
+        splits = {"tune": TUNE, "tune_more": TUNE_MORE}
+        groups = {"tune_wide": ("tune", "tune_more")}
     elif args.split == "held_out":
         splits = {k: v for k, v in splits.items() if k != "tune"}
     folders = {}
@@ -149,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
             if not ok:
                 print(f"validate-tracker: no bake stage: {why}", file=sys.stderr)
         results = evaluate_splits(folders, log=print, bake_root=bake_root,
-                                  groups={"held_out": ("held_out_cmu", "held_out_bandai")})
+                                  groups=groups)
     except Exception:
         traceback.print_exc()
         return 1

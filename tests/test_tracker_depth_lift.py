@@ -362,3 +362,34 @@ def test_a_guessed_joint_whose_pixel_shows_only_what_is_behind_it_is_seen_throug
     guessed = np.array([True, True, True, True, False])
     got = pose.PoseTracker._seen_through(joints, guessed, depth, intr)
     assert got.tolist() == [True, False, False, False, False]
+
+
+# -- a limb sample that is another limb's surface ---------------------------------------------------------------
+
+def test_a_far_ankle_on_the_near_shin_is_that_shin_not_its_own(pose, monkeypatch):
+    monkeypatch.setattr(pose, "OTHER_LIMB_MM", 80.0)
+    lk, la, rk, ra = (mapping.LM[n] for n in ("left_knee", "left_ankle", "right_knee", "right_ankle"))
+    off = pose.SURFACE_TO_CENTRE_MM
+    px = np.full((33, 2), np.nan)
+    z = np.full(33, np.nan)
+    # walking sideways: the right shin (near, 3150-3200 mm) crosses the image in front of the left ankle
+    px[rk], px[ra] = (300.0, 300.0), (320.0, 360.0)
+    z[rk], z[ra] = 3200.0 + off[rk], 3150.0 + off[ra]
+    px[lk] = (330.0, 300.0)
+    z[lk] = 3550.0 + off[lk]
+    px[la] = (312.0, 340.0)                      # 2 px from the right shin's line in the image
+    z[la] = 3170.0 + off[la]                     # the sample its bone's reach took: the right shin's surface
+    assert pose.PoseTracker._other_limbs(z, px, [la], 8.0) == [la]
+    z[la] = 3700.0 + off[la]                     # its own surface, seen past the shin: kept
+    assert pose.PoseTracker._other_limbs(z, px, [la], 8.0) == []
+    z[la] = 3170.0 + off[la]
+    px[la] = (360.0, 340.0)                      # the shin elsewhere in the image: nothing says, kept
+    assert pose.PoseTracker._other_limbs(z, px, [la], 8.0) == []
+    px[la] = (312.0, 340.0)
+    z[ra] = np.nan                               # the shin not measured at both ends: not judged
+    assert pose.PoseTracker._other_limbs(z, px, [la], 8.0) == []
+    # its own shin (from its parent, the knee) is never the other limb
+    z[ra] = 3150.0 + off[ra]
+    px[lk], z[lk] = (300.0, 300.0), 3200.0 + off[lk]
+    px[rk], px[ra] = (500.0, 300.0), (520.0, 360.0)
+    assert pose.PoseTracker._other_limbs(z, px, [la], 8.0) == []

@@ -152,6 +152,9 @@ BODY_OFFSETS_MM = {
 }
 
 _SEG_B = np.array([b for _, b in _SEGMENTS])
+# Depth mode: a limb landmark taken by its bone's reach (far from the model's guess) whose surface is another measured
+# limb's crossing it in the image is that limb, not its own (``PoseTracker._other_limbs``).
+OTHER_LIMB_MM: float | None = 80.0         # a surface of the far one's window this close to its new depth is taken instead
 # Depth mode: a limb landmark's depth sample is checked against its bone's length from the measured parent (the
 # running median of the lengths measured so far, ``depth_lift.BoneLengths`` kinds): ``PoseTracker._keep_bone``.
 BONE_CHECK = True
@@ -307,6 +310,7 @@ class PoseTracker:
                                   "seen_through": None if GUESS_BEHIND_MM is None else
                                   {"behind_mm": GUESS_BEHIND_MM, "window_px": GUESS_WINDOW_PX,
                                    "min_samples": GUESS_MIN_SAMPLES},
+                                  "other_limb_mm": OTHER_LIMB_MM,
                                   "min_cluster_samples": MIN_CLUSTER_SAMPLES,
                                   "min_sample_visibility": MIN_SAMPLE_VISIBILITY,
                                   "unseen_guess_confidence": UNSEEN_GUESS_CONFIDENCE},
@@ -559,6 +563,12 @@ class PoseTracker:
                 reason[i] = why
                 continue
             z[i] = surface + SURFACE_TO_CENTRE_MM[i]
+        if OTHER_LIMB_MM is not None and info.get("by_reach"):
+            for i in self._other_limbs(z, px, [mapping.LANDMARK_NAMES.index(n) for n in info["by_reach"]],
+                                       r + 0.12 * scale_px):
+                z[i] = np.nan
+                reason[i] = "another limb's surface"
+                info.setdefault("other_limb", []).append(mapping.LANDMARK_NAMES[i])
         ok = np.isfinite(z)
         if BONE_CHECK:
             self._measure_bones(z, ok, px, mpr.visibility, intr, info)
@@ -589,6 +599,31 @@ class PoseTracker:
                 points[i] = shape[i] + t
         info["fallback"] = {mapping.LANDMARK_NAMES[i]: reason.get(i, "?") for i in np.nonzero(fill)[0]}
         return points, ok
+
+    @staticmethod
+    def _other_limbs(z, px, candidates, reach_px):
+        """The landmarks among ``candidates`` (taken by their bone's reach, far from the model's depth guess) whose
+        surface is another limb's: a limb segment measured at both ends passes within ``reach_px`` of the landmark's
+        pixel with its surface there within OTHER_LIMB_MM of the landmark's. Two limbs crossing in the image are at
+        different depths, so that surface is the limb in front (legs crossing walking sideways, the far ankle took
+        the near shin), and the model's bone from the parent is the better guess."""
+        surf = z - SURFACE_TO_CENTRE_MM
+        out = []
+        for i in candidates:
+            if not np.isfinite(z[i]):
+                continue
+            own = {i, _LIFT_PARENT[i]}
+            for a, b in _SEGMENTS:
+                if a in own or b in own or not (np.isfinite(z[a]) and np.isfinite(z[b])):
+                    continue
+                ab = px[b] - px[a]
+                t = float(np.clip((px[i] - px[a]) @ ab / max(ab @ ab, 1e-9), 0.0, 1.0))
+                if np.linalg.norm(px[i] - (px[a] + t * ab)) > reach_px:
+                    continue
+                if abs(surf[i] - ((1 - t) * surf[a] + t * surf[b])) <= OTHER_LIMB_MM:
+                    out.append(i)
+                    break
+        return out
 
     def _bone_length(self, i: int) -> float:
         """The bone's length from its parent to landmark i (mm): the running median of the lengths measured so far

@@ -21,35 +21,10 @@ Causal tests on each frame's 15 joints (sensor mm), nothing from future frames (
 The neck, torso, shoulders and hips are never removed by the depth test: a frame keeps its body (detection).
 
 **Off by default** (``tracker.pose.PLAUSIBILITY_GATE = False``): it improves the raw tracker's figures but makes
-what the user gets, the tracker's joints through filter + solve, worse. Each rule has a switch (``RULES``: verdicts
-count only when on); ``DEFAULT_RULES`` (used when the gate is turned on) are the jump and the settling, the rules
-chosen on the tune split. Measured with cached MediaPipe results (replay of the validation's tracker, filter and
-solve; 4 tune clips; raw = the tracker's figures; zp = solve:skeletal_zero_phase, the bake default; sk =
-solve:skeletal, the live default; aligned mm / bone direction deg / p99.9 mm / jitter mm/f²)::
-
-    rules (tune)              coverage | raw al  dir  p99.9 | zp al  dir  p99.9 jit  | sk al  dir  p99.9 jit
-    off                        99.8%   | 26.3 4.89  430     | 27.6 5.05  530 18.3    | 31.2 5.68  461 29.0
-    all five                   96.2%   | 21.4 4.08  190     | 26.4 5.03  498 19.4    | 30.5 5.62  427 28.9
-    no depth only              97.4%   | 22.8 4.47  325     | 26.7 5.16  342 22.5    | 30.3 5.67  463 31.0
-    bone only                  99.3%   | 25.7 4.67  427     | 27.5 5.00  396 21.2    | 31.3 5.67  432 32.1
-    width only                 99.8%   | 26.1 4.84  430     | 30.2 5.69  788 24.5    | 31.2 5.68  431 27.2
-    jump only                  99.3%   | 25.1 4.71  391     | 26.8 4.90  362 21.7    | 32.3 5.89  517 27.8
-    settling only              99.1%   | 26.0 4.79  426     | 26.0 4.86  306 15.2    | 31.0 5.60  405 26.9
-    all but the width          96.2%   | 21.4 4.10  193     | 25.4 4.79  390 21.1    | 30.4 5.51  348 33.6
-    no depth + settling        96.9%   | 22.6 4.38  290     | 25.8 4.92  302 16.1    | 30.3 5.62  368 29.1
-    jump + settling            98.7%   | 24.7 4.60  327     | 25.5 4.83  314 14.8    | 31.2 5.59  407 27.4
-
-Every rule with no depth, bone or width raised a solve row's jitter (or p99.9) above the gate off on tune; jump +
-settling was the one set no worse than off on every raw and solve figure there. Held out (5 clips, measured once):
-
-    rules (held out)          coverage | raw al  dir  p99.9 | zp al  dir  p99.9 jit  | sk al  dir  p99.9 jit
-    off                        99.2%   | 29.5 7.56  377     | 31.6 7.74  392  8.6    | 36.5 8.15  421 19.6
-    jump + settling            98.4%   | 28.8 7.41  361     | 32.7 7.97  408 12.1    | 37.3 8.33  423 23.9
-    all five                   96.2%   | 26.5 6.58  353     | 33.1 8.22  494 18.0    | 36.5 8.38  515 26.5
-
-so even the tune split's choice made both solve rows worse held out (a joint sent as not tracked is a hole the
-filter and solver bridge less well than the tracker's own, noisier, estimate), and the raw p99.9 bar (<= 0.5x the
-hardest baseline) is not met with or without it (off 0.81x, jump + settling 0.84x, all five 0.83x). No bpy.
+what the user gets, the tracker's joints through filter + solve, worse (a joint sent as not tracked is a hole the
+filter and solver bridge less well than the tracker's own, noisier, estimate). Each rule has a switch (``RULES``:
+verdicts count only when on); ``DEFAULT_RULES`` (used when the gate is turned on) are the jump and the settling, the
+rules chosen on the tune split. The measurements, per rule, tune and held out: ``docs/open_tracker.md``. No bpy.
 """
 from __future__ import annotations
 

@@ -9,6 +9,7 @@ Depth mode keeps the limbs' bones: a limb landmark's depth sample that does not 
 from the measured parent gives way to one that does, or, hidden behind the parent's own surface, to the point on
 its ray at that length (``PoseTracker._keep_bone``, ``_keep_chain``). A joint the depth did not measure is not
 reported where its pixel shows only surfaces well behind it (``PoseTracker._seen_through``).
+What each depth-mode rule was measured to do, and what was tried and left out: ``docs/open_tracker.md``.
 No bpy; MediaPipe is imported when the first tracker is made.
 """
 from __future__ import annotations
@@ -91,20 +92,19 @@ INSTALL_HINT = ("pip install mediapipe==0.10.21 opencv-contrib-python==4.11.0.86
 # Depth of a landmark's joint centre behind the body surface the depth camera sees there (mm): half the
 # thickness of the body part, from the MakeHuman body's proportions (HEAD uses the face surface).
 SURFACE_TO_CENTRE_MM = np.array(
-    [95.0] * 11 +      # face: HEAD is the skull base, this far behind the face's surface (measured better than
-                       # the landmarks' own skin depth: HEAD 42 vs 87 mm mean error on the DEV clip "bye")
+    [95.0] * 11 +      # face: HEAD is the skull base, this far behind the face's surface (not the skin's depth)
     [55.0, 55.0, 40.0, 40.0, 30.0, 30.0, 15.0, 15.0, 15.0, 15.0, 15.0, 15.0] +   # shoulders .. thumbs
     [85.0, 85.0, 50.0, 50.0, 40.0, 40.0, 30.0, 30.0, 20.0, 20.0])                # hips .. foot index
 TORSO_SURFACE_TO_CENTRE_MM = 100.0
 DEPTH_TOLERANCE_MM = 220.0        # a depth sample this far from where the model expects the body is not the body
-MIN_CLUSTER_SAMPLES = 3         # a depth cluster of fewer samples is noise, not a surface (tune: 26.0 -> 25.6 mm)
+MIN_CLUSTER_SAMPLES = 3         # a depth cluster of fewer samples is noise, not a surface
 CLUSTER_GAP_MM = 50.0             # depth samples further apart than this belong to different surfaces
 REACH_FALLBACK = True            # a limb sample far from the model's depth guess, within its bone's reach, is taken
 REACH_FACTOR, REACH_MARGIN_MM = 1.3, 50.0    # the reach: the model's bone length x 1.3 + 50 mm
 UNSEEN_GUESS_CONFIDENCE = 0.5    # depth mode: a joint without depth and less visible than this is not reported
 FACE_REACH_MM = 120.0            # the face's depth from the shoulders' is at most this far off
 PLAUSIBILITY_GATE = False        # depth mode: implausible joints not reported (plausibility.JointGate); off:
-                                 # it made the solved skeleton worse (held out), see plausibility's docstring
+                                 # the holes made the solved skeleton worse (held out)
 OCCLUDER_MARGIN_MM = 80.0         # a limb expected this much nearer in front of a landmark hides it
 
 # Limb segments (landmark pairs) that can hide a landmark behind them.
@@ -120,24 +120,19 @@ _LIFT_ORDER = [11, 12, 23, 24] + list(range(11)) + [13, 14, 25, 26, 15, 16, 27, 
                                                     29, 30, 31, 32]
 assert sorted(_LIFT_ORDER) == list(range(LANDMARK_COUNT))
 # A landmark less visible than this is not sampled: its 2D position is the model's guess at a hidden point, and the
-# depth there is whatever hides it (held out, "call": an arm behind the back, its wrist at visibility 0.06 took the
-# belly's depth; tune split 0.05 -> 0.15: aligned 26.2 -> 26.1 mm, solve:none 27.2 -> 26.7 mm).
+# depth there is whatever hides it (an arm behind the back: its wrist takes the belly's depth).
 MIN_SAMPLE_VISIBILITY = 0.15
 WINDOW_FRACTION = 0.06          # depth window half-size per landmark, as a share of the torso's size in pixels
-LIMB_WINDOW_FRACTION = 0.03     # elbows, wrists, knees, ankles: smaller (thin limbs; tune split: 26.3 -> 25.8 mm)
+LIMB_WINDOW_FRACTION = 0.03     # elbows, wrists, knees, ankles: smaller (thin limbs)
 _LIMB_ENDS = frozenset((13, 14, 15, 16, 25, 26, 27, 28))
 _SEGMENT_ENDS = frozenset((15, 16, 27, 28))    # wrists, ankles
 _SEGMENT_T = np.array([0.6, 0.7, 0.8, 0.9])       # where along the forearm / shin they are sampled without their own
-# Off: since the bone-length check they only hurt on the tune split (p99.9 435 -> 419 mm off, aligned 25.5 -> 25.4,
-# coverage 99.9 -> 99.8%): an arm reaching at the camera (tune "kick", first frames) took the body behind the forearm
-# (a 3-sample cluster at the silhouette's edge) and extrapolated the wrist 430 mm behind the hand.
+# Off: since the bone-length check they only hurt (an arm reaching at the camera took the body behind the forearm
+# and extrapolated the wrist behind the hand).
 SEGMENT_SAMPLES = False
 # Depth mode: a joint not measured in depth whose pixel's depth window (GUESS_WINDOW_PX each side, at least
 # GUESS_MIN_SAMPLES samples) shows only surfaces more than GUESS_BEHIND_MM behind it is not reported: were it there,
-# the camera would see it, not them (the model's 2D or depth guess is wrong; tune "kick": the right hand 41-45 px off
-# in 2D, 440-456 mm off in 3D, frames 0 and 14). Constants chosen on the tune split only; there (SEGMENT_SAMPLES
-# off): p99.9 419 -> 341 mm, aligned 25.4 -> 25.0 mm, coverage 99.8 -> 99.7%; the same for 100 .. 500 mm and for
-# 3 .. 12 samples, window 2 px 342 mm, 5 px 349 mm.
+# the camera would see it, not them (the model's 2D or depth guess is wrong). Constants chosen on the tune split.
 GUESS_BEHIND_MM: float | None = 200.0
 GUESS_WINDOW_PX = 3
 GUESS_MIN_SAMPLES = 5
@@ -164,11 +159,8 @@ BONE_TOLERANCE, BONE_TOLERANCE_MM = 0.35, 80.0   # a sample this far (relative /
 BONE_CHAIN = True
 _BONE_CHILD = {13: 15, 14: 16, 25: 27, 26: 28}    # elbow -> wrist, knee -> ankle
 BONE_HIDDEN_MARGIN_MM = 30.0    # a sample this far in front of the parent's surface may be the joint's own
-# Measured and not merged (branch ``unmerged/s6-i7d-ray-fallback-off``, figures in its pose.py): a limb landmark
-# without depth put on its pixel's ray at its bone's running length (its last depth step picking the side), and the
-# joints the depth did not measure sent at half the model's confidence. Both on: tune raw p99.9 341 -> 334 mm and the
-# bake default's solve 28.7 -> 26.1 mm, but held out raw p99.9 280 -> 288 mm and the solve 29.8 -> 30.2 mm (jitter
-# 5.9 -> 6.4 mm/f²); the half confidence alone held out: solve 29.8 -> 30.1 mm, jitter 5.9 -> 6.5.
+# Not here, measured worse held out (docs/open_tracker.md): a limb without depth on its ray at its bone's length,
+# half confidence for joints the depth did not measure, the far shoulder (hip) of a squashed pair moved behind.
 
 
 def _landmark_name(i: int) -> str:
@@ -271,9 +263,8 @@ class PoseTracker:
         if weights is None and intrinsics is None:   # colour only: the NECK row measured on the monocular lift
             self.weights = MONOCULAR_WEIGHTS
         self.floor = None            # monocular: (point (3,), normal (3,)) fitted from the feet
-        # Depth: limbs on their pixels' rays at running bone lengths (depth_lift.place_limbs). Off: on the tune split
-        # neutral (aligned 36.4 vs 36.4 mm, p99.9 466 vs 454 mm); with every wrist and ankle sample knocked out
-        # it beat the model's bone (hands 68/56 vs 82/93 mm) but not the forearm / shin samples (36/40 mm) used now.
+        # Depth: limbs on their pixels' rays at running bone lengths (depth_lift.place_limbs). Off: no better than
+        # the forearm / shin samples and the model's bone used now.
         self.limb_rays = False
         self._bones = depth_lift.BoneLengths()
         self._checked_bones = depth_lift.BoneLengths(min_samples=BONE_MIN_SAMPLES)   # the bone-length check's own
@@ -628,7 +619,7 @@ class PoseTracker:
     def _bone_length(self, i: int) -> float:
         """The bone's length from its parent to landmark i (mm): the running median of the lengths measured so far
         (``depth_lift.BoneLengths``), NaN before BONE_MIN_SAMPLES of them. Not the model's own: on a track's first
-        frames its depth, hence its lengths, are the least reliable (tune clip "kick": p99.9 434 -> 458 mm with it)."""
+        frames its depth, hence its lengths, are the least reliable."""
         return float(self._checked_bones.get([_BONE_KIND[i]])[0])
 
     def _keep_bone(self, i, parent, surface, why, samples, want, front_i, px, z, intr, info):

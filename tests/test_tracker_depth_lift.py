@@ -393,3 +393,32 @@ def test_a_far_ankle_on_the_near_shin_is_that_shin_not_its_own(pose, monkeypatch
     px[lk], z[lk] = (300.0, 300.0), 3200.0 + off[lk]
     px[rk], px[ra] = (500.0, 300.0), (520.0, 360.0)
     assert pose.PoseTracker._other_limbs(z, px, [la], 8.0) == []
+
+
+# -- limbs measured on the monocular lift, the torso beyond the depth's range -----------------------------------
+
+def test_a_foot_stepping_into_the_depths_range_is_measured_on_the_monocular_lift(pose, monkeypatch):
+    from types import SimpleNamespace
+    monkeypatch.setattr(pose, "LIMBS_ON_MONOCULAR", True)
+    intr = pose.KINECT_V1
+    tr = pose.PoseTracker.__new__(pose.PoseTracker)
+
+    def at(u, v, z):
+        return np.array([(u - intr.cx) * z / intr.fx, -(v - intr.cy) * z / intr.fy, z])
+    px = np.tile([[320.0, 200.0]], (33, 1))
+    px[[11, 12, 23, 24]] = [(335, 150), (305, 150), (332, 250), (308, 250)]
+    knee, ankle, other = mapping.LM["left_knee"], mapping.LM["left_ankle"], mapping.LM["right_ankle"]
+    px[knee], px[ankle] = (330, 320), (330, 390)
+    px[mapping.LM["right_knee"]], px[other] = (300, 320), (300, 390)
+    points = np.stack([at(u, v, 4800.0) for u, v in px])       # the monocular lift: everything at 4.8 m
+    mpr = SimpleNamespace(landmarks_px=px, visibility=np.ones(33))
+    depth = np.zeros((intr.height, intr.width), np.uint16)       # beyond the range, but:
+    depth[385:396, 325:336] = 4400                               # the left foot, stepped forward, is read
+    depth[385:396, 295:306] = 3000                               # something 1.8 m nearer at the right foot's pixel
+    info = {}
+    out, fd = tr._limbs_on_monocular(points, mpr, None, depth, intr, info)
+    assert fd[ankle] and info["limbs_on_monocular"] == ["left_ankle"]
+    assert out[ankle][2] == pytest.approx(4400.0 + pose.SURFACE_TO_CENTRE_MM[ankle])
+    assert not fd[other] and np.allclose(out[other], points[other])   # out of the shin's reach: not its own
+    assert not fd[knee] and np.allclose(out[knee], points[knee])       # no reading: the monocular lift's
+    assert fd.sum() == 1

@@ -8,7 +8,10 @@ bone points), the ankles held on a floor fitted causally under them (``floor``, 
 Depth mode keeps the limbs' bones: a limb landmark's depth sample that does not keep its bone's running length
 from the measured parent gives way to one that does, or, hidden behind the parent's own surface, to the point on
 its ray at that length (``PoseTracker._keep_bone``, ``_keep_chain``). A joint the depth did not measure is not
-reported where its pixel shows only surfaces well behind it (``PoseTracker._seen_through``).
+reported where its pixel shows only surfaces well behind it (``PoseTracker._seen_through``). A limb sample taken by
+its bone's reach that is another limb's surface crossing it gives way to the model's bone (``_other_limbs``); a frame
+whose torso is beyond the depth's range is lifted monocularly, with the limbs the depth does show measured on it
+(``_limbs_on_monocular``).
 What each depth-mode rule was measured to do, and what was tried and left out: ``docs/open_tracker.md``.
 No bpy; MediaPipe is imported when the first tracker is made.
 """
@@ -147,6 +150,9 @@ BODY_OFFSETS_MM = {
 }
 
 _SEG_B = np.array([b for _, b in _SEGMENTS])
+# Depth mode, a frame whose torso is beyond the depth's range: limbs the depth does show are measured on the
+# monocular lift (``PoseTracker._limbs_on_monocular``).
+LIMBS_ON_MONOCULAR = True
 # Depth mode: a limb landmark taken by its bone's reach (far from the model's guess) whose surface is another measured
 # limb's crossing it in the image is that limb, not its own (``PoseTracker._other_limbs``).
 OTHER_LIMB_MM: float | None = 80.0         # a surface of the far one's window this close to its new depth is taken instead
@@ -302,6 +308,7 @@ class PoseTracker:
                                   {"behind_mm": GUESS_BEHIND_MM, "window_px": GUESS_WINDOW_PX,
                                    "min_samples": GUESS_MIN_SAMPLES},
                                   "other_limb_mm": OTHER_LIMB_MM,
+                                  "limbs_on_monocular": bool(LIMBS_ON_MONOCULAR),
                                   "min_cluster_samples": MIN_CLUSTER_SAMPLES,
                                   "min_sample_visibility": MIN_SAMPLE_VISIBILITY,
                                   "unseen_guess_confidence": UNSEEN_GUESS_CONFIDENCE},
@@ -395,23 +402,26 @@ class PoseTracker:
             points, from_depth = self._lift_with_depth(mpr, shape, mask, np.asarray(depth_mm), intr, info)
         else:
             points, from_depth = None, np.zeros(LANDMARK_COUNT, bool)
+        depth_frame = points is not None     # the torso measured in depth: the depth-mode rules below apply
         if points is None:
             points = self._lift_monocular(mpr, shape, intr, info)
             from_depth = np.zeros(LANDMARK_COUNT, bool)
+            if depth_mm is not None and LIMBS_ON_MONOCULAR:
+                points, from_depth = self._limbs_on_monocular(points, mpr, mask, np.asarray(depth_mm), intr, info)
         joints = mapping.map_points(points, self.weights)
-        if depth_mm is not None and from_depth.any() and BODY_OFFSETS_MM:
+        if depth_frame and from_depth.any() and BODY_OFFSETS_MM:
             joints = depth_lift.apply_body_offsets(joints, BODY_OFFSETS_MM)
         conf = mapping.map_confidence(mpr.visibility, self.weights)
         jd = (self.weights > 0) @ from_depth.astype(float) >= (self.weights > 0).sum(1) - 0.5
         bad = ~np.isfinite(joints).all(1)
-        if depth_mm is not None and from_depth.any():
+        if depth_frame and from_depth.any():
             # Honest confidence: a joint neither measured in the depth image nor clearly seen by the model is the
             # model's guess; it is not reported (NaN, confidence 0) rather than sent as if tracked.
             guessed = ~jd & (conf < UNSEEN_GUESS_CONFIDENCE) & ~bad
             if guessed.any():
                 info["not_reported"] = [JOINT_NAMES[k] for k in np.nonzero(guessed)[0]]
                 bad |= guessed
-        if depth_mm is not None and from_depth.any() and GUESS_BEHIND_MM is not None:
+        if depth_frame and from_depth.any() and GUESS_BEHIND_MM is not None:
             seen_through = self._seen_through(joints, ~jd & ~bad, np.asarray(depth_mm), intr)
             if seen_through.any():
                 info["seen_through"] = [JOINT_NAMES[k] for k in np.nonzero(seen_through)[0]]
@@ -590,6 +600,50 @@ class PoseTracker:
                 points[i] = shape[i] + t
         info["fallback"] = {mapping.LANDMARK_NAMES[i]: reason.get(i, "?") for i in np.nonzero(fill)[0]}
         return points, ok
+
+    def _limbs_on_monocular(self, points, mpr, mask, depth, intr, info):
+        """A frame whose torso the depth does not show (beyond the camera's range) takes the monocular lift; a limb
+        landmark whose window does show a body surface within its bone's reach of its parent there (a foot stepping
+        forward into the range) takes that surface: measured, where the model's depth step for it is a guess."""
+        from . import mapping
+        px = mpr.landmarks_px
+        h, w = depth.shape
+        use_mask = mask is not None and mask.shape == depth.shape
+        torso_px = px[list(mapping.TORSO_LANDMARKS)]
+        scale_px = max(np.linalg.norm(torso_px[0] - torso_px[1]), np.linalg.norm(torso_px[0] - torso_px[2]), 8.0)
+        r = int(np.clip(round(LIMB_WINDOW_FRACTION * scale_px), 2, 10))
+        out = points.copy()
+        fd = np.zeros(LANDMARK_COUNT, bool)
+        for i in sorted(_LIMB_ENDS):
+            u, v = px[i]
+            parent = _LIFT_PARENT[i]
+            if not (0 <= u < w and 0 <= v < h) or mpr.visibility[i] < MIN_SAMPLE_VISIBILITY:
+                continue
+            ui, vi = int(round(u)), int(round(v))
+            region = (slice(max(vi - r, 0), vi + r + 1), slice(max(ui - r, 0), ui + r + 1))
+            d = depth[region]
+            keep = d > 0
+            if use_mask:
+                keep &= mask[region] > 0.5
+            vals = d[keep].astype(np.float64)
+            if len(vals) < MIN_CLUSTER_SAMPLES:
+                continue
+            reach = REACH_FACTOR * float(np.linalg.norm(points[i] - points[parent])) + REACH_MARGIN_MM
+            off = SURFACE_TO_CENTRE_MM[i]
+            best = None
+            for c in _clusters(vals):
+                if len(c) < MIN_CLUSTER_SAMPLES:
+                    continue
+                centre = back_project(px[i][None], np.array([float(np.median(c)) + off]), intr)[0]
+                gap = float(np.linalg.norm(centre - out[parent]))
+                if gap <= reach and (best is None or gap < best[0]):
+                    best = (gap, centre)
+            if best is not None:
+                out[i] = best[1]
+                fd[i] = True
+        if fd.any():
+            info["limbs_on_monocular"] = [mapping.LANDMARK_NAMES[i] for i in np.nonzero(fd)[0]]
+        return out, fd
 
     @staticmethod
     def _other_limbs(z, px, candidates, reach_px):

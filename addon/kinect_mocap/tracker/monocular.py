@@ -119,6 +119,22 @@ _EI = np.array([_POS[a] for a, _ in EDGES])
 # is not the default.
 DEPTH_SIGMA_GROUPS: dict = {}
 _EJ = np.array([_POS[b] for _, b in EDGES])
+
+
+def _prior_edges():
+    from .limb_prior import BONES
+    index = {tuple(e): k for k, e in enumerate(EDGES.tolist())}
+    return tuple((_POS[a], _POS[b], index[(a, b)]) for a, b in BONES)
+
+
+_PRIOR_EDGES = _prior_edges()       # the limb prior's bones: (solved index from, to, edge index)
+
+
+def _frame14(xm: np.ndarray) -> np.ndarray | None:
+    """``body_frame`` of the solved landmarks (14, 3)."""
+    p = np.zeros((33, 3))
+    p[SOLVED] = xm
+    return body_frame(p)
 _ANKLES = np.array([_POS[mapping.L_ANKLE], _POS[mapping.R_ANKLE]])
 # Every landmark follows one solved landmark (itself if solved); -1: the ears' midpoint (the face).
 _FOLLOW = np.full(len(mapping.LANDMARK_NAMES), -1)
@@ -281,7 +297,8 @@ class MonocularLifter:
                  floor_iterations: int = 3, min_visibility: float = 0.05,
                  mapping_offsets: dict | None = MONOCULAR_MAPPING_MM,
                  length_max_tilt: float = 0.5, length_min_frames: int = 5, cap_groups: tuple = (5,),
-                 cap_percentile: float = 95.0, cap_ramp: int = 30, depth_sigma_groups: dict | None = None):
+                 cap_percentile: float = 95.0, cap_ramp: int = 30, depth_sigma_groups: dict | None = None,
+                 limb_prior_weight: float = 0.0):
         self.length_window = int(length_window)
         self.length_percentile = float(length_percentile)
         sig = np.full(len(SOLVED), float(pixel_sigma))
@@ -314,7 +331,19 @@ class MonocularLifter:
         self._cap_edges = np.flatnonzero(np.isin(EDGE_GROUP, self.cap_groups))
         self.cap_percentile = float(cap_percentile)
         self.cap_ramp = int(cap_ramp)
+        self.limb_prior_weight = float(limb_prior_weight)
+        self._prior = None
+        if self.limb_prior_weight > 0:
+            self.set_limb_prior()
         self.reset()
+
+    def set_limb_prior(self, mean=None, cov=None) -> None:
+        """Use this limb-direction prior (``limb_prior``; default: the shipped one, ``limb_prior_data``)."""
+        from . import limb_prior
+        if mean is None:
+            from . import limb_prior_data as data
+            mean, cov = data.MEAN, data.COV
+        self._prior = (np.asarray(mean, float).ravel(), limb_prior.whitener(np.asarray(cov, float)))
 
     def reset(self) -> None:
         self._lengths = np.full((self.length_window, len(EDGES)), np.nan)
@@ -472,9 +501,33 @@ class MonocularLifter:
             jl[ee, cols_i] = -u
             rl = (dl - lengths) / self.length_sigma
             h = h_lin + jl.T @ jl
+            grad = h_lin @ xs - g_lin + jl.T @ rl
+            if self._prior is not None:
+                jp, rp = self._prior_terms(xm, lengths)
+                if jp is not None:
+                    h = h + jp.T @ jp
+                    grad = grad + jp.T @ rp
             h[np.diag_indices_from(h)] += 1e-9
-            xs = xs - np.linalg.solve(h, h_lin @ xs - g_lin + jl.T @ rl)
+            xs = xs - np.linalg.solve(h, grad)
         return xs.reshape(n, 3)
+
+    def _prior_terms(self, xm, lengths):
+        """The limb prior's residuals (24,) and Jacobian (24, 3n), linearised with the body frame of ``xm``
+        held: each limb bone over its held length, turned into the body frame, against the learned mean."""
+        frame = _frame14(xm)
+        if frame is None:
+            return None, None
+        mean, white = self._prior
+        n = len(SOLVED)
+        a = np.zeros((24, 3 * n))
+        v = np.zeros(24)
+        for k, (i, j, e) in enumerate(_PRIOR_EDGES):
+            blk = frame / max(float(lengths[e]), 1.0)
+            a[3 * k:3 * k + 3, 3 * j:3 * j + 3] = blk
+            a[3 * k:3 * k + 3, 3 * i:3 * i + 3] = -blk
+            v[3 * k:3 * k + 3] = blk @ (xm[j] - xm[i])
+        s = np.sqrt(self.limb_prior_weight)
+        return s * (white @ a), s * (white @ (v - mean))
 
     def _update_floor(self, ankles, shape) -> None:
         """The ankles' plane, from the lowest ankle (solved without the floor) of the frames so far."""

@@ -298,7 +298,7 @@ class MonocularLifter:
                  mapping_offsets: dict | None = MONOCULAR_MAPPING_MM,
                  length_max_tilt: float = 0.5, length_min_frames: int = 5, cap_groups: tuple = (5,),
                  cap_percentile: float = 95.0, cap_ramp: int = 30, depth_sigma_groups: dict | None = None,
-                 limb_prior_weight: float = 0.0):
+                 limb_prior_weight: float = 0.0, limb_prior_dof: float | None = None):
         self.length_window = int(length_window)
         self.length_percentile = float(length_percentile)
         sig = np.full(len(SOLVED), float(pixel_sigma))
@@ -332,6 +332,7 @@ class MonocularLifter:
         self.cap_percentile = float(cap_percentile)
         self.cap_ramp = int(cap_ramp)
         self.limb_prior_weight = float(limb_prior_weight)
+        self.limb_prior_dof = None if limb_prior_dof is None else float(limb_prior_dof)
         self._prior = None
         if self.limb_prior_weight > 0:
             self.set_limb_prior()
@@ -526,8 +527,12 @@ class MonocularLifter:
             a[3 * k:3 * k + 3, 3 * j:3 * j + 3] = blk
             a[3 * k:3 * k + 3, 3 * i:3 * i + 3] = -blk
             v[3 * k:3 * k + 3] = blk @ (xm[j] - xm[i])
-        s = np.sqrt(self.limb_prior_weight)
-        return s * (white @ a), s * (white @ (v - mean))
+        r = white @ (v - mean)
+        s = self.limb_prior_weight
+        if self.limb_prior_dof is not None:     # Student-t: a pose unlike any learned one is pulled less
+            s *= (self.limb_prior_dof + 24.0) / (self.limb_prior_dof + r @ r)
+        s = np.sqrt(s)
+        return s * (white @ a), s * r
 
     def _update_floor(self, ankles, shape) -> None:
         """The ankles' plane, from the lowest ankle (solved without the floor) of the frames so far."""

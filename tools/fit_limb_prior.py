@@ -25,6 +25,7 @@ TRAIN = tuple(f"bandai_namco/dataset-1_{c}.bvh" for c in (
     "bow_normal_001", "bye_normal_001", "byebye_normal_001", "dash_normal_001", "guide_normal_001",
     "kick_normal_001", "punch_normal_001", "run_normal_001", "walk-back_normal_001", "walk-left_normal_001",
     "walk-right_normal_001", "walk_normal_001", "walk_normal_002"))
+BLOCKS = "full"
 OUT = ROOT / "addon" / "kinect_mocap" / "tracker" / "limb_prior_data.py"
 # The rig joint each solved landmark stands for.
 _LANDMARK_JOINT = {11: J.L_SHOULDER, 12: J.R_SHOULDER, 13: J.L_ELBOW, 14: J.R_ELBOW, 15: J.L_HAND, 16: J.R_HAND,
@@ -41,12 +42,12 @@ def clip_directions(body, path: Path) -> np.ndarray:
     return limb_prior.directions(pts)
 
 
-def fit_on(data: Path, clips=TRAIN, exclude=()) -> tuple[np.ndarray, np.ndarray, list[str]]:
+def fit_on(data: Path, clips=TRAIN, exclude=(), blocks: str = BLOCKS) -> tuple[np.ndarray, np.ndarray, list[str]]:
     from kinect_mocap.validation.people import load_body
     body = load_body(data)
     used = [c for c in clips if Path(c).stem not in exclude and c not in exclude]
     dirs = np.concatenate([clip_directions(body, data / "bvh" / c) for c in used])
-    mean, cov = limb_prior.fit(dirs)
+    mean, cov = limb_prior.fit(dirs, blocks=blocks)
     return mean, cov, used
 
 

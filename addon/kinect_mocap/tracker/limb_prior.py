@@ -44,14 +44,21 @@ def mirrored(dirs: np.ndarray) -> np.ndarray:
     return np.asarray(dirs, float)[..., MIRROR, :] * np.array([-1.0, 1.0, 1.0])
 
 
-def fit(dirs: np.ndarray, floor_var: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+def fit(dirs: np.ndarray, floor_var: float = 1e-3, blocks: str = "full") -> tuple[np.ndarray, np.ndarray]:
     """Mean (24,) and covariance (24, 24) of directions (n, 8, 3) and their mirror images (rows with NaN
-    dropped); ``floor_var`` is added on the diagonal (no direction is known better than ~0.03)."""
+    dropped); ``floor_var`` is added on the diagonal (no direction is known better than ~0.03). ``blocks``:
+    "full" (every bone with every other), "limb" (each limb's two bones together, the limbs independent) or
+    "bone" (each bone alone)."""
     d = np.asarray(dirs, float).reshape(len(dirs), 8, 3)
     both = np.concatenate([d, mirrored(d)]).reshape(-1, 24)
     both = both[np.isfinite(both).all(1)]
     mean = both.mean(0)
-    cov = np.cov(both, rowvar=False) + floor_var * np.eye(24)
+    cov = np.cov(both, rowvar=False)
+    if blocks != "full":
+        size = {"limb": 6, "bone": 3}[blocks]
+        group = np.arange(24) // size
+        cov = np.where(group[:, None] == group[None, :], cov, 0.0)
+    cov = cov + floor_var * np.eye(24)
     return mean, cov
 
 

@@ -371,6 +371,7 @@ class MonocularLifter:
                 "length_min_frames": self.length_min_frames,
                 "length_cap_groups": [list(map(list, EDGE_GROUPS[g])) for g in self.cap_groups],
                 "length_cap_percentile": self.cap_percentile, "length_cap_ramp": self.cap_ramp,
+                "limb_prior_weight": self.limb_prior_weight, "limb_prior_dof": self.limb_prior_dof,
                 "depth_sigma_groups_mm": {"-".join(f"{a}:{b}" for a, b in EDGE_GROUPS[int(g)]): float(v)
                                           for g, v in self.depth_sigma_groups.items()}}
 

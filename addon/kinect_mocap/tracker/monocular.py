@@ -21,69 +21,17 @@ What each source of information is trusted for (measured on rendered people, ``v
   towards the camera); an ankle at the floor in a frame is held on it (``floor_sigma_mm``), which fixes the
   foot's depth along its ray and, through the legs, the body's.
 
-Measured on the tune split (4 clips, 300 frames; ``make validate-tracker`` figures, the rigid world
-landmarks placed by their 2D fit, baseline (a), in brackets): aligned error 67.0 mm (83.7), absolute 78.1
-(100.5), bone direction 12.2 degrees (16.2). Without the floor: 67.4, 79.4, 12.1; without the mapping
-offsets below: 73.7, 85.2, 14.1. With the monocular NECK row (``MONOCULAR_WEIGHTS``): 65.8, 77.2, 11.0.
-With the lengths from the frames where a bone lies across the image plane and the forearm cap: 65.8, 77.4,
-10.6 (held out: 88.9 -> 85.2 mm aligned against (a)'s 101.7, the bowing "call" clip 113.6 -> 99.3).
-Measured and left out (tune split, aligned mm; against 64.0 with the upper arms at 30 mm, or against 65.8
-without, marked *): the upper arms' depth held at 30 mm itself (65.8* -> 64.0, but not held out: see
-``DEPTH_SIGMA_GROUPS``); MediaPipe's image-landmark z blended into the depth prior (66.0-66.3*); the prior's
-depth offsets scaled by 0.5-1.3 (63.6 at 0.85, but worse on two of the four clips); a temporal prior on each
-bone's offset from the last frame (65.2 at 200 mm, worse when tighter); a looser length below the held one
-(65.5-69.2: the distance follows the lengths); the forearm cap on more groups (63.5-64.6); the world landmarks'
-forearm and shin bias in the body frame (measured on these clips) subtracted from the prior (64.1-64.3); a
-constant-velocity continuation choosing a limb's depth sign (64.1-66.4). Ceilings, measured with the truth:
-the true ankle plane 63.6, the true limb lengths 64.3, the take's final held lengths from the first frame 62.8,
-every limb's depth sign made right 59.6 (mostly the walking clip, where MediaPipe's relative depth does not
-follow the arm and leg swing at all), every frame's translation made right 59*; a causal exponential or
-constant-velocity filter on the root's distance 65.5* at best (the placement errors are slow, not
-frame-to-frame noise).
-Held-out figures: the README's tracker section.
-
-Session 6 (issue 7's bar, held-out aligned <= 0.8x (a), not met; ``python -m
-kinect_mocap.validation.tracker_validation --split tune --no-bake``, aligned mm; held out looked at twice, at the
-end: once through the cached MediaPipe results for the floor after 5 frames, once ``--split all``). Nothing kept.
-The best on the tune split, the ankles the floor is fitted from and tested against hung from the solved hips at
-the model's leg times held thigh / model thigh (its per-frame size wobbles; the thigh, not the shin, whose model
-length follows the feet's depth errors): tune 65.8 -> 64.1 (bye 38.6 -> 34.4, punch 59.3 -> 58.0, kick 76.6 ->
-73.6, walk 88.8 -> 90.4), absolute 77.4 -> 75.7, direction 10.62 -> 10.42; held out 85.2 -> 87.3 against (a)'s
-101.7 (0.84x -> 0.86x; jumps 102.2 -> 107.1, start-walk-stop 77.1 -> 78.6, call 99.3 -> 96.6, slash 65.0 ->
-71.6, respond 79.5 -> 79.0), absolute 106.0 -> 108.5, direction 13.13 -> 13.31: left out.
-Measured and left out (tune, against 65.8 unless said):
-anatomy choosing a limb's depth sign (a knee bent backwards about the pelvis's lateral axis, or an elbow past
-straight about upper arm x forward, beyond 25 / 15 / 0 degrees: the other sign solved, the end's or the middle
-joint's depth prior mirrored, kept if then in range): 65.75 / 65.82 / 65.96, 2 flips in 300 frames, none on the
-walk. Its wrong signs are possible poses: walking towards the camera, the world landmarks do not swing in depth
-(forearm depth offset mostly -65 to -105 mm all take while the truth's goes from -200 to +90; the ankle always behind
-the knee, the truth's in front at each heel strike), so the solve keeps a bent knee and a forward elbow whichever
-way the limb swings (solved knees 14-62 degrees, elbows 13-75, never backwards);
-MediaPipe's image-landmark z as a second sign vote: its sign agrees with the world landmarks' on 1,057 of 1,061
-limb-frames pointing at or away (|dz| > 0.3 L), the walk's wrong ones included; landmark visibility as an
-occlusion cue: its correlation with the limb's depth sign changes sign from clip to clip;
-the floor after 5 frames of ankles instead of 30: 64.8 (every clip better) but held out 85.2 -> 89.0 (forward
-jumps 102.2 -> 115.9: a floor fitted under ankles in the air);
-a planted ankle held where it was put down (mean since contact, sigma 30-120 mm, both or the lower): 66.0-70.1
-(walk 88.8 -> 89.9-106.3);
-with the floor after 5 frames (64.8): the model's whole shape scaled each frame to the held lengths (all bones
-or the torso, median or geometric mean, bones across the image plane only, halfway): 64.2-65.5, bye better
-(37.9 -> 32.2-36.0), kick worse (75.0 -> 76.2-80.7); the ankles hung at held / model leg (thigh + shin): 63.7
-(the thigh: 63.1), but a stride the model puts behind the feet (a test) then gets a floor 110 mm low: the model's
-shins follow its feet's depth errors; hung at the whole body's, the torso's or the take's typical scale: 64.1-64.9;
-the prior's bone offsets at the held lengths (the model's directions only): 63.1 -> 64.6 (limbs only 63.8);
-with the thigh hang (64.1): the whole shape scaled by held / model thigh instead, 64.4-64.7;
-two passes (not causal: the take's final lengths and floor from frame 0): 64.3; the floor only 64.5, the lengths
-only 65.5 (punch 59.3 -> 64.9);
-floor, length and sigma settings around the defaults (floor_every 1, contact 40-90 mm, floor sigma 10-25 mm,
-level prior 300 mm, cap percentile 85-99, length percentile 60-80, depth sigma 80-130, offset sigma 30-55): flat
-(within +-1 mm, per clip both ways).
-Ceiling: each frame's torso distance made right (the frame scaled about the camera), 64.8 -> 59.7 (floor after 5).
+Figures (tune split 65.8 mm aligned, 10.6 degrees bone direction, against baseline (a)'s 83.7 and 16.2; held
+out 85.2 mm against 101.7), everything tried and left out, and the ceilings measured with the truth:
+docs/open_tracker.md, "Monocular mode".
 
 The lift is one small least-squares problem per frame over 14 landmarks (ears, shoulders, elbows,
 wrists, hips, knees, ankles): linear terms (rays, offsets, floor) plus the bone lengths, a few Gauss-Newton
 steps from the world landmarks placed by their 2D fit (``pose.place_by_projection``). The other
 landmarks (face, hands, heels, toes) follow the nearest solved one with the world landmarks' offset.
+
+Optional, off by default: a limb-direction prior learned from mocap (``limb_prior``, ``limb_prior_weight``), one
+more quadratic term in the same solve. It did not hold out (docs/open_tracker.md).
 
 Last, ``MONOCULAR_MAPPING_MM``: where the rig's torso joints (skull base, neck base, shoulder and hip
 joints) sit relative to MediaPipe's world landmarks, in the body's own frame, fitted on the tune split's
@@ -282,7 +230,9 @@ class MonocularLifter:
     it, 60), ``floor_sigma_mm`` (15), ``level_prior_mm`` and ``roll_prior_mm`` (see ``fit_plane``, 100 and
     300), ``min_visibility`` (a landmark's ray is held with its MediaPipe visibility as weight, at least
     this, 0.05; an ankle below visibility 0.5 is never held on the floor), ``mapping_offsets``
-    (``MONOCULAR_MAPPING_MM``, or None for MediaPipe's own landmarks).
+    (``MONOCULAR_MAPPING_MM``, or None for MediaPipe's own landmarks), ``limb_prior_weight`` (0: off; the
+    learned limb-direction prior's weight, ``limb_prior``; ``set_limb_prior`` swaps in another fit) and
+    ``limb_prior_dof`` (None: Gaussian; a Student-t's degrees of freedom).
     ``floor``: after ``floor_after`` frames, the ground plane (point (3,), upward unit normal (3,)) for the
     take's floor record: the ankles' plane moved down by the world landmarks' ankle height above the heels
     and toes. ``reset()`` forgets the performer (lengths, floor): a new performer starts afresh.

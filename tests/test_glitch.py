@@ -359,3 +359,33 @@ def test_live_filter_halves_a_first_frames_length_error_against_the_mirror():
     track.positions_mm[:3, hand] += 200.0 * along
     out, _ = run_live("skeletal", track)
     assert _err(out, track)[:3].max() < 150.0
+
+
+def test_young_joint_rules_switch_off_in_the_live_filter_and_the_bakes_glitch_test():
+    """``mirror_start=False`` turns the mirror-segment rules of a joint whose bones are not known yet
+    off: the knee glitch of frames 4-7 is taken on its second frame again (the track follows it),
+    the first frames' forearm error is no longer halved, and the bake passes the switch on to its
+    glitch test (its forward pass then holds the knee back as the live filter does)."""
+    from kinect_mocap.core.filters.skeletal_zero_phase import SkeletalZeroPhaseFilter, held_back_mask
+    knee = JOINT_INDEX["LEFT_KNEE"]
+    track = _depth_noise_track(12.0, frames=30, seed=50)
+    track.positions_mm[4:8, knee] += (0.0, 0.0, -250.0)
+    _, held_on = run_live("skeletal", track)
+    _, held_off = run_live("skeletal", track, mirror_start=False)
+    assert held_on[4:8, knee].all() and not held_off[5:8, knee].all()
+    for mirror in (True, False):
+        bake = SkeletalZeroPhaseFilter(mirror_start=mirror)
+        assert bake.glitch_params["mirror_start"] is mirror
+        forward = held_back_mask(track.time_s, track.positions_mm, track.confidence, **bake.glitch_params)
+        _, live = run_live("skeletal", track, mirror_start=mirror, scale_start=False)
+        assert np.array_equal(forward, live)
+    assert make_filter("skeletal_zero_phase", mirror_start=False).glitch_params["mirror_start"] is False
+
+    hand, elbow = JOINT_INDEX["LEFT_HAND"], JOINT_INDEX["LEFT_ELBOW"]
+    track = _depth_noise_track(6.0, frames=30, seed=70)
+    truth = track.meta["truth"]
+    along = (truth[0, hand] - truth[0, elbow]) / np.linalg.norm(truth[0, hand] - truth[0, elbow])
+    track.positions_mm[:3, hand] += 200.0 * along
+    on, _ = run_live("skeletal", track)
+    off, _ = run_live("skeletal", track, mirror_start=False)
+    assert _err(on, track)[:3, hand].max() < 150.0 < _err(off, track)[:3, hand].max()

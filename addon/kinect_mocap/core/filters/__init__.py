@@ -58,7 +58,8 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
            "mincutoff": "One Euro stage minimum cutoff, Hz (3)",
            "beta": "One Euro stage speed coefficient, Hz per mm/s (0.01)",
            "length_passes": "sweeps moving the joints onto the fitted segment lengths before the One Euro stage; 0: off (3)",
-           "scale_start": "a joint's first settled innovations averaged plainly into its noise scale (on; off: 0.05 a frame from the start)"}),
+           "scale_start": "a joint's first settled innovations averaged plainly into its noise scale (on; off: 0.05 a frame from the start)",
+           "mirror_start": "before a joint's bones are known, its held jumps judged and its segments moved by their mirror images (on)"}),
     _spec(OneEuroFilter, "One Euro filter (Casiez et al. 2012) per coordinate, mm and seconds.",
           {"mincutoff": "minimum cutoff, Hz (3)", "beta": "speed coefficient, Hz per mm/s (0.01)",
            "dcutoff": "cutoff of the speed estimate, Hz (1)"}),
@@ -85,7 +86,8 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
            "length_passes": "sweeps moving the smoothed joints onto the take's segment lengths; 0: off (30)",
            "span_sigmas": "a 1-6 frame span of one joint this many noise scales off the motion around it "
                           "by one offset is a glitch (skeletal_zero_phase.span_glitches); 0: off (8)",
-           "span_travel": "... and its offset more than this many times the path the joint travels (2)"}),
+           "span_travel": "... and its offset more than this many times the path the joint travels (2)",
+           "mirror_start": "the glitch test's mirror-segment rules for joints whose bones are not known yet, as skeletal (on)"}),
     _spec(RobustZeroPhaseFilter,
           "Offline: a whole-take glitch test (Hampel test on a running median, bone lengths against "
           "the take's fitted lengths, and the skeletal test forward and backward), outliers bridged, "

@@ -165,7 +165,7 @@ class SkeletalFilter(JointFilter):
                  bone_floor_mm: float = 25.0, confirm_frames: int = 1, max_reject_frames: int = 6,
                  gap_reset_s: float = 0.15, max_hold_s: float = 0.25, bone_window: int = 64,
                  mincutoff: float = 3.0, beta: float = 0.01, bone_gate_sigma: float = 3.0,
-                 length_passes: int = 3, scale_start: bool = True) -> None:
+                 length_passes: int = 3, scale_start: bool = True, mirror_start: bool = True) -> None:
         if not (noise_mm > 0 and depth_factor > 0 and accel_mm_s2 > 0 and gate_sigma > 0
                 and min_jump_mm >= 0 and bone_tolerance > 0 and bone_floor_mm >= 0 and gap_reset_s > 0
                 and max_hold_s > 0):
@@ -181,6 +181,9 @@ class SkeletalFilter(JointFilter):
         self.length_passes = int(length_passes)
         # A joint's first settled innovations averaged plainly into its scale (see update).
         self.scale_start = bool(scale_start)
+        # Before a joint's bones are known, its segments judged and moved by their mirror images
+        # (the young-joint rules, see update and _onto_lengths): on by default.
+        self.mirror_start = bool(mirror_start)
         if int(bone_window) < _MIN_LENGTH_SAMPLES:
             raise ValueError(f"skeletal: bone_window must be at least {_MIN_LENGTH_SAMPLES} frames")
         self.noise_var = (float(noise_mm) * np.array([1.0, 1.0, float(depth_factor)])) ** 2
@@ -377,7 +380,7 @@ class SkeletalFilter(JointFilter):
             use = self._trusted & ((self._ends @ seen) > 1.5)
             move = None
         target = self._target_length
-        if not self._trusted.all():
+        if self.mirror_start and not self._trusted.all():
             # A track's first 12 frames: no length of its own yet, but a body is left-right
             # symmetric, so half of each pair's length difference is noise along the segments
             # (DEV walk-back at 2x: a hand 310 mm off on frame 0, 250 with it). A glitch at one
@@ -525,7 +528,7 @@ class SkeletalFilter(JointFilter):
             # four ends' noise, 300 mm) breaks nothing. Compared, not thresholded: a jump that fits
             # them worse than the track it leaves is held as if it broke a bone; one that fits them
             # better is taken at once below (a track begun on a glitch, the sample returning).
-            young = suspect & ((self._ends.T @ ~np.isfinite(self._length_median)) > 0.5)
+            young = suspect & ((self._ends.T @ ~np.isfinite(self._length_median)) > 0.5) & self.mirror_start
             if young.any():
                 mirror_gain = self._mirror_misfit(np.where(suspect[:, None], x_pred, z), seen) \
                     - self._mirror_misfit(z, seen)

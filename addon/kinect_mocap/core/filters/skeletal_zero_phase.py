@@ -298,7 +298,7 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
     def __init__(self, cutoff_hz: float = 3.0, order: int = 2, accel_mm_s2: float = 6000.0,
                  depth_cutoff_ratio: float = 1.0, trunk_cutoff_ratio: float = 0.5,
                  edge_periods: float = EDGE_PERIODS, length_passes: int = LENGTH_PASSES, span_sigmas: float = 8.0,
-                 span_travel: float = 2.0) -> None:
+                 span_travel: float = 2.0, mirror_start: bool = True) -> None:
         if not span_sigmas >= 0 or not span_travel >= 0:
             raise ValueError(f"skeletal_zero_phase: span_sigmas and span_travel must be >= 0, got {span_sigmas}, "
                              f"{span_travel}")
@@ -317,7 +317,7 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
         # its first samples (the live default), the bake+solve p99.9/raw went 0.207 / 0.318 / 0.341
         # -> 0.198 / 0.306 / 0.343 at 1x / 1.5x / 2x (a 6 m walk at 2x, 200 -> 221 mm): not kept,
         # the 2x figure being the one nearest its bar.
-        self.glitch_params = dict(accel_mm_s2=accel_mm_s2, scale_start=False)
+        self.glitch_params = dict(accel_mm_s2=accel_mm_s2, scale_start=False, mirror_start=bool(mirror_start))
         SkeletalFilter(**self.glitch_params)  # validate now, not on the first track
 
     def outliers(self, time_s, positions_mm, confidence) -> np.ndarray:

@@ -365,7 +365,8 @@ def test_young_joint_rules_switch_off_in_the_live_filter_and_the_bakes_glitch_te
     """``mirror_start=False`` turns the mirror-segment rules of a joint whose bones are not known yet
     off: the knee glitch of frames 4-7 is taken on its second frame again (the track follows it),
     the first frames' forearm error is no longer halved, and the bake passes the switch on to its
-    glitch test (its forward pass then holds the knee back as the live filter does)."""
+    glitch test (its forward pass then holds the knee back as the live filter does), where it is
+    off by default."""
     from kinect_mocap.core.filters.skeletal_zero_phase import SkeletalZeroPhaseFilter, held_back_mask
     knee = JOINT_INDEX["LEFT_KNEE"]
     track = _depth_noise_track(12.0, frames=30, seed=50)
@@ -379,7 +380,8 @@ def test_young_joint_rules_switch_off_in_the_live_filter_and_the_bakes_glitch_te
         forward = held_back_mask(track.time_s, track.positions_mm, track.confidence, **bake.glitch_params)
         _, live = run_live("skeletal", track, mirror_start=mirror, scale_start=False)
         assert np.array_equal(forward, live)
-    assert make_filter("skeletal_zero_phase", mirror_start=False).glitch_params["mirror_start"] is False
+    assert make_filter("skeletal_zero_phase", mirror_start=True).glitch_params["mirror_start"] is True
+    assert SkeletalZeroPhaseFilter().glitch_params["mirror_start"] is False     # off in the bake
 
     hand, elbow = JOINT_INDEX["LEFT_HAND"], JOINT_INDEX["LEFT_ELBOW"]
     track = _depth_noise_track(6.0, frames=30, seed=70)
@@ -389,3 +391,41 @@ def test_young_joint_rules_switch_off_in_the_live_filter_and_the_bakes_glitch_te
     on, _ = run_live("skeletal", track)
     off, _ = run_live("skeletal", track, mirror_start=False)
     assert _err(on, track)[:3, hand].max() < 150.0 < _err(off, track)[:3, hand].max()
+
+
+def test_bake_excursion_is_not_paired_with_a_jump_out_of_a_glitch_the_take_began_on():
+    """The open tracker's kick (depth): the right elbow's track began on a 250-330 mm glitch (frames
+    0-5). The backward pass held those samples; the forward pass, whose track began on them, held
+    the return once and took it (frame 5). Paired with the backward pass's jump before a later
+    glitch (frame 12), the good frames between were taken as one excursion, and the bake bridged
+    them 530 mm off after the solver. A forward jump whose earlier samples the backward pass held
+    all the way back to the take's start is a return, not a jump into an excursion (and the same
+    at the take's end); the same pattern inside the take is still an excursion."""
+    from kinect_mocap.core.filters.skeletal_zero_phase import excursions
+    elbow = JOINT_INDEX["RIGHT_ELBOW"]
+    track = _depth_noise_track(6.0, frames=40, seed=90)
+    p = track.positions_mm.copy()
+    measured = np.ones(track.confidence.shape, bool)
+
+    def masks(start):
+        fh, fj, bh, bj = (np.zeros(measured.shape, bool) for _ in range(4))
+        bh[start:start + 4, elbow] = True        # the backward pass held the glitch before it
+        fh[start + 4, elbow] = fj[start + 5, elbow] = True
+        bj[start + 12, elbow] = bh[start + 13, elbow] = True
+        return fh, fj, bh, bj
+
+    p[4:14, elbow] += (0.0, -150.0, 0.0)         # bones off over the span: an excursion's evidence
+    at_start = excursions(p, measured, *masks(0), take_ends=False)[:, elbow]
+    assert at_start[4:14].all()                  # without the rule: the span taken as one glitch
+    assert not excursions(p, measured, *masks(0))[:, elbow].any()
+    q = track.positions_mm.copy()
+    q[14:24, elbow] += (0.0, -150.0, 0.0)
+    fh, fj, bh, bj = masks(10)
+    inside = excursions(q, measured, fh, fj, bh, bj)[:, elbow]
+    assert inside[14:24].all()
+
+    # backward in time: a take that ends on a glitch the forward pass held
+    rev = p[::-1].copy()
+    fh, fj, bh, bj = (m[::-1] for m in masks(0))
+    assert not excursions(rev, measured, bh, bj, fh, fj)[:, elbow].any()
+    assert excursions(rev, measured, bh, bj, fh, fj, take_ends=False)[:, elbow].any()

@@ -87,7 +87,7 @@ FILTERS: dict[str, FilterSpec] = {s.name: s for s in (
            "span_sigmas": "a 1-6 frame span of one joint this many noise scales off the motion around it "
                           "by one offset is a glitch (skeletal_zero_phase.span_glitches); 0: off (8)",
            "span_travel": "... and its offset more than this many times the path the joint travels (2)",
-           "mirror_start": "the glitch test's mirror-segment rules for joints whose bones are not known yet, as skeletal (on)"}),
+           "mirror_start": "the glitch test's mirror-segment rules for joints whose bones are not known yet, as skeletal (off)"}),
     _spec(RobustZeroPhaseFilter,
           "Offline: a whole-take glitch test (Hampel test on a running median, bone lengths against "
           "the take's fitted lengths, and the skeletal test forward and backward), outliers bridged, "

@@ -34,7 +34,8 @@
   joint's own track breaks (a track begun on a glitch: the track was wrong, not the sample). Before
   a joint's bones are known (its first 8 frames) the held jump and the track it leaves are compared
   by their segments' misfit to their mirror images: the jump is taken at once if it fits them
-  better, held as if it broke a bone if it fits them worse (by one noise variance). Taking
+  better, held as if it broke a bone if it fits them worse (by one noise variance; these young-joint
+  rules and the mirror-mean move below are ``mirror_start``, on). Taking
   it restarts the joint at the new place (velocity from the held samples) and keeps the track it
   left alive for a few frames: when the measurement comes back to that track, the jump was a glitch
   after all and the joint resumes it. The gate widens in proportion for frame steps longer than

@@ -6,10 +6,12 @@
    A glitch longer than the causal test holds back is taken by both passes, the forward one
    jumping into it and the backward one out of it: such a pair of jumps at most 12 frames apart
    whose span leaves one of the joint's segments off its take length by more than 1.5 robust
-   spreads on average is an outlier too (``excursions``; at 1x / 1.5x the documented noise the
+   spreads on average is an outlier too, unless one of the jumps is the return from a glitch the
+   take began or ended on, which the other pass held back (``excursions``; at 1x / 1.5x the documented noise the
    bake's p99.9/raw after the solver 0.254 / 0.330 -> 0.225 / 0.303, Bandai 0.247 / 0.326 ->
    0.212 / 0.294, CMU unchanged; at 2x most glitches are taken inside the gate, no jump at all:
-   unchanged).
+   unchanged). The glitch test runs without the live filter's young-joint mirror rules
+   (``mirror_start``).
    A glitch the causal gate took as motion (at 2x the noise most of them: the gate is wider than
    the glitch) leaves no jump to pair; it is found by its shape with both ends in view
    (``span_glitches``): 1-6 samples of one joint off a quadratic through the samples around them
@@ -88,13 +90,17 @@ def take_lengths(p: np.ndarray, measured: np.ndarray):
 
 
 def excursions(p: np.ndarray, measured: np.ndarray, fh: np.ndarray, fj: np.ndarray, bh: np.ndarray,
-               bj: np.ndarray, max_frames: int = 12, sigmas: float = 1.5) -> np.ndarray:
+               bj: np.ndarray, max_frames: int = 12, sigmas: float = 1.5, take_ends: bool = True) -> np.ndarray:
     """(F, 15) bool: the spans both passes took as real motion although they are one excursion: the
     forward pass took a jump into it (``fj``, after holding back ``fh``) and the backward pass took
     one out of it (``bj`` after ``bh``), at most ``max_frames`` apart, and one of the joint's
     segments is off its take length (median) by more than ``sigmas`` robust spreads on average
     over the span. A glitch longer than the causal test holds back is a jump in and a jump out
-    with the bones broken in between; a real move that goes out and comes back keeps its bones."""
+    with the bones broken in between; a real move that goes out and comes back keeps its bones.
+    ``take_ends``: a forward jump whose earlier samples the backward pass held back all the way to
+    the joint's first frame is the return from a glitch the take began on, not a jump into an
+    excursion (and a backward jump whose later samples the forward pass held to the last frame);
+    it is not paired (docs/joint_limits.md, "The bake, session 7")."""
     a_, b_ = LENGTH_PAIRS[:, 0], LENGTH_PAIRS[:, 1]
     _both, length, med, sd = take_lengths(p, measured)
     dev = np.abs(length - med) / sd
@@ -106,6 +112,8 @@ def excursions(p: np.ndarray, measured: np.ndarray, fh: np.ndarray, fj: np.ndarr
         jb = np.flatnonzero(bj[:, j])
         if not len(jf) or not len(jb):
             continue
+        seen = np.flatnonzero(measured[:, j])
+        first, last = (seen[0], seen[-1]) if len(seen) else (0, F - 1)
         for i in jf:
             a = i
             while a > 0 and fh[a - 1, j]:
@@ -119,6 +127,9 @@ def excursions(p: np.ndarray, measured: np.ndarray, fh: np.ndarray, fj: np.ndarr
                 b += 1
             if b - a + 1 > max_frames or b < a:
                 continue
+            if take_ends and ((a > first and bh[first:a, j][measured[first:a, j]].all())
+                              or (b < last and fh[b + 1:last + 1, j][measured[b + 1:last + 1, j]].all())):
+                continue   # a jump out of a glitch the take began (ended) on, which the other pass held
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
                 m = np.nanmean(dev[a:b + 1][:, segs], axis=0) if len(segs) else np.array([np.nan])
@@ -298,7 +309,7 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
     def __init__(self, cutoff_hz: float = 3.0, order: int = 2, accel_mm_s2: float = 6000.0,
                  depth_cutoff_ratio: float = 1.0, trunk_cutoff_ratio: float = 0.5,
                  edge_periods: float = EDGE_PERIODS, length_passes: int = LENGTH_PASSES, span_sigmas: float = 8.0,
-                 span_travel: float = 2.0, mirror_start: bool = True) -> None:
+                 span_travel: float = 2.0, mirror_start: bool = False) -> None:
         if not span_sigmas >= 0 or not span_travel >= 0:
             raise ValueError(f"skeletal_zero_phase: span_sigmas and span_travel must be >= 0, got {span_sigmas}, "
                              f"{span_travel}")
@@ -317,6 +328,10 @@ class SkeletalZeroPhaseFilter(OfflineJointFilter):
         # its first samples (the live default), the bake+solve p99.9/raw went 0.207 / 0.318 / 0.341
         # -> 0.198 / 0.306 / 0.343 at 1x / 1.5x / 2x (a 6 m walk at 2x, 200 -> 221 mm): not kept,
         # the 2x figure being the one nearest its bar.
+        # Nor the live filter's young-joint mirror rules (mirror_start, off): the pass the other
+        # way knows the bones the young track does not. On the open tracker's noise (tune-wide,
+        # monocular) bake+solve p99.9 357 -> 320 mm; on the noise model 0.314 -> 0.315 at 1.5x
+        # (docs/joint_limits.md, "The bake, session 7").
         self.glitch_params = dict(accel_mm_s2=accel_mm_s2, scale_start=False, mirror_start=bool(mirror_start))
         SkeletalFilter(**self.glitch_params)  # validate now, not on the first track
 

@@ -122,6 +122,17 @@ def onto_lengths(x: np.ndarray, target: np.ndarray, use: np.ndarray, move: np.nd
         stretch = np.where(use, target / np.maximum(length, 1e-6) - 1.0, 0.0)
         x = x + move @ (diff * stretch[..., None])
     return x
+# The documented noise model's depth dependence (validation/noise.py, after the Kinect v1's): every
+# noise sigma grows by half per metre beyond 2.5 m, within the sensor's 0.8-4.5 m range.
+_DEPTH_NOISE_PER_M, _DEPTH_REF_MM, _DEPTH_RANGE_MM = 0.5, 2500.0, (800.0, 4500.0)
+
+
+def depth_noise_gain(depth_mm: np.ndarray) -> np.ndarray:
+    """(...,) the factor on the reference distance's noise at ``depth_mm``."""
+    z = np.clip(np.asarray(depth_mm, float), *_DEPTH_RANGE_MM)
+    return np.maximum(0.25, 1.0 + _DEPTH_NOISE_PER_M * (z - _DEPTH_REF_MM) / 1000.0)
+
+
 _SYMMETRY_SLACK = 0.05        # a body's left and right segments may differ by this share of length
 
 # How freely each joint accelerates, relative to the trunk: hands and feet most.
@@ -165,7 +176,8 @@ class SkeletalFilter(JointFilter):
                  bone_floor_mm: float = 25.0, confirm_frames: int = 1, max_reject_frames: int = 6,
                  gap_reset_s: float = 0.15, max_hold_s: float = 0.25, bone_window: int = 64,
                  mincutoff: float = 3.0, beta: float = 0.01, bone_gate_sigma: float = 3.0,
-                 length_passes: int = 3, scale_start: bool = True) -> None:
+                 length_passes: int = 3, scale_start: bool = True, depth_prior: bool = True,
+                 follow_held: bool = True, keep_left_track: bool = True) -> None:
         if not (noise_mm > 0 and depth_factor > 0 and accel_mm_s2 > 0 and gate_sigma > 0
                 and min_jump_mm >= 0 and bone_tolerance > 0 and bone_floor_mm >= 0 and gap_reset_s > 0
                 and max_hold_s > 0):
@@ -181,6 +193,11 @@ class SkeletalFilter(JointFilter):
         self.length_passes = int(length_passes)
         # A joint's first settled innovations averaged plainly into its scale (see update).
         self.scale_start = bool(scale_start)
+        # Session 7 (docs/joint_limits.md): a joint's first scale from its depth; a held joint
+        # follows its held samples' motion; the track a jump left is kept like a held joint.
+        self.depth_prior = bool(depth_prior)
+        self.follow_held = bool(follow_held)
+        self.keep_left_track = bool(keep_left_track)
         if int(bone_window) < _MIN_LENGTH_SAMPLES:
             raise ValueError(f"skeletal: bone_window must be at least {_MIN_LENGTH_SAMPLES} frames")
         self.noise_var = (float(noise_mm) * np.array([1.0, 1.0, float(depth_factor)])) ** 2
@@ -242,6 +259,7 @@ class SkeletalFilter(JointFilter):
         self._held_last_t = np.zeros(n)
         self._held_broke_bones = np.zeros(n, bool)
         self._held_loose = np.zeros(n, bool)
+        self._held_offset = np.zeros((n, 3))
         # The track left behind by the last jump taken, kept alive for max_reject_frames frames.
         self._alt_x = np.zeros((n, 3))
         self._alt_v = np.zeros((n, 3))
@@ -409,6 +427,15 @@ class SkeletalFilter(JointFilter):
         restart = seen & (~self._live | (dt > self.gap_reset_s))
         track = seen & self._live & ~restart & (dt > 0)
 
+        if self.depth_prior:
+            # A joint seen for the first time starts from the noise its depth predicts, not the
+            # reference distance's: a far performer's gate and smoothing are right from frame 2.
+            first = restart & ~self._live & (self._scale_samples == 0)
+            if first.any():
+                prior = self.noise_mm * depth_noise_gain(z[:, 2])
+                self._scale = np.where(first, prior, self._scale)
+                if self._body_frames == 0:
+                    self._body_scale = float(np.median(prior[seen]))
         # Predict, constant velocity.
         d = (dt * track)[:, None]
         x_old, v_old = self._x, self._v
@@ -561,9 +588,20 @@ class SkeletalFilter(JointFilter):
             w = self._adjacency * accept[None, :]
             n = w.sum(axis=1, keepdims=True)
             carried = x_old + (w @ (x_new - x_old)) / np.maximum(n, 1.0)
-            coast = np.where(n > 0, carried, x_pred)
+            coast = guess = np.where(n > 0, carried, x_pred)
+            if self.follow_held:
+                # A glitch is an offset that moves with the body: the held samples' motion is the
+                # joint's. From its first held frame (or the samples' next jump) the estimate keeps
+                # its offset from them, weighted k / (k + 1) after k frames against the carried
+                # guess, whose error grows with the hold while theirs does not (a walking foot held
+                # five frames was carried 600 mm off by its knee, CMU walk at 1x).
+                same = continues & ~moved
+                k = held_frames[:, None].astype(float)
+                follow = (k * (z + self._held_offset) + coast) / (k + 1.0)
+                coast = np.where(same[:, None], follow, coast)
+                self._held_offset = np.where((reject & ~same)[:, None], coast - z, self._held_offset)
             np.copyto(x_new, coast, where=r3)
-            np.copyto(v_new, _COAST_FADE * (coast - x_old) / np.maximum(d, 1e-3), where=r3)
+            np.copyto(v_new, _COAST_FADE * (guess - x_old) / np.maximum(d, 1e-3), where=r3)
             first = reject & (held_frames == 0)
             self._held_t = np.where(first, t, self._held_t)
             self._held_last = np.where(r3, z, self._held_last)
@@ -577,7 +615,17 @@ class SkeletalFilter(JointFilter):
             cleaned = z
 
         if any_alt:
-            self._alt_x = np.where(alt_live[:, None], alt_pred, self._alt_x)
+            a3 = alt_live[:, None]
+            if self.keep_left_track:
+                # The track a jump left is a guess like a held joint's: carried along by the
+                # accepted neighbours, else coasting on a fading velocity.
+                w = self._adjacency * accept[None, :]
+                n = w.sum(axis=1, keepdims=True)
+                carried_alt = self._alt_x + (w @ (x_new - x_old)) / np.maximum(n, 1.0)
+                self._alt_x = np.where(a3, np.where(n > 0, carried_alt, alt_pred), self._alt_x)
+                self._alt_v = np.where(a3, _COAST_FADE * self._alt_v, self._alt_v)
+            else:
+                self._alt_x = np.where(a3, alt_pred, self._alt_x)
         # Restarts: first sight, back after a gap, or a jump taken (velocity from its samples).
         fresh = restart | confirmed
         if fresh.any():
@@ -589,9 +637,13 @@ class SkeletalFilter(JointFilter):
             speed = np.sqrt((v_jump * v_jump) @ _ONES3)[:, None]
             v_jump *= np.minimum(1.0, _MAX_SPEED_MM_S / np.maximum(speed, 1e-9))
             if confirmed.any():
-                self._alt_x = np.where(c3, x_pred, self._alt_x)
-                self._alt_v = np.where(c3, v_old, self._alt_v)
-                self._alt_frames = np.where(confirmed, self.max_reject, self._alt_frames)
+                # A second jump taken while the first one's left track is alive keeps that track:
+                # the track before both (two glitch events in a row), not the first glitch's.
+                left = confirmed & (self._alt_frames == 0) if self.keep_left_track else confirmed
+                l3 = left[:, None]
+                self._alt_x = np.where(l3, x_pred, self._alt_x)
+                self._alt_v = np.where(l3, v_old, self._alt_v)
+                self._alt_frames = np.where(left, self.max_reject, self._alt_frames)
             np.copyto(x_new, z, where=f3)
             np.copyto(v_new, v_jump, where=f3)
             np.copyto(p00_new, r, where=f3)

@@ -359,3 +359,65 @@ def test_live_filter_halves_a_first_frames_length_error_against_the_mirror():
     track.positions_mm[:3, hand] += 200.0 * along
     out, _ = run_live("skeletal", track)
     assert _err(out, track)[:3].max() < 150.0
+
+
+def test_live_filter_starts_a_far_joints_noise_scale_from_its_depth():
+    """A performer at 5 m, 50 mm of noise per axis: a joint's first scale is the noise its depth
+    predicts (twice the reference distance's, the noise model's growth with distance, clamped at
+    the sensor's 4.5 m), not the 15 mm prior, so the first settled frames are gated and smoothed
+    at that noise (every seed closer on frames 2-7 than from the flat prior)."""
+    from kinect_mocap.core.filters.skeletal import SkeletalFilter
+    track = _depth_noise_track(1.0, frames=3, seed=100)
+    flt = SkeletalFilter()
+    flt.update(0.0, track.meta["truth"][0] + (0.0, 0.0, 2500.0), track.confidence[0])
+    assert np.allclose(flt._scale, 2.0 * flt.noise_mm)
+    for seed in range(100, 106):
+        track = _depth_noise_track(1.0, frames=40, seed=seed)
+        truth = track.meta["truth"]
+        noisy = truth + 50.0 * (track.positions_mm - truth)
+        truth[..., 2] += 2500.0
+        track.positions_mm = noisy + (0.0, 0.0, 2500.0)
+        errs = [_err(run_live("skeletal", track, depth_prior=on)[0], track)[2:8].mean() for on in (True, False)]
+        assert errs[0] < errs[1]
+
+
+def test_live_filter_follows_a_held_joints_samples_while_it_moves():
+    """The waving right hand 300 mm off along its forearm for six frames: held back (the forearm is
+    broken), and carried by its elbow, which barely moves, it fell 90-130 mm behind the wave. A
+    glitch is an offset that moves with the body: the held estimate keeps its offset from the held
+    samples, so it follows the wave."""
+    hand, elbow = JOINT_INDEX["RIGHT_HAND"], JOINT_INDEX["RIGHT_ELBOW"]
+    for seed in (80, 81, 82):
+        track = _depth_noise_track(6.0, frames=80, seed=seed)
+        truth = track.meta["truth"]
+        along = (truth[40, hand] - truth[40, elbow]) / np.linalg.norm(truth[40, hand] - truth[40, elbow])
+        track.positions_mm[40:46, hand] += 300.0 * along
+        out, held = run_live("skeletal", track)
+        assert held[40:46, hand].all()
+        assert _err(out, track)[40:47, hand].max() < 65.0
+        out, _ = run_live("skeletal", track, follow_held=False)
+        assert _err(out, track)[40:47, hand].max() > 85.0
+
+
+def test_live_filter_returns_to_the_track_before_two_glitches_in_a_row():
+    """Two glitch events in a row on the left hand (its forearm turned 1 rad one way for three
+    frames, then the other way for three: lengths kept, so each is taken as a real move on its
+    second frame). The second jump taken used to replace the track left by the first (the first
+    glitch's), so the true sample's return was held back a frame, 215-250 mm off; the track before
+    both is kept and the return is taken at once."""
+    hand, elbow = JOINT_INDEX["LEFT_HAND"], JOINT_INDEX["LEFT_ELBOW"]
+
+    def turned(v, angle):
+        c, s = np.cos(angle), np.sin(angle)
+        return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+
+    for seed in (90, 91, 92):
+        track = _depth_noise_track(6.0, frames=80, seed=seed)
+        truth, z = track.meta["truth"], track.positions_mm
+        for first, last, angle in ((40, 43, 1.0), (43, 46, -1.0)):
+            for i in range(first, last):
+                z[i, hand] = z[i, elbow] + turned(truth[i, hand] - truth[i, elbow], angle) + (z[i, hand] - truth[i, hand])
+        out, held = run_live("skeletal", track)
+        assert not held[46, hand] and _err(out, track)[46, hand] < 150.0
+        _, held = run_live("skeletal", track, keep_left_track=False)
+        assert held[46, hand]

@@ -25,7 +25,9 @@
   velocity is unknown (its first frames after a (re)start) nothing is held back: a big innovation
   there is the motion the model does not know yet. A joint's first settled innovations are
   averaged plainly into its scale (weight 1 / (n + 2), as the body's), not at 0.05 from the prior:
-  a far performer's scale otherwise took 20+ frames to learn its noise (``scale_start``).
+  a far performer's scale otherwise took 20+ frames to learn its noise (``scale_start``). It
+  starts from the noise its depth predicts (the documented noise model's growth with distance, half
+  per metre beyond 2.5 m), not from ``noise_mm`` (``depth_prior``).
 * **A jump the next frames do not confirm is a glitch.** A held-back jump is taken as a real move
   once it persists: on its ``confirm_frames + 1``-th frame if it kept the joint's bones well inside
   their tolerance (within half of it) on every frame held, one frame later if it kept them within
@@ -37,7 +39,8 @@
   better, held as if it broke a bone if it fits them worse (by one noise variance). Taking
   it restarts the joint at the new place (velocity from the held samples) and keeps the track it
   left alive for a few frames: when the measurement comes back to that track, the jump was a glitch
-  after all and the joint resumes it. The gate widens in proportion for frame steps longer than
+  after all and the joint resumes it. That track is carried like a held joint, and a second jump
+  taken meanwhile keeps it (two glitches in a row; ``keep_left_track``). The gate widens in proportion for frame steps longer than
   NiTE's 1/30 s (recordings with irregular steps), and a joint unseen for ``gap_reset_s`` restarts
   where it reappears instead of being extrapolated across the gap.
 * **Bone lengths are constant, and a body is left-right symmetric.** Every bone's length (and its
@@ -45,7 +48,10 @@
   its mirror image in the same frame (beyond both ends' noise, ``bone_floor_mm`` and 5 % of its
   length) counts as broken too, which needs no history: it also holds in the first frames. A
   held-back joint is carried along by its accepted neighbours (the mean of their motion this
-  frame); with none, it coasts on a velocity halved every frame held.
+  frame); with none, it coasts on a velocity halved every frame held. A glitch is an offset that
+  moves with the body, so from its second held frame the estimate also follows the held samples at
+  its first held frame's offset from them, weighted k / (k + 1) after k frames against that guess,
+  whose error grows with the hold (``follow_held``; docs/joint_limits.md, session 7).
 * **NiTE's confidence.** An inferred joint (confidence below 1) is trusted less: its measurement
   noise and gate are divided by the confidence.
 * **Segments keep their lengths.** The cleaned measurements (accepted ones as measured, held-back

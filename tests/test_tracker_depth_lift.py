@@ -362,3 +362,63 @@ def test_a_guessed_joint_whose_pixel_shows_only_what_is_behind_it_is_seen_throug
     guessed = np.array([True, True, True, True, False])
     got = pose.PoseTracker._seen_through(joints, guessed, depth, intr)
     assert got.tolist() == [True, False, False, False, False]
+
+
+# -- a limb sample that is another limb's surface ---------------------------------------------------------------
+
+def test_a_far_ankle_on_the_near_shin_is_that_shin_not_its_own(pose, monkeypatch):
+    monkeypatch.setattr(pose, "OTHER_LIMB_MM", 80.0)
+    lk, la, rk, ra = (mapping.LM[n] for n in ("left_knee", "left_ankle", "right_knee", "right_ankle"))
+    off = pose.SURFACE_TO_CENTRE_MM
+    px = np.full((33, 2), np.nan)
+    z = np.full(33, np.nan)
+    # walking sideways: the right shin (near, 3150-3200 mm) crosses the image in front of the left ankle
+    px[rk], px[ra] = (300.0, 300.0), (320.0, 360.0)
+    z[rk], z[ra] = 3200.0 + off[rk], 3150.0 + off[ra]
+    px[lk] = (330.0, 300.0)
+    z[lk] = 3550.0 + off[lk]
+    px[la] = (312.0, 340.0)                      # 2 px from the right shin's line in the image
+    z[la] = 3170.0 + off[la]                     # the sample its bone's reach took: the right shin's surface
+    assert pose.PoseTracker._other_limbs(z, px, [la], 8.0) == [la]
+    z[la] = 3700.0 + off[la]                     # its own surface, seen past the shin: kept
+    assert pose.PoseTracker._other_limbs(z, px, [la], 8.0) == []
+    z[la] = 3170.0 + off[la]
+    px[la] = (360.0, 340.0)                      # the shin elsewhere in the image: nothing says, kept
+    assert pose.PoseTracker._other_limbs(z, px, [la], 8.0) == []
+    px[la] = (312.0, 340.0)
+    z[ra] = np.nan                               # the shin not measured at both ends: not judged
+    assert pose.PoseTracker._other_limbs(z, px, [la], 8.0) == []
+    # its own shin (from its parent, the knee) is never the other limb
+    z[ra] = 3150.0 + off[ra]
+    px[lk], z[lk] = (300.0, 300.0), 3200.0 + off[lk]
+    px[rk], px[ra] = (500.0, 300.0), (520.0, 360.0)
+    assert pose.PoseTracker._other_limbs(z, px, [la], 8.0) == []
+
+
+# -- limbs measured on the monocular lift, the torso beyond the depth's range -----------------------------------
+
+def test_a_foot_stepping_into_the_depths_range_is_measured_on_the_monocular_lift(pose, monkeypatch):
+    from types import SimpleNamespace
+    monkeypatch.setattr(pose, "LIMBS_ON_MONOCULAR", True)
+    intr = pose.KINECT_V1
+    tr = pose.PoseTracker.__new__(pose.PoseTracker)
+
+    def at(u, v, z):
+        return np.array([(u - intr.cx) * z / intr.fx, -(v - intr.cy) * z / intr.fy, z])
+    px = np.tile([[320.0, 200.0]], (33, 1))
+    px[[11, 12, 23, 24]] = [(335, 150), (305, 150), (332, 250), (308, 250)]
+    knee, ankle, other = mapping.LM["left_knee"], mapping.LM["left_ankle"], mapping.LM["right_ankle"]
+    px[knee], px[ankle] = (330, 320), (330, 390)
+    px[mapping.LM["right_knee"]], px[other] = (300, 320), (300, 390)
+    points = np.stack([at(u, v, 4800.0) for u, v in px])       # the monocular lift: everything at 4.8 m
+    mpr = SimpleNamespace(landmarks_px=px, visibility=np.ones(33))
+    depth = np.zeros((intr.height, intr.width), np.uint16)       # beyond the range, but:
+    depth[385:396, 325:336] = 4400                               # the left foot, stepped forward, is read
+    depth[385:396, 295:306] = 3000                               # something 1.8 m nearer at the right foot's pixel
+    info = {}
+    out, fd = tr._limbs_on_monocular(points, mpr, None, depth, intr, info)
+    assert fd[ankle] and info["limbs_on_monocular"] == ["left_ankle"]
+    assert out[ankle][2] == pytest.approx(4400.0 + pose.SURFACE_TO_CENTRE_MM[ankle])
+    assert not fd[other] and np.allclose(out[other], points[other])   # out of the shin's reach: not its own
+    assert not fd[knee] and np.allclose(out[knee], points[knee])       # no reading: the monocular lift's
+    assert fd.sum() == 1

@@ -8,7 +8,11 @@ bone points), the ankles held on a floor fitted causally under them (``floor``, 
 Depth mode keeps the limbs' bones: a limb landmark's depth sample that does not keep its bone's running length
 from the measured parent gives way to one that does, or, hidden behind the parent's own surface, to the point on
 its ray at that length (``PoseTracker._keep_bone``, ``_keep_chain``). A joint the depth did not measure is not
-reported where its pixel shows only surfaces well behind it (``PoseTracker._seen_through``).
+reported where its pixel shows only surfaces well behind it (``PoseTracker._seen_through``). A limb sample taken by
+its bone's reach that is another limb's surface crossing it gives way to the model's bone (``_other_limbs``); a frame
+whose torso is beyond the depth's range is lifted monocularly, with the limbs the depth does show measured on it
+(``_limbs_on_monocular``).
+What each depth-mode rule was measured to do, and what was tried and left out: ``docs/open_tracker.md``.
 No bpy; MediaPipe is imported when the first tracker is made.
 """
 from __future__ import annotations
@@ -91,20 +95,19 @@ INSTALL_HINT = ("pip install mediapipe==0.10.21 opencv-contrib-python==4.11.0.86
 # Depth of a landmark's joint centre behind the body surface the depth camera sees there (mm): half the
 # thickness of the body part, from the MakeHuman body's proportions (HEAD uses the face surface).
 SURFACE_TO_CENTRE_MM = np.array(
-    [95.0] * 11 +      # face: HEAD is the skull base, this far behind the face's surface (measured better than
-                       # the landmarks' own skin depth: HEAD 42 vs 87 mm mean error on the DEV clip "bye")
+    [95.0] * 11 +      # face: HEAD is the skull base, this far behind the face's surface (not the skin's depth)
     [55.0, 55.0, 40.0, 40.0, 30.0, 30.0, 15.0, 15.0, 15.0, 15.0, 15.0, 15.0] +   # shoulders .. thumbs
     [85.0, 85.0, 50.0, 50.0, 40.0, 40.0, 30.0, 30.0, 20.0, 20.0])                # hips .. foot index
 TORSO_SURFACE_TO_CENTRE_MM = 100.0
 DEPTH_TOLERANCE_MM = 220.0        # a depth sample this far from where the model expects the body is not the body
-MIN_CLUSTER_SAMPLES = 3         # a depth cluster of fewer samples is noise, not a surface (tune: 26.0 -> 25.6 mm)
+MIN_CLUSTER_SAMPLES = 3         # a depth cluster of fewer samples is noise, not a surface
 CLUSTER_GAP_MM = 50.0             # depth samples further apart than this belong to different surfaces
 REACH_FALLBACK = True            # a limb sample far from the model's depth guess, within its bone's reach, is taken
 REACH_FACTOR, REACH_MARGIN_MM = 1.3, 50.0    # the reach: the model's bone length x 1.3 + 50 mm
 UNSEEN_GUESS_CONFIDENCE = 0.5    # depth mode: a joint without depth and less visible than this is not reported
 FACE_REACH_MM = 120.0            # the face's depth from the shoulders' is at most this far off
 PLAUSIBILITY_GATE = False        # depth mode: implausible joints not reported (plausibility.JointGate); off:
-                                 # it made the solved skeleton worse (held out), see plausibility's docstring
+                                 # the holes made the solved skeleton worse (held out)
 OCCLUDER_MARGIN_MM = 80.0         # a limb expected this much nearer in front of a landmark hides it
 
 # Limb segments (landmark pairs) that can hide a landmark behind them.
@@ -120,24 +123,19 @@ _LIFT_ORDER = [11, 12, 23, 24] + list(range(11)) + [13, 14, 25, 26, 15, 16, 27, 
                                                     29, 30, 31, 32]
 assert sorted(_LIFT_ORDER) == list(range(LANDMARK_COUNT))
 # A landmark less visible than this is not sampled: its 2D position is the model's guess at a hidden point, and the
-# depth there is whatever hides it (held out, "call": an arm behind the back, its wrist at visibility 0.06 took the
-# belly's depth; tune split 0.05 -> 0.15: aligned 26.2 -> 26.1 mm, solve:none 27.2 -> 26.7 mm).
+# depth there is whatever hides it (an arm behind the back: its wrist takes the belly's depth).
 MIN_SAMPLE_VISIBILITY = 0.15
 WINDOW_FRACTION = 0.06          # depth window half-size per landmark, as a share of the torso's size in pixels
-LIMB_WINDOW_FRACTION = 0.03     # elbows, wrists, knees, ankles: smaller (thin limbs; tune split: 26.3 -> 25.8 mm)
+LIMB_WINDOW_FRACTION = 0.03     # elbows, wrists, knees, ankles: smaller (thin limbs)
 _LIMB_ENDS = frozenset((13, 14, 15, 16, 25, 26, 27, 28))
 _SEGMENT_ENDS = frozenset((15, 16, 27, 28))    # wrists, ankles
 _SEGMENT_T = np.array([0.6, 0.7, 0.8, 0.9])       # where along the forearm / shin they are sampled without their own
-# Off: since the bone-length check they only hurt on the tune split (p99.9 435 -> 419 mm off, aligned 25.5 -> 25.4,
-# coverage 99.9 -> 99.8%): an arm reaching at the camera (tune "kick", first frames) took the body behind the forearm
-# (a 3-sample cluster at the silhouette's edge) and extrapolated the wrist 430 mm behind the hand.
+# Off: since the bone-length check they only hurt (an arm reaching at the camera took the body behind the forearm
+# and extrapolated the wrist behind the hand).
 SEGMENT_SAMPLES = False
 # Depth mode: a joint not measured in depth whose pixel's depth window (GUESS_WINDOW_PX each side, at least
 # GUESS_MIN_SAMPLES samples) shows only surfaces more than GUESS_BEHIND_MM behind it is not reported: were it there,
-# the camera would see it, not them (the model's 2D or depth guess is wrong; tune "kick": the right hand 41-45 px off
-# in 2D, 440-456 mm off in 3D, frames 0 and 14). Constants chosen on the tune split only; there (SEGMENT_SAMPLES
-# off): p99.9 419 -> 341 mm, aligned 25.4 -> 25.0 mm, coverage 99.8 -> 99.7%; the same for 100 .. 500 mm and for
-# 3 .. 12 samples, window 2 px 342 mm, 5 px 349 mm.
+# the camera would see it, not them (the model's 2D or depth guess is wrong). Constants chosen on the tune split.
 GUESS_BEHIND_MM: float | None = 200.0
 GUESS_WINDOW_PX = 3
 GUESS_MIN_SAMPLES = 5
@@ -152,6 +150,12 @@ BODY_OFFSETS_MM = {
 }
 
 _SEG_B = np.array([b for _, b in _SEGMENTS])
+# Depth mode, a frame whose torso is beyond the depth's range: limbs the depth does show are measured on the
+# monocular lift (``PoseTracker._limbs_on_monocular``).
+LIMBS_ON_MONOCULAR = True
+# Depth mode: a limb landmark taken by its bone's reach (far from the model's guess) whose surface is another measured
+# limb's crossing it in the image is that limb, not its own (``PoseTracker._other_limbs``).
+OTHER_LIMB_MM: float | None = 80.0         # a surface of the far one's window this close to its new depth is taken instead
 # Depth mode: a limb landmark's depth sample is checked against its bone's length from the measured parent (the
 # running median of the lengths measured so far, ``depth_lift.BoneLengths`` kinds): ``PoseTracker._keep_bone``.
 BONE_CHECK = True
@@ -161,11 +165,8 @@ BONE_TOLERANCE, BONE_TOLERANCE_MM = 0.35, 80.0   # a sample this far (relative /
 BONE_CHAIN = True
 _BONE_CHILD = {13: 15, 14: 16, 25: 27, 26: 28}    # elbow -> wrist, knee -> ankle
 BONE_HIDDEN_MARGIN_MM = 30.0    # a sample this far in front of the parent's surface may be the joint's own
-# Measured and not merged (branch ``unmerged/s6-i7d-ray-fallback-off``, figures in its pose.py): a limb landmark
-# without depth put on its pixel's ray at its bone's running length (its last depth step picking the side), and the
-# joints the depth did not measure sent at half the model's confidence. Both on: tune raw p99.9 341 -> 334 mm and the
-# bake default's solve 28.7 -> 26.1 mm, but held out raw p99.9 280 -> 288 mm and the solve 29.8 -> 30.2 mm (jitter
-# 5.9 -> 6.4 mm/f²); the half confidence alone held out: solve 29.8 -> 30.1 mm, jitter 5.9 -> 6.5.
+# Not here, measured worse held out (docs/open_tracker.md): a limb without depth on its ray at its bone's length,
+# half confidence for joints the depth did not measure, the far shoulder (hip) of a squashed pair moved behind.
 
 
 def _landmark_name(i: int) -> str:
@@ -268,9 +269,8 @@ class PoseTracker:
         if weights is None and intrinsics is None:   # colour only: the NECK row measured on the monocular lift
             self.weights = MONOCULAR_WEIGHTS
         self.floor = None            # monocular: (point (3,), normal (3,)) fitted from the feet
-        # Depth: limbs on their pixels' rays at running bone lengths (depth_lift.place_limbs). Off: on the tune split
-        # neutral (aligned 36.4 vs 36.4 mm, p99.9 466 vs 454 mm); with every wrist and ankle sample knocked out
-        # it beat the model's bone (hands 68/56 vs 82/93 mm) but not the forearm / shin samples (36/40 mm) used now.
+        # Depth: limbs on their pixels' rays at running bone lengths (depth_lift.place_limbs). Off: no better than
+        # the forearm / shin samples and the model's bone used now.
         self.limb_rays = False
         self._bones = depth_lift.BoneLengths()
         self._checked_bones = depth_lift.BoneLengths(min_samples=BONE_MIN_SAMPLES)   # the bone-length check's own
@@ -307,6 +307,8 @@ class PoseTracker:
                                   "seen_through": None if GUESS_BEHIND_MM is None else
                                   {"behind_mm": GUESS_BEHIND_MM, "window_px": GUESS_WINDOW_PX,
                                    "min_samples": GUESS_MIN_SAMPLES},
+                                  "other_limb_mm": OTHER_LIMB_MM,
+                                  "limbs_on_monocular": bool(LIMBS_ON_MONOCULAR),
                                   "min_cluster_samples": MIN_CLUSTER_SAMPLES,
                                   "min_sample_visibility": MIN_SAMPLE_VISIBILITY,
                                   "unseen_guess_confidence": UNSEEN_GUESS_CONFIDENCE},
@@ -400,23 +402,26 @@ class PoseTracker:
             points, from_depth = self._lift_with_depth(mpr, shape, mask, np.asarray(depth_mm), intr, info)
         else:
             points, from_depth = None, np.zeros(LANDMARK_COUNT, bool)
+        depth_frame = points is not None     # the torso measured in depth: the depth-mode rules below apply
         if points is None:
             points = self._lift_monocular(mpr, shape, intr, info)
             from_depth = np.zeros(LANDMARK_COUNT, bool)
+            if depth_mm is not None and LIMBS_ON_MONOCULAR:
+                points, from_depth = self._limbs_on_monocular(points, mpr, mask, np.asarray(depth_mm), intr, info)
         joints = mapping.map_points(points, self.weights)
-        if depth_mm is not None and from_depth.any() and BODY_OFFSETS_MM:
+        if depth_frame and from_depth.any() and BODY_OFFSETS_MM:
             joints = depth_lift.apply_body_offsets(joints, BODY_OFFSETS_MM)
         conf = mapping.map_confidence(mpr.visibility, self.weights)
         jd = (self.weights > 0) @ from_depth.astype(float) >= (self.weights > 0).sum(1) - 0.5
         bad = ~np.isfinite(joints).all(1)
-        if depth_mm is not None and from_depth.any():
+        if depth_frame and from_depth.any():
             # Honest confidence: a joint neither measured in the depth image nor clearly seen by the model is the
             # model's guess; it is not reported (NaN, confidence 0) rather than sent as if tracked.
             guessed = ~jd & (conf < UNSEEN_GUESS_CONFIDENCE) & ~bad
             if guessed.any():
                 info["not_reported"] = [JOINT_NAMES[k] for k in np.nonzero(guessed)[0]]
                 bad |= guessed
-        if depth_mm is not None and from_depth.any() and GUESS_BEHIND_MM is not None:
+        if depth_frame and from_depth.any() and GUESS_BEHIND_MM is not None:
             seen_through = self._seen_through(joints, ~jd & ~bad, np.asarray(depth_mm), intr)
             if seen_through.any():
                 info["seen_through"] = [JOINT_NAMES[k] for k in np.nonzero(seen_through)[0]]
@@ -559,6 +564,12 @@ class PoseTracker:
                 reason[i] = why
                 continue
             z[i] = surface + SURFACE_TO_CENTRE_MM[i]
+        if OTHER_LIMB_MM is not None and info.get("by_reach"):
+            for i in self._other_limbs(z, px, [mapping.LANDMARK_NAMES.index(n) for n in info["by_reach"]],
+                                       r + 0.12 * scale_px):
+                z[i] = np.nan
+                reason[i] = "another limb's surface"
+                info.setdefault("other_limb", []).append(mapping.LANDMARK_NAMES[i])
         ok = np.isfinite(z)
         if BONE_CHECK:
             self._measure_bones(z, ok, px, mpr.visibility, intr, info)
@@ -590,10 +601,79 @@ class PoseTracker:
         info["fallback"] = {mapping.LANDMARK_NAMES[i]: reason.get(i, "?") for i in np.nonzero(fill)[0]}
         return points, ok
 
+    def _limbs_on_monocular(self, points, mpr, mask, depth, intr, info):
+        """A frame whose torso the depth does not show (beyond the camera's range) takes the monocular lift; a limb
+        landmark whose window does show a body surface within its bone's reach of its parent there (a foot stepping
+        forward into the range) takes that surface: measured, where the model's depth step for it is a guess."""
+        from . import mapping
+        px = mpr.landmarks_px
+        h, w = depth.shape
+        use_mask = mask is not None and mask.shape == depth.shape
+        torso_px = px[list(mapping.TORSO_LANDMARKS)]
+        scale_px = max(np.linalg.norm(torso_px[0] - torso_px[1]), np.linalg.norm(torso_px[0] - torso_px[2]), 8.0)
+        r = int(np.clip(round(LIMB_WINDOW_FRACTION * scale_px), 2, 10))
+        out = points.copy()
+        fd = np.zeros(LANDMARK_COUNT, bool)
+        for i in sorted(_LIMB_ENDS):
+            u, v = px[i]
+            parent = _LIFT_PARENT[i]
+            if not (0 <= u < w and 0 <= v < h) or mpr.visibility[i] < MIN_SAMPLE_VISIBILITY:
+                continue
+            ui, vi = int(round(u)), int(round(v))
+            region = (slice(max(vi - r, 0), vi + r + 1), slice(max(ui - r, 0), ui + r + 1))
+            d = depth[region]
+            keep = d > 0
+            if use_mask:
+                keep &= mask[region] > 0.5
+            vals = d[keep].astype(np.float64)
+            if len(vals) < MIN_CLUSTER_SAMPLES:
+                continue
+            reach = REACH_FACTOR * float(np.linalg.norm(points[i] - points[parent])) + REACH_MARGIN_MM
+            off = SURFACE_TO_CENTRE_MM[i]
+            best = None
+            for c in _clusters(vals):
+                if len(c) < MIN_CLUSTER_SAMPLES:
+                    continue
+                centre = back_project(px[i][None], np.array([float(np.median(c)) + off]), intr)[0]
+                gap = float(np.linalg.norm(centre - out[parent]))
+                if gap <= reach and (best is None or gap < best[0]):
+                    best = (gap, centre)
+            if best is not None:
+                out[i] = best[1]
+                fd[i] = True
+        if fd.any():
+            info["limbs_on_monocular"] = [mapping.LANDMARK_NAMES[i] for i in np.nonzero(fd)[0]]
+        return out, fd
+
+    @staticmethod
+    def _other_limbs(z, px, candidates, reach_px):
+        """The landmarks among ``candidates`` (taken by their bone's reach, far from the model's depth guess) whose
+        surface is another limb's: a limb segment measured at both ends passes within ``reach_px`` of the landmark's
+        pixel with its surface there within OTHER_LIMB_MM of the landmark's. Two limbs crossing in the image are at
+        different depths, so that surface is the limb in front (legs crossing walking sideways, the far ankle took
+        the near shin), and the model's bone from the parent is the better guess."""
+        surf = z - SURFACE_TO_CENTRE_MM
+        out = []
+        for i in candidates:
+            if not np.isfinite(z[i]):
+                continue
+            own = {i, _LIFT_PARENT[i]}
+            for a, b in _SEGMENTS:
+                if a in own or b in own or not (np.isfinite(z[a]) and np.isfinite(z[b])):
+                    continue
+                ab = px[b] - px[a]
+                t = float(np.clip((px[i] - px[a]) @ ab / max(ab @ ab, 1e-9), 0.0, 1.0))
+                if np.linalg.norm(px[i] - (px[a] + t * ab)) > reach_px:
+                    continue
+                if abs(surf[i] - ((1 - t) * surf[a] + t * surf[b])) <= OTHER_LIMB_MM:
+                    out.append(i)
+                    break
+        return out
+
     def _bone_length(self, i: int) -> float:
         """The bone's length from its parent to landmark i (mm): the running median of the lengths measured so far
         (``depth_lift.BoneLengths``), NaN before BONE_MIN_SAMPLES of them. Not the model's own: on a track's first
-        frames its depth, hence its lengths, are the least reliable (tune clip "kick": p99.9 434 -> 458 mm with it)."""
+        frames its depth, hence its lengths, are the least reliable."""
         return float(self._checked_bones.get([_BONE_KIND[i]])[0])
 
     def _keep_bone(self, i, parent, surface, why, samples, want, front_i, px, z, intr, info):

@@ -347,16 +347,22 @@ def test_live_filter_learns_a_far_performers_noise_in_its_first_frames():
     assert scales[6] > 0.6 * scales[120]
 
 
-def test_live_filter_halves_a_first_frames_length_error_against_the_mirror():
-    """The left hand 200 mm off along its forearm on frames 0-2, before any length is known: the
-    forearm and its mirror image are moved to the mean of their lengths, so half of the error goes
-    (the right hand takes a quarter of it: which side is wrong is not known). The worst joint of
-    those frames was 200 mm off."""
+def _hand_off_along_forearm_first_frames():
+    """The left hand 200 mm off along its forearm on frames 0-2 of a 6x-noise track."""
     hand, elbow = JOINT_INDEX["LEFT_HAND"], JOINT_INDEX["LEFT_ELBOW"]
     track = _depth_noise_track(6.0, frames=30, seed=70)
     truth = track.meta["truth"]
     along = (truth[0, hand] - truth[0, elbow]) / np.linalg.norm(truth[0, hand] - truth[0, elbow])
     track.positions_mm[:3, hand] += 200.0 * along
+    return hand, track
+
+
+def test_live_filter_halves_a_first_frames_length_error_against_the_mirror():
+    """The left hand 200 mm off along its forearm on frames 0-2, before any length is known: the
+    forearm and its mirror image are moved to the mean of their lengths, so half of the error goes
+    (the right hand takes a quarter of it: which side is wrong is not known). The worst joint of
+    those frames was 200 mm off."""
+    hand, track = _hand_off_along_forearm_first_frames()
     out, _ = run_live("skeletal", track)
     assert _err(out, track)[:3].max() < 150.0
 
@@ -383,11 +389,7 @@ def test_young_joint_rules_switch_off_in_the_live_filter_and_the_bakes_glitch_te
     assert make_filter("skeletal_zero_phase", mirror_start=True).glitch_params["mirror_start"] is True
     assert SkeletalZeroPhaseFilter().glitch_params["mirror_start"] is False     # off in the bake
 
-    hand, elbow = JOINT_INDEX["LEFT_HAND"], JOINT_INDEX["LEFT_ELBOW"]
-    track = _depth_noise_track(6.0, frames=30, seed=70)
-    truth = track.meta["truth"]
-    along = (truth[0, hand] - truth[0, elbow]) / np.linalg.norm(truth[0, hand] - truth[0, elbow])
-    track.positions_mm[:3, hand] += 200.0 * along
+    hand, track = _hand_off_along_forearm_first_frames()
     on, _ = run_live("skeletal", track)
     off, _ = run_live("skeletal", track, mirror_start=False)
     assert _err(on, track)[:3, hand].max() < 150.0 < _err(off, track)[:3, hand].max()

@@ -503,6 +503,41 @@ def test_joints_a_sensor_cannot_produce_are_unseen_and_counted():
         pipeline.process_track(hopeless)
 
 
+def test_a_takes_nan_joints_reported_as_tracked_are_counted_too(tmp_path):
+    """A take file whose tracked joints hold NaN / infinite positions: the reader makes them unseen, and
+    the bake's count and its error for a take of nothing else still name them."""
+    from kinect_mocap.core import pipeline, take
+    from kinect_mocap.core.joints import blender_to_nite
+    fit = make_fit()
+    _, _, pos = posed(fit, np.random.default_rng(13), 40)
+    mm = blender_to_nite(pos + np.array([0.0, 2.5, 0.0]))
+    mm[4:7, J.L_HAND] = np.nan
+    mm[8, J.HEAD, 0] = np.inf
+    mm[9, J.R_KNEE, 2] = -40.0
+
+    def write(path, p):
+        frames = [take.SkeletonFrame(int(f * 1e6 / 30), f, [take.UserSkeleton(
+            1, take.SKELETON_TRACKED, p[f].astype(np.float32), np.ones(15, np.float32))], None, None, 0.0)
+            for f in range(len(p))]
+        take.write_take(path, frames, take.TakeHeader(source="nan", nominal_fps=30.0))
+        return pipeline.load_input(path)
+
+    messages = []
+
+    class Progress:
+        def __call__(self, stage, fraction):
+            pass
+
+        def message(self, text):
+            messages.append(text)
+
+    processed = pipeline.process_track(write(tmp_path / "nan.kmt", mm), filter_name="none", progress=Progress())
+    assert processed.unseen_joints == 5 and messages == [
+        "5 joint samples in 5 frames treated as unseen (at or behind the sensor, beyond 8 m, or NaN)"]
+    with pytest.raises(pipeline.PipelineInputError, match=r"no joint was ever tracked \(every joint"):
+        pipeline.process_track(write(tmp_path / "allnan.kmt", np.full_like(mm, np.nan)))
+
+
 # -- length channels (solve.STRETCH_BOUNDS) ------------------------------------------------------
 
 def _stretched(fit, rng, n, amp):

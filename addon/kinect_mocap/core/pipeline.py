@@ -125,6 +125,10 @@ def process_track(track: JointTrack, filter_name: str | None = None, limits: boo
     if isinstance(limits, str) and limits not in LIMIT_PRESETS:
         raise PipelineInputError(f"unknown limits {limits!r}; choose one of {', '.join(LIMIT_PRESETS)}")
     positions, confidence, bad = mask_out_of_range(track.positions_mm, track.confidence)
+    # A take's reader has already made its NaN joints unseen (take.Take.to_track): they count too.
+    earlier = track.meta.get("impossible_joints") if track.meta else None
+    if earlier is not None and np.shape(earlier) == bad.shape:
+        bad = bad | np.asarray(earlier, bool)
     unseen = int(bad.sum())
     if unseen:
         track = track.with_positions(positions, confidence)

@@ -227,3 +227,31 @@ def test_the_panel_refreshes_at_most_four_times_a_second_and_shows_the_served_fi
     lines = status.lines()
     assert lines[0].startswith("Stream: ") and any(line.startswith("Latency: median") for line in lines)
     assert any(line.startswith("Recording: ") for line in lines)
+
+
+@pytest.mark.blender
+def test_the_panels_status_says_what_calibration_waits_for(addon):
+    """The feet out of view for the take's first 2 s: while calibrating, the main status line names
+    what is missing (not a generic "stand still"), then says capturing once calibrated."""
+    bpy = addon
+    from kinect_mocap.core.joints import JOINT_INDEX
+    demo = T.read_take(DEMO)
+    feet = [JOINT_INDEX["LEFT_FOOT"], JOINT_INDEX["RIGHT_FOOT"]]
+    t0 = demo.frames[0].timestamp_us
+    frames = []
+    for f in demo.frames:
+        u = f.users[0]
+        if f.timestamp_us - t0 < 2_000_000:
+            conf = u.confidence.copy()
+            conf[feet] = 0.0
+            u = replace(u, confidence=conf)
+        frames.append(replace(f, users=[u]))
+    take = T.Take(replace(demo.header, source="feet out of view (test)"), frames)
+    said = []
+    with ReplayServer(take, speed=1.0) as server:
+        session = run_session(bpy, server, on_tick=lambda s: said.append(s._status))
+    calibrating = [line for line in said if line.startswith("Calibrating")]
+    assert calibrating, said
+    assert any("LEFT_FOOT" in line and "waiting for" in line for line in calibrating), calibrating
+    assert any(line.startswith("Capturing") for line in said), said
+    assert session.drivers[1].poses_applied

@@ -329,7 +329,12 @@ class CaptureSession:
             self._status = self._stream_message()
         elif not any(d.calibrated for d in self.drivers.values()):
             if self.drivers:
-                self._status = "Calibrating: stand still, facing the camera"
+                # What the shown performer's calibration waits for (a limb out of view, stillness,
+                # seconds left), not a generic hint: the Session box is often folded away.
+                driver = self.drivers.get(self.user) or next(iter(self.drivers.values()))
+                waiting = driver.waiting_for()
+                self._status = f"Calibrating user {driver.user_id}, {waiting}" if waiting else \
+                    "Calibrating: stand still, facing the camera"
             elif self.frames:
                 self._status = "Waiting for a tracked user"
         else:

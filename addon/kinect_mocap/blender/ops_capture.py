@@ -67,6 +67,12 @@ def user_arrays(frame, user_id):  # kept for callers outside the session
         np.asarray(user.confidence, float), user.user_id, floor
 
 
+def tracker_python(settings) -> str | None:
+    """The panel's Tracker Python as a path (Blender's file browser may give it relative to the .blend)."""
+    raw = settings.tracker_python.strip()
+    return bpy.path.abspath(raw) if raw else None
+
+
 def start_helper(settings, record_oni=None):
     """Launch the native capture helper for the panel's device (or .oni) and NiTE2 path;
     ``record_oni``: a device's raw depth and colour also go to that .oni (OpenNI2's recorder)."""
@@ -125,7 +131,7 @@ class CaptureSession:
             source = s.tracker_source.strip() or "any"
             if source.startswith("//"):
                 source = bpy.path.abspath(source)
-            self.helper = StartingTracker(source, recorder=self.record, python=s.tracker_python or None,
+            self.helper = StartingTracker(source, recorder=self.record, python=tracker_python(s),
                                           monocular=s.tracker_monocular)
             client = self.helper.client
             host, port = "tracker", source

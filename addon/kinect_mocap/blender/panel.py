@@ -33,7 +33,8 @@ class KINECT_MOCAP_PT_main(_Base, bpy.types.Panel):
             col.prop(s, "tracker_python")
             col.prop(s, "tracker_monocular")
             from ..capture import tracker_process
-            for line in tracker_process.panel_hint(s.tracker_python):
+            from .ops_capture import tracker_python
+            for line in tracker_process.panel_hint(tracker_python(s)):
                 col.label(text=line, icon='ERROR')
         elif s.source == 'FILE':
             row = col.row(align=True)

@@ -256,27 +256,35 @@ class _ClientProxy:
         self._owner.stop()
 
 
+# Per Tracker Python path: [lines (None until the first check ends), when last checked, a check running].
 _hint_cache: dict = {}
+# A failed check is redone this often while the panel is drawn, so the hint goes once MediaPipe is installed.
+HINT_RECHECK_S = 10.0
+HINT_LINES = ["The open tracker needs MediaPipe (not bundled). In a terminal:",
+              "python3.11 -m venv ~/kinect-mocap-tracker",
+              "~/kinect-mocap-tracker/bin/pip install mediapipe==0.10.21",
+              "    opencv-contrib-python==4.11.0.86 numpy==1.26.4",
+              "then set Tracker Python to ~/kinect-mocap-tracker/bin/python"]
 
 
 def panel_hint(explicit: str | None) -> list[str]:
-    """Lines for the panel when no Python with MediaPipe is found (checked once per path, in the background,
-    so drawing the panel never waits): what to install, and where."""
+    """Lines for the panel when no Python with MediaPipe is found (checked in the background, so drawing
+    the panel never waits, and again every HINT_RECHECK_S while it fails): what to install, and where."""
     import threading
+    import time
     key = explicit or os.environ.get(TRACKER_PYTHON_ENV, "")
-    state = _hint_cache.get(key)
-    if state is None:
-        _hint_cache[key] = "checking"
+    entry = _hint_cache.setdefault(key, [None, -float("inf"), False])
+    lines, checked, running = entry
+    if not running and lines != [] and time.monotonic() - checked >= HINT_RECHECK_S:
+        entry[2] = True
 
         def check():
             try:
                 find_tracker_python(explicit or None)
-                _hint_cache[key] = []
+                entry[0] = []
             except HelperError:
-                _hint_cache[key] = ["Needs MediaPipe in a CPython 3.11/3.12:",
-                                    "pip install mediapipe==0.10.21",
-                                    "opencv-contrib-python==4.11.0.86 numpy==1.26.4",
-                                    "then set Tracker Python to that python"]
+                entry[0] = list(HINT_LINES)
+            finally:
+                entry[1], entry[2] = time.monotonic(), False
         threading.Thread(target=check, daemon=True).start()
-        return []
-    return [] if state == "checking" else state
+    return list(entry[0] or [])

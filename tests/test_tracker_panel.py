@@ -1,0 +1,75 @@
+"""The panel's Open tracker settings as a user meets them: the install hint says what to install and where,
+and goes away once MediaPipe is there; a Tracker Python picked with Blender's file browser (a "//" path
+relative to the .blend) is the file it names."""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from kinect_mocap.capture import tracker_process
+
+WAIT = 120.0   # a guard against hanging, never a timing assertion
+
+
+def _python_at(path: Path) -> None:
+    """A Python with MediaPipe at ``path``: this one, by a wrapper (a symlink would lose its venv)."""
+    path.parent.mkdir(parents=True)
+    path.write_text(f'#!/bin/sh\nexec {sys.executable} "$@"\n')
+    path.chmod(0o755)
+
+
+def _hint_when_checked(path):
+    deadline = time.monotonic() + WAIT
+    while tracker_process._hint_cache.get(path, [None])[0] is None:
+        tracker_process.panel_hint(path)
+        assert time.monotonic() < deadline, "the check never ended"
+        time.sleep(0.05)
+    return tracker_process.panel_hint(path)
+
+
+def test_the_install_hint_says_where_and_clears_once_mediapipe_is_there(tmp_path, monkeypatch):
+    pytest.importorskip("mediapipe")
+    monkeypatch.setattr(tracker_process, "_hint_cache", {})
+    monkeypatch.setattr(tracker_process, "HINT_RECHECK_S", 0.0)
+    python = tmp_path / "tracker-venv" / "bin" / "python"
+    lines = _hint_when_checked(str(python))
+    text = " ".join(lines)
+    # What to install, and where: the venv to make, the pins, the path to give.
+    assert "python3.11 -m venv ~/kinect-mocap-tracker" in text, lines
+    assert "mediapipe==0.10.21" in text and "~/kinect-mocap-tracker/bin/python" in text, lines
+    # The user installs it (here: a Python that has it appears at that path); the hint goes away.
+    _python_at(python)
+    deadline = time.monotonic() + WAIT
+    while tracker_process.panel_hint(str(python)):
+        assert time.monotonic() < deadline, "the hint stayed after MediaPipe was installed"
+        time.sleep(0.05)
+
+
+@pytest.mark.blender
+def test_a_blend_relative_tracker_python_is_resolved(blender, tmp_path):
+    pytest.importorskip("mediapipe")
+    import kinect_mocap
+    from kinect_mocap.blender.ops_capture import CaptureSession
+    kinect_mocap.register()
+    try:
+        blend = tmp_path / "shot" / "scene.blend"
+        blend.parent.mkdir()
+        blender.ops.wm.save_as_mainfile(filepath=str(blend))
+        s = blender.context.scene.kinect_mocap
+        _python_at(blend.parent / "py" / "bin" / "python")
+        s.source, s.tracker_python = 'TRACKER', "//py/bin/python"
+        s.tracker_source, s.record_dir = str(tmp_path / "missing.mp4"), str(tmp_path / "takes")
+        session = CaptureSession(blender.context)
+        deadline = time.monotonic() + WAIT
+        while session.step(blender.context):
+            assert time.monotonic() < deadline, "stream never ended"
+            time.sleep(0.02)
+        session.stop()
+        # The tracker ran (it could not open the video); not "no Python with MediaPipe found".
+        assert "no such video file" in s.status and "no Python" not in s.status, s.status
+    finally:
+        kinect_mocap.unregister()

@@ -333,3 +333,18 @@ def test_noise_scaling_and_the_held_out_choice():
     assert held["kinect_like"]["chosen"] == LIVE_GRID[1][0] and held["kinect_like"]["best_here"] == LIVE_GRID[1][2]
     assert held["bandai"]["tuned_on"] == ["cmu", "kinect_like"]
     assert held["bandai"]["score_chosen"] <= held["bandai"]["score_default"]
+
+
+def test_the_clean_tables_bar_is_not_met_by_a_figure_that_could_not_be_measured():
+    """A clip whose default-preset p99.9 is NaN (or missing) misses the bar, in the headline and in its row."""
+    from kinect_mocap.validation.limits_tables import render
+    ok = {"position_mm": 1.0, "direction_deg": 0.2, "p999_mm": 9.0, "vs_off_deg": 0.1}
+    clips = [{"clip": "fine", "anatomical": dict(ok), "off": dict(ok)},
+             {"clip": "unmeasured", "anatomical": dict(ok, p999_mm=float("nan")), "off": dict(ok)},
+             {"clip": "no_off", "anatomical": {k: v for k, v in ok.items() if k != "vs_off_deg"}}]
+    lines = render({"limits": {"clean": clips}})
+    headline = next(line for line in lines if line.startswith("Bar met on every clip"))
+    assert "✗" in headline and "unmeasured (p999_mm)" in headline and "no_off (vs_off_deg)" in headline, headline
+    rows = {line.split(" | ")[0].strip("| "): line for line in lines if line.startswith("| ")}
+    assert rows["fine"].rstrip(" |").endswith("✓") and rows["unmeasured"].rstrip(" |").endswith("✗")
+    assert rows["no_off"].rstrip(" |").endswith("✗")

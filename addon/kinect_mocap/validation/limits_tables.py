@@ -154,6 +154,13 @@ def _table(header, rows) -> list[str]:
     return out + [""]
 
 
+def _clean_misses(figures: dict) -> list[str]:
+    """The clean bars a clip's default-preset figures miss; a figure missing or not finite was not
+    measured, so it cannot meet its bar."""
+    return [k for k, bar in CLEAN_BARS.items()
+            if not (k in figures and np.isfinite(figures[k]) and figures[k] <= bar)]
+
+
 def clean_summary(clean: list[dict]) -> dict:
     """Means over clips per preset, and the clips that miss a bar with the default preset."""
     out = {}
@@ -167,7 +174,7 @@ def clean_summary(clean: list[dict]) -> dict:
         a = c.get("anatomical")
         if a is None:
             continue
-        bad = [k for k, bar in CLEAN_BARS.items() if k in a and a[k] > bar]
+        bad = _clean_misses(a)
         if bad:
             misses.append((c["clip"], bad))
     out["misses"] = misses
@@ -307,7 +314,7 @@ def render(results: dict) -> list[str]:
                              f"{_f(p.get('p999_mm'), '{:.1f}')}")
             a = c.get("anatomical", {})
             cells.append(_f(a.get("vs_off_deg")))
-            cells.append(_ok(all(a.get(k, 0) <= bar for k, bar in CLEAN_BARS.items())))
+            cells.append(_ok(not _clean_misses(a)))
             per.append(cells)
         lines += _table(["clip"] + [f"{p}: mm / ° / p99.9" for p in PRESETS] + ["anatomical vs off (°)", "bar"], per)
 

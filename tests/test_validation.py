@@ -348,3 +348,22 @@ def test_the_clean_tables_bar_is_not_met_by_a_figure_that_could_not_be_measured(
     rows = {line.split(" | ")[0].strip("| "): line for line in lines if line.startswith("| ")}
     assert rows["fine"].rstrip(" |").endswith("✓") and rows["unmeasured"].rstrip(" |").endswith("✗")
     assert rows["no_off"].rstrip(" |").endswith("✗")
+
+
+def test_the_limits_vs_off_verdicts_are_not_met_by_an_unmeasured_figure():
+    """One clip's anatomical jitter is NaN: neither the means' verdict nor the per-clip one may say ✓."""
+    from kinect_mocap.validation.limits_tables import NOISE_LEVELS, render
+
+    def fig(scale=1.0):
+        return {"position_mm": 10.0 * scale, "direction_deg": 2.0 * scale, "p999_mm": 50.0 * scale,
+                "jitter": 3.0 * scale, "lag_frames": 0.5}
+
+    rows = []
+    for level in NOISE_LEVELS:
+        for clip in ("a.bvh", "b.bvh"):
+            lim = dict(fig(), jitter=float("nan")) if clip == "b.bvh" else fig()
+            rows.append({"clip": clip, "part": "bandai", "level": level, "raw": fig(2.0), "live_filter": fig(),
+                         "solve:none:anatomical": lim, "solve:none:off": fig(),
+                         "solve:bake:anatomical": fig(0.99), "solve:bake:off": fig()})
+    text = "\n".join(render({"limits": {"sweep": rows}}))
+    assert "(means over clips): ✗" in text and "Per clip: ✗" in text and "b.bvh" in text, text

@@ -208,10 +208,15 @@ def sweep_summary(sweep: list[dict]) -> dict:
             for k in SWEEP_METRICS:
                 a = np.array([r[f"solve:{label}:anatomical"][k] for r in rows])
                 o = np.array([r[f"solve:{label}:off"][k] for r in rows])
+                # A change that could not be measured (NaN) counts as the worst, never as neutral.
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    per_clip = a / o - 1.0
+                    change = a.mean() / o.mean() - 1.0
+                per_clip = np.where(np.isfinite(per_clip), per_clip, np.inf)
                 lim[k] = {"anatomical": float(a.mean()), "off": float(o.mean()),
-                          "change": float(a.mean() / o.mean() - 1.0),
-                          "worst_clip_change": float(np.max(a / o - 1.0)),
-                          "worst_clip": rows[int(np.argmax(a / o - 1.0))]["clip"]}
+                          "change": float(change) if np.isfinite(change) else float("inf"),
+                          "worst_clip_change": float(np.max(per_clip)),
+                          "worst_clip": rows[int(np.argmax(per_clip))]["clip"]}
             entry["limits"][label] = lim
         out[level] = entry
     return out

@@ -4,6 +4,8 @@ exported with Blender's BVH exporter, re-imported with Blender's BVH importer, a
 joints are compared with the truth after one rigid alignment."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -482,3 +484,30 @@ def test_a_bake_does_not_open_with_rest_pose_limbs(truth_and_noisy):
     assert first >= 12
     q = processed.motion.local_quats[:, b]
     assert np.allclose(q[:first], q[first]) and not np.allclose(q[0], [1, 0, 0, 0], atol=1e-3)
+
+
+def test_the_panels_bake_says_how_many_joints_were_impossible(blender, tmp_path):
+    """Joints behind the sensor or NaN in a take: the panel's Bake status counts them, as the CLI's progress does."""
+    from dataclasses import replace
+
+    import kinect_mocap
+    from kinect_mocap.core import take as T
+    demo = T.read_take(Path(kinect_mocap.__file__).parent / "data" / "demo_take.kmt")
+    frames = []
+    for i, f in enumerate(demo.frames):
+        u = f.users[0]
+        if 10 <= i < 13:
+            p = u.positions_mm.copy()
+            p[5, 2] = -40.0 if i < 12 else np.nan
+            u = replace(u, positions_mm=p)
+        frames.append(replace(f, users=[u]))
+    path = tmp_path / "impossible.kmt"
+    T.write_take(path, frames, demo.header)
+    kinect_mocap.register()
+    try:
+        s = blender.context.scene.kinect_mocap
+        s.take_path = str(path)
+        assert blender.ops.kinect_mocap.bake() == {'FINISHED'}
+        assert "3 joint samples in 3 frames treated as unseen" in s.status, s.status
+    finally:
+        kinect_mocap.unregister()

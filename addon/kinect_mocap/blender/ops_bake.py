@@ -66,6 +66,15 @@ def _fail(operator, context, exc) -> set:
     return {'CANCELLED'}
 
 
+def _note_unseen(operator, s, result) -> None:
+    """Report the status, with the count of impossible joints (behind the sensor, NaN...) when there were
+    any: the CLI prints it in its progress, the panel must not bake them silently."""
+    if result.unseen_note:
+        s.status += f". Warning: {result.unseen_note}"
+        operator.report({'WARNING'}, result.unseen_note)
+    operator.report({'INFO'}, s.status)
+
+
 def frame_plan(context, time_s, rate):
     """The scene frames the bake makes (core/timing.py's rule), at the panel's FPS or the take's."""
     from ..core import timing
@@ -161,7 +170,7 @@ class KINECT_MOCAP_OT_bake(bpy.types.Operator):
                     frame_start=context.scene.frame_start, bone_map=retarget_ui.map_for_context(context, character),
                     progress=lambda f: progress("bake", f))
                 s.status = f"Baked {len(result.motion.local_quats)} frames onto {character.name} ({action.name})"
-                self.report({'INFO'}, s.status)
+                _note_unseen(self, s, result)
                 return {'FINISHED'}
             obj = _target_armature(context)
             motion = result.motion
@@ -184,7 +193,7 @@ class KINECT_MOCAP_OT_bake(bpy.types.Operator):
             progress.end()
         s.armature = obj
         s.status = f"Baked {plan.describe()} into {action.name}"
-        self.report({'INFO'}, s.status)
+        _note_unseen(self, s, result)
         return {'FINISHED'}
 
 

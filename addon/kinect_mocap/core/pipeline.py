@@ -36,6 +36,7 @@ class ProcessedTake:
     track_filtered: JointTrack  # the filtered track, still sensor millimetres
     filter_name: str = NO_FILTER
     unseen_joints: int = 0   # joint samples made unseen by sensor_range (impossible positions)
+    unseen_note: str = ""    # sensor_range.describe of them, for a status line ("" when none)
 
     @property
     def fps(self) -> float:
@@ -130,11 +131,12 @@ def process_track(track: JointTrack, filter_name: str | None = None, limits: boo
     if earlier is not None and np.shape(earlier) == bad.shape:
         bad = bad | np.asarray(earlier, bool)
     unseen = int(bad.sum())
+    note = describe(unseen, int(bad.any(axis=-1).sum())) if unseen else ""
     if unseen:
         track = track.with_positions(positions, confidence)
         message = getattr(progress, "message", None)
         if message is not None:
-            message(describe(unseen, int(bad.any(axis=-1).sum())))
+            message(note)
     if not track.valid.any():
         why = " (every joint is at or behind the sensor, beyond 8 m or NaN)" if unseen else ""
         raise PipelineInputError(f"{track.source or 'track'}: no joint was ever tracked{why}")
@@ -174,7 +176,7 @@ def process_track(track: JointTrack, filter_name: str | None = None, limits: boo
     motion = hold_first_pose(solver.solve_track(on_floor, valid, rate_hz=_track_rate(filtered)))
     _note(progress, "solve", 1.0)
     return ProcessedTake(fit=fit, motion=motion, floor_matrix=floor, track_filtered=filtered,
-                         filter_name=name, unseen_joints=unseen)
+                         filter_name=name, unseen_joints=unseen, unseen_note=note)
 
 
 def hold_first_pose(motion):

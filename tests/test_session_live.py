@@ -255,3 +255,27 @@ def test_the_panels_status_says_what_calibration_waits_for(addon):
     assert any("LEFT_FOOT" in line and "waiting for" in line for line in calibrating), calibrating
     assert any(line.startswith("Capturing") for line in said), said
     assert session.drivers[1].poses_applied
+
+
+@pytest.mark.blender
+def test_the_session_counts_joints_a_sensor_cannot_produce(addon):
+    """A stream with a hand behind the sensor and a NaN knee: the Session box says how many joint
+    samples were treated as unseen (the live path drops them, as the bake does)."""
+    bpy = addon
+    demo = T.read_take(DEMO)
+    frames = []
+    for i, f in enumerate(demo.frames):
+        u = f.users[0]
+        if 100 <= i < 104:
+            p = u.positions_mm.copy()
+            p[5, 2] = -40.0
+            p[10] = np.nan
+            u = replace(u, positions_mm=p)
+        frames.append(replace(f, users=[u]))
+    take = T.Take(replace(demo.header, source="impossible joints (test)"), frames)
+    with ReplayServer(take, speed=1.0) as server:
+        session = run_session(bpy, server)
+    lines = [line for line in session.stats.snapshot().lines() if "treated as unseen" in line]
+    assert len(lines) == 1, session.stats.snapshot().lines()
+    count = int(lines[0].split("Unseen: ")[1].split()[0])
+    assert 1 <= count <= 8, lines

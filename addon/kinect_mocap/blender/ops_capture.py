@@ -154,6 +154,7 @@ class CaptureSession:
         self._last_preview = 0.0
         self._last_image = None
         self._absent_since: dict = {}
+        self._unseen_reported: dict = {}    # user -> their driver's unseen count already in the stats
         self._status = f"Connecting to {host}:{port}"
         s.frames_received = 0
         s.status = self._status
@@ -230,6 +231,7 @@ class CaptureSession:
         if live is self._idle_live:
             self._idle_live = self._make_live()
         self.drivers[uid] = session_users.UserDriver(uid, live)
+        self._unseen_reported[uid] = live.unseen_joints
         session_panel.user_slot(self.scene, uid)
 
     def _attach_armature(self, driver) -> None:
@@ -306,6 +308,9 @@ class CaptureSession:
         for uid, driver in list(self.drivers.items()):
             pose = driver.feed(batch)
             self.stats.set_calibration(uid, driver.waiting_for())
+            unseen = driver.live.unseen_joints
+            self.stats.add_unseen(unseen - self._unseen_reported.get(uid, 0))
+            self._unseen_reported[uid] = unseen
             if not driver.calibrated:
                 continue
             if driver.applier is None:

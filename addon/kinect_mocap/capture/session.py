@@ -58,6 +58,7 @@ class SessionStatus:
     take_path: str = ""
     take_frames: int = 0
     take_duration_s: float = 0.0
+    unseen_joints: int = 0         # joint samples the live path treated as unseen (core.sensor_range)
 
     def lines(self) -> list[str]:
         """The panel's lines, each short enough for the sidebar."""
@@ -72,6 +73,9 @@ class SessionStatus:
             out.append(f"User {u.user_id}: {u.state}, {u.frames_tracked} frames tracked")
         if self.calibration:
             out.append(f"Calibration: {self.calibration}")
+        if self.unseen_joints:
+            out.append(f"Unseen: {self.unseen_joints} joint samples treated as unseen (behind the sensor, "
+                       f"beyond 8 m or NaN)")
         if self.take_path:
             out.append(f"Recording: {self.take_frames} frames, {self.take_duration_s:.1f} s")
         return out
@@ -101,6 +105,7 @@ class SessionStats:
         self._users: dict[int, dict] = {}
         self._calibration: dict[int, str] = {}
         self.calibration_hook = None              # callable() -> str | None: another calibration's word
+        self._unseen = 0                          # joint samples the live paths made unseen
 
     # -- the reader thread ------------------------------------------------------------------------
     def on_frame(self, frame, arrival: float | None = None, recorded: bool = False) -> None:
@@ -164,6 +169,11 @@ class SessionStats:
             else:
                 self._calibration.pop(user_id, None)
 
+    def add_unseen(self, count: int) -> None:
+        """``count`` more impossible joint samples a live path has made unseen (core.sensor_range)."""
+        with self._lock:
+            self._unseen += int(count)
+
     def snapshot(self, now: float | None = None) -> SessionStatus:
         now = self.clock() if now is None else now
         with self._lock:
@@ -196,7 +206,7 @@ class SessionStats:
                 source_fps=source_fps, latency_median_ms=1000 * _median(lat) if lat else None,
                 latency_worst_ms=1000 * lat[-1] if lat else None, latency_samples=len(lat), users=users,
                 calibration=calibration, take_path=self.take_path, take_frames=self.frames_recorded,
-                take_duration_s=take_duration)
+                take_duration_s=take_duration, unseen_joints=self._unseen)
         if hook is not None:
             # Another calibration (helper 8's) may say what it waits for; it wins over ours.
             try:

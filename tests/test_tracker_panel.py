@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -61,7 +62,9 @@ def test_a_blend_relative_tracker_python_is_resolved(blender, tmp_path):
         blender.ops.wm.save_as_mainfile(filepath=str(blend))
         s = blender.context.scene.kinect_mocap
         _python_at(blend.parent / "py" / "bin" / "python")
-        s.source, s.tracker_python = 'TRACKER', "//py/bin/python"
+        with warnings.catch_warnings():   # Blender 5 warns that the property has no "//" flag; 4.2 LTS takes it
+            warnings.simplefilter("ignore", RuntimeWarning)
+            s.source, s.tracker_python = 'TRACKER', "//py/bin/python"
         s.tracker_source, s.record_dir = str(tmp_path / "missing.mp4"), str(tmp_path / "takes")
         session = CaptureSession(blender.context)
         deadline = time.monotonic() + WAIT

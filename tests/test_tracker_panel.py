@@ -3,7 +3,6 @@ and goes away once MediaPipe is there; a Tracker Python picked with Blender's fi
 relative to the .blend) is the file it names."""
 from __future__ import annotations
 
-import os
 import sys
 import time
 import warnings

@@ -1,6 +1,6 @@
-"""The panel's Open tracker settings as a user meets them: the install hint says what to install and where,
-and goes away once MediaPipe is there; a Tracker Python picked with Blender's file browser (a "//" path
-relative to the .blend) is the file it names."""
+"""The panel as a user meets it. Open tracker: the install hint says what to install and where, and goes
+away once MediaPipe is there; a Tracker Python picked with Blender's file browser (a "//" path relative to
+the .blend) is the file it names. Capture: the joint limits the live solve uses are shown."""
 from __future__ import annotations
 
 import sys
@@ -73,5 +73,47 @@ def test_a_blend_relative_tracker_python_is_resolved(blender, tmp_path):
         session.stop()
         # The tracker ran (it could not open the video); not "no Python with MediaPipe found".
         assert "no such video file" in s.status and "no Python" not in s.status, s.status
+    finally:
+        kinect_mocap.unregister()
+
+
+class _Layout:
+    """Records what a panel's draw() shows."""
+
+    def __init__(self, shown):
+        self.shown = shown
+        self.use_property_split = self.use_property_decorate = self.enabled = False
+        self.scale_y = 1.0
+
+    def prop(self, _data, name, **_kw):
+        self.shown.append(name)
+
+    def label(self, **kw):
+        self.shown.append(("label", kw.get("text", "")))
+
+    def operator(self, idname, **_kw):
+        self.shown.append(idname)
+        return type("Op", (), {})()
+
+    def row(self, **_kw):
+        return self
+
+    column = box = row
+
+
+@pytest.mark.blender
+def test_the_capture_panel_shows_the_joint_limits_it_uses(blender):
+    """Live capture solves with the Joint limits enum, so the Capture panel shows it, not only Take."""
+    import types
+
+    import kinect_mocap
+    from kinect_mocap.blender import panel
+    kinect_mocap.register()
+    try:
+        shown = {}
+        for cls in (panel.KINECT_MOCAP_PT_capture, panel.KINECT_MOCAP_PT_take):
+            shown[cls.__name__] = []
+            cls.draw(types.SimpleNamespace(layout=_Layout(shown[cls.__name__])), blender.context)
+        assert "limits" in shown["KINECT_MOCAP_PT_take"] and "limits" in shown["KINECT_MOCAP_PT_capture"], shown
     finally:
         kinect_mocap.unregister()

@@ -57,6 +57,7 @@ class KINECT_MOCAP_PT_capture(_Base, bpy.types.Panel):
         layout = self.layout
         layout.use_property_split = True
         layout.prop(s, "live_filter")
+        layout.prop(s, "limits")   # the live solve uses them too (the same setting as the Take panel's)
         layout.prop(s, "armature")
         row = layout.row(align=True)
         row.scale_y = 1.4

@@ -47,12 +47,33 @@ def _say(msg: str) -> None:
     print(f"{PROG}: {msg}", file=sys.stderr, flush=True)
 
 
+def _bad_option(args) -> str | None:
+    """The first option out of its range, said as one line; None when all are usable. (A NaN field of view
+    used to end in a traceback when the header was written; a port above 65535 in one from bind().)"""
+    import math
+    if args.hfov is not None and not (math.isfinite(args.hfov) and 0 < args.hfov < 180):
+        return f"--hfov {args.hfov:g}: a horizontal field of view is between 0 and 180 degrees"
+    if args.port is not None and not 0 <= args.port <= 65535:
+        return f"--port {args.port}: a TCP port is 0..65535 (0: a free one)"
+    if not (math.isfinite(args.stall_timeout) and args.stall_timeout > 0):
+        return f"--stall-timeout {args.stall_timeout:g}: must be a positive number of seconds"
+    if args.preview_every < 0:
+        return f"--preview-every {args.preview_every}: must be 0 (no previews) or more"
+    if args.preview_width < 1:
+        return f"--preview-width {args.preview_width}: must be at least 1 pixel"
+    return None
+
+
 def run(args) -> int:
     if args.out is None and args.port is None:
         _say("error: give --out TAKE.kmt, --port N, or both")
         return sources.EXIT_USAGE
     if args.every < 1 or (args.max_frames is not None and args.max_frames < 1):
         _say("error: --every and --max-frames must be at least 1")
+        return sources.EXIT_USAGE
+    bad = _bad_option(args)
+    if bad:
+        _say(f"error: {bad}")
         return sources.EXIT_USAGE
     out = Path(args.out) if args.out else None
     if out is not None and out.exists():

@@ -298,7 +298,7 @@ def _read_list(path: Path) -> list[tuple[float, str]]:
             continue
         parts = line.split()
         try:
-            if len(parts) < 2:
+            if len(parts) < 2 or not np.isfinite(float(parts[0])):
                 raise ValueError
             out.append((float(parts[0]), parts[1]))
         except ValueError:
@@ -306,6 +306,30 @@ def _read_list(path: Path) -> list[tuple[float, str]]:
                               EXIT_BAD_FOLDER) from None
     if not out:
         raise SourceError(f"{path}: lists no frame", EXIT_BAD_FOLDER)
+    return out
+
+
+def _check_camera(intr: Intrinsics, depth_scale: float) -> None:
+    """Raises ValueError naming the first field no camera can have (NaN or infinite fields reached the take's
+    header and ended in a traceback; a zero or negative focal length tracked nobody, silently)."""
+    for name in ("fx", "fy", "cx", "cy"):
+        if not np.isfinite(getattr(intr, name)):
+            raise ValueError(f"{name} must be a finite number")
+    for name in ("fx", "fy", "width", "height"):
+        if getattr(intr, name) <= 0:
+            raise ValueError(f"{name} must be > 0")
+    if not (np.isfinite(depth_scale) and depth_scale > 0):
+        raise ValueError("depth_scale must be a finite number > 0")
+
+
+def _time_ordered(listing: list[tuple[float, str]], path: Path) -> list[tuple[float, str]]:
+    """A listing sorted by timestamp (TUM's own tools associate by time, not by line order; a take's timestamps
+    must increase); two frames at one timestamp are refused, naming both."""
+    out = sorted(listing, key=lambda e: e[0])
+    for (t0, f0), (t1, f1) in zip(out, out[1:]):
+        if t1 == t0:
+            raise SourceError(f"{path}: {f0} and {f1} have the same timestamp {t0} (timestamps must differ)",
+                              EXIT_BAD_FOLDER)
     return out
 
 
@@ -323,23 +347,24 @@ class TumSource(Source):
         self.depth_scale = TUM_DEFAULT_DEPTH_SCALE
         self.intrinsics = KINECT_V1
         self.camera_source = "Kinect v1 defaults (no camera.json)"
-        if cam.is_file():
+        if cam.exists():
             try:
+                if not cam.is_file():
+                    raise ValueError("not a file")
                 c = json.loads(cam.read_text())
                 self.intrinsics = Intrinsics(float(c["fx"]), float(c["fy"]), float(c["cx"]), float(c["cy"]),
                                              int(c["width"]), int(c["height"]))
                 self.depth_scale = float(c.get("depth_scale", TUM_DEFAULT_DEPTH_SCALE))
-                if self.depth_scale <= 0:
-                    raise ValueError("depth_scale must be > 0")
-            except (ValueError, KeyError, TypeError) as exc:
+                _check_camera(self.intrinsics, self.depth_scale)
+            except (ValueError, KeyError, TypeError, OverflowError) as exc:
                 raise SourceError(f"{cam}: expected {{\"fx\",\"fy\",\"cx\",\"cy\",\"width\",\"height\","
                                   f"\"depth_scale\"}} numbers ({exc})", EXIT_BAD_FOLDER) from None
             self.camera_source = "camera.json"
-        rgb = _read_list(self.folder / "rgb.txt")
-        depth = _read_list(self.folder / "depth.txt")
+        rgb = _time_ordered(_read_list(self.folder / "rgb.txt"), self.folder / "rgb.txt")
+        depth = _time_ordered(_read_list(self.folder / "depth.txt"), self.folder / "depth.txt")
         for listing, name in ((rgb, "rgb.txt"), (depth, "depth.txt")):
             for t, f in listing:
-                if not (self.folder / f).exists():
+                if not (self.folder / f).is_file():
                     raise SourceError(f"{self.folder / name}: lists {f} (t = {t}), which is missing",
                                       EXIT_BAD_FOLDER)
         dts = np.array([t for t, _ in depth])

@@ -111,3 +111,18 @@ def test_an_option_out_of_range_is_one_line_and_exit_2(tmp_path, option, says):
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and says in lines[0] and "Traceback" not in err, err
     assert not (tmp_path / "t.kmt").exists()
+
+
+def test_a_take_cut_short_by_a_bad_frame_reads_as_interrupted_and_keeps_its_frames(tmp_path):
+    pytest.importorskip("mediapipe")
+    from kinect_mocap.core import take as T
+    folder = tum_folder(tmp_path / "f")
+    png = folder / "rgb" / "000001.png"
+    png.write_bytes(png.read_bytes()[:100])
+    out = tmp_path / "cut.kmt"
+    code, err = track(folder, "--out", out, "-q")
+    assert code == S.EXIT_CORRUPT_IMAGE, err
+    take = T.read_take(out)
+    # before: closed with an end record, so a take the failure cut short read as a clean, complete one
+    assert len(take.frames) == 1 and not take.complete
+    assert "000001.png" in take.interrupted and "not a decodable image" in take.interrupted

@@ -135,15 +135,18 @@ def run(args) -> int:
     session = None
     writer = None
 
-    def finish_take():
+    def finish_take(failure: str | None = None):
+        # A take the source's failure cut short says so (Take.complete False, Take.interrupted the reason),
+        # as a recorder's does when its stream is cut off; it keeps every frame tracked and still bakes.
         if writer is not None and not writer.closed:
-            writer.close()
+            writer.close(interrupted=failure)
 
     def stall():
-        _say(f"error: no progress for {args.stall_timeout:g} s (a driver or the model blocked): stopping; "
+        why = f"no progress for {args.stall_timeout:g} s (a driver or the model blocked)"
+        _say(f"error: {why}: stopping; "
              f"the take keeps the {session.summary.tracked if session else 0} frames tracked")
         try:
-            finish_take()
+            finish_take(why)
         finally:
             import os
             os._exit(sources.EXIT_RUNTIME)
@@ -174,26 +177,30 @@ def run(args) -> int:
             session.server = server
         beat[0] = time.monotonic() + 30.0       # first frame: the model's first run takes longer
         watchdog(beat_age, args.stall_timeout, stall, args.parent_pid or None, parent_gone, dog_stop)
-        code = sources.EXIT_OK
+        code, failure = sources.EXIT_OK, None
         try:
             summary = session.run()
         except sources.SourceError as exc:
+            failure = str(exc)
             _say(f"error: {exc}")
             code, summary = exc.code, session.summary
         except ValueError as exc:       # a frame the tracker refuses (size or type): the source's fault
-            _say(f"error: {args.source}: {exc}")
+            failure = f"{args.source}: {exc}"
+            _say(f"error: {failure}")
             code, summary = sources.EXIT_BAD_FOLDER if src.kind == "tum" else sources.EXIT_RUNTIME, session.summary
         dog_stop.set()
         summary.dropped = int(getattr(src, "dropped", 0))
         if server is not None and code == sources.EXIT_OK:
             server.send(encode_end(summary.tracked))
-        finish_take()
+        finish_take(failure)
         _say(("done: " if code == 0 else "stopped: ") + summary.line()
              + (f"; take {out}" if out is not None else ""))
         return code
     finally:
         dog_stop.set()
-        finish_take()
+        crash = sys.exc_info()[1]
+        finish_take(None if crash is None or isinstance(crash, SystemExit)
+                    else f"the tracker failed: {type(crash).__name__}: {crash}")
         if server is not None:
             server.close()
         src.close()

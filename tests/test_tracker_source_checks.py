@@ -126,3 +126,11 @@ def test_a_take_cut_short_by_a_bad_frame_reads_as_interrupted_and_keeps_its_fram
     # before: closed with an end record, so a take the failure cut short read as a clean, complete one
     assert len(take.frames) == 1 and not take.complete
     assert "000001.png" in take.interrupted and "not a decodable image" in take.interrupted
+
+
+def test_a_webcam_index_with_no_camera_is_exactly_one_line():
+    code, err = track("9", "--port", "0")
+    assert code == S.EXIT_NO_DEVICE, err
+    # before: OpenCV's own WARN / ERROR lines for each backend it tried came first
+    assert [ln for ln in err.splitlines() if ln.strip()] == [
+        "kinect-mocap track: error: webcam 9: OpenCV cannot open it (no camera at that index?)"], err

@@ -215,7 +215,16 @@ class VideoSource(Source):
         self.kind = "webcam" if self.live else "video"
         if not self.live and not Path(spec).is_file():
             raise SourceError(f"{spec}: no such video file", EXIT_BAD_VIDEO)
-        self._cap = cv2.VideoCapture(int(spec) if self.live else str(spec))
+        # OpenCV logs every backend it tried for a missing webcam (V4L2, obsensor...) on stderr; our one line
+        # says it, so its log is silenced while opening.
+        level = cv2.getLogLevel() if hasattr(cv2, "getLogLevel") else None
+        if level is not None:
+            cv2.setLogLevel(0)
+        try:
+            self._cap = cv2.VideoCapture(int(spec) if self.live else str(spec))
+        finally:
+            if level is not None:
+                cv2.setLogLevel(level)
         if not self._cap.isOpened():
             if self.live:
                 raise SourceError(f"webcam {spec}: OpenCV cannot open it (no camera at that index?)", EXIT_NO_DEVICE)

@@ -226,6 +226,7 @@ def test_a_bad_frame_part_way_keeps_the_frames_already_tracked(tum, tmp_path, da
     assert says in error_line(err) and "000002.png" in error_line(err)
     take = T.read_take(out)
     assert len(take.frames) == 2 and all(f.users for f in take.frames)
+    assert not take.complete and "000002.png" in take.interrupted
 
 
 def test_a_source_that_blocks_is_given_up_by_the_watchdog_and_the_take_kept(tum, tmp_path):
@@ -239,7 +240,8 @@ def test_a_source_that_blocks_is_given_up_by_the_watchdog_and_the_take_kept(tum,
     assert code == S.EXIT_RUNTIME, err
     assert time.monotonic() - t0 < 60
     assert "no progress for 2 s" in error_line(err)
-    assert len(T.read_take(out).frames) == 2
+    take = T.read_take(out)
+    assert len(take.frames) == 2 and not take.complete and "no progress for 2 s" in take.interrupted
 
 
 def test_devices_lists_cameras_and_where_nite2_was_looked_for(tmp_path):

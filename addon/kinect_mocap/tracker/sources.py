@@ -373,7 +373,8 @@ class TumSource(Source):
         depth = _time_ordered(_read_list(self.folder / "depth.txt"), self.folder / "depth.txt")
         for listing, name in ((rgb, "rgb.txt"), (depth, "depth.txt")):
             for t, f in listing:
-                if not (self.folder / f).is_file():
+                path = self.folder / f
+                if not path.exists() or path.is_dir():     # not is_file(): a pipe or device may serve frames
                     raise SourceError(f"{self.folder / name}: lists {f} (t = {t}), which is missing",
                                       EXIT_BAD_FOLDER)
         dts = np.array([t for t, _ in depth])

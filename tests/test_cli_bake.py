@@ -328,9 +328,14 @@ def test_joints_a_sensor_cannot_see_are_counted_and_a_take_of_only_them_fails(tr
     p[20, 6, 2] = 9500.0            # a hand beyond 8 m
     csv = tmp_path / "mixed.csv"
     write_skeleton_csv(csv, mixed.with_positions(p))
+    rows = csv.read_text().splitlines()
+    k = next(i for i, row in enumerate(rows[1:], 1) if row.split(",")[0] == str(int(mixed.frame_index[30])))
+    cells = rows[k].split(",")
+    rows[k] = ",".join(cells[:4] + ["nan", "nan", "nan"] + cells[7:])     # NaN, yet confidence > 0
+    csv.write_text("\n".join(rows) + "\n")
     out = tmp_path / "mixed.bvh"
     run = run_cli("bake", csv, "--bvh", out, "--limits", "thesis")
     assert run.returncode == 0, run.stderr
-    assert "5 joint samples in 5 frames treated as unseen" in run.stderr, run.stderr
+    assert "6 joint samples in 6 frames treated as unseen" in run.stderr, run.stderr
     assert out.exists()
     assert run_cli("bake", csv, "--bvh", tmp_path / "y.bvh", "--limits", "sideways").returncode == 2

@@ -72,7 +72,6 @@ GOOD = "frame,time_s,user,joint,x_mm,y_mm,z_mm,confidence\n0,0.0,1,HEAD,1,2,3,1\
     (GOOD + "1,0.033,1,ELBOW,1,2,3,1\n", 4, "joint", "joint names"),
     (GOOD + "1,0.033,1,HEAD,1,abc,3,1\n", 4, "y_mm", "expected a number"),
     (GOOD + "1,0.033,1,HEAD,1,2,3,1.5\n", 4, "confidence", "[0, 1]"),
-    (GOOD + "1,0.033,1,HEAD,1,2,,1\n", 4, "z_mm", "confidence > 0"),
     (GOOD + "x,0.033,1,HEAD,1,2,3,1\n", 4, "frame", "integer"),
     (GOOD + "1,0.033,1,HEAD,1,2,3\n", 4, None, "8 comma-separated"),
     (GOOD + "0,0.0,1,HEAD,1,2,3,1\n", 4, "joint", "twice"),
@@ -99,6 +98,24 @@ def test_csv_accepts_unseen_joints_and_windows_line_ends(tmp_path):
     assert [f.frame_index for f in take.frames] == [0, 3]
     assert take.frames[0].users[0].state == T.SKELETON_NONE
     assert take.frames[1].users[0].positions_mm[J["TORSO"]].tolist() == [10, 20, 30]
+
+
+def test_csv_nan_coordinates_with_confidence_are_read_as_unseen_not_refused(tmp_path):
+    """Issue 8 item 5: a NaN (or empty) coordinate is a joint a sensor cannot produce: the bake counts it as
+    unseen (core.sensor_range). Before, a row like this refused the whole file."""
+    import csv
+    import io
+    text = GOOD + "1,0.033,1,HEAD,1,2,,1\n1,0.033,1,NECK,nan,NaN,nan,0.5\n"
+    path = tmp_path / "nan.csv"
+    path.write_text(text)
+    take = I.load_skeleton_csv(path)
+    u = take.frames[1].users[0]
+    assert np.isnan(u.positions_mm[J["HEAD"], 2]) and u.confidence[J["HEAD"]] == 1
+    assert np.isnan(u.positions_mm[J["NECK"]]).all() and u.confidence[J["NECK"]] == 0.5
+    reader = csv.reader(io.StringIO(text))
+    next(reader)
+    from test_take import assert_frames_equal
+    assert_frames_equal(I._csv_frames_fast(text), I._csv_frames_checked("x.csv", reader))
 
 
 def test_csv_fast_reader_agrees_with_the_checked_reader(tmp_path):

@@ -503,6 +503,39 @@ def test_joints_a_sensor_cannot_produce_are_unseen_and_counted():
         pipeline.process_track(hopeless)
 
 
+def test_nan_joints_reported_as_seen_in_a_take_are_counted_too():
+    """Take.to_track makes a NaN (or beyond 100 m) joint with confidence > 0 unseen; the bake's count of
+    impossible joints must still include it (before, only z <= 0 and 8-100 m were counted)."""
+    from kinect_mocap.core import pipeline
+    from kinect_mocap.core import take as T
+    from kinect_mocap.core.joints import blender_to_nite
+    from kinect_mocap.core.track import JointTrack
+    fit = make_fit()
+    _, _, pos = posed(fit, np.random.default_rng(13), 40)
+    mm = blender_to_nite(pos + np.array([0.0, 2.5, 0.0]))
+    take = T.take_from_track(JointTrack(np.arange(40) / 30.0, np.arange(40), mm, np.ones(mm.shape[:2]),
+                                        source="nan.kmt"))
+    take.frames[3].users[0].positions_mm[J.HEAD] = np.nan            # NaN, confidence still 1
+    take.frames[4].users[0].positions_mm[J.L_HAND, 2] = 2e5          # 200 m
+    take.frames[5].users[0].positions_mm[J.R_KNEE, 2] = -10.0        # behind the sensor
+    messages = []
+
+    class Progress:
+        def __call__(self, stage, fraction):
+            pass
+
+        def message(self, text):
+            messages.append(text)
+
+    processed = pipeline.process_track(take.to_track(), filter_name="none", progress=Progress())
+    assert processed.unseen_joints == 3 and messages == [
+        "3 joint samples in 3 frames treated as unseen (at or behind the sensor, beyond 8 m, or NaN)"]
+    for f in take.frames:
+        f.users[0].positions_mm[:] = np.nan
+    with pytest.raises(pipeline.PipelineInputError, match=r"no joint was ever tracked \(every joint"):
+        pipeline.process_track(take.to_track())
+
+
 # -- length channels (solve.STRETCH_BOUNDS) ------------------------------------------------------
 
 def _stretched(fit, rng, n, amp):

@@ -265,7 +265,7 @@ def _csv_frames_fast(text: str) -> list[SkeletonFrame] | None:
     unseen = ~np.isfinite(xyz)
     if unseen.any():
         r, c = np.nonzero(unseen)
-        if (conf[r] > 0).any() or any(xyz_text[c[k]][r[k]].strip().lower() not in ("", "nan") for k in range(len(r))):
+        if any(xyz_text[c[k]][r[k]].strip().lower() not in ("", "nan") for k in range(len(r))):
             return None
     step = np.diff(frame)
     if (step < 0).any():
@@ -349,10 +349,8 @@ def _csv_frames_checked(path, reader) -> list[SkeletonFrame]:
         c = number(row[7], line, "confidence")
         if not 0.0 <= c <= 1.0:
             raise ImportFormatError(path, f"expected a confidence in [0, 1], got {row[7]!r}", line, "confidence")
-        if c > 0 and not all(math.isfinite(v) for v in xyz):
-            bad = CSV_FIELDS[4 + next(k for k in range(3) if not math.isfinite(xyz[k]))]
-            raise ImportFormatError(path, "expected a coordinate for a joint with confidence > 0, got none",
-                                    line, bad)
+        # An empty or NaN coordinate with confidence > 0 is kept: a NaN joint is unseen (docs/take_format.md), and
+        # the bake counts it with the joints a sensor cannot produce (core.sensor_range) instead of refusing the file.
         if frame != cur_frame:
             if cur_frame is not None and frame < cur_frame:
                 raise ImportFormatError(path, f"expected frame >= {cur_frame} (frames in increasing order, the rows "

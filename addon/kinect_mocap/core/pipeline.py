@@ -125,9 +125,13 @@ def process_track(track: JointTrack, filter_name: str | None = None, limits: boo
     if isinstance(limits, str) and limits not in LIMIT_PRESETS:
         raise PipelineInputError(f"unknown limits {limits!r}; choose one of {', '.join(LIMIT_PRESETS)}")
     positions, confidence, bad = mask_out_of_range(track.positions_mm, track.confidence)
+    if bad.any():
+        track = track.with_positions(positions, confidence)
+    earlier = track.meta.get("impossible_joints")     # NaN / beyond 100 m, made unseen by Take.to_track
+    if isinstance(earlier, np.ndarray) and earlier.shape == bad.shape:
+        bad = bad | earlier
     unseen = int(bad.sum())
     if unseen:
-        track = track.with_positions(positions, confidence)
         message = getattr(progress, "message", None)
         if message is not None:
             message(describe(unseen, int(bad.any(axis=-1).sum())))

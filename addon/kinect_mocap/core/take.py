@@ -510,6 +510,9 @@ class Take:
         # A position no depth camera can report (beyond 100 m) is not a measurement either.
         with np.errstate(invalid="ignore"):
             missing = ~((conf > 0) & np.isfinite(pos).all(axis=-1) & (np.abs(pos) <= 1e5).all(axis=-1))
+        # Reported as seen yet NaN or beyond 100 m: a sample no sensor produces. Made unseen here, so
+        # the bake's count of such joints (core.sensor_range) gets them from the meta, not the positions.
+        impossible = missing & (conf > 0)
         pos[missing] = np.nan
         conf[missing] = 0.0
         if orient is not None:
@@ -522,7 +525,8 @@ class Take:
                           floor_normal=floor_n if has_floor else None, mirrored=h.mirrored, user_id=uid,
                           source=h.source, meta={"nominal_fps": h.nominal_fps, "created_utc": h.created_utc,
                                                  "take_version": h.version, "extra": dict(h.extra),
-                                                 "missing": self.missing()})
+                                                 "missing": self.missing(),
+                                                 "impossible_joints": impossible})
 
 
 def read_take(path, strict: bool = False, load_images: bool = False) -> Take:

@@ -134,3 +134,16 @@ def test_a_webcam_index_with_no_camera_is_exactly_one_line():
     # before: OpenCV's own WARN / ERROR lines for each backend it tried came first
     assert [ln for ln in err.splitlines() if ln.strip()] == [
         "kinect-mocap track: error: webcam 9: OpenCV cannot open it (no camera at that index?)"], err
+
+
+def test_a_port_in_use_is_one_line_before_the_source_or_the_model_is_opened(tmp_path):
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        code, err = track(tum_folder(tmp_path / "f"), "--port", port)
+    assert code == S.EXIT_PORT_IN_USE, err
+    # before: MediaPipe was loaded first, its INFO / W0000 log lines around the error line
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and f"cannot listen on 127.0.0.1:{port}" in lines[0], err

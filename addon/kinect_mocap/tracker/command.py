@@ -82,10 +82,21 @@ def run(args) -> int:
     if out is not None and not out.parent.is_dir():
         _say(f"error: {out.parent}: no such folder for --out")
         return sources.EXIT_USAGE
+    from .session import StreamServer, TrackSession, watchdog
+    server = None
+    if args.port is not None:
+        # Bound first: a busy port is one line at once, not after opening the camera and loading the model.
+        try:
+            server = StreamServer(args.host, args.port)
+        except OSError as exc:
+            _say(f"error: cannot listen on {args.host}:{args.port} ({exc.strerror or exc})")
+            return sources.EXIT_PORT_IN_USE
     try:
         src = sources.open_source(args.source)
     except sources.SourceError as exc:
         _say(f"error: {exc}")
+        if server is not None:
+            server.close()
         return exc.code
     from .pose import PoseTracker, TrackerUnavailable
     intr = None if args.monocular or not src.has_depth else src.intrinsics
@@ -100,19 +111,14 @@ def run(args) -> int:
         tracker = PoseTracker(intr, **opts)
     except TrackerUnavailable as exc:
         _say(f"error: {exc}")
+        if server is not None:
+            server.close()
+        src.close()
         return sources.EXIT_NO_TRACKER
 
     from ..core.take import TakeWriter, encode_end, encode_header
-    from .session import StreamServer, TrackSession, watchdog
 
     stop = threading.Event()
-    server = None
-    if args.port is not None:
-        try:
-            server = StreamServer(args.host, args.port)
-        except OSError as exc:
-            _say(f"error: cannot listen on {args.host}:{args.port} ({exc.strerror or exc})")
-            return sources.EXIT_PORT_IN_USE
     beat = [time.monotonic()]
     total = getattr(src, "frame_count", 0) or len(getattr(src, "pairs", ())) or None
     last = [0.0]

@@ -181,6 +181,14 @@ def test_operators_bake_and_export_a_take(blender, truth_and_noisy, tmp_path):
         out = tmp_path / "op.fbx"
         assert blender.ops.kinect_mocap.export(filepath=str(out), format='FBX') == {'FINISHED'}
         assert out.read_bytes()[:18] == b"Kaydara FBX Binary"
+        # A joint no sensor can produce (behind the camera): the panel's status counts it, as the CLI does.
+        behind = tmp_path / "behind.kmt"
+        frames[5].users[0].positions_mm[3, 2] = -40.0
+        take.write_take(behind, frames, take.TakeHeader(source="test"))
+        assert "treated as unseen" not in settings.status
+        settings.take_path = str(behind)
+        assert blender.ops.kinect_mocap.bake() == {'FINISHED'}
+        assert "1 joint sample treated as unseen (at or behind the sensor" in settings.status, settings.status
         settings.take_path = str(tmp_path / "missing.kmt")
         with pytest.raises(RuntimeError, match="missing.kmt"):
             blender.ops.kinect_mocap.bake()

@@ -40,6 +40,13 @@ class _Progress:
         self.wm.progress_end()
 
 
+def _unseen_note(result) -> str:
+    """The CLI's progress line counts joints no sensor can produce (issue 8 item 5); the panel says it too."""
+    n = int(getattr(result, "unseen_joints", 0) or 0)
+    return (f"; {n} joint sample{'s' if n != 1 else ''} treated as unseen (at or behind the sensor, beyond 8 m, "
+            f"or NaN)") if n else ""
+
+
 def processed_take(context, progress=None) -> pipeline.ProcessedTake:
     s = settings_of(context)
     path = _take_path(context)
@@ -160,8 +167,9 @@ class KINECT_MOCAP_OT_bake(bpy.types.Operator):
                     character, result, Path(s.take_path).stem, fps=s.fps or None,
                     frame_start=context.scene.frame_start, bone_map=retarget_ui.map_for_context(context, character),
                     progress=lambda f: progress("bake", f))
-                s.status = f"Baked {len(result.motion.local_quats)} frames onto {character.name} ({action.name})"
-                self.report({'INFO'}, s.status)
+                s.status = (f"Baked {len(result.motion.local_quats)} frames onto {character.name} ({action.name})"
+                            + _unseen_note(result))
+                self.report({'WARNING'} if _unseen_note(result) else {'INFO'}, s.status)
                 return {'FINISHED'}
             obj = _target_armature(context)
             motion = result.motion
@@ -183,8 +191,8 @@ class KINECT_MOCAP_OT_bake(bpy.types.Operator):
         finally:
             progress.end()
         s.armature = obj
-        s.status = f"Baked {plan.describe()} into {action.name}"
-        self.report({'INFO'}, s.status)
+        s.status = f"Baked {plan.describe()} into {action.name}" + _unseen_note(result)
+        self.report({'WARNING'} if _unseen_note(result) else {'INFO'}, s.status)
         return {'FINISHED'}
 
 

@@ -147,3 +147,20 @@ def test_a_port_in_use_is_one_line_before_the_source_or_the_model_is_opened(tmp_
     # before: MediaPipe was loaded first, its INFO / W0000 log lines around the error line
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and f"cannot listen on 127.0.0.1:{port}" in lines[0], err
+
+
+def test_a_video_cut_off_part_way_is_tracked_to_its_end_with_a_warning(tmp_path):
+    path = tmp_path / "full.avi"
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 15.0, (64, 48))
+    assert vw.isOpened()
+    for i in range(20):
+        vw.write(np.random.default_rng(i).integers(0, 255, (48, 64, 3), dtype=np.uint8))
+    vw.release()
+    full = S.open_source(str(path))
+    assert len(list(full.frames())) == 20 and full.warning is None
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(path.read_bytes()[:len(path.read_bytes()) // 2])
+    src = S.open_source(str(cut))
+    n = len(list(src.frames()))
+    # before: the cut-off file ended as cleanly as a whole one, nothing said
+    assert 0 < n < 15 and src.warning == f"{cut}: its header says 20 frames, {n} decoded (a truncated or damaged file?)"

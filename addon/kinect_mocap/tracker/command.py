@@ -199,6 +199,8 @@ def run(args) -> int:
         if server is not None and code == sources.EXIT_OK:
             server.send(encode_end(summary.tracked))
         finish_take(failure)
+        if src.warning:
+            _say(f"warning: {src.warning}")
         _say(("done: " if code == 0 else "stopped: ") + summary.line()
              + (f"; take {out}" if out is not None else ""))
         return code

@@ -73,6 +73,7 @@ class Source:
     nominal_fps = 30.0
     live = False
     dropped = 0                     # frames the source had and we never got (a slow reader on a live source)
+    warning: str | None = None      # one line for the summary: the source ended oddly but not wrongly
 
     def extra(self) -> dict:
         return {"source_kind": self.kind}
@@ -250,6 +251,10 @@ class VideoSource(Source):
             if not ok:
                 if index == 0:
                     raise SourceError(f"{self.spec}: no frame decodes", EXIT_BAD_VIDEO)
+                # Containers estimate their count (a frame or two either way); far fewer is a cut-off file.
+                if self.frame_count and index < 0.9 * self.frame_count - 2:
+                    self.warning = (f"{self.spec}: its header says {self.frame_count} frames, {index} decoded "
+                                    f"(a truncated or damaged file?)")
                 break
             t = self._cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
             yield Frame(index, t, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), None)

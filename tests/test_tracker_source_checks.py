@@ -164,3 +164,82 @@ def test_a_video_cut_off_part_way_is_tracked_to_its_end_with_a_warning(tmp_path)
     n = len(list(src.frames()))
     # before: the cut-off file ended as cleanly as a whole one, nothing said
     assert 0 < n < 15 and src.warning == f"{cut}: its header says 20 frames, {n} decoded (a truncated or damaged file?)"
+
+
+# -- a variable-frame-rate video (issue 7 item 5), written here: OpenCV writes a constant rate, so its mp4's
+# sample-duration table (stts) is replaced by one duration per frame ------------------------------------------
+
+def _mp4_boxes(buf):
+    import struct
+    out, a = [], 0
+    while a < len(buf):
+        size, typ = struct.unpack(">I4s", buf[a:a + 8])
+        out.append((typ, buf[a + 8:a + size]))
+        a += size
+    return out
+
+
+def _mp4_rewrite(typ, payload, durations):
+    import struct
+    if typ == b"stts":
+        payload = struct.pack(">II", 0, len(durations)) + b"".join(struct.pack(">II", 1, d) for d in durations)
+    elif typ == b"mdhd" and payload[0] == 0:
+        payload = payload[:16] + struct.pack(">I", sum(durations)) + payload[20:]
+    elif typ in (b"moov", b"trak", b"mdia", b"minf", b"stbl"):
+        # the edit list (edts) would cut the track at its old length
+        payload = b"".join(_mp4_rewrite(t, p, durations) for t, p in _mp4_boxes(payload) if t != b"edts")
+    return struct.pack(">I4s", 8 + len(payload), typ) + payload
+
+
+def write_vfr_mp4(path, frames_rgb, steps_ms):
+    """An mp4 whose frame i lasts steps_ms[i]: frame i is shown at sum(steps_ms[:i])."""
+    import struct
+    h, w = frames_rgb[0].shape[:2]
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (w, h))
+    assert vw.isOpened()
+    for f in frames_rgb:
+        vw.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+    vw.release()
+    buf = path.read_bytes()
+    top = _mp4_boxes(buf)
+    names = [t for t, _ in top]
+    assert names.index(b"moov") > names.index(b"mdat")        # so mdat's sample offsets stay as they are
+    i = buf.index(b"mdhd")
+    scale = struct.unpack(">I", buf[i + 16:i + 20])[0]
+    durations = [int(round(ms * scale / 1000)) for ms in steps_ms]
+    path.write_bytes(b"".join(_mp4_rewrite(t, p, durations) if t == b"moov" else
+                              struct.pack(">I4s", 8 + len(p), t) + p for t, p in top))
+    return path
+
+
+STUTTER_MS = [33, 33, 33, 100, 33, 33, 66, 33]
+
+
+def test_a_variable_frame_rate_video_keeps_each_frames_own_time(tmp_path):
+    frames = [np.full((48, 64, 3), 20 * i, np.uint8) for i in range(len(STUTTER_MS))]
+    src = S.open_source(str(write_vfr_mp4(tmp_path / "phone.mp4", frames, STUTTER_MS)))
+    got = [round(f.timestamp_s * 1000) for f in src.frames()]
+    assert got == [sum(STUTTER_MS[:i]) for i in range(len(STUTTER_MS))]
+
+
+def test_a_variable_frame_rate_video_is_tracked_and_baked_at_its_true_timing(tmp_path_factory, tmp_path):
+    """``kinect-mocap track phone.mp4 --out phone.kmt && kinect-mocap bake phone.kmt``: the take holds the video's
+    own times, and the bake spans the video's duration (not frame count / average rate)."""
+    import re
+    from kinect_mocap.core import take as T
+    from tracker_fixtures import render_folder
+    folder = render_folder(tmp_path_factory, "vfr", frames=4, depth=False)
+    names = sorted((folder / "rgb").iterdir())
+    frames = [cv2.cvtColor(cv2.imread(str(names[i % len(names)])), cv2.COLOR_BGR2RGB) for i in range(len(STUTTER_MS))]
+    video = write_vfr_mp4(tmp_path / "phone.mp4", frames, STUTTER_MS)
+    out = tmp_path / "phone.kmt"
+    code, err = track(video, "--out", out, "-q")
+    assert code == 0, err
+    want_ms = [sum(STUTTER_MS[:i]) for i in range(len(STUTTER_MS))]
+    assert [round(f.timestamp_us / 1000) for f in T.read_take(out).frames] == want_ms
+    bvh = tmp_path / "phone.bvh"
+    run = subprocess.run(CLI + ["bake", str(out), "--bvh", str(bvh), "--fps", "30"], capture_output=True, text=True,
+                         timeout=300, env=ENV)
+    assert run.returncode == 0, run.stderr
+    frames_baked = int(re.search(r"Frames:\s*(\d+)", bvh.read_text()).group(1))
+    assert frames_baked == round(want_ms[-1] / 1000 * 30) + 1     # 364 ms at 30 fps: 12, not the 8 samples

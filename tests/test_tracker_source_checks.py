@@ -243,3 +243,13 @@ def test_a_variable_frame_rate_video_is_tracked_and_baked_at_its_true_timing(tmp
     assert run.returncode == 0, run.stderr
     frames_baked = int(re.search(r"Frames:\s*(\d+)", bvh.read_text()).group(1))
     assert frames_baked == round(want_ms[-1] / 1000 * 30) + 1     # 364 ms at 30 fps: 12, not the 8 samples
+
+
+def test_an_out_that_cannot_be_written_is_one_line_and_exit_2_before_any_work(tmp_path):
+    if not Path("/proc/self").is_dir():
+        pytest.skip("needs /proc (a folder no file can be created in, even by root)")
+    code, err = track(tum_folder(tmp_path / "f"), "--out", "/proc/take.kmt")
+    assert code == S.EXIT_USAGE, err
+    # before: a FileNotFoundError traceback, after MediaPipe had loaded
+    assert [ln for ln in err.splitlines() if ln.strip()] == [
+        "kinect-mocap track: error: /proc/take.kmt: cannot be written (No such file or directory)"], err

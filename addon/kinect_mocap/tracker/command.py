@@ -82,6 +82,15 @@ def run(args) -> int:
     if out is not None and not out.parent.is_dir():
         _say(f"error: {out.parent}: no such folder for --out")
         return sources.EXIT_USAGE
+    if out is not None:
+        # Checked before the camera is opened and the model loaded, as bake checks its outputs.
+        import tempfile
+        try:
+            with tempfile.NamedTemporaryFile(dir=out.parent, prefix=f".{out.name}.", suffix=".probe"):
+                pass
+        except OSError as exc:
+            _say(f"error: {out}: cannot be written ({exc.strerror or exc})")
+            return sources.EXIT_USAGE
     from .session import StreamServer, TrackSession, watchdog
     server = None
     if args.port is not None:
@@ -145,7 +154,10 @@ def run(args) -> int:
         # A take the source's failure cut short says so (Take.complete False, Take.interrupted the reason),
         # as a recorder's does when its stream is cut off; it keeps every frame tracked and still bakes.
         if writer is not None and not writer.closed:
-            writer.close(interrupted=failure)
+            try:
+                writer.close(interrupted=failure)
+            except OSError:
+                pass        # a full disk: the frames written stay; the take then reads as not closed cleanly
 
     def stall():
         why = f"no progress for {args.stall_timeout:g} s (a driver or the model blocked)"
@@ -171,7 +183,11 @@ def run(args) -> int:
                                progress=progress, stop=stop, heartbeat=lambda: beat.__setitem__(0, time.monotonic()))
         header = session.header()
         if out is not None:
-            writer = TakeWriter(out, header)
+            try:
+                writer = TakeWriter(out, header)
+            except OSError as exc:
+                _say(f"error: {out}: cannot be written ({exc.strerror or exc})")
+                return sources.EXIT_USAGE
             session.writer = writer
         if server is not None:
             print(f"LISTENING {server.host} {server.port}", flush=True)
@@ -194,6 +210,10 @@ def run(args) -> int:
             failure = f"{args.source}: {exc}"
             _say(f"error: {failure}")
             code, summary = sources.EXIT_BAD_FOLDER if src.kind == "tum" else sources.EXIT_RUNTIME, session.summary
+        except OSError as exc:          # the take's own writes (a full disk): every frame before it is kept
+            failure = f"{out}: cannot be written ({exc.strerror or exc})"
+            _say(f"error: {failure}")
+            code, summary = sources.EXIT_USAGE, session.summary
         dog_stop.set()
         summary.dropped = int(getattr(src, "dropped", 0))
         if server is not None and code == sources.EXIT_OK:

@@ -253,3 +253,17 @@ def test_an_out_that_cannot_be_written_is_one_line_and_exit_2_before_any_work(tm
     # before: a FileNotFoundError traceback, after MediaPipe had loaded
     assert [ln for ln in err.splitlines() if ln.strip()] == [
         "kinect-mocap track: error: /proc/take.kmt: cannot be written (No such file or directory)"], err
+
+
+def test_a_folder_wrong_from_its_first_frame_is_refused_at_open_and_leaves_no_take(tmp_path):
+    folder = tum_folder(tmp_path / "f")
+    for png in (folder / "depth").iterdir():
+        cv2.imwrite(str(png), np.full((240, 320), 10000, np.uint16))
+    assert "depth is 320x240 but its colour frame" in refused(folder, S.EXIT_DEPTH_SIZE)
+    out = tmp_path / "t.kmt"
+    code, err = track(folder, "--out", out)
+    assert code == S.EXIT_DEPTH_SIZE, err
+    # before: an empty take was left (so the rerun after fixing the folder met "already exists")
+    assert not out.exists() and len([ln for ln in err.splitlines() if ln.strip()]) == 1, err
+    sized = tum_folder(tmp_path / "g", camera=dict(CAMERA, width=320, height=240))
+    assert "says 320x240, the images are 640x480" in refused(sized)

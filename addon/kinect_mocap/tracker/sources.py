@@ -394,6 +394,7 @@ class TumSource(Source):
         if len(rgb) > 1:
             span = rgb[-1][0] - rgb[0][0]
             self.nominal_fps = (len(rgb) - 1) / span if span > 0 else 30.0
+        self._check_first_pair()
 
     def extra(self) -> dict:
         return {"source_kind": self.kind, "camera": self.camera_source, "depth_scale": self.depth_scale,
@@ -406,9 +407,19 @@ class TumSource(Source):
             raise SourceError(f"{path}: not a decodable image (corrupt or truncated PNG?)", EXIT_CORRUPT_IMAGE)
         return img
 
+    def _check_first_pair(self) -> None:
+        """The first pair read and checked at open (sizes, bit depth, camera.json's size), so a folder that is
+        wrong throughout is one line before the model loads and before an empty take is left behind."""
+        _, fr, fd = self.pairs[0]
+        if all((self.folder / f).is_file() for f in (fr, fd)):     # a pipe is read only when tracked
+            next(self._frames(self.pairs[:1]))
+
     def frames(self):
+        yield from self._frames(self.pairs)
+
+    def _frames(self, pairs):
         cv2 = self._cv2
-        for i, (t, fr, fd) in enumerate(self.pairs):
+        for i, (t, fr, fd) in enumerate(pairs):
             bgr = self._image(fr, cv2.IMREAD_COLOR)
             depth = self._image(fd, cv2.IMREAD_ANYDEPTH)
             if depth.dtype != np.uint16 or depth.ndim != 2:

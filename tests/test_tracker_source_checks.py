@@ -267,3 +267,52 @@ def test_a_folder_wrong_from_its_first_frame_is_refused_at_open_and_leaves_no_ta
     assert not out.exists() and len([ln for ln in err.splitlines() if ln.strip()]) == 1, err
     sized = tum_folder(tmp_path / "g", camera=dict(CAMERA, width=320, height=240))
     assert "says 320x240, the images are 640x480" in refused(sized)
+
+
+def test_a_video_opencv_opens_but_cannot_decode_is_refused_at_open_and_leaves_no_take(tmp_path):
+    import struct
+    path = tmp_path / "blank.mp4"
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 15.0, (64, 48))
+    for i in range(5):
+        vw.write(np.random.default_rng(i).integers(0, 255, (48, 64, 3), dtype=np.uint8))
+    vw.release()
+    b = bytearray(path.read_bytes())
+    i = b.find(b"mdat")
+    size = struct.unpack(">I", b[i - 4:i])[0]
+    b[i + 4:i - 4 + size] = bytes(size - 8)          # the container intact, every frame's data zeroed
+    path.write_bytes(bytes(b))
+    assert "no frame decodes" in refused(path, S.EXIT_BAD_VIDEO)
+    out = tmp_path / "t.kmt"
+    code, err = track(path, "--out", out)
+    # before: found only after the model loaded, and an empty take was left behind
+    assert code == S.EXIT_BAD_VIDEO and not out.exists(), err
+
+
+def test_a_failure_before_any_frame_leaves_no_take(tmp_path, monkeypatch):
+    from kinect_mocap.tracker import command, pose
+
+    class BrokenAtOnce(S.Source):
+        kind, description = "video", "video:fake"
+
+        def frames(self):
+            raise S.SourceError("fake: failed before its first frame", S.EXIT_RUNTIME)
+            yield
+
+    class Tracker:
+        user_id = 1
+
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def settings(self):
+            return {"tracker": "fake"}
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(S, "open_source", lambda spec: BrokenAtOnce())
+    monkeypatch.setattr(pose, "PoseTracker", Tracker)
+    monkeypatch.setattr(command.signal, "signal", lambda *args: None)    # pytest keeps its own Ctrl-C
+    out = tmp_path / "t.kmt"
+    assert command.main(["fake.mp4", "--out", str(out), "-q"]) == S.EXIT_RUNTIME
+    assert not out.exists()

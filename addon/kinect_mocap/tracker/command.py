@@ -219,10 +219,15 @@ def run(args) -> int:
         if server is not None and code == sources.EXIT_OK:
             server.send(encode_end(summary.tracked))
         finish_take(failure)
+        kept = out is not None
+        if kept and code != 0 and writer is not None and writer.frames_written == 0:
+            # Nothing tracked: no take is left behind to block the rerun ("already exists").
+            out.unlink(missing_ok=True)
+            kept = False
         if src.warning:
             _say(f"warning: {src.warning}")
         _say(("done: " if code == 0 else "stopped: ") + summary.line()
-             + (f"; take {out}" if out is not None else ""))
+             + (f"; take {out}" if kept else "; no take written" if out is not None else ""))
         return code
     finally:
         dog_stop.set()

@@ -235,6 +235,15 @@ class VideoSource(Source):
         fps = self._cap.get(cv2.CAP_PROP_FPS)
         self.nominal_fps = float(fps) if fps and 0 < fps < 1000 else 30.0
         self.frame_count = int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        self._first = None
+        if not self.live:
+            # The first frame decoded at open: a file OpenCV opens but cannot decode is one line before the model
+            # loads and before a take is started; the frame is kept and tracked first.
+            ok, bgr = self._cap.read()
+            if not ok:
+                self._cap.release()
+                raise SourceError(f"{spec}: no frame decodes", EXIT_BAD_VIDEO)
+            self._first = (bgr, self._cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0)
 
     def extra(self) -> dict:
         return {"source_kind": self.kind, "frames_reported": self.frame_count or None,
@@ -247,7 +256,11 @@ class VideoSource(Source):
             return
         index = 0
         while True:
-            ok, bgr = self._cap.read()
+            if self._first is not None:
+                (bgr, t), self._first, ok = self._first, None, True
+            else:
+                ok, bgr = self._cap.read()
+                t = self._cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
             if not ok:
                 if index == 0:
                     raise SourceError(f"{self.spec}: no frame decodes", EXIT_BAD_VIDEO)
@@ -256,7 +269,6 @@ class VideoSource(Source):
                     self.warning = (f"{self.spec}: its header says {self.frame_count} frames, {index} decoded "
                                     f"(a truncated or damaged file?)")
                 break
-            t = self._cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
             yield Frame(index, t, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), None)
             index += 1
 

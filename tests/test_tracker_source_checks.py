@@ -316,3 +316,14 @@ def test_a_failure_before_any_frame_leaves_no_take(tmp_path, monkeypatch):
     out = tmp_path / "t.kmt"
     assert command.main(["fake.mp4", "--out", str(out), "-q"]) == S.EXIT_RUNTIME
     assert not out.exists()
+
+
+def test_a_python_without_opencv_gets_the_install_line_and_exit_13(tmp_path, monkeypatch):
+    folder = tum_folder(tmp_path / "f")
+    video = tmp_path / "v.mp4"
+    video.write_bytes(b"\0" * 100)
+    monkeypatch.setitem(sys.modules, "cv2", None)          # import cv2 now fails, as in a Python without it
+    for spec in (folder, video, "0"):
+        # before: ModuleNotFoundError from sources.py, a traceback and exit 1
+        said = refused(spec, S.EXIT_NO_TRACKER)
+        assert "OpenCV is not available" in said and "pip install" in said

@@ -79,7 +79,7 @@ TRACKER_EXIT_MEANINGS.update({
     3: "no camera there (OpenNI2 device or webcam)", 6: "not a playable .oni recording with colour",
     8: "the source failed while running (unplugged, or stalled)", 9: "a video file OpenCV cannot open",
     10: "an RGB-D folder with missing or mismatched frames", 11: "depth images of another size than colour",
-    12: "an image file that does not decode", 13: "MediaPipe is not installed",
+    12: "an image file that does not decode", 13: "MediaPipe (or OpenCV) is not installed",
 })
 
 

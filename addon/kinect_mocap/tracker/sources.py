@@ -42,7 +42,7 @@ EXIT_MEANINGS = {
     EXIT_BAD_FOLDER: "an RGB-D folder with missing or mismatched frames (or a bad camera.json)",
     EXIT_DEPTH_SIZE: "depth images of another size than the colour images",
     EXIT_CORRUPT_IMAGE: "an image file that does not decode",
-    EXIT_NO_TRACKER: "MediaPipe is not installed",
+    EXIT_NO_TRACKER: "MediaPipe (or OpenCV) is not installed",
 }
 
 TUM_DEFAULT_DEPTH_SCALE = 5000.0
@@ -210,8 +210,7 @@ class VideoSource(Source):
     """A video file (every frame, presentation timestamps) or a webcam index (live, the newest frame)."""
 
     def __init__(self, spec: str):
-        import cv2
-        self._cv2 = cv2
+        cv2 = self._cv2 = _import_cv2()
         self.live = spec.isdigit()
         self.kind = "webcam" if self.live else "video"
         if not self.live and not Path(spec).is_file():
@@ -365,8 +364,7 @@ class TumSource(Source):
     has_depth = True
 
     def __init__(self, folder: str):
-        import cv2
-        self._cv2 = cv2
+        cv2 = self._cv2 = _import_cv2()
         self.folder = Path(folder)
         self.description = f"tum:{self.folder.resolve()}"
         cam = self.folder / "camera.json"
@@ -449,6 +447,17 @@ class TumSource(Source):
                                   EXIT_BAD_FOLDER)
             mm = np.round(depth.astype(np.float64) * (1000.0 / self.depth_scale))
             yield Frame(i, t, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), np.clip(mm, 0, 65535).astype(np.uint16))
+
+
+def _import_cv2():
+    """OpenCV, or the tracker's own 'not installed' line (exit 13) instead of a traceback: MediaPipe needs it
+    anyway, and a Python with neither got an ImportError here before the model's own check."""
+    try:
+        import cv2
+    except ImportError as exc:
+        from .pose import INSTALL_HINT
+        raise SourceError(f"OpenCV is not available ({exc}); {INSTALL_HINT}", EXIT_NO_TRACKER) from exc
+    return cv2
 
 
 VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".3gp"}

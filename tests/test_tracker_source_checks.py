@@ -310,7 +310,7 @@ def test_a_failure_before_any_frame_leaves_no_take(tmp_path, monkeypatch):
         def close(self):
             pass
 
-    monkeypatch.setattr(S, "open_source", lambda spec: BrokenAtOnce())
+    monkeypatch.setattr(S, "open_source", lambda spec, **options: BrokenAtOnce())
     monkeypatch.setattr(pose, "PoseTracker", Tracker)
     monkeypatch.setattr(command.signal, "signal", lambda *args: None)    # pytest keeps its own Ctrl-C
     out = tmp_path / "t.kmt"
@@ -327,3 +327,30 @@ def test_a_python_without_opencv_gets_the_install_line_and_exit_13(tmp_path, mon
         # before: ModuleNotFoundError from sources.py, a traceback and exit 1
         said = refused(spec, S.EXIT_NO_TRACKER)
         assert "OpenCV is not available" in said and "pip install" in said
+
+
+def test_speed_plays_an_oni_slower_and_is_refused_elsewhere(tmp_path):
+    from kinect_mocap.capture import openni
+    try:
+        openni.openni_version()
+    except openni.OpenNIError as exc:
+        pytest.skip(str(exc))
+    import ctypes
+    from test_native_helper import write_depth_oni
+    depth = np.full((2, 48, 64), 2000, np.uint16)
+    oni = write_depth_oni(tmp_path / "two.oni", depth, fps=30, color=np.zeros((2, 48, 64, 3), np.uint8))
+    src = S.open_source(str(oni), oni_speed=0.25)
+    try:
+        got, size = ctypes.c_float(0.0), ctypes.c_int(ctypes.sizeof(ctypes.c_float))
+        lib = src._streams._lib
+        assert lib.oniDeviceGetProperty(src._streams._dev, 100, ctypes.byref(got), ctypes.byref(size)) == 0
+        assert got.value == pytest.approx(0.25)     # OpenNI2's PLAYBACK_SPEED: a quarter of real time
+        assert src.extra()["playback_speed"] == 0.25
+    finally:
+        src.close()
+    for option, says in ((["--speed", "0"], "--speed 0: a playback speed is above 0"),
+                         (["--speed", "nan"], "--speed nan")):
+        code, err = track(oni, "--out", tmp_path / "t.kmt", *option)
+        assert code == S.EXIT_USAGE and says in err, err
+    code, err = track(tum_folder(tmp_path / "f"), "--out", tmp_path / "t.kmt", "--speed", "0.5")
+    assert code == S.EXIT_USAGE and "--speed: only for an .oni recording" in err, err

@@ -291,7 +291,8 @@ class OpenNIStreams:
     registers depth to colour itself (IMAGE_REGISTRATION); otherwise map depth by the fields of view.
     """
 
-    def __init__(self, uri: str, *, color: bool = True, stall_timeout_s: float = 5.0, eof_timeout_s: float = 1.5):
+    def __init__(self, uri: str, *, color: bool = True, stall_timeout_s: float = 5.0, eof_timeout_s: float = 1.5,
+                 playback_speed: float = 1.0):
         import numpy as np   # noqa: F401 (numpy is needed by read())
         lib = _initialize()
         self._lib = lib
@@ -310,7 +311,10 @@ class OpenNIStreams:
         lib.oniDeviceGetInfo(dev, ctypes.byref(info))
         self.device_name = _text(info.name)
         if self.is_file:
-            speed, repeat = ctypes.c_float(1.0), ctypes.c_int(0)
+            # Below 1.0 the player still delivers colour and depth together (measured: 9 of 10 frames tracked
+            # at 0.2 where 1.0 gave 2 of 10); only manual stepping (-1) hangs with colour.
+            speed, repeat = ctypes.c_float(float(playback_speed)), ctypes.c_int(0)
+            self.playback_speed = float(playback_speed)
             lib.oniDeviceSetProperty(dev, _DEVICE_PROP_PLAYBACK_SPEED, ctypes.byref(speed), ctypes.sizeof(speed))
             lib.oniDeviceSetProperty(dev, _DEVICE_PROP_PLAYBACK_REPEAT, ctypes.byref(repeat), ctypes.sizeof(repeat))
         self.registered = False

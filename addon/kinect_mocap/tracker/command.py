@@ -8,6 +8,7 @@ Progress and the final summary go to stderr. Exit codes: ``sources.EXIT_MEANINGS
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
@@ -30,6 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (keep it on loopback)")
     p.add_argument("--max-frames", type=int, metavar="N", help="stop after N tracked frames")
     p.add_argument("--every", type=int, default=1, metavar="K", help="track every K-th source frame (default 1)")
+    p.add_argument("--speed", type=float, default=None, metavar="S",
+                   help="an .oni recording's playback speed (default 1: OpenNI2 plays recordings in real time, so "
+                        "a tracker slower than the recording drops frames; 0.25 plays it at a quarter)")
     p.add_argument("--monocular", action="store_true", help="ignore depth even where the source has it")
     p.add_argument("--hfov", type=float, default=None, metavar="DEG",
                    help=f"horizontal field of view of a camera without known intrinsics (webcam, video); "
@@ -50,7 +54,6 @@ def _say(msg: str) -> None:
 def _bad_option(args) -> str | None:
     """The first option out of its range, said as one line; None when all are usable. (A NaN field of view
     used to end in a traceback when the header was written; a port above 65535 in one from bind().)"""
-    import math
     if args.hfov is not None and not (math.isfinite(args.hfov) and 0 < args.hfov < 180):
         return f"--hfov {args.hfov:g}: a horizontal field of view is between 0 and 180 degrees"
     if args.port is not None and not 0 <= args.port <= 65535:
@@ -61,6 +64,11 @@ def _bad_option(args) -> str | None:
         return f"--preview-every {args.preview_every}: must be 0 (no previews) or more"
     if args.preview_width < 1:
         return f"--preview-width {args.preview_width}: must be at least 1 pixel"
+    if args.speed is not None:
+        if not args.source.lower().endswith(".oni"):
+            return f"--speed: only for an .oni recording (SOURCE is {args.source})"
+        if not (math.isfinite(args.speed) and 0 < args.speed <= 10):
+            return f"--speed {args.speed:g}: a playback speed is above 0 and at most 10"
     return None
 
 
@@ -101,7 +109,7 @@ def run(args) -> int:
             _say(f"error: cannot listen on {args.host}:{args.port} ({exc.strerror or exc})")
             return sources.EXIT_PORT_IN_USE
     try:
-        src = sources.open_source(args.source)
+        src = sources.open_source(args.source, oni_speed=args.speed or 1.0)
     except sources.SourceError as exc:
         _say(f"error: {exc}")
         if server is not None:
@@ -114,7 +122,6 @@ def run(args) -> int:
         opts["monocular_hfov_deg"] = args.hfov
     elif src.intrinsics is not None and intr is None:
         # A source with known intrinsics tracked without depth keeps its field of view.
-        import math
         opts["monocular_hfov_deg"] = math.degrees(2 * math.atan(src.intrinsics.width / 2 / src.intrinsics.fx))
     try:
         tracker = PoseTracker(intr, **opts)
@@ -226,6 +233,11 @@ def run(args) -> int:
             kept = False
         if src.warning:
             _say(f"warning: {src.warning}")
+        if src.kind == "oni" and summary.dropped and summary.tracked:
+            # OpenNI2 plays a recording in real time: say how to keep up rather than leave the user guessing.
+            keep = (args.speed or 1.0) * summary.tracked / (summary.tracked + summary.dropped)
+            _say(f"note: {summary.dropped} of the recording's frames played before they could be tracked; "
+                 f"--speed {max(0.05, math.floor(keep * 20) / 20):g} plays it slower, so fewer are dropped")
         _say(("done: " if code == 0 else "stopped: ") + summary.line()
              + (f"; take {out}" if kept else "; no take written" if out is not None else ""))
         return code

@@ -110,7 +110,7 @@ def apply_registration(depth: np.ndarray, rows: np.ndarray, cols: np.ndarray) ->
 class OpenNISource(Source):
     """An OpenNI2 device (URI or ``any``) or ``.oni`` recording: colour + depth paired by timestamp."""
 
-    def __init__(self, uri: str, *, stall_timeout_s: float = 5.0):
+    def __init__(self, uri: str, *, stall_timeout_s: float = 5.0, speed: float = 1.0):
         from ..capture import openni
         self.is_file = uri.lower().endswith(".oni")
         self.kind = "oni" if self.is_file else "openni2"
@@ -122,9 +122,10 @@ class OpenNISource(Source):
                 raise SourceError(f"{uri}: no such recording", EXIT_BAD_ONI)
             uri = str(p.resolve())
         try:
-            self._streams = openni.OpenNIStreams(uri, stall_timeout_s=stall_timeout_s)
+            self._streams = openni.OpenNIStreams(uri, stall_timeout_s=stall_timeout_s, playback_speed=speed)
         except openni.OpenNIError as exc:
             raise SourceError(str(exc), code) from exc
+        self.speed = float(speed)
         s = self._streams
         self.description = f"{'oni' if self.is_file else 'openni2'}:{uri}"
         if "color" not in s.info:
@@ -147,7 +148,8 @@ class OpenNISource(Source):
 
     def extra(self) -> dict:
         s = self._streams
-        out = {"source_kind": self.kind, "device_name": s.device_name,
+        out = {"source_kind": self.kind, "device_name": s.device_name, **({"playback_speed": self.speed}
+                                                                          if self.is_file else {}),
                "color": {"width": self.color_size[0], "height": self.color_size[1],
                          "hfov_rad": s.info["color"].hfov_rad, "vfov_rad": s.info["color"].vfov_rad}}
         if self.has_depth:
@@ -463,12 +465,13 @@ def _import_cv2():
 VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".3gp"}
 
 
-def open_source(spec: str) -> Source:
+def open_source(spec: str, *, oni_speed: float = 1.0) -> Source:
     """SOURCE as ``kinect-mocap track`` takes it -> a Source (raises SourceError): ``any`` or an ``.oni`` path
-    (OpenNI2), a webcam index, a TUM folder, a video file; anything else is taken for an OpenNI2 device URI."""
+    (OpenNI2; a recording plays at ``oni_speed``), a webcam index, a TUM folder, a video file; anything else is
+    taken for an OpenNI2 device URI."""
     p = Path(spec)
     if spec == "any" or spec.lower().endswith(".oni"):
-        return OpenNISource(spec)
+        return OpenNISource(spec, speed=oni_speed)
     if spec.isdigit():
         return VideoSource(spec)
     if p.is_dir():

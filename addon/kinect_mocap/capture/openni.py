@@ -284,8 +284,8 @@ class StreamFrame:
 class OpenNIStreams:
     """Colour and depth of one OpenNI2 device or ``.oni`` recording, read with ``oniWaitForAnyStream``.
 
-    A recording plays at OpenNI2's default speed (1.0: the only mode in which Debian's player delivers
-    colour and depth together; manual stepping with colour hangs) with repeat off; its end is reported as
+    A recording plays at ``playback_speed`` (OpenNI2's default 1.0, real time; slower speeds also deliver
+    colour and depth together, while manual stepping with colour hangs) with repeat off; its end is reported as
     ``read()`` returning None after ``eof_timeout_s`` without a frame. A live device that delivers nothing
     for ``stall_timeout_s`` raises ``OpenNIError`` (unplugged). ``registered`` says whether the device
     registers depth to colour itself (IMAGE_REGISTRATION); otherwise map depth by the fields of view.

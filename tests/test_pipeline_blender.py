@@ -4,8 +4,6 @@ exported with Blender's BVH exporter, re-imported with Blender's BVH importer, a
 joints are compared with the truth after one rigid alignment."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -183,6 +181,14 @@ def test_operators_bake_and_export_a_take(blender, truth_and_noisy, tmp_path):
         out = tmp_path / "op.fbx"
         assert blender.ops.kinect_mocap.export(filepath=str(out), format='FBX') == {'FINISHED'}
         assert out.read_bytes()[:18] == b"Kaydara FBX Binary"
+        # A joint no sensor can produce (behind the camera): the panel's status counts it, as the CLI does.
+        behind = tmp_path / "behind.kmt"
+        frames[5].users[0].positions_mm[3, 2] = -40.0
+        take.write_take(behind, frames, take.TakeHeader(source="test"))
+        assert "treated as unseen" not in settings.status
+        settings.take_path = str(behind)
+        assert blender.ops.kinect_mocap.bake() == {'FINISHED'}
+        assert "1 joint sample treated as unseen (at or behind the sensor" in settings.status, settings.status
         settings.take_path = str(tmp_path / "missing.kmt")
         with pytest.raises(RuntimeError, match="missing.kmt"):
             blender.ops.kinect_mocap.bake()
@@ -484,30 +490,3 @@ def test_a_bake_does_not_open_with_rest_pose_limbs(truth_and_noisy):
     assert first >= 12
     q = processed.motion.local_quats[:, b]
     assert np.allclose(q[:first], q[first]) and not np.allclose(q[0], [1, 0, 0, 0], atol=1e-3)
-
-
-def test_the_panels_bake_says_how_many_joints_were_impossible(blender, tmp_path):
-    """Joints behind the sensor or NaN in a take: the panel's Bake status counts them, as the CLI's progress does."""
-    from dataclasses import replace
-
-    import kinect_mocap
-    from kinect_mocap.core import take as T
-    demo = T.read_take(Path(kinect_mocap.__file__).parent / "data" / "demo_take.kmt")
-    frames = []
-    for i, f in enumerate(demo.frames):
-        u = f.users[0]
-        if 10 <= i < 13:
-            p = u.positions_mm.copy()
-            p[5, 2] = -40.0 if i < 12 else np.nan
-            u = replace(u, positions_mm=p)
-        frames.append(replace(f, users=[u]))
-    path = tmp_path / "impossible.kmt"
-    T.write_take(path, frames, demo.header)
-    kinect_mocap.register()
-    try:
-        s = blender.context.scene.kinect_mocap
-        s.take_path = str(path)
-        assert blender.ops.kinect_mocap.bake() == {'FINISHED'}
-        assert "3 joint samples in 3 frames treated as unseen" in s.status, s.status
-    finally:
-        kinect_mocap.unregister()

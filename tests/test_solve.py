@@ -503,25 +503,21 @@ def test_joints_a_sensor_cannot_produce_are_unseen_and_counted():
         pipeline.process_track(hopeless)
 
 
-def test_a_takes_nan_joints_reported_as_tracked_are_counted_too(tmp_path):
-    """A take file whose tracked joints hold NaN / infinite positions: the reader makes them unseen, and
-    the bake's count and its error for a take of nothing else still name them."""
-    from kinect_mocap.core import pipeline, take
+def test_nan_joints_reported_as_seen_in_a_take_are_counted_too():
+    """Take.to_track makes a NaN (or beyond 100 m) joint with confidence > 0 unseen; the bake's count of
+    impossible joints must still include it (before, only z <= 0 and 8-100 m were counted)."""
+    from kinect_mocap.core import pipeline
+    from kinect_mocap.core import take as T
     from kinect_mocap.core.joints import blender_to_nite
+    from kinect_mocap.core.track import JointTrack
     fit = make_fit()
     _, _, pos = posed(fit, np.random.default_rng(13), 40)
     mm = blender_to_nite(pos + np.array([0.0, 2.5, 0.0]))
-    mm[4:7, J.L_HAND] = np.nan
-    mm[8, J.HEAD, 0] = np.inf
-    mm[9, J.R_KNEE, 2] = -40.0
-
-    def write(path, p):
-        frames = [take.SkeletonFrame(int(f * 1e6 / 30), f, [take.UserSkeleton(
-            1, take.SKELETON_TRACKED, p[f].astype(np.float32), np.ones(15, np.float32))], None, None, 0.0)
-            for f in range(len(p))]
-        take.write_take(path, frames, take.TakeHeader(source="nan", nominal_fps=30.0))
-        return pipeline.load_input(path)
-
+    take = T.take_from_track(JointTrack(np.arange(40) / 30.0, np.arange(40), mm, np.ones(mm.shape[:2]),
+                                        source="nan.kmt"))
+    take.frames[3].users[0].positions_mm[J.HEAD] = np.nan            # NaN, confidence still 1
+    take.frames[4].users[0].positions_mm[J.L_HAND, 2] = 2e5          # 200 m
+    take.frames[5].users[0].positions_mm[J.R_KNEE, 2] = -10.0        # behind the sensor
     messages = []
 
     class Progress:
@@ -531,11 +527,13 @@ def test_a_takes_nan_joints_reported_as_tracked_are_counted_too(tmp_path):
         def message(self, text):
             messages.append(text)
 
-    processed = pipeline.process_track(write(tmp_path / "nan.kmt", mm), filter_name="none", progress=Progress())
-    assert processed.unseen_joints == 5 and messages == [
-        "5 joint samples in 5 frames treated as unseen (at or behind the sensor, beyond 8 m, or NaN)"]
+    processed = pipeline.process_track(take.to_track(), filter_name="none", progress=Progress())
+    assert processed.unseen_joints == 3 and messages == [
+        "3 joint samples in 3 frames treated as unseen (at or behind the sensor, beyond 8 m, or NaN)"]
+    for f in take.frames:
+        f.users[0].positions_mm[:] = np.nan
     with pytest.raises(pipeline.PipelineInputError, match=r"no joint was ever tracked \(every joint"):
-        pipeline.process_track(write(tmp_path / "allnan.kmt", np.full_like(mm, np.nan)))
+        pipeline.process_track(take.to_track())
 
 
 # -- length channels (solve.STRETCH_BOUNDS) ------------------------------------------------------

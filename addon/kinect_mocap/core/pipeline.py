@@ -36,7 +36,6 @@ class ProcessedTake:
     track_filtered: JointTrack  # the filtered track, still sensor millimetres
     filter_name: str = NO_FILTER
     unseen_joints: int = 0   # joint samples made unseen by sensor_range (impossible positions)
-    unseen_note: str = ""    # sensor_range.describe of them, for a status line ("" when none)
 
     @property
     def fps(self) -> float:
@@ -126,17 +125,16 @@ def process_track(track: JointTrack, filter_name: str | None = None, limits: boo
     if isinstance(limits, str) and limits not in LIMIT_PRESETS:
         raise PipelineInputError(f"unknown limits {limits!r}; choose one of {', '.join(LIMIT_PRESETS)}")
     positions, confidence, bad = mask_out_of_range(track.positions_mm, track.confidence)
-    # A take's reader has already made its NaN joints unseen (take.Take.to_track): they count too.
-    earlier = track.meta.get("impossible_joints") if track.meta else None
-    if earlier is not None and np.shape(earlier) == bad.shape:
-        bad = bad | np.asarray(earlier, bool)
-    unseen = int(bad.sum())
-    note = describe(unseen, int(bad.any(axis=-1).sum())) if unseen else ""
-    if unseen:
+    if bad.any():
         track = track.with_positions(positions, confidence)
+    earlier = track.meta.get("impossible_joints")     # NaN / beyond 100 m, made unseen by Take.to_track
+    if isinstance(earlier, np.ndarray) and earlier.shape == bad.shape:
+        bad = bad | earlier
+    unseen = int(bad.sum())
+    if unseen:
         message = getattr(progress, "message", None)
         if message is not None:
-            message(note)
+            message(describe(unseen, int(bad.any(axis=-1).sum())))
     if not track.valid.any():
         why = " (every joint is at or behind the sensor, beyond 8 m or NaN)" if unseen else ""
         raise PipelineInputError(f"{track.source or 'track'}: no joint was ever tracked{why}")
@@ -176,7 +174,7 @@ def process_track(track: JointTrack, filter_name: str | None = None, limits: boo
     motion = hold_first_pose(solver.solve_track(on_floor, valid, rate_hz=_track_rate(filtered)))
     _note(progress, "solve", 1.0)
     return ProcessedTake(fit=fit, motion=motion, floor_matrix=floor, track_filtered=filtered,
-                         filter_name=name, unseen_joints=unseen, unseen_note=note)
+                         filter_name=name, unseen_joints=unseen)
 
 
 def hold_first_pose(motion):

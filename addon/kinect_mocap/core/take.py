@@ -510,7 +510,8 @@ class Take:
         # A position no depth camera can report (beyond 100 m) is not a measurement either.
         with np.errstate(invalid="ignore"):
             missing = ~((conf > 0) & np.isfinite(pos).all(axis=-1) & (np.abs(pos) <= 1e5).all(axis=-1))
-        # Reported as tracked yet impossible: kept apart so the bake counts them with sensor_range's.
+        # Reported as seen yet NaN or beyond 100 m: a sample no sensor produces. Made unseen here, so
+        # the bake's count of such joints (core.sensor_range) gets them from the meta, not the positions.
         impossible = missing & (conf > 0)
         pos[missing] = np.nan
         conf[missing] = 0.0

@@ -42,7 +42,7 @@ EXIT_MEANINGS = {
     EXIT_BAD_FOLDER: "an RGB-D folder with missing or mismatched frames (or a bad camera.json)",
     EXIT_DEPTH_SIZE: "depth images of another size than the colour images",
     EXIT_CORRUPT_IMAGE: "an image file that does not decode",
-    EXIT_NO_TRACKER: "MediaPipe is not installed",
+    EXIT_NO_TRACKER: "MediaPipe (or OpenCV) is not installed",
 }
 
 TUM_DEFAULT_DEPTH_SCALE = 5000.0
@@ -73,6 +73,7 @@ class Source:
     nominal_fps = 30.0
     live = False
     dropped = 0                     # frames the source had and we never got (a slow reader on a live source)
+    warning: str | None = None      # one line for the summary: the source ended oddly but not wrongly
 
     def extra(self) -> dict:
         return {"source_kind": self.kind}
@@ -109,7 +110,7 @@ def apply_registration(depth: np.ndarray, rows: np.ndarray, cols: np.ndarray) ->
 class OpenNISource(Source):
     """An OpenNI2 device (URI or ``any``) or ``.oni`` recording: colour + depth paired by timestamp."""
 
-    def __init__(self, uri: str, *, stall_timeout_s: float = 5.0):
+    def __init__(self, uri: str, *, stall_timeout_s: float = 5.0, speed: float = 1.0):
         from ..capture import openni
         self.is_file = uri.lower().endswith(".oni")
         self.kind = "oni" if self.is_file else "openni2"
@@ -121,9 +122,10 @@ class OpenNISource(Source):
                 raise SourceError(f"{uri}: no such recording", EXIT_BAD_ONI)
             uri = str(p.resolve())
         try:
-            self._streams = openni.OpenNIStreams(uri, stall_timeout_s=stall_timeout_s)
+            self._streams = openni.OpenNIStreams(uri, stall_timeout_s=stall_timeout_s, playback_speed=speed)
         except openni.OpenNIError as exc:
             raise SourceError(str(exc), code) from exc
+        self.speed = float(speed)
         s = self._streams
         self.description = f"{'oni' if self.is_file else 'openni2'}:{uri}"
         if "color" not in s.info:
@@ -146,7 +148,8 @@ class OpenNISource(Source):
 
     def extra(self) -> dict:
         s = self._streams
-        out = {"source_kind": self.kind, "device_name": s.device_name,
+        out = {"source_kind": self.kind, "device_name": s.device_name, **({"playback_speed": self.speed}
+                                                                          if self.is_file else {}),
                "color": {"width": self.color_size[0], "height": self.color_size[1],
                          "hfov_rad": s.info["color"].hfov_rad, "vfov_rad": s.info["color"].vfov_rad}}
         if self.has_depth:
@@ -209,13 +212,21 @@ class VideoSource(Source):
     """A video file (every frame, presentation timestamps) or a webcam index (live, the newest frame)."""
 
     def __init__(self, spec: str):
-        import cv2
-        self._cv2 = cv2
+        cv2 = self._cv2 = _import_cv2()
         self.live = spec.isdigit()
         self.kind = "webcam" if self.live else "video"
         if not self.live and not Path(spec).is_file():
             raise SourceError(f"{spec}: no such video file", EXIT_BAD_VIDEO)
-        self._cap = cv2.VideoCapture(int(spec) if self.live else str(spec))
+        # OpenCV logs every backend it tried for a missing webcam (V4L2, obsensor...) on stderr; our one line
+        # says it, so its log is silenced while opening.
+        level = cv2.getLogLevel() if hasattr(cv2, "getLogLevel") else None
+        if level is not None:
+            cv2.setLogLevel(0)
+        try:
+            self._cap = cv2.VideoCapture(int(spec) if self.live else str(spec))
+        finally:
+            if level is not None:
+                cv2.setLogLevel(level)
         if not self._cap.isOpened():
             if self.live:
                 raise SourceError(f"webcam {spec}: OpenCV cannot open it (no camera at that index?)", EXIT_NO_DEVICE)
@@ -225,6 +236,15 @@ class VideoSource(Source):
         fps = self._cap.get(cv2.CAP_PROP_FPS)
         self.nominal_fps = float(fps) if fps and 0 < fps < 1000 else 30.0
         self.frame_count = int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        self._first = None
+        if not self.live:
+            # The first frame decoded at open: a file OpenCV opens but cannot decode is one line before the model
+            # loads and before a take is started; the frame is kept and tracked first.
+            ok, bgr = self._cap.read()
+            if not ok:
+                self._cap.release()
+                raise SourceError(f"{spec}: no frame decodes", EXIT_BAD_VIDEO)
+            self._first = (bgr, self._cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0)
 
     def extra(self) -> dict:
         return {"source_kind": self.kind, "frames_reported": self.frame_count or None,
@@ -237,12 +257,19 @@ class VideoSource(Source):
             return
         index = 0
         while True:
-            ok, bgr = self._cap.read()
+            if self._first is not None:
+                (bgr, t), self._first, ok = self._first, None, True
+            else:
+                ok, bgr = self._cap.read()
+                t = self._cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
             if not ok:
                 if index == 0:
                     raise SourceError(f"{self.spec}: no frame decodes", EXIT_BAD_VIDEO)
+                # Containers estimate their count (a frame or two either way); far fewer is a cut-off file.
+                if self.frame_count and index < 0.9 * self.frame_count - 2:
+                    self.warning = (f"{self.spec}: its header says {self.frame_count} frames, {index} decoded "
+                                    f"(a truncated or damaged file?)")
                 break
-            t = self._cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
             yield Frame(index, t, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), None)
             index += 1
 
@@ -298,7 +325,7 @@ def _read_list(path: Path) -> list[tuple[float, str]]:
             continue
         parts = line.split()
         try:
-            if len(parts) < 2:
+            if len(parts) < 2 or not np.isfinite(float(parts[0])):
                 raise ValueError
             out.append((float(parts[0]), parts[1]))
         except ValueError:
@@ -309,37 +336,62 @@ def _read_list(path: Path) -> list[tuple[float, str]]:
     return out
 
 
+def _check_camera(intr: Intrinsics, depth_scale: float) -> None:
+    """Raises ValueError naming the first field no camera can have (NaN or infinite fields reached the take's
+    header and ended in a traceback; a zero or negative focal length tracked nobody, silently)."""
+    for name in ("fx", "fy", "cx", "cy"):
+        if not np.isfinite(getattr(intr, name)):
+            raise ValueError(f"{name} must be a finite number")
+    for name in ("fx", "fy", "width", "height"):
+        if getattr(intr, name) <= 0:
+            raise ValueError(f"{name} must be > 0")
+    if not (np.isfinite(depth_scale) and depth_scale > 0):
+        raise ValueError("depth_scale must be a finite number > 0")
+
+
+def _time_ordered(listing: list[tuple[float, str]], path: Path) -> list[tuple[float, str]]:
+    """A listing sorted by timestamp (TUM's own tools associate by time, not by line order; a take's timestamps
+    must increase); two frames at one timestamp are refused, naming both."""
+    out = sorted(listing, key=lambda e: e[0])
+    for (t0, f0), (t1, f1) in zip(out, out[1:]):
+        if t1 == t0:
+            raise SourceError(f"{path}: {f0} and {f1} have the same timestamp {t0} (timestamps must differ)",
+                              EXIT_BAD_FOLDER)
+    return out
+
+
 class TumSource(Source):
     """A TUM RGB-D folder: each colour frame paired with the depth frame nearest in time (within 20 ms)."""
     kind = "tum"
     has_depth = True
 
     def __init__(self, folder: str):
-        import cv2
-        self._cv2 = cv2
+        cv2 = self._cv2 = _import_cv2()
         self.folder = Path(folder)
         self.description = f"tum:{self.folder.resolve()}"
         cam = self.folder / "camera.json"
         self.depth_scale = TUM_DEFAULT_DEPTH_SCALE
         self.intrinsics = KINECT_V1
         self.camera_source = "Kinect v1 defaults (no camera.json)"
-        if cam.is_file():
+        if cam.exists():
             try:
+                if not cam.is_file():
+                    raise ValueError("not a file")
                 c = json.loads(cam.read_text())
                 self.intrinsics = Intrinsics(float(c["fx"]), float(c["fy"]), float(c["cx"]), float(c["cy"]),
                                              int(c["width"]), int(c["height"]))
                 self.depth_scale = float(c.get("depth_scale", TUM_DEFAULT_DEPTH_SCALE))
-                if self.depth_scale <= 0:
-                    raise ValueError("depth_scale must be > 0")
-            except (ValueError, KeyError, TypeError) as exc:
+                _check_camera(self.intrinsics, self.depth_scale)
+            except (ValueError, KeyError, TypeError, OverflowError) as exc:
                 raise SourceError(f"{cam}: expected {{\"fx\",\"fy\",\"cx\",\"cy\",\"width\",\"height\","
                                   f"\"depth_scale\"}} numbers ({exc})", EXIT_BAD_FOLDER) from None
             self.camera_source = "camera.json"
-        rgb = _read_list(self.folder / "rgb.txt")
-        depth = _read_list(self.folder / "depth.txt")
+        rgb = _time_ordered(_read_list(self.folder / "rgb.txt"), self.folder / "rgb.txt")
+        depth = _time_ordered(_read_list(self.folder / "depth.txt"), self.folder / "depth.txt")
         for listing, name in ((rgb, "rgb.txt"), (depth, "depth.txt")):
             for t, f in listing:
-                if not (self.folder / f).exists():
+                path = self.folder / f
+                if not path.exists() or path.is_dir():     # not is_file(): a pipe or device may serve frames
                     raise SourceError(f"{self.folder / name}: lists {f} (t = {t}), which is missing",
                                       EXIT_BAD_FOLDER)
         dts = np.array([t for t, _ in depth])
@@ -354,6 +406,7 @@ class TumSource(Source):
         if len(rgb) > 1:
             span = rgb[-1][0] - rgb[0][0]
             self.nominal_fps = (len(rgb) - 1) / span if span > 0 else 30.0
+        self._check_first_pair()
 
     def extra(self) -> dict:
         return {"source_kind": self.kind, "camera": self.camera_source, "depth_scale": self.depth_scale,
@@ -366,9 +419,19 @@ class TumSource(Source):
             raise SourceError(f"{path}: not a decodable image (corrupt or truncated PNG?)", EXIT_CORRUPT_IMAGE)
         return img
 
+    def _check_first_pair(self) -> None:
+        """The first pair read and checked at open (sizes, bit depth, camera.json's size), so a folder that is
+        wrong throughout is one line before the model loads and before an empty take is left behind."""
+        _, fr, fd = self.pairs[0]
+        if all((self.folder / f).is_file() for f in (fr, fd)):     # a pipe is read only when tracked
+            next(self._frames(self.pairs[:1]))
+
     def frames(self):
+        yield from self._frames(self.pairs)
+
+    def _frames(self, pairs):
         cv2 = self._cv2
-        for i, (t, fr, fd) in enumerate(self.pairs):
+        for i, (t, fr, fd) in enumerate(pairs):
             bgr = self._image(fr, cv2.IMREAD_COLOR)
             depth = self._image(fd, cv2.IMREAD_ANYDEPTH)
             if depth.dtype != np.uint16 or depth.ndim != 2:
@@ -388,15 +451,27 @@ class TumSource(Source):
             yield Frame(i, t, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), np.clip(mm, 0, 65535).astype(np.uint16))
 
 
+def _import_cv2():
+    """OpenCV, or the tracker's own 'not installed' line (exit 13) instead of a traceback: MediaPipe needs it
+    anyway, and a Python with neither got an ImportError here before the model's own check."""
+    try:
+        import cv2
+    except ImportError as exc:
+        from .pose import INSTALL_HINT
+        raise SourceError(f"OpenCV is not available ({exc}); {INSTALL_HINT}", EXIT_NO_TRACKER) from exc
+    return cv2
+
+
 VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".3gp"}
 
 
-def open_source(spec: str) -> Source:
+def open_source(spec: str, *, oni_speed: float = 1.0) -> Source:
     """SOURCE as ``kinect-mocap track`` takes it -> a Source (raises SourceError): ``any`` or an ``.oni`` path
-    (OpenNI2), a webcam index, a TUM folder, a video file; anything else is taken for an OpenNI2 device URI."""
+    (OpenNI2; a recording plays at ``oni_speed``), a webcam index, a TUM folder, a video file; anything else is
+    taken for an OpenNI2 device URI."""
     p = Path(spec)
     if spec == "any" or spec.lower().endswith(".oni"):
-        return OpenNISource(spec)
+        return OpenNISource(spec, speed=oni_speed)
     if spec.isdigit():
         return VideoSource(spec)
     if p.is_dir():

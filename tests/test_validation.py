@@ -333,3 +333,37 @@ def test_noise_scaling_and_the_held_out_choice():
     assert held["kinect_like"]["chosen"] == LIVE_GRID[1][0] and held["kinect_like"]["best_here"] == LIVE_GRID[1][2]
     assert held["bandai"]["tuned_on"] == ["cmu", "kinect_like"]
     assert held["bandai"]["score_chosen"] <= held["bandai"]["score_default"]
+
+
+def test_the_clean_tables_bar_is_not_met_by_a_figure_that_could_not_be_measured():
+    """A clip whose default-preset p99.9 is NaN (or missing) misses the bar, in the headline and in its row."""
+    from kinect_mocap.validation.limits_tables import render
+    ok = {"position_mm": 1.0, "direction_deg": 0.2, "p999_mm": 9.0, "vs_off_deg": 0.1}
+    clips = [{"clip": "fine", "anatomical": dict(ok), "off": dict(ok)},
+             {"clip": "unmeasured", "anatomical": dict(ok, p999_mm=float("nan")), "off": dict(ok)},
+             {"clip": "no_off", "anatomical": {k: v for k, v in ok.items() if k != "vs_off_deg"}}]
+    lines = render({"limits": {"clean": clips}})
+    headline = next(line for line in lines if line.startswith("Bar met on every clip"))
+    assert "✗" in headline and "unmeasured (p999_mm)" in headline and "no_off (vs_off_deg)" in headline, headline
+    rows = {line.split(" | ")[0].strip("| "): line for line in lines if line.startswith("| ")}
+    assert rows["fine"].rstrip(" |").endswith("✓") and rows["unmeasured"].rstrip(" |").endswith("✗")
+    assert rows["no_off"].rstrip(" |").endswith("✗")
+
+
+def test_the_limits_vs_off_verdicts_are_not_met_by_an_unmeasured_figure():
+    """One clip's anatomical jitter is NaN: neither the means' verdict nor the per-clip one may say ✓."""
+    from kinect_mocap.validation.limits_tables import NOISE_LEVELS, render
+
+    def fig(scale=1.0):
+        return {"position_mm": 10.0 * scale, "direction_deg": 2.0 * scale, "p999_mm": 50.0 * scale,
+                "jitter": 3.0 * scale, "lag_frames": 0.5}
+
+    rows = []
+    for level in NOISE_LEVELS:
+        for clip in ("a.bvh", "b.bvh"):
+            lim = dict(fig(), jitter=float("nan")) if clip == "b.bvh" else fig()
+            rows.append({"clip": clip, "part": "bandai", "level": level, "raw": fig(2.0), "live_filter": fig(),
+                         "solve:none:anatomical": lim, "solve:none:off": fig(),
+                         "solve:bake:anatomical": fig(0.99), "solve:bake:off": fig()})
+    text = "\n".join(render({"limits": {"sweep": rows}}))
+    assert "(means over clips): ✗" in text and "Per clip: ✗" in text and "b.bvh" in text, text

@@ -67,6 +67,12 @@ def user_arrays(frame, user_id):  # kept for callers outside the session
         np.asarray(user.confidence, float), user.user_id, floor
 
 
+def tracker_python(settings) -> str | None:
+    """The panel's Tracker Python as a path (Blender's file browser may give it relative to the .blend)."""
+    raw = settings.tracker_python.strip()
+    return bpy.path.abspath(raw) if raw else None
+
+
 def start_helper(settings, record_oni=None):
     """Launch the native capture helper for the panel's device (or .oni) and NiTE2 path;
     ``record_oni``: a device's raw depth and colour also go to that .oni (OpenNI2's recorder)."""
@@ -125,7 +131,7 @@ class CaptureSession:
             source = s.tracker_source.strip() or "any"
             if source.startswith("//"):
                 source = bpy.path.abspath(source)
-            self.helper = StartingTracker(source, recorder=self.record, python=s.tracker_python or None,
+            self.helper = StartingTracker(source, recorder=self.record, python=tracker_python(s),
                                           monocular=s.tracker_monocular)
             client = self.helper.client
             host, port = "tracker", source
@@ -148,6 +154,7 @@ class CaptureSession:
         self._last_preview = 0.0
         self._last_image = None
         self._absent_since: dict = {}
+        self._unseen_reported: dict = {}    # user -> their driver's unseen count already in the stats
         self._status = f"Connecting to {host}:{port}"
         s.frames_received = 0
         s.status = self._status
@@ -224,6 +231,7 @@ class CaptureSession:
         if live is self._idle_live:
             self._idle_live = self._make_live()
         self.drivers[uid] = session_users.UserDriver(uid, live)
+        self._unseen_reported[uid] = live.unseen_joints
         session_panel.user_slot(self.scene, uid)
 
     def _attach_armature(self, driver) -> None:
@@ -300,6 +308,9 @@ class CaptureSession:
         for uid, driver in list(self.drivers.items()):
             pose = driver.feed(batch)
             self.stats.set_calibration(uid, driver.waiting_for())
+            unseen = driver.live.unseen_joints
+            self.stats.add_unseen(unseen - self._unseen_reported.get(uid, 0))
+            self._unseen_reported[uid] = unseen
             if not driver.calibrated:
                 continue
             if driver.applier is None:
@@ -329,7 +340,12 @@ class CaptureSession:
             self._status = self._stream_message()
         elif not any(d.calibrated for d in self.drivers.values()):
             if self.drivers:
-                self._status = "Calibrating: stand still, facing the camera"
+                # What the shown performer's calibration waits for (a limb out of view, stillness,
+                # seconds left), not a generic hint: the Session box is often folded away.
+                driver = self.drivers.get(self.user) or next(iter(self.drivers.values()))
+                waiting = driver.waiting_for()
+                self._status = f"Calibrating user {driver.user_id}, {waiting}" if waiting else \
+                    "Calibrating: stand still, facing the camera"
             elif self.frames:
                 self._status = "Waiting for a tracked user"
         else:

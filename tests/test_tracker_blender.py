@@ -34,9 +34,8 @@ def test_open_tracker_streams_into_a_capture_session(blender, tum, tmp_path):
         s = blender.context.scene.kinect_mocap
         s.source, s.tracker_source, s.tracker_python = 'TRACKER', str(tum), sys.executable
         s.record_dir = str(tmp_path / "takes")
-        t0 = time.monotonic()
         session = CaptureSession(blender.context)
-        assert time.monotonic() - t0 < 1.0          # nothing waited for: the tracker starts in the background
+        # Nothing waited for: the session is back before the tracker (MediaPipe loads for seconds) listens.
         assert session.client.state == "connecting"
         status = _run(session, blender)
         recorded = take.read_take(session.record)

@@ -117,3 +117,25 @@ def test_the_capture_panel_shows_the_joint_limits_it_uses(blender):
         assert "limits" in shown["KINECT_MOCAP_PT_take"] and "limits" in shown["KINECT_MOCAP_PT_capture"], shown
     finally:
         kinect_mocap.unregister()
+
+
+@pytest.mark.blender
+def test_a_file_saved_with_the_old_limits_box_off_opens_with_limits_off(blender, tmp_path):
+    """Before the presets, Joint limits was an on/off box (``use_limits``); a file saved with it off
+    must not open as anatomical. One saved with it on keeps the default, and the stale key goes."""
+    import kinect_mocap
+    kinect_mocap.register()
+    try:
+        for old, expected in ((False, 'off'), (True, 'anatomical')):
+            blender.ops.wm.read_factory_settings(use_empty=True)
+            settings = blender.context.scene.kinect_mocap
+            settings.limits = 'anatomical'
+            settings["use_limits"] = old          # what the old BoolProperty left in the file
+            blend = tmp_path / f"old_{old}.blend"
+            blender.ops.wm.save_as_mainfile(filepath=str(blend))
+            blender.ops.wm.open_mainfile(filepath=str(blend))
+            settings = blender.context.scene.kinect_mocap
+            assert settings.limits == expected
+            assert "use_limits" not in settings.keys()
+    finally:
+        kinect_mocap.unregister()

@@ -134,9 +134,35 @@ def _viewer_changed(context):
 CLASSES = (KinectMocapSettings,)
 
 
+def migrate_old_settings(scenes) -> int:
+    """Files saved before the limits became a preset hold the old on/off box as a bare ID property
+    (``use_limits``); one saved with it off would otherwise open as anatomical without a word.
+    Returns how many scenes were changed."""
+    changed = 0
+    for scene in scenes:
+        settings = getattr(scene, "kinect_mocap", None)
+        if settings is None or "use_limits" not in settings.keys():
+            continue
+        if not settings["use_limits"]:
+            settings.limits = 'off'
+            changed += 1
+        del settings["use_limits"]
+    return changed
+
+
+@bpy.app.handlers.persistent
+def _migrate_on_load(_dummy=None) -> None:
+    if migrate_old_settings(bpy.data.scenes):
+        print("Kinect Mocap: a file saved with joint limits off: Joint limits set to Off", flush=True)
+
+
 def register_properties() -> None:
     bpy.types.Scene.kinect_mocap = PointerProperty(type=KinectMocapSettings)
+    if _migrate_on_load not in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.append(_migrate_on_load)
 
 
 def unregister_properties() -> None:
+    if _migrate_on_load in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(_migrate_on_load)
     del bpy.types.Scene.kinect_mocap

@@ -224,6 +224,8 @@ def test_a_bad_frame_part_way_keeps_the_frames_already_tracked(tum, tmp_path, da
     got, err = track(folder, "--out", out)
     assert got == code, err
     assert says in error_line(err) and "000002.png" in error_line(err)
+    # MediaPipe's start-up log (its C++ side, straight to fd 2) does not surround the error
+    assert not [ln for ln in err.splitlines() if "XNNPACK" in ln or "inference_feedback_manager" in ln], err
     take = T.read_take(out)
     assert len(take.frames) == 2 and all(f.users for f in take.frames)
     assert not take.complete and "000002.png" in take.interrupted

@@ -17,6 +17,10 @@ No bpy; MediaPipe is imported when the first tracker is made.
 """
 from __future__ import annotations
 
+import os
+import re
+import sys
+import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -169,6 +173,64 @@ BONE_HIDDEN_MARGIN_MM = 30.0    # a sample this far in front of the parent's sur
 # half confidence for joints the depth did not measure, the far shoulder (hip) of a squashed pair moved behind.
 
 
+# What MediaPipe's C++ side writes straight to fd 2 while a model starts (its graph threads, from its creation
+# to its first result): `track`'s stderr is one line per problem, so these are dropped. Python's own writes
+# (the watchdog's line, from any thread) go to the real stderr meanwhile; other C-level lines are passed on.
+_MEDIAPIPE_STARTUP_LOG = re.compile(r"(INFO: Created TensorFlow Lite XNNPACK delegate"
+                                    r"|WARNING: All log messages before absl::InitializeLog"
+                                    r"|[IWE]\d{4} [\d:. ]+\d+ inference_feedback_manager\.cc)")
+
+
+class _StartupLogFilter:
+    """fd 2 caught while any model is starting (``open()`` .. ``close()``, counted: trackers made together
+    share one); ``sys.stderr`` on the real stderr meanwhile."""
+    _open = 0
+    _state = None
+
+    def __init__(self):
+        self._counted = False
+
+    def open(self) -> "_StartupLogFilter":
+        cls = type(self)
+        if cls._open == 0:
+            try:
+                fd = sys.stderr.fileno()
+            except (AttributeError, OSError, ValueError):   # no real stderr (captured, an IDE): nothing to filter
+                return self
+            sys.stderr.flush()
+            saved, caught = os.dup(fd), tempfile.TemporaryFile()
+            python_stderr = sys.stderr
+            sys.stderr = open(saved, "w", buffering=1, closefd=False, errors="backslashreplace")
+            os.dup2(caught.fileno(), fd)
+            cls._state = (fd, saved, caught, python_stderr)
+        cls._open += 1
+        self._counted = True
+        return self
+
+    def close(self) -> None:
+        cls = type(self)
+        if not self._counted:
+            return
+        self._counted = False
+        cls._open -= 1
+        if cls._open:
+            return
+        fd, saved, caught, python_stderr = cls._state
+        cls._state = None
+        sys.stderr.flush()
+        os.dup2(saved, fd)
+        ours, sys.stderr = sys.stderr, python_stderr
+        ours.close()
+        os.close(saved)
+        caught.seek(0)
+        lines = caught.read().decode("utf-8", "replace").splitlines(keepends=True)
+        caught.close()
+        kept = "".join(ln for ln in lines if not _MEDIAPIPE_STARTUP_LOG.match(ln))
+        if kept:
+            sys.stderr.write(kept)
+            sys.stderr.flush()
+
+
 def _landmark_name(i: int) -> str:
     from .mapping import LANDMARK_NAMES
     return LANDMARK_NAMES[i]
@@ -259,6 +321,7 @@ class PoseTracker:
         self.weights = mapping.WEIGHTS if weights is None else np.asarray(weights, float)
         self._mp_pose = mp_pose
         self._mp_version = getattr(mp, "__version__", "?")
+        self._starting = {}          # model id -> its start-up log filter, until its first frame
         self._pose = self._new_pose(self.static_image_mode)
         self._search = None          # a static-image instance, made when someone else walks in
         self.user_id = 0             # the locked performer's id (0: none yet)
@@ -282,10 +345,17 @@ class PoseTracker:
         self._prev_detected = False
 
     def _new_pose(self, static: bool):
-        return self._mp_pose.Pose(static_image_mode=static, model_complexity=1, smooth_landmarks=not static,
-                                  enable_segmentation=self.segmentation, smooth_segmentation=not static,
-                                  min_detection_confidence=self.min_detection_confidence,
-                                  min_tracking_confidence=self.min_tracking_confidence)
+        quiet = _StartupLogFilter().open()
+        try:
+            model = self._mp_pose.Pose(static_image_mode=static, model_complexity=1, smooth_landmarks=not static,
+                                       enable_segmentation=self.segmentation, smooth_segmentation=not static,
+                                       min_detection_confidence=self.min_detection_confidence,
+                                       min_tracking_confidence=self.min_tracking_confidence)
+        except BaseException:
+            quiet.close()
+            raise
+        self._starting[id(model)] = quiet
+        return model
 
     def settings(self) -> dict:
         from . import mapping
@@ -324,6 +394,9 @@ class PoseTracker:
             if p is not None:
                 p.close()
         self._pose = self._search = None
+        for quiet in self._starting.values():      # a model closed before its first frame
+            quiet.close()
+        self._starting.clear()
 
     def __enter__(self):
         return self
@@ -361,7 +434,7 @@ class PoseTracker:
         intr = self._intrinsics_for(w, h)
         if self._last_seen_s is not None and timestamp_s - self._last_seen_s > self.lost_after_s:
             self._last_centre = self._last_seen_s = None    # released: the next one seen is locked
-        mpr, mask = self._result(self._pose.process(rgb), w, h)
+        mpr, mask = self._result(self._run(self._pose, rgb), w, h)
         est = self._estimate(mpr, mask, depth_mm, intr, timestamp_s)
         if est.detected and not self._consistent(est, timestamp_s):
             est = self._search_locked(rgb, mpr, depth_mm, intr, timestamp_s)
@@ -859,6 +932,15 @@ class PoseTracker:
         dt = max(0.0, t - self._last_seen_s)
         return float(np.linalg.norm(c - self._last_centre)) <= self.lock_jump_mm + 3000.0 * dt
 
+    def _run(self, model, rgb):
+        """``model.process(rgb)``; after a model's first frame its start-up log is over (``_StartupLogFilter``)."""
+        quiet = self._starting.pop(id(model), None)
+        try:
+            return model.process(rgb)
+        finally:
+            if quiet is not None:
+                quiet.close()
+
     def _search_locked(self, rgb, mpr, depth_mm, intr, t) -> PoseEstimate:
         """Someone else was detected: look for the locked performer with that person masked out."""
         px = mpr.landmarks_px[np.isfinite(mpr.landmarks_px).all(1)]
@@ -869,7 +951,7 @@ class PoseTracker:
         masked[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1] = 127
         if self._search is None:
             self._search = self._new_pose(True)
-        mpr2, mask2 = self._result(self._search.process(masked), w, h)
+        mpr2, mask2 = self._result(self._run(self._search, masked), w, h)
         est = self._estimate(mpr2, mask2, depth_mm, intr, t)
         est.info["lock"] = "someone else was detected; searched with them masked out"
         if est.detected and self._consistent(est, t):

@@ -469,6 +469,19 @@ def test_a_nearly_straight_limb_reaches_its_far_joint(limits):
     assert lim.table_row == "radius"
 
 
+class _MessageRecorder:
+    """A pipeline progress sink that keeps its messages."""
+
+    def __init__(self):
+        self.messages = []
+
+    def __call__(self, stage, fraction):
+        pass
+
+    def message(self, text):
+        self.messages.append(text)
+
+
 def test_joints_a_sensor_cannot_produce_are_unseen_and_counted():
     from kinect_mocap.core import pipeline
     from kinect_mocap.core.joints import blender_to_nite
@@ -484,17 +497,10 @@ def test_joints_a_sensor_cannot_produce_are_unseen_and_counted():
     bad[10, J.R_KNEE, 2] = 8001.0        # beyond 8 m
     bad[11, J.TORSO, 0] = np.inf
     t = np.arange(60) / 30.0
-    messages = []
-
-    class Progress:
-        def __call__(self, stage, fraction):
-            pass
-
-        def message(self, text):
-            messages.append(text)
-
+    progress = _MessageRecorder()
+    messages = progress.messages
     track = JointTrack(t, np.arange(60), bad, conf, source="bad.csv")
-    processed = pipeline.process_track(track, filter_name="none", progress=Progress())
+    processed = pipeline.process_track(track, filter_name="none", progress=progress)
     assert processed.unseen_joints == 6 and messages == [
         "6 joint samples in 6 frames treated as unseen (at or behind the sensor, beyond 8 m, or NaN)"]
     assert np.isfinite(processed.motion.local_quats).all() and np.isfinite(processed.motion.root_location).all()
@@ -518,16 +524,9 @@ def test_nan_joints_reported_as_seen_in_a_take_are_counted_too():
     take.frames[3].users[0].positions_mm[J.HEAD] = np.nan            # NaN, confidence still 1
     take.frames[4].users[0].positions_mm[J.L_HAND, 2] = 2e5          # 200 m
     take.frames[5].users[0].positions_mm[J.R_KNEE, 2] = -10.0        # behind the sensor
-    messages = []
-
-    class Progress:
-        def __call__(self, stage, fraction):
-            pass
-
-        def message(self, text):
-            messages.append(text)
-
-    processed = pipeline.process_track(take.to_track(), filter_name="none", progress=Progress())
+    progress = _MessageRecorder()
+    messages = progress.messages
+    processed = pipeline.process_track(take.to_track(), filter_name="none", progress=progress)
     assert processed.unseen_joints == 3 and messages == [
         "3 joint samples in 3 frames treated as unseen (at or behind the sensor, beyond 8 m, or NaN)"]
     for f in take.frames:
